@@ -1,0 +1,402 @@
+"""hullsplat's data-set folder: atomic writes, the sha256 manifest, verification, loading.
+
+Layout (DESIGN.md), frame index ``f`` as six digits, camera index ``c`` as two::
+
+    dataset.json                   manifest: schema, recipe, counts, cameras, sha256 of every file
+    transforms.json                the rig, nerfstudio-compatible (see :mod:`hull.transforms`)
+    frames/{f}/cam_{c}.png         colour image, 8-bit sRGB
+    frames/{f}/cam_{c}_mask.png    silhouette, 8-bit, 255 = object
+    probe/{f}.exr                  mirror-ball frame, float32 linear RGB (HDR)
+    probe/{f}_preview.png          its 8-bit tone-mapped preview
+    env/{f}.exr                    the environment that lit the frame, lat-long, float32
+    gt/{f}/depth.exr ...           ground truth of the virtual view
+
+Every file goes to a temporary name in its folder first and is renamed when complete, so a
+crash never leaves a half-written file under its real name; ``dataset.json`` is written
+last, so a folder without it is not a finished data set.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+
+SCHEMA = "hullsplat.dataset/1"
+MANIFEST = "dataset.json"
+
+
+class DatasetError(ValueError):
+    """A data set on disk is missing, incomplete or inconsistent (the message names the file)."""
+
+
+def frame_dir(frame: int) -> str:
+    return f"frames/{frame:06d}"
+
+
+def image_path(frame: int, cam: int) -> str:
+    return f"{frame_dir(frame)}/cam_{cam:02d}.png"
+
+
+def mask_path(frame: int, cam: int) -> str:
+    return f"{frame_dir(frame)}/cam_{cam:02d}_mask.png"
+
+
+def probe_path(frame: int) -> str:
+    return f"probe/{frame:06d}.exr"
+
+
+def probe_preview_path(frame: int) -> str:
+    return f"probe/{frame:06d}_preview.png"
+
+
+def env_path(frame: int) -> str:
+    return f"env/{frame:06d}.exr"
+
+
+def gt_path(frame: int, name: str) -> str:
+    """Ground truth of the virtual view: ``name`` is e.g. ``depth.exr``, ``mask.png``."""
+    return f"gt/{frame:06d}/{name}"
+
+
+# --------------------------------------------------------------------- files
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Write a file through ``write(tmp_path)`` and rename it into place.
+
+    The temporary file sits in the same folder and keeps the suffix (writers such as
+    OpenEXR and cv2 choose the format by it). On any error it is removed and the error
+    propagates; an existing file at ``path`` is replaced only by a complete one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
+    )
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    return atomic_write(path, lambda p: p.write_bytes(data))
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an 8-bit image: (H, W) grey or (H, W, 3) RGB uint8 (deterministic)."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise ValueError(f"image: expected uint8 (H, W) or (H, W, 3), got {img.dtype} {img.shape}")
+    if img.ndim == 3:
+        img = img[..., ::-1]
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise ValueError("image: PNG encoding failed")
+    return buf.tobytes()
+
+
+def read_png(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
+    """Read an 8-bit image: (H, W) uint8 if ``grey`` else (H, W, 3) uint8 RGB.
+
+    Raises :class:`DatasetError` naming the file when it is missing or cannot be decoded.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
+    if img is None:
+        raise DatasetError(f"{path}: not a readable image (corrupt or unknown format)")
+    return img if grey else np.ascontiguousarray(img[..., ::-1])
+
+
+def srgb_to_linear(image: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 sRGB -> float32 linear RGB in [0, 1] (IEC 61966-2-1)."""
+    x = np.asarray(image, dtype=np.float32) / 255.0
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb8(image: np.ndarray) -> np.ndarray:
+    """(..., 3) float linear RGB -> uint8 sRGB, values clipped to [0, 1] first."""
+    x = np.clip(np.asarray(image, dtype=np.float32), 0.0, 1.0)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(y * 255.0).astype(np.uint8)
+
+
+def dumps_json(obj) -> str:
+    """Deterministic JSON: sorted keys, two-space indent, trailing newline."""
+    return json.dumps(obj, indent=2, sort_keys=True) + "\n"
+
+
+# -------------------------------------------------------------------- writer
+class DatasetWriter:
+    """Writes one data-set folder file by file and the manifest last.
+
+    Parameters
+    ----------
+    root : path
+        The data-set folder. It is created if absent.
+    overwrite : bool
+        A folder that already holds a data set (has ``dataset.json``) is refused unless
+        this is set. With it, the old manifest is removed first (the folder stops
+        claiming to be complete) and files the new manifest does not list are deleted
+        by :meth:`finalize`.
+    """
+
+    def __init__(self, root: str | os.PathLike, *, overwrite: bool = False):
+        self.root = Path(root)
+        if self.root.exists() and not self.root.is_dir():
+            raise DatasetError(f"{self.root}: exists and is not a folder")
+        manifest = self.root / MANIFEST
+        if manifest.exists() and not overwrite:
+            raise DatasetError(
+                f"{self.root}: already holds a data set ({MANIFEST}); use --overwrite to replace it"
+            )
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            probe = self.root / f".write-test-{os.getpid()}"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as e:
+            raise DatasetError(f"{self.root}: cannot write there ({e.strerror})") from None
+        if manifest.exists():
+            manifest.unlink()
+        self.files: dict[str, str] = {}
+
+    def path(self, relpath: str) -> Path:
+        return self.root / relpath
+
+    def write_file(self, relpath: str, write: Callable[[Path], None]) -> str:
+        """Write ``relpath`` atomically through ``write(tmp_path)``; returns its sha256."""
+        dest = atomic_write(self.root / relpath, write)
+        digest = sha256_file(dest)
+        self.files[relpath] = digest
+        return digest
+
+    def write_bytes(self, relpath: str, data: bytes) -> str:
+        atomic_write_bytes(self.root / relpath, data)
+        digest = hashlib.sha256(data).hexdigest()
+        self.files[relpath] = digest
+        return digest
+
+    def write_png(self, relpath: str, image: np.ndarray) -> str:
+        """``image``: (H, W) or (H, W, 3) uint8, RGB order."""
+        return self.write_bytes(relpath, encode_png(image))
+
+    def write_json(self, relpath: str, obj) -> str:
+        return self.write_bytes(relpath, dumps_json(obj).encode())
+
+    def finalize(self, manifest: dict) -> Path:
+        """Write ``dataset.json`` (``manifest`` plus schema and file hashes) and prune stale files."""
+        body = dict(manifest)
+        body["schema"] = SCHEMA
+        body["files"] = dict(sorted(self.files.items()))
+        for path in sorted(self.root.rglob("*")):
+            rel = path.relative_to(self.root).as_posix()
+            if path.is_file() and rel != MANIFEST and rel not in self.files:
+                path.unlink()
+        for path in sorted(self.root.rglob("*"), reverse=True):
+            if path.is_dir() and not any(path.iterdir()):
+                path.rmdir()
+        return atomic_write_bytes(self.root / MANIFEST, dumps_json(body).encode())
+
+
+# ---------------------------------------------------------------- reading
+def read_manifest(root: str | os.PathLike) -> dict:
+    root = Path(root)
+    path = root / MANIFEST
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such data-set folder")
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing (not a finished hullsplat data set)")
+    try:
+        manifest = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(manifest, dict) or manifest.get("schema") != SCHEMA:
+        got = manifest.get("schema") if isinstance(manifest, dict) else type(manifest).__name__
+        raise DatasetError(f"{path}: expected schema {SCHEMA!r}, got {got!r}")
+    if not isinstance(manifest.get("files"), dict):
+        raise DatasetError(f"{path}: field 'files' missing or not a mapping")
+    return manifest
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """What :func:`verify_dataset` found: relative paths, sorted."""
+
+    missing: list[str] = field(default_factory=list)
+    changed: list[str] = field(default_factory=list)
+    unlisted: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not (self.missing or self.changed)
+
+    def summary(self) -> str:
+        parts = []
+        if self.missing:
+            parts.append(f"missing: {', '.join(self.missing)}")
+        if self.changed:
+            parts.append(f"changed: {', '.join(self.changed)}")
+        return "; ".join(parts) if parts else "ok"
+
+
+def verify_dataset(root: str | os.PathLike) -> VerifyReport:
+    """Re-hash every file the manifest lists and name the missing and changed ones.
+
+    Files present but not listed are reported as ``unlisted`` (they do not fail verification).
+    """
+    root = Path(root)
+    manifest = read_manifest(root)
+    missing, changed = [], []
+    for rel, digest in sorted(manifest["files"].items()):
+        path = root / rel
+        if not path.is_file():
+            missing.append(rel)
+        elif sha256_file(path) != digest:
+            changed.append(rel)
+    listed = set(manifest["files"]) | {MANIFEST}
+    unlisted = sorted(
+        p.relative_to(root).as_posix()
+        for p in root.rglob("*")
+        if p.is_file() and p.relative_to(root).as_posix() not in listed
+    )
+    return VerifyReport(missing, changed, unlisted)
+
+
+@dataclass(frozen=True)
+class Probe:
+    """The mirror-ball rig: the probe camera and the ball it films.
+
+    Attributes
+    ----------
+    camera : Camera
+        The probe camera, in world coordinates (its rotation orients the environment).
+    center : (3,) float64
+        Ball centre, world coordinates, metres.
+    radius : float
+        Ball radius, metres.
+    """
+
+    camera: Camera
+    center: np.ndarray
+    radius: float
+
+    def to_dict(self) -> dict:
+        return {
+            "camera": self.camera.to_dict(),
+            "center": list(map(float, self.center)),
+            "radius": float(self.radius),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "probe") -> Probe:
+        for key in ("camera", "center", "radius"):
+            if key not in d:
+                raise DatasetError(f"{where}: missing field {key!r}")
+        return cls(
+            Camera.from_dict(d["camera"], f"{where}.camera"),
+            np.asarray(d["center"], float),
+            float(d["radius"]),
+        )
+
+
+class Dataset:
+    """A finished data set, opened for reading (files are read on demand).
+
+    Attributes
+    ----------
+    root : Path
+    manifest : dict
+        The parsed ``dataset.json``.
+    cameras : list[Camera]
+        The capture rig, from ``transforms.json``.
+    num_frames : int
+    virtual_camera : Camera or None
+    probe : Probe or None
+    """
+
+    def __init__(self, root: str | os.PathLike):
+        from .transforms import read_transforms
+
+        self.root = Path(root)
+        self.manifest = read_manifest(self.root)
+        self.cameras = read_transforms(self.root / "transforms.json").cameras
+        self.num_frames = int(self.manifest.get("num_frames", 1))
+        m = self.manifest
+        self.virtual_camera = (
+            Camera.from_dict(m["virtual_camera"], f"{self.root / MANIFEST}: virtual_camera")
+            if m.get("virtual_camera")
+            else None
+        )
+        self.probe = (
+            Probe.from_dict(m["probe"], f"{self.root / MANIFEST}: probe")
+            if m.get("probe")
+            else None
+        )
+
+    @property
+    def num_cameras(self) -> int:
+        return len(self.cameras)
+
+    def has(self, relpath: str) -> bool:
+        return relpath in self.manifest["files"]
+
+    def _check_frame(self, frame: int) -> None:
+        if not 0 <= frame < self.num_frames:
+            raise DatasetError(f"{self.root}: frame {frame} out of range 0..{self.num_frames - 1}")
+
+    def images(self, frame: int) -> np.ndarray:
+        """(N, H, W, 3) float32 linear RGB of every camera at ``frame``."""
+        self._check_frame(frame)
+        return np.stack(
+            [
+                srgb_to_linear(self._read_sized(image_path(frame, c), c))
+                for c in range(self.num_cameras)
+            ]
+        )
+
+    def masks(self, frame: int) -> np.ndarray:
+        """(N, H, W) bool silhouettes of every camera at ``frame`` (True = object)."""
+        self._check_frame(frame)
+        return np.stack(
+            [
+                self._read_sized(mask_path(frame, c), c, grey=True) > 127
+                for c in range(self.num_cameras)
+            ]
+        )
+
+    def _read_sized(self, rel: str, cam: int, grey: bool = False) -> np.ndarray:
+        img = read_png(self.root / rel, grey=grey)
+        c = self.cameras[cam]
+        if img.shape[:2] != c.shape:
+            raise DatasetError(
+                f"{self.root / rel}: expected {c.width}x{c.height} to match camera {cam}, "
+                f"got {img.shape[1]}x{img.shape[0]}"
+            )
+        return img
