@@ -55,3 +55,59 @@ def mirror_ball_directions(camera, center, radius: float) -> tuple[np.ndarray, n
     refl /= np.linalg.norm(refl, axis=-1, keepdims=True)
     refl[~hit] = 0
     return refl.astype(np.float32), hit
+
+
+def render_mirror_ball(
+    env,
+    camera,
+    center,
+    radius: float,
+    *,
+    background: np.ndarray | None = None,
+    occluder_deg: float = 0.0,
+    occluder_color=(0.02, 0.02, 0.02),
+) -> tuple[np.ndarray, np.ndarray]:
+    """The image a probe camera takes of a mirror ball reflecting ``env`` (exact, per pixel).
+
+    Parameters
+    ----------
+    env : EnvironmentMap
+        What the ball reflects (lat-long, world directions).
+    camera : camera-like
+        The probe camera (see :func:`mirror_ball_directions`).
+    center : (3,) float
+        Ball centre, world, metres.
+    radius : float
+        Ball radius, metres.
+    background : (H, W, 3) float32, optional
+        Linear RGB seen around the ball (default black).
+    occluder_deg : float
+        Angular radius, seen from the ball centre, of the probe camera's own body: reflected
+        directions within this angle of the direction toward the camera show
+        ``occluder_color`` instead of the environment, as in a real photograph.
+    occluder_color : (3,) float
+        Linear RGB of the camera body.
+
+    Returns
+    -------
+    image : (H, W, 3) float32
+        Linear RGB (HDR).
+    hit : (H, W) bool
+        Pixels on the ball.
+    """
+    dirs, hit = mirror_ball_directions(camera, center, radius)
+    h, w = hit.shape
+    if background is None:
+        image = np.zeros((h, w, 3), np.float32)
+    else:
+        image = np.array(background, dtype=np.float32, copy=True)
+        if image.shape != (h, w, 3):
+            raise ValueError(f"background: expected shape {(h, w, 3)}, got {image.shape}")
+    image[hit] = env.lookup(dirs[hit])
+    if occluder_deg > 0:
+        eye = -np.asarray(camera.R, np.float64).T @ np.asarray(camera.t, np.float64)
+        to_cam = eye - np.asarray(center, np.float64)
+        to_cam /= np.linalg.norm(to_cam)
+        blocked = hit & (dirs @ to_cam > np.cos(np.radians(occluder_deg)))
+        image[blocked] = np.asarray(occluder_color, np.float32)
+    return image, hit
