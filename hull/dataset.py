@@ -31,6 +31,10 @@ import numpy as np
 from .camera import Camera
 
 SCHEMA = "hullsplat.dataset/1"
+
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+FILE_MODE = 0o666 & ~_UMASK  # what open() would give; mkstemp's private 0600 is not wanted
 MANIFEST = "dataset.json"
 
 
@@ -92,6 +96,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
     tmp = Path(tmp)
     try:
         write(tmp)
+        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

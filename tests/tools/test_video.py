@@ -1,0 +1,35 @@
+import numpy as np
+import pytest
+
+from tools.video import VideoWriter
+
+
+def test_writes_a_browser_playable_h264_mp4(tmp_path):
+    import av
+
+    path = tmp_path / "v.mp4"
+    frames = [np.full((33, 48, 3), 10 * i, np.uint8) for i in range(6)]
+    with VideoWriter(path, fps=12) as video:
+        for f in frames:
+            video.write(f)
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        assert stream.codec_context.pix_fmt == "yuv420p"
+        assert (stream.width, stream.height) == (48, 34)  # odd height padded to even
+        decoded = [f.to_ndarray(format="rgb24") for f in container.decode(stream)]
+    assert len(decoded) == 6
+    # flat grey frames survive x264 at crf 20 within a few levels
+    assert abs(float(decoded[3][:33].mean()) - 30) < 3
+    with open(path, "rb") as fh:  # faststart: the moov atom precedes mdat
+        head = fh.read(4096)
+    assert head.find(b"moov") != -1 and (head.find(b"mdat") == -1 or head.find(b"moov") < head.find(b"mdat"))
+
+
+def test_a_failed_write_leaves_no_file(tmp_path):
+    path = tmp_path / "v.mp4"
+    with pytest.raises(ValueError, match="frame: expected"):
+        with VideoWriter(path) as video:
+            video.write(np.zeros((16, 16, 3), np.uint8))
+            video.write(np.zeros((16, 32, 3), np.uint8))
+    assert list(tmp_path.iterdir()) == []
