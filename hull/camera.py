@@ -20,7 +20,7 @@ _CV_TO_GL = np.diag([1.0, -1.0, -1.0])
 
 
 def _as_matrix(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array stays writable
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):

@@ -188,7 +188,14 @@ class DatasetWriter:
             probe.unlink()
         except OSError as e:
             raise DatasetError(f"{self.root}: cannot write there ({e.strerror})") from None
+        # Files of the data set being replaced: finalize() removes those the new one lacks.
+        # Nothing else in the folder is ever deleted (a user's own files stay).
+        self._replaced: set[str] = set()
         if manifest.exists():
+            try:
+                self._replaced = set(read_manifest(self.root)["files"])
+            except DatasetError:
+                pass
             manifest.unlink()
         self.files: dict[str, str] = {}
 
@@ -216,13 +223,18 @@ class DatasetWriter:
         return self.write_bytes(relpath, dumps_json(obj).encode())
 
     def finalize(self, manifest: dict) -> Path:
-        """Write ``dataset.json`` (``manifest`` plus schema and file hashes) and prune stale files."""
+        """Write ``dataset.json`` (``manifest`` plus schema and file hashes) and prune stale files.
+
+        Stale files are those of a replaced data set that the new one does not list, and
+        temporary files of interrupted writes (``.NAME.*.tmp.EXT``); folders left empty go too.
+        """
         body = dict(manifest)
         body["schema"] = SCHEMA
         body["files"] = dict(sorted(self.files.items()))
-        for path in sorted(self.root.rglob("*")):
-            rel = path.relative_to(self.root).as_posix()
-            if path.is_file() and rel != MANIFEST and rel not in self.files:
+        for rel in sorted(self._replaced - set(self.files)):
+            (self.root / rel).unlink(missing_ok=True)
+        for path in sorted(self.root.rglob(".*.tmp*")):
+            if path.is_file() and path.name.startswith(".") and ".tmp" in path.name:
                 path.unlink()
         for path in sorted(self.root.rglob("*"), reverse=True):
             if path.is_dir() and not any(path.iterdir()):

@@ -1,0 +1,1016 @@
+"""Importers: real multi-view captures on disk -> a hullsplat data set (one frame).
+
+Formats (the ``fmt`` of :func:`import_dataset`, ``hullsplat import SRC --format FMT``):
+
+``tum``
+    The TUM/Bonn layout (Kolev and Cremers' bunny): ``calib/NAME.txt`` (a header line, then
+    the three rows of a 3x4 projection matrix P with ``P X = d u``), ``images/NAME.*`` and
+    ``silhouettes/NAME.*`` where **0 (black) is the object**. Grey edge values are split at
+    128.
+``middlebury``
+    A Middlebury multi-view stereo set: one ``*_par.txt`` (first line N, then per image
+    ``name k11..k33 r11..r33 t1 t2 t3`` with ``P = K [R | t]``) beside the images. SRC is the
+    folder or the ``*_par.txt`` itself. No silhouettes are given: they are made by a
+    threshold with clean-up (:func:`hull.silhouettes.dark_backdrop_config`).
+``pmatrix``
+    A generic folder of 3x4 P-matrix text files (any non-numeric header lines; the twelve
+    numbers row by row) with images, in one of two layouts: ``calib/NAME.txt`` +
+    ``images/NAME.*`` [+ ``masks/NAME.*``], or flat ``NAME.txt`` + ``NAME.*`` [+
+    ``NAME_mask.*``]. Masks: white (above 127) is the object.
+``opencv``
+    OpenCV FileStorage calibration (YAML, XML or JSON, read with ``cv2.FileStorage``). SRC is
+    one file or a folder of files (``calib/`` is used when present). A file holds one camera
+    (its nodes at the top level, camera named by the file's stem) or several (one map per
+    camera at the top level, named by its key, or a sequence ``cameras`` of maps). Node names
+    are matched ignoring case and underscores: camera matrix ``camera_matrix`` /
+    ``CameraMatrix`` / ``K`` / ``intrinsics``; distortion ``dist_coeffs`` /
+    ``distortion_coefficients`` / ``Distortion`` / ``D``; rotation ``rvec`` / ``Rotation`` /
+    ``R`` (a Rodrigues 3-vector or a 3x3 matrix); translation ``tvec`` / ``Translation`` /
+    ``T``; optional ``image_width`` + ``image_height`` or ``image_size``, and ``image`` /
+    ``image_name`` / ``file_name`` (path relative to the calibration file). Rotation and
+    translation map world to camera (``x_cam = R x + t``, as ``cv2.solvePnP`` and
+    ``cv2.calibrateCamera`` give them). Images are found by the camera's name in ``images/``
+    or beside the calibration, masks in ``masks/`` or as ``NAME_mask.*`` (white = object).
+    **Lens distortion is removed on import**: images (bilinear) and masks (nearest) are
+    resampled to the pinhole camera with the same K, so the data set is pure pinhole. The
+    silhouette is made before undistortion, on the image as captured.
+
+Every error is a :class:`ValueError` (a :class:`~hull.dataset.DatasetError` for files) with
+one line naming the file and what was wrong. The data set is written into a temporary folder
+beside ``out`` and moved into place only when complete, so a failed import leaves neither a
+partial data set nor a damaged old one.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import secrets
+import shutil
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+from .dataset import MANIFEST, DatasetError, DatasetWriter, image_path, mask_path
+from .silhouettes import SilhouetteConfig, dark_backdrop_config, make_silhouette
+from .transforms import transforms_dict
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pnm", ".bmp", ".tif", ".tiff")
+OPENCV_SUFFIXES = (".yml", ".yaml", ".xml", ".json")
+
+#: Skew left after decomposing a P matrix is dropped when its effect on any pixel of the
+#: image stays below this many pixels (nerfstudio's transforms.json and COLMAP's PINHOLE
+#: have no skew). TUM's six-digit matrices leave skews of ~5e-4 px: ~2e-4 px of effect.
+SKEW_TOLERANCE_PX = 0.01
+
+#: Names at the top of a data-set folder (an output folder holding only these, without a
+#: manifest, is an interrupted write and may be replaced with ``overwrite``).
+_DATASET_ENTRIES = {"dataset.json", "transforms.json", "frames", "probe", "env", "gt"}
+
+
+@dataclass(frozen=True)
+class Capture:
+    """A calibrated multi-view capture as an importer found it (one frame).
+
+    Attributes
+    ----------
+    format : str
+        The importer's name (``"tum"``, ...).
+    source : Path
+        The folder or file it was read from.
+    names : tuple[str, ...]
+        One name per camera (the source's file stems), in camera order.
+    cameras : tuple[Camera, ...]
+        Pinhole cameras, in the source's own world frame and units.
+    images : tuple[Path, ...]
+        The colour image of each camera.
+    masks : tuple[Path, ...] or None
+        The given silhouette of each camera, or None when silhouettes are made from images.
+    silhouette : SilhouetteConfig
+        How the masks are read (``method="mask"``) or made.
+    distortion : tuple[(K,) float64 array or None, ...] or None
+        OpenCV distortion coefficients per camera (k1, k2, p1, p2[, k3...]); images and
+        masks are undistorted to ``cameras`` on import. None when every camera is pinhole.
+    """
+
+    format: str
+    source: Path
+    names: tuple[str, ...]
+    cameras: tuple[Camera, ...]
+    images: tuple[Path, ...]
+    masks: tuple[Path, ...] | None
+    silhouette: SilhouetteConfig
+    distortion: tuple[np.ndarray | None, ...] | None = None
+
+    def __post_init__(self):
+        n = len(self.cameras)
+        for name, seq in (("names", self.names), ("images", self.images)):
+            if len(seq) != n:
+                raise ValueError(f"{self.source}: {n} cameras but {len(seq)} {name}")
+        if self.masks is not None and len(self.masks) != n:
+            raise ValueError(f"{self.source}: {n} cameras but {len(self.masks)} masks")
+        if self.distortion is not None and len(self.distortion) != n:
+            raise ValueError(
+                f"{self.source}: {n} cameras but {len(self.distortion)} distortion entries"
+            )
+        if n == 0:
+            raise ValueError(f"{self.source}: no cameras found")
+
+
+# ---------------------------------------------------------------- file helpers
+def _read_bytes(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise DatasetError(f"{path}: image not found")
+    data = np.fromfile(path, dtype=np.uint8)
+    if data.size == 0:
+        raise DatasetError(f"{path}: empty file, expected an image")
+    if data[:2].tobytes() == b"\xff\xd8" and b"\xff\xd9" not in data[-4096:].tobytes():
+        raise DatasetError(f"{path}: truncated JPEG (no end-of-image marker)")
+    return data
+
+
+def read_image(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
+    """Decode an 8-bit image: (H, W, 3) uint8 RGB, or (H, W) uint8 with ``grey``.
+
+    The pixels are taken as stored (an EXIF orientation tag is ignored: calibrations refer
+    to the sensor's layout). Raises :class:`DatasetError` naming the file when it is
+    missing, empty, not an image, or a JPEG cut short (OpenCV decodes those with a grey
+    tail and only a warning).
+    """
+    import cv2
+
+    path = Path(path)
+    data = _read_bytes(path)
+    flags = (cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR) | cv2.IMREAD_IGNORE_ORIENTATION
+    img = cv2.imdecode(data, flags)
+    if img is None:
+        raise DatasetError(f"{path}: not a readable image (corrupt or unknown format)")
+    return img if grey else np.ascontiguousarray(img[..., ::-1])
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header, or None for other files."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            i += 2
+            continue
+        if marker in _JPEG_SOF:
+            h = int.from_bytes(data[i + 5 : i + 7], "big")
+            w = int.from_bytes(data[i + 7 : i + 9], "big")
+            return (w, h) if w and h else None
+        i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+    return None
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image file: from the header for PNG and JPEG, else by decoding.
+
+    Raises :class:`DatasetError` naming the file when it is missing, empty, truncated
+    (JPEG) or unreadable. A corrupt PNG or JPEG body is found later, when it is decoded.
+    """
+    path = Path(path)
+    data = _read_bytes(path)
+    size = _header_size(data.tobytes())
+    if size is None:
+        img = read_image(path, grey=True)
+        size = (img.shape[1], img.shape[0])
+    return size
+
+
+def _files_by_stem(folder: Path, suffixes: tuple[str, ...], what: str) -> dict[str, Path]:
+    """Files of ``folder`` with one of ``suffixes``, keyed by stem; two per stem is an error."""
+    found: dict[str, Path] = {}
+    if not folder.is_dir():
+        return found
+    for p in sorted(folder.iterdir()):
+        if p.is_file() and p.suffix.lower() in suffixes and not p.name.startswith("."):
+            if p.stem in found:
+                raise DatasetError(
+                    f"{folder}: two {what} files for {p.stem!r} ({found[p.stem].name}, {p.name})"
+                )
+            found[p.stem] = p
+    return found
+
+
+def _rel(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (for messages and the manifest; never absolute)."""
+    return Path(os.path.relpath(path, root)).as_posix()
+
+
+def _match(
+    source: Path,
+    calibs: dict[str, object],
+    calib_desc: Callable[[str], str],
+    images: dict[str, Path],
+) -> list[str]:
+    """Names present both as calibration and image; any left over is an error naming it."""
+    no_image = [n for n in calibs if n not in images]
+    no_calib = [n for n in images if n not in calibs]
+    if no_image or no_calib:
+        parts = [f"{len(calibs)} calibrations but {len(images)} images"]
+        if no_image:
+            parts.append(f"no image for {calib_desc(no_image[0])}")
+        if no_calib:
+            parts.append(f"no calibration for {_rel(images[no_calib[0]], source)}")
+        raise DatasetError(f"{source}: {'; '.join(parts)}")
+    return sorted(calibs)
+
+
+# ---------------------------------------------------------------- P matrices
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def read_projection_file(path: str | os.PathLike) -> np.ndarray:
+    """(3, 4) float64 — the P matrix of a text file: non-numeric lines skipped, 12 numbers.
+
+    Raises :class:`DatasetError` naming the file when it does not hold exactly 12 numbers
+    on its numeric lines, or the matrix has rank below 3.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: cannot read the projection matrix ({e})") from None
+    values: list[float] = []
+    for line in text.splitlines():
+        tokens = line.replace(",", " ").split()
+        if tokens and all(_NUMBER.match(t) for t in tokens):
+            values.extend(float(t) for t in tokens)
+    if len(values) != 12:
+        raise DatasetError(
+            f"{path}: expected a 3x4 projection matrix (12 numbers after an optional header "
+            f"line), got {len(values)} numbers"
+        )
+    P = np.array(values, dtype=np.float64).reshape(3, 4)
+    if not np.all(np.isfinite(P)):
+        raise DatasetError(f"{path}: projection matrix holds NaN or Inf")
+    rank = int(np.linalg.matrix_rank(P))
+    if rank < 3:
+        raise DatasetError(f"{path}: projection matrix has rank {rank}, expected 3")
+    return P
+
+
+def _without_skew(camera: Camera, where: str) -> Camera:
+    """Drop a negligible skew (see :data:`SKEW_TOLERANCE_PX`); a large one is an error."""
+    s = float(camera.K[0, 1])
+    if s == 0.0:
+        return camera
+    reach = max(camera.cy, camera.height - 1 - camera.cy) / camera.fy  # max |y / z| in view
+    effect = abs(s) * reach
+    if effect > SKEW_TOLERANCE_PX:
+        raise DatasetError(
+            f"{where}: camera skew {s:.4g} px moves pixels by up to {effect:.3g} px; data sets "
+            f"(transforms.json) hold no skew, at most {SKEW_TOLERANCE_PX} px is dropped"
+        )
+    K = camera.K.copy()
+    K[0, 1] = 0.0
+    return Camera(K, camera.R, camera.t, camera.width, camera.height)
+
+
+def _camera_from_p_file(calib: Path, image: Path) -> Camera:
+    P = read_projection_file(calib)
+    w, h = image_size(image)
+    try:
+        cam = Camera.from_projection(P, w, h)
+    except ValueError as e:
+        raise DatasetError(f"{calib}: {e}") from None
+    return _without_skew(cam, str(calib))
+
+
+def _check_masks(names: list[str], masks: dict[str, Path], source: Path, folder: Path) -> None:
+    missing = [n for n in names if n not in masks]
+    extra = [n for n in masks if n not in names]
+    if missing:
+        raise DatasetError(
+            f"{folder}: {len(masks)} masks for {len(names)} images; no mask for {missing[0]!r}"
+        )
+    if extra:
+        raise DatasetError(
+            f"{folder}: {len(masks)} masks for {len(names)} images; "
+            f"{_rel(masks[extra[0]], source)} matches no image"
+        )
+
+
+def _p_matrix_capture(
+    fmt: str,
+    source: Path,
+    calib_dir: Path,
+    image_dir: Path,
+    mask_dir: Path | None,
+    mask_suffix: str,
+    silhouette: SilhouetteConfig,
+    *,
+    lenient_calibs: bool,
+) -> Capture:
+    calibs = _files_by_stem(calib_dir, (".txt",), "calibration")
+    images = _files_by_stem(image_dir, IMAGE_SUFFIXES, "image")
+    images = {k: v for k, v in images.items() if not k.endswith("_mask")}
+    if lenient_calibs:
+        # Flat layout: a .txt without an image is a note unless it holds a P matrix.
+        for name in [n for n in calibs if n not in images]:
+            try:
+                read_projection_file(calibs[name])
+            except DatasetError:
+                del calibs[name]
+    if not calibs:
+        raise DatasetError(f"{calib_dir}: no calibration files (*.txt) found")
+    names = _match(source, calibs, lambda n: _rel(calibs[n], source), images)
+    mask_paths = None
+    if mask_dir is not None:
+        found = _files_by_stem(mask_dir, IMAGE_SUFFIXES, "mask")
+        if mask_suffix:
+            found = {k[: -len(mask_suffix)]: v for k, v in found.items() if k.endswith(mask_suffix)}
+        if found:
+            _check_masks(names, found, source, mask_dir)
+            mask_paths = tuple(found[n] for n in names)
+    cameras = tuple(_camera_from_p_file(calibs[n], images[n]) for n in names)
+    if mask_paths is not None:
+        _check_mask_sizes(cameras, mask_paths)
+    return Capture(
+        fmt,
+        source,
+        tuple(names),
+        cameras,
+        tuple(images[n] for n in names),
+        mask_paths,
+        silhouette,
+    )
+
+
+def _check_mask_sizes(cameras, masks) -> None:
+    for cam, mask in zip(cameras, masks, strict=True):
+        w, h = image_size(mask)
+        if (w, h) != (cam.width, cam.height):
+            raise DatasetError(
+                f"{mask}: mask is {w}x{h}, expected {cam.width}x{cam.height} like its image"
+            )
+
+
+def _source_dir(src) -> Path:
+    source = Path(src)
+    if not source.exists():
+        raise DatasetError(f"{source}: no such file or folder")
+    if not source.is_dir():
+        raise DatasetError(f"{source}: expected a folder")
+    return source
+
+
+def read_tum(src) -> Capture:
+    """The TUM layout: ``calib/``, ``images/``, ``silhouettes/`` (0 = object)."""
+    source = _source_dir(src)
+    for sub in ("calib", "images", "silhouettes"):
+        if not (source / sub).is_dir():
+            raise DatasetError(f"{source}: expected a folder {sub}/ (TUM layout)")
+    return _p_matrix_capture(
+        "tum",
+        source,
+        source / "calib",
+        source / "images",
+        source / "silhouettes",
+        "",
+        SilhouetteConfig(method="mask", invert=True),
+        lenient_calibs=False,
+    )
+
+
+def read_pmatrix(src) -> Capture:
+    """A folder of P-matrix text files with images (layouts in the module docstring)."""
+    source = _source_dir(src)
+    cfg = SilhouetteConfig(method="mask")
+    if not (source / "calib").is_dir():
+        return _p_matrix_capture(
+            "pmatrix", source, source, source, source, "_mask", cfg, lenient_calibs=True
+        )
+    image_dir = source / "images" if (source / "images").is_dir() else source
+    mask_dir, suffix = image_dir, "_mask"
+    if (source / "masks").is_dir():
+        mask_dir, suffix = source / "masks", ""
+    return _p_matrix_capture(
+        "pmatrix", source, source / "calib", image_dir, mask_dir, suffix, cfg, lenient_calibs=False
+    )
+
+
+# ---------------------------------------------------------------- Middlebury
+def _nearest_rotation(R: np.ndarray, where: str) -> np.ndarray:
+    """The rotation closest to ``R`` (SVD); a matrix far from any rotation is an error."""
+    U, s, Vt = np.linalg.svd(R)
+    Q = U @ Vt
+    if np.linalg.det(Q) < 0 or np.abs(s - 1).max() > 1e-4:
+        raise DatasetError(
+            f"{where}: expected a rotation matrix, got singular values {np.round(s, 6).tolist()} "
+            f"and determinant {np.linalg.det(R):.6g}"
+        )
+    return Q
+
+
+def read_middlebury(src) -> Capture:
+    """A Middlebury ``*_par.txt`` beside its images; silhouettes by threshold."""
+    source = Path(src)
+    if source.is_dir():
+        pars = sorted(source.glob("*_par.txt"))
+        if len(pars) != 1:
+            raise DatasetError(
+                f"{source}: expected one *_par.txt file, found {len(pars)}"
+                + (f" ({', '.join(p.name for p in pars)})" if pars else "")
+            )
+        par = pars[0]
+    elif source.is_file():
+        par = source
+    else:
+        raise DatasetError(f"{source}: no such file or folder")
+    try:
+        lines = [ln.split() for ln in par.read_text().splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{par}: cannot read ({e})") from None
+    if not lines or len(lines[0]) != 1 or not lines[0][0].isdigit():
+        raise DatasetError(f"{par}: line 1: expected the number of images")
+    n = int(lines[0][0])
+    rows = lines[1:]
+    if len(rows) != n:
+        raise DatasetError(f"{par}: line 1 says {n} images, found {len(rows)} lines")
+    folder = par.parent
+    names, cameras, images = [], [], []
+    for i, row in enumerate(rows):
+        where = f"{par}: line {i + 2}"
+        if len(row) != 22:
+            raise DatasetError(f"{where}: expected a name and 21 numbers, got {len(row)} fields")
+        try:
+            nums = np.array([float(x) for x in row[1:]], dtype=np.float64)
+        except ValueError:
+            raise DatasetError(f"{where}: expected 21 numbers after the name") from None
+        K = nums[:9].reshape(3, 3)
+        R = _nearest_rotation(nums[9:18].reshape(3, 3), where)
+        image = folder / row[0]
+        w, h = image_size(image)
+        try:
+            cam = Camera(K, R, nums[18:], w, h)
+        except ValueError as e:
+            raise DatasetError(f"{where}: {e}") from None
+        names.append(Path(row[0]).stem)
+        cameras.append(_without_skew(cam, where))
+        images.append(image)
+    if len(set(names)) != len(names):
+        raise DatasetError(f"{par}: an image is listed twice")
+    return Capture(
+        "middlebury",
+        par,
+        tuple(names),
+        tuple(cameras),
+        tuple(images),
+        None,
+        dark_backdrop_config(),
+    )
+
+
+# ---------------------------------------------------------------- OpenCV
+_K_NAMES = ("cameramatrix", "k", "intrinsics", "intrinsic", "intrinsicmatrix", "cameraintrinsics")
+_DIST_NAMES = (
+    "distcoeffs",
+    "distcoeff",
+    "distortion",
+    "distortioncoefficients",
+    "distortioncoeffs",
+    "d",
+    "dist",
+)
+_ROT_NAMES = ("rvec", "rotation", "r", "rotationvector", "rotationmatrix", "rmat")
+_TRANS_NAMES = ("tvec", "translation", "t", "translationvector")
+_WIDTH_NAMES = ("imagewidth", "width")
+_HEIGHT_NAMES = ("imageheight", "height")
+_SIZE_NAMES = ("imagesize", "size", "resolution")
+_IMAGE_NAMES = ("image", "imagename", "imagefile", "imagepath", "filename", "file")
+_NAME_NAMES = ("name", "cameraname", "id")
+
+
+def _norm(key: str) -> str:
+    return key.replace("_", "").replace("-", "").lower()
+
+
+def _fs_value(node):
+    """A FileNode as a Python value: matrix -> ndarray, sequence -> ndarray or list, scalar."""
+    if node is None or node.empty() or node.isNone():
+        return None
+    if node.isMap():
+        keys = set(node.keys())
+        if {"rows", "cols", "data"} <= keys:
+            return node.mat()
+        return None
+    if node.isSeq():
+        items = [_fs_value(node.at(i)) for i in range(node.size())]
+        if all(isinstance(v, float) for v in items):
+            return np.array(items, dtype=np.float64)
+        return items
+    if node.isString():
+        return node.string()
+    if node.isInt() or node.isReal():
+        return float(node.real())
+    return None
+
+
+class _Node:
+    """A FileStorage map with keys looked up by normalised name."""
+
+    def __init__(self, get: Callable[[str], object], keys, where: str):
+        self._get = get
+        self.keys = {_norm(k): k for k in keys}
+        self.where = where
+
+    def find(self, names: tuple[str, ...]):
+        for n in names:
+            if n in self.keys:
+                return self.keys[n], _fs_value(self._get(self.keys[n]))
+        return None, None
+
+    def has(self, names) -> bool:
+        return any(n in self.keys for n in names)
+
+
+def _matrix(value, key: str, where: str, shapes: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64) if value is not None else None
+    if arr is None or arr.dtype == object:
+        raise DatasetError(f"{where}: node {key!r} is not a numeric matrix")
+    for shape in shapes:
+        if arr.size == int(np.prod(shape)) and (arr.shape == shape or arr.squeeze().ndim <= 1):
+            arr = arr.reshape(shape)
+            break
+    else:
+        raise DatasetError(
+            f"{where}: node {key!r}: expected shape {' or '.join(map(str, shapes))}, got {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise DatasetError(f"{where}: node {key!r} holds NaN or Inf")
+    return arr
+
+
+def _require(node: _Node, names: tuple[str, ...], what: str):
+    key, value = node.find(names)
+    if key is None:
+        raise DatasetError(f"{node.where}: no {what} node (tried {', '.join(names)})")
+    return key, value
+
+
+@dataclass(frozen=True)
+class _CvCamera:
+    name: str
+    file: Path
+    where: str
+    K: np.ndarray
+    dist: np.ndarray | None
+    R: np.ndarray
+    t: np.ndarray
+    size: tuple[int, int] | None
+    image: str | None
+
+
+def _parse_cv_camera(node: _Node, name: str, file: Path) -> _CvCamera:
+    where = node.where
+    kkey, kval = _require(node, _K_NAMES, "camera matrix")
+    K = _matrix(kval, kkey, where, ((3, 3),))
+    rkey, rval = _require(node, _ROT_NAMES, "rotation")
+    rot = _matrix(rval, rkey, where, ((3,), (3, 3)))
+    if rot.shape == (3,):
+        import cv2
+
+        R = cv2.Rodrigues(rot.reshape(3, 1))[0]
+    else:
+        R = _nearest_rotation(rot, f"{where}: node {rkey!r}")
+    tkey, tval = _require(node, _TRANS_NAMES, "translation")
+    t = _matrix(tval, tkey, where, ((3,),))
+    dkey, dval = node.find(_DIST_NAMES)
+    dist = None
+    if dkey is not None and dval is not None and np.asarray(dval).size:
+        dist = np.asarray(dval, dtype=np.float64).reshape(-1)
+        if dist.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(dist)):
+            raise DatasetError(
+                f"{where}: node {dkey!r}: expected 4, 5, 8, 12 or 14 finite distortion "
+                f"coefficients, got {dist.size}"
+            )
+        if not np.any(dist):
+            dist = None
+    size = None
+    wkey, wval = node.find(_WIDTH_NAMES)
+    hkey, hval = node.find(_HEIGHT_NAMES)
+    skey, sval = node.find(_SIZE_NAMES)
+    if wkey is not None and hkey is not None:
+        size = (wval, hval)
+    elif skey is not None:
+        arr = np.asarray(sval, dtype=np.float64).reshape(-1)
+        if arr.size != 2:
+            raise DatasetError(f"{where}: node {skey!r}: expected [width, height]")
+        size = tuple(arr)
+    if size is not None:
+        if not all(isinstance(v, float) and v > 0 and v == int(v) for v in size):
+            raise DatasetError(f"{where}: image size: expected two positive integers, got {size}")
+        size = (int(size[0]), int(size[1]))
+    ikey, ival = node.find(_IMAGE_NAMES)
+    if ikey is not None and not isinstance(ival, str):
+        raise DatasetError(f"{where}: node {ikey!r}: expected an image file name")
+    nkey, nval = node.find(_NAME_NAMES)
+    if isinstance(nval, str) and nval:
+        name = nval
+    return _CvCamera(name, file, where, K, dist, R, t, size, ival)
+
+
+def _read_cv_file(path: Path) -> list[_CvCamera]:
+    import cv2
+
+    if not path.is_file():
+        raise DatasetError(f"{path}: calibration file not found")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        opened = fs.isOpened()
+    except (cv2.error, SystemError) as e:
+        msg = str(e).strip().splitlines()
+        detail = next((m for m in reversed(msg) if m.strip()), "parse error")
+        raise DatasetError(f"{path}: not a readable OpenCV FileStorage file ({detail})") from None
+    if not opened:
+        raise DatasetError(f"{path}: not a readable OpenCV FileStorage file")
+    try:
+        top = _Node(fs.getNode, fs.root().keys(), str(path))
+        if top.has(_K_NAMES):
+            return [_parse_cv_camera(top, path.stem, path)]
+        cams = []
+        for key in fs.root().keys():
+            node = fs.getNode(key)
+            if node.isMap() and not {"rows", "cols", "data"} <= set(node.keys()):
+                sub = _Node(node.getNode, node.keys(), f"{path}: {key}")
+                if sub.has(_K_NAMES):
+                    cams.append(_parse_cv_camera(sub, key, path))
+            elif node.isSeq():
+                for i in range(node.size()):
+                    item = node.at(i)
+                    if item.isMap():
+                        sub = _Node(item.getNode, item.keys(), f"{path}: {key}[{i}]")
+                        if sub.has(_K_NAMES):
+                            cams.append(_parse_cv_camera(sub, f"{key}_{i}", path))
+        if not cams:
+            raise DatasetError(
+                f"{path}: no camera found (a camera matrix node such as camera_matrix, "
+                f"CameraMatrix or K, at the top level or in one map per camera)"
+            )
+        return cams
+    finally:
+        fs.release()
+
+
+def read_opencv(src) -> Capture:
+    """OpenCV FileStorage calibration (module docstring); images undistorted on import."""
+    source = Path(src)
+    if source.is_file():
+        files = [source]
+        base = source.parent
+    elif source.is_dir():
+        base = source
+        calib_dir = source / "calib" if (source / "calib").is_dir() else source
+        files = [
+            p
+            for p in sorted(calib_dir.iterdir())
+            if p.is_file() and p.suffix.lower() in OPENCV_SUFFIXES and not p.name.startswith(".")
+        ]
+        if not files:
+            raise DatasetError(f"{calib_dir}: no calibration files (*.yml, *.yaml, *.xml, *.json)")
+    else:
+        raise DatasetError(f"{source}: no such file or folder")
+    cams: list[_CvCamera] = []
+    for f in files:
+        cams.extend(_read_cv_file(f))
+    image_dir = base / "images" if (base / "images").is_dir() else base
+    by_stem = _files_by_stem(image_dir, IMAGE_SUFFIXES, "image")
+    by_stem = {k: v for k, v in by_stem.items() if not k.endswith("_mask")}
+    names, images = [], []
+    for c in cams:
+        if c.image is not None:
+            path = c.file.parent / c.image
+            if not path.is_file() and (image_dir / c.image).is_file():
+                path = image_dir / c.image
+        elif c.name in by_stem:
+            path = by_stem[c.name]
+        else:
+            raise DatasetError(
+                f"{c.where}: no image for camera {c.name!r} (looked for {c.name}.* in "
+                f"{image_dir}; or give an 'image' node)"
+            )
+        names.append(c.name)
+        images.append(path)
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise DatasetError(f"{source}: two cameras named {dup!r}")
+    used = {p.resolve() for p in images}
+    extra = [p for p in by_stem.values() if p.resolve() not in used]
+    if extra:
+        raise DatasetError(
+            f"{source}: {len(cams)} calibrations but {len(by_stem)} images; "
+            f"no calibration for {_rel(extra[0], base)}"
+        )
+    cameras, dists = [], []
+    for c, img in zip(cams, images, strict=True):
+        w, h = image_size(img)
+        if c.size is not None and c.size != (w, h):
+            raise DatasetError(
+                f"{img}: image is {w}x{h}, the calibration ({c.where}) says {c.size[0]}x{c.size[1]}"
+            )
+        try:
+            cam = Camera(c.K, c.R, c.t, w, h)
+        except ValueError as e:
+            raise DatasetError(f"{c.where}: {e}") from None
+        cameras.append(_without_skew(cam, c.where))
+        dists.append(c.dist)
+    mask_dir = base / "masks"
+    masks = None
+    if mask_dir.is_dir():
+        found = _files_by_stem(mask_dir, IMAGE_SUFFIXES, "mask")
+        _check_masks(names, found, base, mask_dir)
+        masks = tuple(found[n] for n in names)
+    else:
+        found = {}
+        for n, img in zip(names, images, strict=True):
+            cand = _files_by_stem(img.parent, IMAGE_SUFFIXES, "mask").get(f"{n}_mask")
+            if cand is not None:
+                found[n] = cand
+        if found:
+            _check_masks(names, found, base, image_dir)
+            masks = tuple(found[n] for n in names)
+    if masks is not None:
+        _check_mask_sizes(cameras, masks)
+    return Capture(
+        "opencv",
+        source,
+        tuple(names),
+        tuple(cameras),
+        tuple(images),
+        masks,
+        SilhouetteConfig(method="mask"),
+        tuple(dists) if any(d is not None for d in dists) else None,
+    )
+
+
+# ---------------------------------------------------------------- entry point
+IMPORTERS: dict[str, Callable[[str | os.PathLike], Capture]] = {
+    "tum": read_tum,
+    "middlebury": read_middlebury,
+    "pmatrix": read_pmatrix,
+    "opencv": read_opencv,
+}
+
+
+def read_capture(src: str | os.PathLike, fmt: str) -> Capture:
+    """Read a capture with the importer named ``fmt`` (a key of :data:`IMPORTERS`)."""
+    if fmt not in IMPORTERS:
+        raise ValueError(f"format: expected one of {', '.join(IMPORTERS)}, got {fmt!r}")
+    return IMPORTERS[fmt](src)
+
+
+def _check_output(out: Path, overwrite: bool) -> None:
+    """Refuse an output that is a file, another data set (unless ``overwrite``) or a
+    folder holding anything else."""
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out}: exists and is not a folder")
+    if not out.is_dir():
+        return
+    if (out / MANIFEST).exists():
+        if not overwrite:
+            raise DatasetError(
+                f"{out}: already holds a data set ({MANIFEST}); use --overwrite to replace it"
+            )
+        return
+    entries = sorted(p.name for p in out.iterdir())
+    foreign = [e for e in entries if e not in _DATASET_ENTRIES and not e.startswith(".")]
+    if foreign:
+        raise DatasetError(
+            f"{out}: folder is not empty and holds no data set (e.g. {foreign[0]!r}); "
+            f"refusing to write there"
+        )
+    if entries and not overwrite:
+        raise DatasetError(
+            f"{out}: holds an unfinished data set (no {MANIFEST}); use --overwrite to replace it"
+        )
+
+
+def _undistort_maps(camera: Camera, dist: np.ndarray):
+    import cv2
+
+    return cv2.initUndistortRectifyMap(
+        camera.K, dist, None, camera.K, (camera.width, camera.height), cv2.CV_32FC1
+    )
+
+
+def _write_view(writer: DatasetWriter, capture: Capture, cfg: SilhouetteConfig, c: int) -> None:
+    import cv2
+
+    cam = capture.cameras[c]
+    img = read_image(capture.images[c])
+    if img.shape[:2] != cam.shape:
+        raise DatasetError(
+            f"{capture.images[c]}: image is {img.shape[1]}x{img.shape[0]}, "
+            f"expected {cam.width}x{cam.height}"
+        )
+    mask = None
+    if capture.masks is not None:
+        mask = read_image(capture.masks[c], grey=True)
+        if mask.shape != img.shape[:2]:
+            raise DatasetError(
+                f"{capture.masks[c]}: mask is {mask.shape[1]}x{mask.shape[0]}, "
+                f"expected {img.shape[1]}x{img.shape[0]} like its image"
+            )
+    if cfg.method == "mask" and mask is None:
+        raise DatasetError(
+            f"{capture.images[c]}: no mask for this image, and the silhouette method is 'mask'"
+        )
+    try:
+        sil = make_silhouette(cfg, image=img, mask=mask)
+    except ValueError as e:
+        raise DatasetError(f"{capture.images[c]}: {e}") from None
+    sil = sil.astype(np.uint8) * np.uint8(255)
+    dist = None if capture.distortion is None else capture.distortion[c]
+    if dist is not None:
+        mx, my = _undistort_maps(cam, dist)
+        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        sil = cv2.remap(sil, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+    writer.write_png(image_path(0, c), img)
+    writer.write_png(mask_path(0, c), sil)
+
+
+def _make_temp_folder(out: Path) -> tuple[Path, Path | None]:
+    """A fresh folder beside ``out`` (same file system, so it can be renamed into place).
+
+    Returns it and the outermost ancestor this call had to create (None if none), so that
+    a failed import can remove everything it made.
+    """
+    parent = out.parent
+    created = None
+    for p in (parent, *parent.parents):
+        if p.exists():
+            break
+        created = p
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(100):
+            tmp = parent / f".{out.name}.importing-{secrets.token_hex(4)}"
+            try:
+                tmp.mkdir()  # mode 0o777 less the umask, like any folder the user makes
+                return tmp, created
+            except FileExistsError:
+                continue
+        raise FileExistsError(f"{parent}: cannot find a free temporary name")
+    except OSError as e:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        raise DatasetError(f"{out}: cannot write there ({e.strerror or e})") from None
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    """Move the finished folder ``tmp`` to ``out``, replacing what is there."""
+    old = None
+    if out.exists():
+        old = out.parent / f".{out.name}.replaced-{os.getpid()}"
+        os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except OSError:
+        if old is not None:
+            os.rename(old, out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def import_dataset(
+    src: str | os.PathLike,
+    fmt: str,
+    out: str | os.PathLike,
+    *,
+    overwrite: bool = False,
+    silhouette: SilhouetteConfig | None = None,
+    workers: int | None = None,
+) -> Path:
+    """Import a real capture as a hullsplat data set of one frame (frame 0).
+
+    Writes ``frames/000000/cam_XX.png`` (8-bit sRGB RGB, undistorted when the calibration
+    has distortion), ``cam_XX_mask.png`` (0/255, 255 = object), ``transforms.json`` and, last,
+    ``dataset.json`` with the counts, the image size, the source (format and folder name,
+    never an absolute path) and the silhouette settings.
+
+    Parameters
+    ----------
+    src : path
+        Source folder (or file: a ``*_par.txt``, an OpenCV calibration file).
+    fmt : str
+        ``"tum"``, ``"middlebury"``, ``"pmatrix"`` or ``"opencv"`` (module docstring).
+    out : path
+        The data-set folder to create. One holding a data set is replaced only with
+        ``overwrite``; a folder holding other files is never written into.
+    overwrite : bool
+        Replace a data set already at ``out``.
+    silhouette : SilhouetteConfig, optional
+        Overrides the format's default (given masks for ``tum``, ``pmatrix`` and
+        ``opencv``; :func:`~hull.silhouettes.dark_backdrop_config` for ``middlebury``).
+    workers : int, optional
+        Threads decoding and encoding images (default: the CPU count, at most 4).
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    ValueError
+        (:class:`~hull.dataset.DatasetError` for files) with one line naming the file or
+        field: unknown format, missing or corrupt image, P of rank below 3, a mask whose
+        size differs from its image, counts of images and calibrations that differ, an
+        output that may not be written. Nothing is left at ``out`` on error.
+    """
+    if not isinstance(fmt, str) or fmt not in IMPORTERS:
+        raise ValueError(f"format: expected one of {', '.join(IMPORTERS)}, got {fmt!r}")
+    if silhouette is not None and not isinstance(silhouette, SilhouetteConfig):
+        raise TypeError(f"silhouette: expected a SilhouetteConfig, got {type(silhouette).__name__}")
+    given_out = Path(out)
+    out = given_out.absolute()
+    _check_output(out, overwrite)
+    capture = read_capture(src, fmt)
+    cfg = silhouette if silhouette is not None else capture.silhouette
+    sizes = {c.shape for c in capture.cameras}
+    if len(sizes) > 1:
+        first = capture.cameras[0]
+        odd = next(i for i, c in enumerate(capture.cameras) if c.shape != first.shape)
+        raise DatasetError(
+            f"{capture.images[odd]}: image is {capture.cameras[odd].width}x"
+            f"{capture.cameras[odd].height}, expected {first.width}x{first.height} like "
+            f"{capture.images[0].name} (one image size per data set)"
+        )
+    if cfg.method == "mask" and capture.masks is None:
+        raise DatasetError(
+            f"{capture.source}: no masks found (for {fmt}: "
+            + (
+                "masks/NAME.* or NAME_mask.*"
+                if fmt in ("pmatrix", "opencv")
+                else "silhouettes/NAME.*"
+            )
+            + "); give silhouette settings to make them from the images"
+        )
+
+    tmp, created = _make_temp_folder(out)
+    try:
+        writer = DatasetWriter(tmp)
+        n = len(capture.cameras)
+        threads = workers if workers is not None else min(4, os.cpu_count() or 1)
+        if threads > 1:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                for _ in pool.map(lambda c: _write_view(writer, capture, cfg, c), range(n)):
+                    pass
+        else:
+            for c in range(n):
+                _write_view(writer, capture, cfg, c)
+        writer.write_json(
+            "transforms.json", transforms_dict(list(capture.cameras), 1, image_path, mask_path)
+        )
+        root = capture.source if capture.source.is_dir() else capture.source.parent
+        source = {
+            "format": fmt,
+            "path": root.resolve().name,
+            "views": [
+                {
+                    "name": capture.names[c],
+                    "image": _rel(capture.images[c], root),
+                    **({"mask": _rel(capture.masks[c], root)} if capture.masks else {}),
+                }
+                for c in range(n)
+            ],
+        }
+        if capture.source.is_file():
+            source["file"] = capture.source.name
+        first = capture.cameras[0]
+        writer.finalize(
+            {
+                "num_cameras": n,
+                "num_frames": 1,
+                "width": first.width,
+                "height": first.height,
+                "source": source,
+                "silhouette": cfg.to_dict(),
+                "undistorted": capture.distortion is not None,
+            }
+        )
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(created if created is not None else tmp, ignore_errors=True)
+        raise
+    return given_out

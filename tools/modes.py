@@ -1,0 +1,221 @@
+"""Pipeline modes: the ``fast`` and ``quality`` presets, overrides, and per-frame schedules.
+
+A mode is a :class:`PipelineConfig`. Any field can be overridden with a dotted key
+(``normals.method=angle``, ``lights=128``) from the command line or from a TOML file whose
+tables mirror the config (``[normals] method = "angle"``). A schedule such as
+``0:fast,24:quality`` switches modes at given frames without restarting the pipeline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hull.visual_hull import HullConfig
+from lighting.lights import Material
+from lighting.sampling import SamplerConfig
+from splat.lowpass import LowpassConfig
+from splat.normals import NormalConfig
+from splat.render import RenderConfig
+from splat.simplify import SimplifyConfig
+from splat.surfels import SurfelConfig
+
+MODES = ("fast", "quality")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Every setting of one relit frame.
+
+    Attributes
+    ----------
+    name : str
+        The mode's name (reported per frame).
+    hull, lowpass, normals, surfels : stage configs
+    simplify : SimplifyConfig or None
+        None: one surfel per pixel.
+    lights : int
+        Number of point lights sampled from the mirror ball.
+    sampler : str
+        Light sampling method (``lighting.sampling.sample_lights``).
+    sampler_cfg : SamplerConfig
+    render : RenderConfig
+    material : Material
+    shadows : bool
+        Embree shadow rays (needs ``embreex``).
+    """
+
+    name: str = "fast"
+    hull: HullConfig = field(default_factory=HullConfig)
+    lowpass: LowpassConfig = field(default_factory=LowpassConfig)
+    normals: NormalConfig = field(default_factory=NormalConfig)
+    surfels: SurfelConfig = field(default_factory=SurfelConfig)
+    simplify: SimplifyConfig | None = field(default_factory=SimplifyConfig)
+    lights: int = 64
+    sampler: str = "ll"
+    sampler_cfg: SamplerConfig = field(default_factory=SamplerConfig)
+    render: RenderConfig = field(default_factory=lambda: RenderConfig(mode="disc"))
+    material: Material = field(default_factory=lambda: Material(diffuse=1.0, specular=0.15, shininess=24.0))
+    shadows: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.lights, int) and self.lights >= 1):
+            raise ValueError(f"lights: expected an integer >= 1, got {self.lights!r}")
+
+
+def preset(name: str) -> PipelineConfig:
+    """The named mode: ``fast`` (live use) or ``quality`` (shadows, more lights, EWA splats)."""
+    if name == "fast":
+        return PipelineConfig(name="fast")
+    if name == "quality":
+        return PipelineConfig(
+            name="quality",
+            normals=NormalConfig(method="fals"),
+            simplify=None,
+            lights=256,
+            sampler="median_cut",
+            render=RenderConfig(mode="ewa"),
+            shadows=True,
+        )
+    raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {name!r}")
+
+
+def _coerce(value, kind, key: str):
+    origin = typing.get_origin(kind)
+    args = typing.get_args(kind)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)) and args:
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            if type(None) in args:
+                return None
+        kinds = [a for a in args if a is not type(None)]
+        kind = kinds[0] if len(kinds) == 1 else kinds[0]
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0", "yes", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise ValueError(f"{key}: expected true or false, got {value!r}")
+    if kind is int:
+        try:
+            if isinstance(value, bool) or float(value) != int(float(value)):
+                raise ValueError
+            return int(float(value))
+        except (TypeError, ValueError):
+            raise ValueError(f"{key}: expected an integer, got {value!r}") from None
+    if kind is float:
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{key}: expected a number, got {value!r}") from None
+    if kind is str:
+        return str(value)
+    if typing.get_origin(kind) is tuple or kind is tuple:
+        if isinstance(value, str):
+            value = [v for v in value.strip("()[] ").split(",") if v.strip()]
+        try:
+            return tuple(float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{key}: expected a list of numbers, got {value!r}") from None
+    return value
+
+
+def override(cfg, key: str, value, _prefix: str = ""):
+    """``cfg`` with the dotted field ``key`` set to ``value`` (strings are converted to the field's type)."""
+    head, _, rest = key.partition(".")
+    full = f"{_prefix}{head}"
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    if head not in fields:
+        raise ValueError(f"{full}: unknown setting (expected one of {', '.join(sorted(fields))})")
+    hints = typing.get_type_hints(type(cfg))
+    current = getattr(cfg, head)
+    if rest:
+        if current is None:
+            kinds = [a for a in typing.get_args(hints[head]) if a is not type(None)]
+            current = kinds[0]()
+        if not dataclasses.is_dataclass(current):
+            raise ValueError(f"{full}: is a plain value, it has no field {rest!r}")
+        return dataclasses.replace(cfg, **{head: override(current, rest, value, f"{full}.")})
+    if dataclasses.is_dataclass(current) and not isinstance(value, str | int | float | bool):
+        raise ValueError(f"{full}: is a group of settings; set its fields ({full}.NAME=VALUE)")
+    try:
+        return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], full)})
+    except (ValueError, TypeError) as e:
+        msg = str(e)
+        raise ValueError(msg if msg.startswith(full) else f"{full}: {msg}") from None
+
+
+def _flatten(table: dict, prefix: str = "") -> list[tuple[str, object]]:
+    out = []
+    for k, v in table.items():
+        if isinstance(v, dict):
+            out.extend(_flatten(v, f"{prefix}{k}."))
+        else:
+            out.append((f"{prefix}{k}", v))
+    return out
+
+
+def apply_overrides(cfg: PipelineConfig, pairs: list[str] = (), toml_path: str | None = None) -> PipelineConfig:
+    """Apply a TOML file's settings, then ``KEY=VALUE`` strings, to ``cfg``."""
+    if toml_path:
+        path = Path(toml_path)
+        if not path.is_file():
+            raise ValueError(f"{path}: settings file not found")
+        try:
+            table = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{path}: not valid TOML ({e})") from None
+        for key, value in _flatten(table):
+            try:
+                cfg = override(cfg, key, value)
+            except ValueError as e:
+                raise ValueError(f"{path}: {e}") from None
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set: expected KEY=VALUE, got {pair!r}")
+        cfg = override(cfg, key.strip(), value.strip())
+    return cfg
+
+
+@dataclass(frozen=True)
+class ModeSchedule:
+    """Which mode each frame uses: ``starts`` sorted ascending, ``modes`` the same length."""
+
+    starts: tuple[int, ...]
+    modes: tuple[str, ...]
+
+    @classmethod
+    def parse(cls, text: str) -> ModeSchedule:
+        """``"0:fast,24:quality"`` (or a bare mode name for the whole run)."""
+        text = text.strip()
+        if ":" not in text:
+            preset(text)  # validates the name
+            return cls((0,), (text,))
+        starts, modes = [], []
+        for part in text.split(","):
+            frame, sep, mode = part.strip().partition(":")
+            try:
+                start = int(frame)
+            except ValueError:
+                raise ValueError(f"--mode-schedule: expected FRAME:MODE, got {part.strip()!r}") from None
+            if start < 0:
+                raise ValueError(f"--mode-schedule: frame numbers must be >= 0, got {start}")
+            preset(mode.strip())
+            starts.append(start)
+            modes.append(mode.strip())
+        if starts != sorted(set(starts)):
+            raise ValueError(f"--mode-schedule: frames must increase, got {starts}")
+        if starts[0] != 0:
+            starts.insert(0, 0)
+            modes.insert(0, "fast")
+        return cls(tuple(starts), tuple(modes))
+
+    def mode_at(self, frame: int) -> str:
+        mode = self.modes[0]
+        for start, m in zip(self.starts, self.modes, strict=True):
+            if frame >= start:
+                mode = m
+        return mode
