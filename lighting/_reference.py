@@ -71,3 +71,103 @@ def shade_reference(
             + material.specular * spec_norm * spec
         )
     return out
+
+
+def median_cut_regions_reference(energy, k, row_sin, by_extent):
+    """Plain-numpy twin of ``lighting._kernels.median_cut_regions`` (direct sums, no SAT)."""
+    energy = np.asarray(energy, np.float64)
+    h, w = energy.shape
+    dtheta, dphi = np.pi / h, 2 * np.pi / w
+
+    def extent(r0, r1, c0, c1):
+        return (r1 - r0) * dtheta, (c1 - c0) * dphi * row_sin[(r0 + r1 - 1) // 2]
+
+    def priority(reg):
+        r0, r1, c0, c1 = reg
+        if r1 - r0 < 2 and c1 - c0 < 2:
+            return -1.0
+        e = energy[r0:r1, c0:c1].sum()
+        if not by_extent:
+            return e
+        hh, ww = extent(r0, r1, c0, c1)
+        return e * (hh * hh + ww * ww) + 1e-300
+
+    def cut(reg, along_rows):
+        r0, r1, c0, c1 = reg
+        lo, hi = (r0, r1) if along_rows else (c0, c1)
+        if hi - lo < 2:
+            return -1
+        sub = energy[r0:r1, c0:c1]
+        sums = sub.sum(axis=1) if along_rows else sub.sum(axis=0)
+        total = sums.sum()
+        left = np.cumsum(sums)[:-1]  # energy before each cut lo+1 .. hi-1
+        return lo + 1 + int(np.argmin(np.abs(2 * left - total)))
+
+    regions = [[0, h, 0, w]]
+    prio = [priority(regions[0])]
+    while len(regions) < k:
+        best = int(np.argmax(prio))
+        if prio[best] < 0:
+            break
+        reg = regions[best]
+        hh, ww = extent(*reg)
+        along_rows = hh >= ww
+        s = cut(reg, along_rows)
+        if s < 0:
+            along_rows = not along_rows
+            s = cut(reg, along_rows)
+        if s < 0:
+            prio[best] = -1.0
+            continue
+        r0, r1, c0, c1 = reg
+        if along_rows:
+            a, b = [r0, s, c0, c1], [s, r1, c0, c1]
+        else:
+            a, b = [r0, r1, c0, s], [r0, r1, s, c1]
+        regions[best] = a
+        prio[best] = priority(a)
+        regions.append(b)
+        prio.append(priority(b))
+    return np.array(regions, np.int64).reshape(-1, 4)
+
+
+def irradiance_reference(normals, directions, radiance_times_solid_angle):
+    """E(n) = sum_t max(0, n . d_t) L_t Omega_t, one normal at a time (float64)."""
+    normals = np.asarray(normals, np.float64)
+    d = np.asarray(directions, np.float64).reshape(-1, 3)
+    lw = np.asarray(radiance_times_solid_angle, np.float64).reshape(-1, 3)
+    out = np.zeros((len(normals), 3))
+    for i, n in enumerate(normals):
+        out[i] = np.maximum(d @ n, 0) @ lw
+    return out
+
+
+def shade_visible_reference(
+    normals, view_dirs, albedo, light_dirs, light_colors, visible, sh, ambient, material
+) -> np.ndarray:
+    """``shade_reference`` with light k's terms dropped where ``visible[i, k]`` is False."""
+    out = np.zeros((len(normals), 3))
+    base = shade_reference(
+        normals, view_dirs, albedo, np.zeros((0, 3)), np.zeros((0, 3)), sh, ambient, material
+    )
+    for i in range(len(normals)):
+        on = np.asarray(visible[i], bool)
+        out[i] = shade_reference(
+            normals[i : i + 1],
+            view_dirs[i : i + 1],
+            albedo[i : i + 1],
+            np.asarray(light_dirs)[on],
+            np.asarray(light_colors)[on],
+            None,
+            np.zeros(3),
+            type(material)(0.0, material.diffuse, material.specular, material.shininess),
+        )[0]
+    return out + base
+
+
+def accumulate_cells_reference(linear_pixels, cell, weight, n_cells):
+    """Twin of ``lighting._kernels.accumulate_cells_*``: (n_cells, 3) weighted sums, given
+    the linear radiance (P, 3) of the listed pixels."""
+    lin = np.asarray(linear_pixels, np.float64)
+    w = np.asarray(weight, np.float64)
+    return np.stack([np.bincount(cell, w * lin[:, c], n_cells) for c in range(3)], axis=1)

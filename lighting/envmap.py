@@ -129,9 +129,323 @@ class EnvironmentMap:
         return (top * (1 - fy) + bot * fy).astype(np.float32)
 
     def rotated_y(self, angle_rad: float) -> EnvironmentMap:
-        """The map turned about +Y by ``angle_rad`` (a light at phi moves to phi + angle)."""
+        """The map turned about +Y by ``angle_rad``, right-handed (bilinear resampling).
+
+        A light at longitude phi = atan2(x, -z) moves to phi - angle (the rotation takes
+        +X toward -Z); the same as ``rotated(R_y(angle))``.
+        """
         d = self.directions()
         c, s = np.cos(-angle_rad), np.sin(-angle_rad)
         # Sample the source at the direction rotated back.
         rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
         return EnvironmentMap(self.lookup(d @ rot.T))
+
+    def rotated(self, rotation: np.ndarray) -> EnvironmentMap:
+        """The environment turned by the rotation matrix ``rotation`` (bilinear resampling).
+
+        A light seen in direction d is seen in direction ``rotation @ d`` afterwards:
+        ``new(d) = old(rotation.T @ d)``.
+
+        Parameters
+        ----------
+        rotation : (3, 3) float
+            Proper rotation (orthonormal, determinant +1).
+        """
+        rot = _check_rotation(rotation, "rotation")
+        return EnvironmentMap(self.lookup(self.directions() @ rot))
+
+    def downsampled(self, height: int) -> EnvironmentMap:
+        """The map averaged down to ``height`` x 2 ``height``, weighted by solid angle.
+
+        Each coarse texel is the solid-angle-weighted mean of the fine texels it overlaps
+        (fractional overlaps counted exactly), so the integral of radiance over any coarse
+        texel, and over the sphere, is kept.
+        """
+        return EnvironmentMap(resample_latlong(self.data, height))
+
+    def total_power(self) -> np.ndarray:
+        """(3,) float64: the integral of radiance over the sphere (W m^-2 sr^0, RGB)."""
+        return np.einsum("hw,hwc->c", self.solid_angles(), self.data.astype(np.float64))
+
+
+def _check_rotation(rotation, name: str) -> np.ndarray:
+    rot = np.asarray(rotation, dtype=np.float64)
+    if rot.shape != (3, 3) or not np.all(np.isfinite(rot)):
+        raise ValueError(f"{name}: expected a finite (3, 3) rotation matrix, got shape {rot.shape}")
+    if np.abs(rot @ rot.T - np.eye(3)).max() > 1e-5 or np.linalg.det(rot) < 0:
+        raise ValueError(f"{name}: expected an orthonormal matrix with determinant +1")
+    return rot
+
+
+def check_radiance(data, name: str) -> np.ndarray:
+    """``data`` as float32, or ValueError naming ``name`` if it holds NaN, Inf or negatives."""
+    arr = np.asarray(data, dtype=np.float32)
+    bad_nan = int(np.isnan(arr).sum())
+    bad_inf = int(np.isinf(arr).sum())
+    if bad_nan or bad_inf:
+        raise ValueError(
+            f"{name}: expected finite radiance, got {bad_nan} NaN and {bad_inf} Inf values"
+        )
+    neg = int((arr < 0).sum())
+    if neg:
+        raise ValueError(
+            f"{name}: expected non-negative radiance, got {neg} negative values (minimum {arr.min():.4g})"
+        )
+    return arr
+
+
+def _overlap_matrix(src_edges: np.ndarray, dst_edges: np.ndarray) -> np.ndarray:
+    """(n_dst, n_src) lengths of the overlaps of 1-D intervals given by their edges."""
+    lo = np.maximum(dst_edges[:-1, None], src_edges[None, :-1])
+    hi = np.minimum(dst_edges[1:, None], src_edges[None, 1:])
+    return np.maximum(hi - lo, 0.0)
+
+
+def resample_latlong(data: np.ndarray, height: int) -> np.ndarray:
+    """Area-weighted resampling of a lat-long map (H, 2H, C) to (height, 2 height, C).
+
+    Separable: rows are weighted by their overlap in cos(theta) (the exact solid angle of a
+    latitude band), columns by their overlap in longitude. Works for any pair of sizes
+    (coarser: averaging; finer: piecewise-constant, power kept).
+
+    Returns
+    -------
+    (height, 2 height, C) float32
+    """
+    data = np.asarray(data)
+    if data.ndim != 3 or data.shape[1] != 2 * data.shape[0]:
+        raise ValueError(f"data: expected a lat-long map of shape (H, 2H, C), got {data.shape}")
+    height = int(height)
+    if height < 1:
+        raise ValueError(f"height: expected a positive integer, got {height}")
+    h = data.shape[0]
+    if height == h:
+        return np.asarray(data, np.float32).copy()
+    # Rows: weights are the overlaps of [cos(theta_lo), cos(theta_hi)] intervals (sign flipped
+    # so edges increase), columns the overlaps of longitude intervals.
+    src_r = -np.cos(np.arange(h + 1) * np.pi / h)
+    dst_r = -np.cos(np.arange(height + 1) * np.pi / height)
+    wr = _overlap_matrix(src_r, dst_r)
+    wr /= wr.sum(axis=1, keepdims=True)
+    src_c = np.arange(2 * h + 1) / (2 * h)
+    dst_c = np.arange(2 * height + 1) / (2 * height)
+    wc = _overlap_matrix(src_c, dst_c)
+    wc /= wc.sum(axis=1, keepdims=True)
+    d64 = data.astype(np.float64)
+    out = np.einsum("ri,ijc->rjc", wr, d64)
+    out = np.einsum("cj,rjk->rck", wc, out)
+    return out.astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Other map formats.
+#
+# The probe frame of angular and mirror-ball maps (Debevec's light-probe convention): +Z points
+# from the probe toward the camera that photographed it, +X to the camera's right and +Y up.
+# The image centre shows +Z (the camera's own reflection), the rim shows -Z.
+
+
+def angular_directions(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Probe-frame direction of every pixel centre of a ``size`` x ``size`` angular map.
+
+    Debevec's angular map: with u, v in [-1, 1] (u right, v up) and r = sqrt(u^2 + v^2),
+    the pixel shows the direction at angle pi r from +Z, at azimuth atan2(v, u).
+
+    Returns
+    -------
+    directions : (size, size, 3) float64
+        Unit vectors (probe frame); zero outside the disc.
+    inside : (size, size) bool
+        r <= 1.
+    """
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    u = c[None, :].repeat(size, 0)
+    v = -c[:, None].repeat(size, 1)
+    r = np.hypot(u, v)
+    inside = r <= 1
+    theta = np.pi * np.minimum(r, 1)
+    s = np.where(r > 1e-12, np.sin(theta) / np.maximum(r, 1e-12), np.pi)
+    d = np.stack([u * s, v * s, np.cos(theta)], axis=-1)
+    d[~inside] = 0
+    return d, inside
+
+
+def direction_to_angular(d: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous pixel coordinates (x, y), edges at integers, of probe-frame directions."""
+    d = np.asarray(d, np.float64)
+    rxy = np.hypot(d[..., 0], d[..., 1])
+    r = np.arccos(np.clip(d[..., 2], -1, 1)) / np.pi
+    scale = np.where(rxy > 1e-12, r / np.maximum(rxy, 1e-12), 0.0)
+    u, v = d[..., 0] * scale, d[..., 1] * scale
+    return (u + 1) / 2 * size, (1 - v) / 2 * size
+
+
+def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``image`` (H, W, C) at continuous coordinates (edges at integers),
+    clamped at the borders. Returns (..., C) float32."""
+    import cv2
+
+    shape = np.shape(x)
+    n = int(np.prod(shape))
+    cols = 4096  # cv2.remap wants maps with fewer than 32767 rows and columns
+    rows = max(1, -(-n // cols))
+    mx = np.zeros(rows * cols, np.float32)
+    my = np.zeros(rows * cols, np.float32)
+    mx[:n] = np.ravel(x) - 0.5
+    my[:n] = np.ravel(y) - 0.5
+    img = np.ascontiguousarray(image, np.float32)
+    out = cv2.remap(
+        img,
+        mx.reshape(rows, cols),
+        my.reshape(rows, cols),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    return out.reshape(rows * cols, img.shape[2])[:n].reshape(*shape, img.shape[2])
+
+
+def angular_to_latlong(
+    image: np.ndarray, height: int, *, rotation: np.ndarray | None = None, supersample: int = 2
+) -> EnvironmentMap:
+    """Convert a Debevec angular map to a lat-long map.
+
+    Parameters
+    ----------
+    image : (S, S, 3) float32
+        Angular map, linear RGB (pixels outside the disc are ignored).
+    height : int
+        Output map height (width 2 ``height``).
+    rotation : (3, 3) float, optional
+        World-from-probe rotation (default identity: the probe frame is the world frame).
+    supersample : int
+        Samples per output texel along each axis (box filter), against aliasing where the
+        output is coarser than the input.
+
+    Returns
+    -------
+    EnvironmentMap
+    """
+    image = _check_image(image, "image", square=True)
+    rot = np.eye(3) if rotation is None else _check_rotation(rotation, "rotation")
+    size = image.shape[0]
+    ss = max(1, int(supersample))
+    w = 2 * height
+    off = (np.arange(ss) + 0.5) / ss
+    v = (np.arange(height)[:, None] + off[None, :]).reshape(-1)
+    u = (np.arange(w)[:, None] + off[None, :]).reshape(-1)
+    vv, uu = np.meshgrid(v, u, indexing="ij")
+    d_world = latlong_to_direction(uu, vv, w, height)
+    d_probe = d_world @ rot  # rot.T @ d for each d
+    x, y = direction_to_angular(d_probe, size)
+    samples = _bilinear(image, x, y)
+    out = samples.reshape(height, ss, w, ss, 3).mean(axis=(1, 3))
+    return EnvironmentMap(np.maximum(out, 0))
+
+
+def latlong_to_angular(env: EnvironmentMap, size: int, *, rotation=None) -> np.ndarray:
+    """The angular map (size, size, 3) float32 of ``env`` (zero outside the disc)."""
+    rot = np.eye(3) if rotation is None else _check_rotation(rotation, "rotation")
+    d, inside = angular_directions(size)
+    out = np.zeros((size, size, 3), np.float32)
+    out[inside] = env.lookup(d[inside] @ rot.T)
+    return out
+
+
+def mirrorball_to_latlong(
+    image: np.ndarray, height: int, *, rotation: np.ndarray | None = None, supersample: int = 2
+) -> EnvironmentMap:
+    """Convert an orthographic mirror-ball image, cropped to the ball, to a lat-long map.
+
+    The orthographic shortcut (camera infinitely far): the pixel at normalised position
+    (u, v), r = |(u, v)| <= 1, sees the direction at angle 2 arcsin(r) from +Z. For a ball
+    photographed from a finite distance use :func:`lighting.mirrorball.unwrap_ball`, which
+    uses the true perspective.
+    """
+    image = _check_image(image, "image", square=True)
+    rot = np.eye(3) if rotation is None else _check_rotation(rotation, "rotation")
+    size = image.shape[0]
+    ss = max(1, int(supersample))
+    w = 2 * height
+    off = (np.arange(ss) + 0.5) / ss
+    v = (np.arange(height)[:, None] + off[None, :]).reshape(-1)
+    u = (np.arange(w)[:, None] + off[None, :]).reshape(-1)
+    vv, uu = np.meshgrid(v, u, indexing="ij")
+    d = latlong_to_direction(uu, vv, w, height) @ rot
+    # Ball normal halfway between the direction and +Z: n = (d + z) / |d + z|.
+    nvec = d + np.array([0.0, 0.0, 1.0])
+    nn = np.linalg.norm(nvec, axis=-1, keepdims=True)
+    nvec = np.where(nn > 1e-9, nvec / np.maximum(nn, 1e-9), np.array([1.0, 0.0, 0.0]))
+    x = (nvec[..., 0] + 1) / 2 * size
+    y = (1 - nvec[..., 1]) / 2 * size
+    samples = _bilinear(image, x, y)
+    out = samples.reshape(height, ss, w, ss, 3).mean(axis=(1, 3))
+    return EnvironmentMap(np.maximum(out, 0))
+
+
+def _check_image(image, name: str, *, square: bool = False) -> np.ndarray:
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] < 2:
+        raise ValueError(f"{name}: expected an RGB image of shape (H, W, 3), got {arr.shape}")
+    if square and arr.shape[0] != arr.shape[1]:
+        raise ValueError(f"{name}: expected a square image (S, S, 3), got {arr.shape}")
+    return check_radiance(arr, name)
+
+
+def load_environment(
+    path,
+    *,
+    format: str = "auto",
+    height: int | None = None,
+    rotation: np.ndarray | None = None,
+) -> EnvironmentMap:
+    """Read an HDR environment file (.hdr or .exr) as a lat-long map.
+
+    Parameters
+    ----------
+    path : path
+    format : {"auto", "latlong", "angular", "mirrorball"}
+        ``auto``: a 2:1 image is lat-long, a square one an angular map (Debevec's probe
+        format); other shapes are an error.
+    height : int, optional
+        Output height (default: the file's height for lat-long, half the size for others).
+    rotation : (3, 3) float, optional
+        World-from-map rotation applied after conversion.
+
+    Raises
+    ------
+    ValueError
+        Unreadable file, wrong shape for the format, or NaN / Inf / negative values (the
+        message names the file).
+    """
+    from .hdr_io import read_hdr
+
+    img = read_hdr(path)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"{path}: expected an RGB image, got shape {img.shape}")
+    img = check_radiance(img, str(path))
+    h, w = img.shape[:2]
+    if format == "auto":
+        if w == 2 * h:
+            format = "latlong"
+        elif w == h:
+            format = "angular"
+        else:
+            raise ValueError(
+                f"{path}: expected a 2:1 lat-long or a square angular map, got {w}x{h}; pass format="
+            )
+    if format == "latlong":
+        if w != 2 * h:
+            raise ValueError(f"{path}: expected a lat-long map of shape (H, 2H), got {w}x{h}")
+        env = EnvironmentMap(img)
+        if height is not None and height != h:
+            env = env.downsampled(height)
+    elif format in ("angular", "mirrorball"):
+        if w != h:
+            raise ValueError(f"{path}: expected a square {format} map, got {w}x{h}")
+        conv = angular_to_latlong if format == "angular" else mirrorball_to_latlong
+        env = conv(img, height or h // 2)
+    else:
+        raise ValueError(
+            f"format: expected 'auto', 'latlong', 'angular' or 'mirrorball', got {format!r}"
+        )
+    return env.rotated(rotation) if rotation is not None else env

@@ -9,6 +9,8 @@ pixel whose ray ``V`` from the camera centre hits the ball at ``E``, the ball no
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 
@@ -36,10 +38,29 @@ def mirror_ball_directions(camera, center, radius: float) -> tuple[np.ndarray, n
         raise ValueError(f"center: expected 3 finite numbers, got {center!r}")
     if not radius > 0:
         raise ValueError(f"radius: expected a positive number, got {radius}")
-    K, R, t = (np.asarray(a, dtype=np.float64) for a in (camera.K, camera.R, camera.t))
     h, w = int(camera.height), int(camera.width)
-    eye = -R.T @ t
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    refl, hit = reflected_directions_at(camera, center, radius, xs, ys)
+    return refl.astype(np.float32), hit
+
+
+def reflected_directions_at(camera, center, radius: float, xs, ys):
+    """:func:`mirror_ball_directions` at arbitrary pixel coordinates (float64 out).
+
+    Parameters
+    ----------
+    xs, ys : (...) float
+        Pixel coordinates (pixel centres at integers).
+
+    Returns
+    -------
+    directions : (..., 3) float64
+        Unit reflected directions; zero where the ray misses.
+    hit : (...) bool
+    """
+    center = np.asarray(center, dtype=np.float64)
+    K, R, t = (np.asarray(a, dtype=np.float64) for a in (camera.K, camera.R, camera.t))
+    eye = -R.T @ t
     pix = np.stack([xs, ys, np.ones_like(xs)], axis=-1)
     v = pix @ np.linalg.inv(K).T @ R  # camera rays rotated to world
     v /= np.linalg.norm(v, axis=-1, keepdims=True)
@@ -54,7 +75,7 @@ def mirror_ball_directions(camera, center, radius: float) -> tuple[np.ndarray, n
     refl = v - 2 * np.sum(v * n, axis=-1, keepdims=True) * n
     refl /= np.linalg.norm(refl, axis=-1, keepdims=True)
     refl[~hit] = 0
-    return refl.astype(np.float32), hit
+    return refl, hit
 
 
 def render_mirror_ball(
@@ -111,3 +132,814 @@ def render_mirror_ball(
         blocked = hit & (dirs @ to_cam > np.cos(np.radians(occluder_deg)))
         image[blocked] = np.asarray(occluder_color, np.float32)
     return image, hit
+
+
+# =============================================================================================
+# Frames: 8-bit (sRGB) and HDR.
+
+_SRGB_LUT = None
+
+
+def srgb8_to_linear_lut() -> np.ndarray:
+    """(256,) float32: linear value of every 8-bit sRGB code (IEC 61966-2-1)."""
+    global _SRGB_LUT
+    if _SRGB_LUT is None:
+        c = np.arange(256) / 255.0
+        lut = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+        lut.setflags(write=False)
+        _SRGB_LUT = lut
+    return _SRGB_LUT
+
+
+def frame_to_linear(frame, *, clip_level: int = 250, name: str = "frame"):
+    """A probe frame as linear float32 RGB, with the clipped pixels flagged.
+
+    Parameters
+    ----------
+    frame : (H, W, 3) uint8 (sRGB) or float (linear HDR)
+        RGB, not BGR.
+    clip_level : int
+        8-bit code at or above which a channel counts as clipped (the sensor's highlights).
+    name : str
+        What to call the frame in error messages.
+
+    Returns
+    -------
+    linear : (H, W, 3) float32
+    clipped : (H, W) bool
+        Any channel at or above ``clip_level`` (8-bit); all False for HDR frames.
+    """
+    arr = np.asarray(frame)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(f"{name}: expected an RGB image (H, W, 3), got shape {arr.shape}")
+    if arr.dtype == np.uint8:
+        clipped = (arr >= clip_level).any(axis=2)
+        return srgb8_to_linear_lut()[arr], clipped
+    if not np.issubdtype(arr.dtype, np.floating):
+        raise TypeError(f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}")
+    from .envmap import check_radiance
+
+    return check_radiance(arr, name), np.zeros(arr.shape[:2], bool)
+
+
+def _detection_gray(frame) -> np.ndarray:
+    """Float32 gray image in [0, 1] for edge finding: 8-bit as is, HDR tone-mapped."""
+    import cv2
+
+    arr = np.asarray(frame)
+    if arr.dtype == np.uint8:
+        g = cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_RGB2GRAY)
+        return g.astype(np.float32) * np.float32(1 / 255)
+    lum = np.asarray(arr, np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    lum = np.nan_to_num(np.maximum(lum, 0), nan=0.0, posinf=0.0)
+    scale = float(np.median(lum[lum > 0])) if np.any(lum > 0) else 1.0
+    x = lum / max(scale, 1e-12)
+    return (x / (1.0 + x)).astype(np.float32)
+
+
+# =============================================================================================
+# Finding and tracking the ball.
+
+
+class BallNotFoundError(ValueError):
+    """No mirror ball could be found in a frame (the message names the frame)."""
+
+
+@dataclass(frozen=True)
+class BallCircle:
+    """The ball's outline in an image.
+
+    Attributes
+    ----------
+    cx, cy : float
+        Centre, pixels (pixel centres at integers).
+    radius : float
+        Radius, pixels.
+    confidence : float
+        In [0, 1]: the fraction of edge probes around the circle that found a clear edge
+        within ``inlier_px`` of it (1 for a circle the user gave).
+    residual_px : float
+        RMS distance of the inlier edge points to the circle, pixels.
+    """
+
+    cx: float
+    cy: float
+    radius: float
+    confidence: float = 1.0
+    residual_px: float = 0.0
+
+    def __post_init__(self):
+        for name in ("cx", "cy", "radius"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"BallCircle.{name}: expected a finite number")
+        if not self.radius > 0:
+            raise ValueError(f"BallCircle.radius: expected > 0, got {self.radius}")
+
+
+@dataclass(frozen=True)
+class BallDetectConfig:
+    """How :func:`find_ball` and :class:`BallTracker` look for the ball.
+
+    Attributes
+    ----------
+    min_radius_px, max_radius_px : float
+        Radius range searched; ``max_radius_px = 0`` means half the image's short side.
+    blur_sigma : float
+        Gaussian blur (pixels) before the Hough transform and the edge probes.
+    hough_param1 : float
+        Canny high threshold of cv2.HoughCircles (8-bit gray levels).
+    hough_param2 : float
+        Circle "perfectness" threshold of cv2.HOUGH_GRADIENT_ALT, in (0, 1).
+    n_rays : int
+        Edge probes around the circle for the sub-pixel fit.
+    search_px : float
+        How far in and out of the rough circle each probe looks for the edge (pixels; also
+        the largest motion between two frames the tracker follows without a new search).
+    inlier_px : float
+        Distance to the fitted circle within which an edge point counts as an inlier.
+    min_confidence : float
+        Below this the ball counts as not found.
+    steady_radius : bool
+        The tracker keeps the radius at the median of the recent fits (the ball does not
+        change size while the probe camera stands still) and fits only the centre.
+    radius_window : int
+        Number of recent radii the steady radius is the median of.
+    """
+
+    min_radius_px: float = 10.0
+    max_radius_px: float = 0.0
+    blur_sigma: float = 1.5
+    hough_param1: float = 60.0
+    hough_param2: float = 0.8
+    n_rays: int = 96
+    search_px: float = 12.0
+    inlier_px: float = 1.5
+    min_confidence: float = 0.3
+    steady_radius: bool = True
+    radius_window: int = 15
+
+    def __post_init__(self):
+        if not (self.min_radius_px > 0 and self.max_radius_px >= 0):
+            raise ValueError("BallDetectConfig: radii must be positive (max 0 = automatic)")
+        if self.max_radius_px and self.max_radius_px < self.min_radius_px:
+            raise ValueError(
+                f"BallDetectConfig: max_radius_px {self.max_radius_px} < min_radius_px {self.min_radius_px}"
+            )
+        if self.n_rays < 8:
+            raise ValueError(f"BallDetectConfig.n_rays: expected >= 8, got {self.n_rays}")
+        if not 0 <= self.min_confidence <= 1:
+            raise ValueError("BallDetectConfig.min_confidence: expected a value in [0, 1]")
+
+
+def _blur(gray: np.ndarray, sigma: float) -> np.ndarray:
+    import cv2
+
+    if sigma <= 0:
+        return gray
+    return cv2.GaussianBlur(gray, (0, 0), sigma)
+
+
+def _hough(gray: np.ndarray, cfg: BallDetectConfig, rmin: float, rmax: float):
+    """Candidate circles (n, 3) float (cx, cy, r) from cv2.HoughCircles, best first."""
+    import cv2
+
+    g8 = np.clip(gray * 255 + 0.5, 0, 255).astype(np.uint8)
+    circles = cv2.HoughCircles(
+        g8,
+        cv2.HOUGH_GRADIENT_ALT,
+        dp=1.5,
+        minDist=max(rmin, 8.0),
+        param1=cfg.hough_param1,
+        param2=cfg.hough_param2,
+        minRadius=int(np.floor(rmin)),
+        maxRadius=int(np.ceil(rmax)),
+    )
+    if circles is None:
+        return np.zeros((0, 3))
+    return circles.reshape(-1, 3).astype(np.float64)
+
+
+def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic (Kasa) least-squares circle through points."""
+    a = np.stack([x, y, np.ones_like(x)], axis=1)
+    b = x * x + y * y
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    r = np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
+    return float(cx), float(cy), float(r)
+
+
+def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
+    """Gauss-Newton for the centre of a circle of known radius through points."""
+    for _ in range(iters):
+        dx, dy = x - cx, y - cy
+        dist = np.hypot(dx, dy)
+        dist = np.maximum(dist, 1e-9)
+        res = dist - r
+        jac = -np.stack([dx / dist, dy / dist], axis=1)
+        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        cx, cy = cx + step[0], cy + step[1]
+        if np.abs(step).max() < 1e-4:
+            break
+    return float(cx), float(cy)
+
+
+def _edge_candidates(gray, cx, cy, r, search, n_rays, n_cand=3):
+    """Sub-pixel edge candidates along ``n_rays`` radial probes around a rough circle.
+
+    Each probe samples the blurred gray image every half pixel within ``search`` pixels of
+    the rough radius; the ``n_cand`` strongest local maxima of the radial gradient are kept
+    and refined by a parabola.
+
+    Returns
+    -------
+    x, y, strength : (n_rays, n_cand) float64
+        Candidate positions (pixels) and gradient magnitudes (0 where a probe has fewer).
+    """
+    import cv2
+
+    step = 0.5
+    radii = r + np.arange(-search, search + step / 2, step)
+    radii = radii[radii > 1.0]
+    ang = np.arange(n_rays) * (2 * np.pi / n_rays)
+    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    mx = (cx + ca * radii[None, :]).astype(np.float32)
+    my = (cy + sa * radii[None, :]).astype(np.float32)
+    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    g = np.abs(np.diff(prof.astype(np.float64), axis=1))  # between radii[i] and radii[i+1]
+    gp = np.pad(g, ((0, 0), (1, 1)))
+    peak = (gp[:, 1:-1] >= gp[:, :-2]) & (gp[:, 1:-1] > gp[:, 2:])
+    score = np.where(peak, g, 0.0)
+    n_cand = min(n_cand, g.shape[1])
+    idx = np.argsort(-score, axis=1)[:, :n_cand]
+    rows = np.arange(n_rays)[:, None]
+    g1 = gp[rows, idx + 1]
+    g0 = gp[rows, idx]
+    g2 = gp[rows, idx + 2]
+    den = g0 - 2 * g1 + g2
+    off = np.where(np.abs(den) > 1e-12, 0.5 * (g0 - g2) / np.where(den == 0, 1, den), 0.0)
+    rr = radii[0] + (idx + 0.5 + np.clip(off, -0.5, 0.5)) * step
+    strength = score[rows, idx]
+    return cx + ca * rr, cy + sa * rr, strength
+
+
+def _circles_from_triplets(x, y):
+    """Circles (cx, cy, r) through point triplets x, y: (n, 3) -> three (n,) arrays."""
+    ax, ay = x[:, 0], y[:, 0]
+    bx, by = x[:, 1], y[:, 1]
+    qx, qy = x[:, 2], y[:, 2]
+    d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
+    d = np.where(np.abs(d) < 1e-9, np.nan, d)
+    a2, b2, q2 = ax * ax + ay * ay, bx * bx + by * by, qx * qx + qy * qy
+    ux = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
+    uy = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
+    return ux, uy, np.hypot(ax - ux, ay - uy)
+
+
+def refine_circle(
+    gray: np.ndarray,
+    circle: BallCircle,
+    cfg: BallDetectConfig = BallDetectConfig(),
+    *,
+    fixed_radius: float | None = None,
+    search_px: float | None = None,
+    seed: int = 0,
+    n_hypotheses: int = 128,
+) -> BallCircle:
+    """Sub-pixel circle from the ball's edge near a rough circle.
+
+    Probes the blurred gray image along ``cfg.n_rays`` rays and keeps three edge candidates
+    per probe (the ball's reflection has edges of its own); a RANSAC consensus over circles
+    through three candidates picks the outline, then a least-squares fit to its inliers
+    (only the centre for ``fixed_radius``) refines it.
+
+    Parameters
+    ----------
+    gray : (H, W) float32
+        Blurred gray image.
+    circle : BallCircle
+        Rough circle (within ``search_px`` of the true outline).
+    fixed_radius : float, optional
+        Keep this radius and fit only the centre.
+    search_px : float, optional
+        Overrides ``cfg.search_px``.
+    seed : int
+        RANSAC sampling seed (results are deterministic).
+    n_hypotheses : int
+        RANSAC circles tried (the rough circle itself is always one of them).
+
+    Returns
+    -------
+    BallCircle
+        With ``confidence`` = fraction of probes with an inlier edge.
+    """
+    search = cfg.search_px if search_px is None else search_px
+    n_rays = cfg.n_rays
+    x, y, strength = _edge_candidates(gray, circle.cx, circle.cy, circle.radius, search, n_rays)
+    # A clear edge: above a noise floor of 2 gray levels (of 255) per half pixel, and above
+    # a tenth of the typical strongest edge per probe.
+    floor = max(0.1 * float(np.median(strength[:, 0])), 2.0 / 255)
+    good = strength > floor
+    fail = BallCircle(circle.cx, circle.cy, circle.radius, confidence=0.0, residual_px=np.inf)
+    if good.any(axis=1).sum() < 5:
+        return fail
+    tol = cfg.inlier_px
+
+    def support(cx, cy, r):
+        """Per probe: the candidate nearest the circle; inlier probes; their distances."""
+        dist = np.abs(
+            np.hypot(x - cx[..., None, None], y - cy[..., None, None]) - r[..., None, None]
+        )
+        dist = np.where(good, dist, np.inf)
+        best = dist.min(axis=-1)
+        return best
+
+    rng = np.random.default_rng(seed)
+    ray_ok = np.flatnonzero(good.any(axis=1))
+    rays = ray_ok[rng.integers(0, len(ray_ok), (n_hypotheses, 3))]
+    rays = rays[
+        (rays[:, 0] != rays[:, 1]) & (rays[:, 1] != rays[:, 2]) & (rays[:, 0] != rays[:, 2])
+    ]
+    n_hyp = len(rays)
+    cand_n = good.sum(axis=1)
+    picks = (rng.random((n_hyp, 3)) * cand_n[rays]).astype(int)
+    hx, hy = x[rays, picks], y[rays, picks]
+    ux, uy, ur = _circles_from_triplets(hx, hy)
+    # Plus the rough circle itself as a hypothesis.
+    ux = np.append(ux, circle.cx)
+    uy = np.append(uy, circle.cy)
+    ur = np.append(ur, circle.radius)
+    if fixed_radius is not None:
+        ur = np.full_like(ur, fixed_radius)
+    sane = (
+        np.isfinite(ur)
+        & (np.abs(ur - circle.radius) < search)
+        & (np.hypot(ux - circle.cx, uy - circle.cy) < search)
+    )
+    if not sane.any():
+        return fail
+    ux, uy, ur = ux[sane], uy[sane], ur[sane]
+    best = support(ux, uy, ur)  # (n_hyp, n_rays)
+    score = (best < 2 * tol).sum(axis=1)
+    # The region just behind the ball reflects into a thin annulus inside the rim, which
+    # often shows as a second, concentric edge: among well-supported circles take the
+    # outermost.
+    strong = score >= 0.85 * score.max()
+    h = int(np.flatnonzero(strong)[np.argmax(ur[strong])])
+    cx, cy, r = ux[h], uy[h], ur[h]
+    for _ in range(4):
+        dist = np.abs(np.hypot(x - cx, y - cy) - r)
+        dist = np.where(good, dist, np.inf)
+        j = np.argmin(dist, axis=1)
+        d = dist[np.arange(n_rays), j]
+        inl = d < 2 * tol
+        if inl.sum() < 5:
+            return fail
+        px, py = x[np.arange(n_rays), j][inl], y[np.arange(n_rays), j][inl]
+        if fixed_radius is None:
+            cx, cy, r = _fit_circle(px, py)
+        else:
+            r = fixed_radius
+            cx, cy = _fit_center_fixed_radius(px, py, cx, cy, r)
+    dist = np.abs(np.hypot(x - cx, y - cy) - r)
+    dist = np.where(good, dist, np.inf)
+    d = dist.min(axis=1)
+    inl = d < tol
+    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or not inl.any():
+        return fail
+    rms = float(np.sqrt(np.mean(d[inl] ** 2)))
+    return BallCircle(float(cx), float(cy), float(r), confidence=float(inl.mean()), residual_px=rms)
+
+
+def find_ball(
+    frame, cfg: BallDetectConfig = BallDetectConfig(), *, name: str = "frame"
+) -> BallCircle:
+    """Find the mirror ball in a frame: Hough circles after a blur, refined to sub-pixel.
+
+    Parameters
+    ----------
+    frame : (H, W, 3) uint8 sRGB or float linear RGB
+    cfg : BallDetectConfig
+    name : str
+        Names the frame in the error (e.g. ``"probe/000012.exr"``).
+
+    Returns
+    -------
+    BallCircle
+        The candidate with the best confidence.
+
+    Raises
+    ------
+    BallNotFoundError
+        No circle in the radius range, or none with ``cfg.min_confidence``.
+    """
+    arr = np.asarray(frame)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(f"{name}: expected an RGB image (H, W, 3), got shape {arr.shape}")
+    gray = _blur(_detection_gray(arr), cfg.blur_sigma)
+    h, w = gray.shape
+    rmax = cfg.max_radius_px or 0.5 * min(h, w)
+    cands = _hough(gray, cfg, cfg.min_radius_px, rmax)
+    if len(cands) == 0:
+        raise BallNotFoundError(
+            f"{name}: no mirror ball found (no circle of radius {cfg.min_radius_px:g}-{rmax:g} px)"
+        )
+    best = None
+    for cx, cy, r in cands[:5]:
+        c = refine_circle(gray, BallCircle(cx, cy, r), cfg, search_px=max(cfg.search_px, 0.1 * r))
+        if best is None or c.confidence > best.confidence:
+            best = c
+    if best.confidence < cfg.min_confidence or not (
+        cfg.min_radius_px * 0.9 <= best.radius <= rmax * 1.1
+    ):
+        raise BallNotFoundError(
+            f"{name}: no mirror ball found (best circle at ({best.cx:.1f}, {best.cy:.1f}) r={best.radius:.1f} px has confidence {best.confidence:.2f} < {cfg.min_confidence})"
+        )
+    return best
+
+
+class BallTracker:
+    """Follows the ball over video: a local edge fit near the last position, a Hough
+    search only when that fails, and a steady radius.
+
+    Parameters
+    ----------
+    cfg : BallDetectConfig
+    initial : BallCircle, optional
+        A known circle (for example given by the user); otherwise the first frame is searched.
+    """
+
+    def __init__(
+        self, cfg: BallDetectConfig = BallDetectConfig(), initial: BallCircle | None = None
+    ):
+        self.cfg = cfg
+        self.last = initial
+        self._radii: list[float] = [] if initial is None else [initial.radius]
+
+    @property
+    def steady_radius(self) -> float | None:
+        return float(np.median(self._radii)) if self._radii else None
+
+    def update(self, frame, *, name: str = "frame") -> BallCircle:
+        """The ball in the next frame (raises :class:`BallNotFoundError` naming ``name``)."""
+        cfg = self.cfg
+        arr = np.asarray(frame)
+        if arr.ndim != 3 or arr.shape[2] != 3:
+            raise ValueError(f"{name}: expected an RGB image (H, W, 3), got shape {arr.shape}")
+        circle = None
+        if self.last is not None:
+            last = self.last
+            # Only the neighbourhood of the last circle is converted, blurred and probed.
+            m = last.radius + cfg.search_px + 3 * cfg.blur_sigma + 2
+            x0, y0 = max(int(last.cx - m), 0), max(int(last.cy - m), 0)
+            x1 = min(int(np.ceil(last.cx + m)) + 1, arr.shape[1])
+            y1 = min(int(np.ceil(last.cy + m)) + 1, arr.shape[0])
+            if x1 - x0 > 8 and y1 - y0 > 8:
+                gray = _blur(_detection_gray(arr[y0:y1, x0:x1]), cfg.blur_sigma)
+                fixed = self.steady_radius if cfg.steady_radius and len(self._radii) >= 3 else None
+                local = BallCircle(last.cx - x0, last.cy - y0, last.radius)
+                c = refine_circle(gray, local, cfg, fixed_radius=fixed, n_hypotheses=32)
+                if c.confidence >= cfg.min_confidence:
+                    circle = BallCircle(c.cx + x0, c.cy + y0, c.radius, c.confidence, c.residual_px)
+        if circle is None:
+            # First frame, or lost locally: search the whole frame.
+            circle = find_ball(arr, cfg, name=name)
+        if cfg.steady_radius:
+            self._radii = (self._radii + [circle.radius])[-cfg.radius_window :]
+            r = self.steady_radius
+            if abs(r - circle.radius) > 1e-9 and len(self._radii) >= 3:
+                circle = BallCircle(circle.cx, circle.cy, r, circle.confidence, circle.residual_px)
+        self.last = circle
+        return circle
+
+
+# =============================================================================================
+# Ball geometry: where the ball sits, seen by a probe camera.
+
+
+@dataclass(frozen=True, eq=False)
+class BallGeometry:
+    """A mirror ball seen by a probe camera: everything the unwrapping needs.
+
+    Attributes
+    ----------
+    camera : camera-like
+        ``K``, ``R``, ``t``, ``width``, ``height`` (OpenCV), world frame.
+    center : (3,) float64
+        Ball centre, world, metres.
+    radius : float
+        Ball radius, metres (directions do not depend on the scale: any positive value
+        works with a centre placed at the matching distance).
+    """
+
+    camera: object
+    center: np.ndarray
+    radius: float
+
+    def __post_init__(self):
+        c = np.asarray(self.center, np.float64).reshape(-1)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"center: expected 3 finite numbers, got {self.center!r}")
+        if not self.radius > 0:
+            raise ValueError(f"radius: expected > 0, got {self.radius}")
+        eye = _eye(self.camera)
+        if np.linalg.norm(eye - c) <= self.radius * 1.0001:
+            raise ValueError("center: the probe camera is inside the ball")
+        object.__setattr__(self, "center", c)
+
+    @property
+    def eye(self) -> np.ndarray:
+        return _eye(self.camera)
+
+    def to_camera(self) -> np.ndarray:
+        """(3,) unit vector from the ball centre toward the camera (world)."""
+        v = self.eye - self.center
+        return v / np.linalg.norm(v)
+
+    def image_circle(self) -> BallCircle:
+        """The ball's outline in the image (circle through the tangent cone's mid points)."""
+        K, R, t = _krt(self.camera)
+        c_cam = R @ self.center + t
+        dist = np.linalg.norm(c_cam)
+        alpha = np.arcsin(self.radius / dist)
+        a = c_cam / dist
+        u = np.cross(a, [0.0, 1.0, 0.0] if abs(a[1]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(a, u)
+        ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        rays = np.cos(alpha) * a + np.sin(alpha) * (
+            np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v
+        )
+        p = rays @ K.T
+        x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+        cx, cy, r = _fit_circle(x, y)
+        return BallCircle(cx, cy, r)
+
+
+def _krt(camera):
+    return (np.asarray(a, dtype=np.float64) for a in (camera.K, camera.R, camera.t))
+
+
+def _eye(camera) -> np.ndarray:
+    _, R, t = _krt(camera)
+    return -R.T @ t
+
+
+def ball_from_circle(camera, circle: BallCircle, radius: float = 1.0) -> BallGeometry:
+    """Place a ball of ``radius`` metres from its outline in an image of known ``camera``.
+
+    The outline is the image of the sphere's tangent cone from the camera centre. The rays
+    through points of the circle are fitted with a cone (unit axis ``a`` and half angle
+    ``alpha`` with ``ray . a = cos(alpha)``, a linear least-squares problem), and the centre
+    lies on the axis at ``radius / sin(alpha)``. Exact for a ball on the optical axis, and
+    a close fit elsewhere (there the true outline is a slight ellipse).
+    """
+    K, R, t = _krt(camera)
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    pts = np.stack(
+        [
+            circle.cx + circle.radius * np.cos(ang),
+            circle.cy + circle.radius * np.sin(ang),
+            np.ones_like(ang),
+        ],
+        axis=1,
+    )
+    rays = pts @ np.linalg.inv(K).T
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    w, *_ = np.linalg.lstsq(rays, np.ones(len(rays)), rcond=None)
+    cos_a = 1.0 / np.linalg.norm(w)
+    axis = w * cos_a
+    sin_a = np.sqrt(max(1 - cos_a * cos_a, 1e-18))
+    c_cam = axis * (radius / sin_a)
+    return BallGeometry(camera, R.T @ (c_cam - t), radius)
+
+
+# =============================================================================================
+# Unwrapping: from ball pixels to a lat-long map.
+
+
+def reflection_points(geom: BallGeometry, directions: np.ndarray, iters: int = 8):
+    """Where on the ball the camera sees each world direction reflected (inverse of
+    :func:`mirror_ball_directions`, with the true perspective).
+
+    Solves ``reflect(V, N) = d`` for the ball normal N by the fixed point
+    ``N <- normalise(d - V(N))``, ``V(N) = normalise(c + r N - eye)``; it contracts by about
+    r / distance per step.
+
+    Parameters
+    ----------
+    geom : BallGeometry
+    directions : (..., 3) float
+        Unit world directions.
+
+    Returns
+    -------
+    pixels : (..., 2) float64
+        Image coordinates (x, y), pixel centres at integers.
+    normals : (..., 3) float64
+        Ball normals at the reflection points.
+    visible : (...,) bool
+        The point faces the camera and projects in front of it.
+    """
+    d = np.asarray(directions, np.float64)
+    eye, c, r = geom.eye, geom.center, geom.radius
+    v0 = c - eye
+    v0 /= np.linalg.norm(v0)
+    v = np.broadcast_to(v0, d.shape)
+    n = None
+    for _ in range(iters):
+        n = d - v
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        e = c + r * n
+        v = e - eye
+        v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    e = c + r * n
+    K, R, t = _krt(geom.camera)
+    pc = e @ R.T + t
+    z = pc[..., 2]
+    p = pc @ K.T
+    pix = p[..., :2] / np.where(np.abs(z) > 1e-12, z, 1e-12)[..., None]
+    visible = (z > 0) & (np.sum(n * (eye - e), axis=-1) > 0)
+    return pix, n, visible
+
+
+@dataclass(frozen=True)
+class UnwrapConfig:
+    """How a ball frame becomes a lat-long map.
+
+    Attributes
+    ----------
+    height : int
+        Output map height (width 2 ``height``).
+    occluder_deg : float
+        Directions within this angle of the direction toward the probe camera are masked:
+        the camera (and the photographer) reflect there.
+    blind_deg : float
+        Directions within this angle of the direction straight behind the ball (away from
+        the camera) are masked: they are seen only at grazing angles on the rim.
+    rim_px : float
+        Samples closer than this to the ball's outline are masked too (edge blur).
+    supersample : int
+        Samples per output texel along each axis.
+    clip_level : int
+        8-bit code at or above which a pixel counts as clipped.
+    max_clipped_fraction : float
+        A ball with more of its pixels clipped is rejected as saturated.
+    fill : bool
+        Fill masked texels smoothly from their surroundings (pull-push), so the map is
+        usable everywhere; the mask says which texels were filled.
+    """
+
+    height: int = 64
+    occluder_deg: float = 10.0
+    blind_deg: float = 25.0
+    rim_px: float = 1.5
+    supersample: int = 2
+    clip_level: int = 250
+    max_clipped_fraction: float = 0.5
+    fill: bool = True
+
+    def __post_init__(self):
+        if self.height < 2:
+            raise ValueError(f"UnwrapConfig.height: expected >= 2, got {self.height}")
+        if not (0 <= self.occluder_deg < 90 and 0 <= self.blind_deg < 90):
+            raise ValueError("UnwrapConfig: occluder_deg and blind_deg must be in [0, 90)")
+        if not 0 < self.max_clipped_fraction <= 1:
+            raise ValueError("UnwrapConfig.max_clipped_fraction: expected a value in (0, 1]")
+
+
+@dataclass(frozen=True, eq=False)
+class UnwrappedBall:
+    """A ball frame turned into a lat-long map.
+
+    Attributes
+    ----------
+    env : EnvironmentMap
+        Radiance (masked texels filled when ``UnwrapConfig.fill``, else zero).
+    valid : (H, 2H) bool
+        Texels seen on the ball (not masked).
+    clipped : (H, 2H) bool
+        Texels whose samples touch clipped (saturated) pixels.
+    clipped_fraction : float
+        Fraction of the ball's pixels that are clipped.
+    """
+
+    env: object
+    valid: np.ndarray
+    clipped: np.ndarray
+    clipped_fraction: float
+
+
+def fill_masked(data: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill texels where ``valid`` is False by pull-push (normalised averaging over a
+    pyramid), wrapping in longitude. Returns (H, W, C) float32; valid texels unchanged."""
+    import cv2
+
+    data = np.asarray(data, np.float32)
+    w = valid.astype(np.float32)
+    if w.all():
+        return data.copy()
+    if not w.any():
+        return np.zeros_like(data)
+    levels = []
+    cur_d, cur_w = data * w[..., None], w
+    while min(cur_w.shape) > 1 and not (cur_w > 0).all():
+        levels.append((cur_d, cur_w))
+        h2, w2 = (cur_w.shape[0] + 1) // 2, (cur_w.shape[1] + 1) // 2
+        cur_d = cv2.resize(cur_d, (w2, h2), interpolation=cv2.INTER_AREA)
+        cur_w = cv2.resize(cur_w, (w2, h2), interpolation=cv2.INTER_AREA)
+    filled = cur_d / np.maximum(cur_w, 1e-12)[..., None]
+    for d_l, w_l in reversed(levels):
+        up = cv2.resize(filled, (w_l.shape[1], w_l.shape[0]), interpolation=cv2.INTER_LINEAR)
+        mean = d_l / np.maximum(w_l, 1e-12)[..., None]
+        a = np.clip(w_l, 0, 1)[..., None]
+        filled = a * mean + (1 - a) * up
+    out = data.copy()
+    out[~valid] = filled[~valid]
+    return out
+
+
+class BallUnwrapper:
+    """Unwraps frames of one ball geometry (precomputes the sampling maps once).
+
+    Parameters
+    ----------
+    geom : BallGeometry
+    cfg : UnwrapConfig
+    """
+
+    def __init__(self, geom: BallGeometry, cfg: UnwrapConfig = UnwrapConfig()):
+        from .envmap import latlong_to_direction
+
+        self.geom = geom
+        self.cfg = cfg
+        h, ss = cfg.height, max(1, int(cfg.supersample))
+        w = 2 * h
+        off = (np.arange(ss) + 0.5) / ss
+        v = (np.arange(h)[:, None] + off[None, :]).reshape(-1)
+        u = (np.arange(w)[:, None] + off[None, :]).reshape(-1)
+        vv, uu = np.meshgrid(v, u, indexing="ij")
+        d = latlong_to_direction(uu, vv, w, h)
+        pix, _, visible = reflection_points(geom, d)
+        to_cam = geom.to_camera()
+        ok = visible & (d @ to_cam < np.cos(np.radians(cfg.occluder_deg)))
+        ok &= d @ (-to_cam) < np.cos(np.radians(cfg.blind_deg))
+        circle = geom.image_circle()
+        dist_rim = circle.radius - np.hypot(pix[..., 0] - circle.cx, pix[..., 1] - circle.cy)
+        ok &= dist_rim > cfg.rim_px
+        cam = geom.camera
+        ok &= (pix[..., 0] > -0.5) & (pix[..., 0] < cam.width - 0.5)
+        ok &= (pix[..., 1] > -0.5) & (pix[..., 1] < cam.height - 0.5)
+        self._mapx = np.where(ok, pix[..., 0], -10).astype(np.float32)
+        self._mapy = np.where(ok, pix[..., 1], -10).astype(np.float32)
+        self._ok = ok
+        # A texel is valid when all of its supersamples are.
+        self.valid = ok.reshape(h, ss, w, ss).all(axis=(1, 3))
+        self._circle = circle
+        ys, xs = np.mgrid[0 : cam.height, 0 : cam.width]
+        self._ball_px = np.hypot(xs - circle.cx, ys - circle.cy) < circle.radius - cfg.rim_px
+
+    def __call__(self, frame, *, name: str = "frame") -> UnwrappedBall:
+        """Unwrap one frame ((H, W, 3) uint8 sRGB or float linear RGB, RGB order)."""
+        import cv2
+
+        from .envmap import EnvironmentMap
+
+        cfg = self.cfg
+        cam = self.geom.camera
+        arr = np.asarray(frame)
+        if arr.shape[:2] != (cam.height, cam.width):
+            raise ValueError(
+                f"{name}: expected a {cam.width}x{cam.height} frame to match the probe camera, got shape {arr.shape}"
+            )
+        linear, clipped = frame_to_linear(arr, clip_level=cfg.clip_level, name=name)
+        frac = float(clipped[self._ball_px].mean()) if self._ball_px.any() else 0.0
+        if frac > cfg.max_clipped_fraction:
+            raise ValueError(
+                f"{name}: the mirror ball is saturated ({100 * frac:.0f}% of its pixels clipped at 8-bit level {cfg.clip_level}, more than {100 * cfg.max_clipped_fraction:.0f}%); lower the exposure or use HDR frames"
+            )
+        h, ss = cfg.height, max(1, int(cfg.supersample))
+        w = 2 * h
+        samp = cv2.remap(
+            linear, self._mapx, self._mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+        )
+        data = samp.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
+        clip_s = cv2.remap(
+            clipped.astype(np.float32),
+            self._mapx,
+            self._mapy,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+        )
+        clip_t = (clip_s.reshape(h, ss, w, ss) > 0).any(axis=(1, 3)) & self.valid
+        data[~self.valid] = 0
+        if cfg.fill:
+            data = fill_masked(data, self.valid)
+        return UnwrappedBall(EnvironmentMap(np.maximum(data, 0)), self.valid, clip_t, frac)
+
+
+def unwrap_ball(
+    frame, geom: BallGeometry, cfg: UnwrapConfig = UnwrapConfig(), *, name: str = "frame"
+) -> UnwrappedBall:
+    """Unwrap one ball frame into a lat-long map (see :class:`BallUnwrapper` for video)."""
+    return BallUnwrapper(geom, cfg)(frame, name=name)

@@ -1,0 +1,701 @@
+"""Numba kernels of the lighting package (plain arrays in and out).
+
+Every kernel here has a slow numpy twin in ``lighting/_reference.py``; the tests compare them.
+
+Shading layout (:func:`shade_points`): points are processed in chunks of ``_CHUNK``; each
+chunk's normals and mirrored view vectors are transposed into small structure-of-arrays
+buffers that stay in L1, then the lights are walked four at a time while the innermost loop
+runs over the chunk's points (so the compiler vectorises across points and every light's
+numbers are broadcast once per chunk). The Phong power ``max(0, r.v)^n`` of an integer
+exponent is a branch-free square-and-multiply ladder; other exponents use ``exp2(n log2 x)``
+with polynomial ``exp2``/``log2`` that vectorise (the process has no vector math library).
+Denormals are flushed to zero inside the kernel (x86 MXCSR, restored per chunk), because a
+ladder that squares small numbers would otherwise run into microcode assists.
+"""
+
+from __future__ import annotations
+
+import platform
+
+import numba as nb
+import numpy as np
+from llvmlite import ir
+from numba import prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+_CHUNK = 256
+# Row padding of the per-chunk buffers (floats): keeps rows from sitting 4 KiB apart.
+_PAD = 24
+_X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686", "x86")
+# FTZ (bit 15) and DAZ (bit 6) of the x86 MXCSR register.
+_FTZ_DAZ = np.uint32(0x8040)
+# Largest exponent the square-and-multiply ladder handles (8 levels).
+LADDER_MAX = 255
+
+# Fast-math flags without nnan/ninf, so NaN in the input propagates instead of being undefined.
+_FM = {"contract", "arcp", "nsz", "afn", "reassoc"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Intrinsics: bit casts and the floating-point control register.
+
+
+@intrinsic
+def _f32_bits(typingctx, x):
+    if not (isinstance(x, types.Float) and x.bitwidth == 32):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(32))
+
+    return types.int32(x), codegen
+
+
+@intrinsic
+def _bits_f32(typingctx, x):
+    if not isinstance(x, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):
+        v = args[0]
+        if x.bitwidth > 32:
+            v = builder.trunc(v, ir.IntType(32))
+        elif x.bitwidth < 32:
+            v = builder.sext(v, ir.IntType(32))
+        return builder.bitcast(v, ir.FloatType())
+
+    return types.float32(x), codegen
+
+
+@intrinsic
+def _get_fpcsr(typingctx):
+    """The x86 MXCSR (0 elsewhere)."""
+
+    def codegen(context, builder, sig, args):
+        i32 = ir.IntType(32)
+        ptr = cgutils.alloca_once(builder, i32)
+        builder.store(ir.Constant(i32, 0), ptr)
+        if _X86:
+            fnty = ir.FunctionType(ir.VoidType(), [ptr.type])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.stmxcsr")
+            builder.call(fn, [ptr])
+        return builder.load(ptr)
+
+    return types.uint32(), codegen
+
+
+@intrinsic
+def _set_fpcsr(typingctx, value):
+    """Load the x86 MXCSR (a no-op elsewhere)."""
+    if not isinstance(value, types.Integer):
+        return None
+
+    def codegen(context, builder, sig, args):
+        i32 = ir.IntType(32)
+        v = args[0]
+        if value.bitwidth > 32:
+            v = builder.trunc(v, i32)
+        elif value.bitwidth < 32:
+            v = builder.zext(v, i32)
+        ptr = cgutils.alloca_once(builder, i32)
+        builder.store(v, ptr)
+        if _X86:
+            fnty = ir.FunctionType(ir.VoidType(), [ptr.type])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.ldmxcsr")
+            builder.call(fn, [ptr])
+        return context.get_dummy_value()
+
+    return types.none(value), codegen
+
+
+# ---------------------------------------------------------------------------------------------
+# Vectorisable scalar maths.
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _log2f(x):
+    """log2 of a positive, finite float32 (cephes-style polynomial, ~2e-7 relative)."""
+    bits = _f32_bits(x)
+    expo = np.float32(bits >> 23) - np.float32(127.0)
+    m = _bits_f32((bits & 0x007FFFFF) | 0x3F800000)  # mantissa in [1, 2)
+    big = m > np.float32(1.41421356)
+    m = np.float32(0.5) * m if big else m
+    expo = expo + np.float32(1.0) if big else expo
+    t = m - np.float32(1.0)
+    z = t * t
+    y = np.float32(7.0376836292e-2)
+    y = y * t - np.float32(1.1514610310e-1)
+    y = y * t + np.float32(1.1676998740e-1)
+    y = y * t - np.float32(1.2420140846e-1)
+    y = y * t + np.float32(1.4249322787e-1)
+    y = y * t - np.float32(1.6668057665e-1)
+    y = y * t + np.float32(2.0000714765e-1)
+    y = y * t - np.float32(2.4999993993e-1)
+    y = y * t + np.float32(3.3333331174e-1)
+    ln = t + (y * t * z - np.float32(0.5) * z)
+    return expo + ln * np.float32(1.4426950408889634)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _exp2f_neg(x):
+    """2**x for x <= 0 (float32, ~2e-7 relative); x below -100 is clamped to -100."""
+    x = max(x, np.float32(-100.0))
+    ni = np.int32(x - np.float32(0.5))  # x <= 0: truncation is rounding to nearest
+    f = x - np.float32(ni)  # in [-0.5, 0.5]
+    r = f * np.float32(0.6931471805599453)
+    p = np.float32(1.9875691500e-4)
+    p = p * r + np.float32(1.3981999507e-3)
+    p = p * r + np.float32(8.3334519073e-3)
+    p = p * r + np.float32(4.1665795894e-2)
+    p = p * r + np.float32(1.6666665459e-1)
+    p = p * r + np.float32(5.0000001201e-1)
+    p = p * r * r + r + np.float32(1.0)
+    return p * _bits_f32((ni + 127) << 23)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _spec_pow(s, smin, e_int, e_flt, nlev):
+    """max(0, s)^e with s clamped below at ``smin`` (callers zero results with s <= smin).
+
+    ``nlev`` (a compile-time constant after inlining) selects the ladder of that many
+    levels for the integer exponent ``e_int`` (< 2**nlev); ``nlev == 0`` uses
+    ``exp2(e_flt * log2 s)``.
+    """
+    x = max(s, smin)
+    if nlev == 0:
+        return _exp2f_neg(e_flt * _log2f(x))
+    one = np.float32(1.0)
+    r = x if (e_int & 1) else one
+    if nlev > 1:
+        x = x * x
+        r = r * x if (e_int & 2) else r
+    if nlev > 2:
+        x = x * x
+        r = r * x if (e_int & 4) else r
+    if nlev > 3:
+        x = x * x
+        r = r * x if (e_int & 8) else r
+    if nlev > 4:
+        x = x * x
+        r = r * x if (e_int & 16) else r
+    if nlev > 5:
+        x = x * x
+        r = r * x if (e_int & 32) else r
+    if nlev > 6:
+        x = x * x
+        r = r * x if (e_int & 64) else r
+    if nlev > 7:
+        x = x * x
+        r = r * x if (e_int & 128) else r
+    return r
+
+
+# ---------------------------------------------------------------------------------------------
+# Shading.
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _lights4(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
+    """Accumulate lights k..k+3 into the chunk's irradiance and specular sums."""
+    zero = np.float32(0.0)
+    ax, ay, az = ld[k, 0], ld[k, 1], ld[k, 2]
+    bx, by, bz = ld[k + 1, 0], ld[k + 1, 1], ld[k + 1, 2]
+    cx, cy, cz = ld[k + 2, 0], ld[k + 2, 1], ld[k + 2, 2]
+    dx, dy, dz = ld[k + 3, 0], ld[k + 3, 1], ld[k + 3, 2]
+    ar, ag, ab = lc[k, 0], lc[k, 1], lc[k, 2]
+    br, bg, bb = lc[k + 1, 0], lc[k + 1, 1], lc[k + 1, 2]
+    cr, cg, cb = lc[k + 2, 0], lc[k + 2, 1], lc[k + 2, 2]
+    dr, dg, db = lc[k + 3, 0], lc[k + 3, 1], lc[k + 3, 2]
+    nx, ny, nz, mx, my, mz = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
+    er, eg, eb, sr, sg, sb = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
+    for j in range(m):
+        px, py, pz = nx[j], ny[j], nz[j]
+        qx, qy, qz = mx[j], my[j], mz[j]
+        d1 = ax * px + ay * py + az * pz
+        d2 = bx * px + by * py + bz * pz
+        d3 = cx * px + cy * py + cz * pz
+        d4 = dx * px + dy * py + dz * pz
+        s1 = ax * qx + ay * qy + az * qz
+        s2 = bx * qx + by * qy + bz * qz
+        s3 = cx * qx + cy * qy + cz * qz
+        s4 = dx * qx + dy * qy + dz * qz
+        e1, e2, e3, e4 = max(d1, zero), max(d2, zero), max(d3, zero), max(d4, zero)
+        er[j] += e1 * ar + e2 * br + e3 * cr + e4 * dr
+        eg[j] += e1 * ag + e2 * bg + e3 * cg + e4 * dg
+        eb[j] += e1 * ab + e2 * bb + e3 * cb + e4 * db
+        p1 = _spec_pow(s1, smin, e_int, e_flt, nlev)
+        p2 = _spec_pow(s2, smin, e_int, e_flt, nlev)
+        p3 = _spec_pow(s3, smin, e_int, e_flt, nlev)
+        p4 = _spec_pow(s4, smin, e_int, e_flt, nlev)
+        p1 = p1 if (d1 > zero and s1 > smin) else zero
+        p2 = p2 if (d2 > zero and s2 > smin) else zero
+        p3 = p3 if (d3 > zero and s3 > smin) else zero
+        p4 = p4 if (d4 > zero and s4 > smin) else zero
+        sr[j] += p1 * ar + p2 * br + p3 * cr + p4 * dr
+        sg[j] += p1 * ag + p2 * bg + p3 * cg + p4 * dg
+        sb[j] += p1 * ab + p2 * bb + p3 * cb + p4 * db
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _light1(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
+    """Accumulate light k alone (the remainder after blocks of four)."""
+    zero = np.float32(0.0)
+    ax, ay, az = ld[k, 0], ld[k, 1], ld[k, 2]
+    ar, ag, ab = lc[k, 0], lc[k, 1], lc[k, 2]
+    nx, ny, nz, mx, my, mz = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
+    er, eg, eb, sr, sg, sb = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
+    for j in range(m):
+        d1 = ax * nx[j] + ay * ny[j] + az * nz[j]
+        s1 = ax * mx[j] + ay * my[j] + az * mz[j]
+        e1 = max(d1, zero)
+        er[j] += e1 * ar
+        eg[j] += e1 * ag
+        eb[j] += e1 * ab
+        p1 = _spec_pow(s1, smin, e_int, e_flt, nlev)
+        p1 = p1 if (d1 > zero and s1 > smin) else zero
+        sr[j] += p1 * ar
+        sg[j] += p1 * ag
+        sb[j] += p1 * ab
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _all_lights(ld, lc, m, buf, smin, e_int, e_flt, nlev):
+    n_lights = ld.shape[0]
+    if nlev > 0:
+        # The caller pads the lights to a multiple of four (zero colours).
+        for k in range(0, n_lights, 4):
+            _lights4(ld, lc, k, m, buf, smin, e_int, e_flt, nlev)
+    else:
+        for k in range(n_lights):
+            _light1(ld, lc, k, m, buf, smin, e_int, e_flt, nlev)
+
+
+def pad_lights(light_dirs, light_colors):
+    """Lights padded with zero-colour lights to a multiple of four (C-contiguous float32)."""
+    k = light_dirs.shape[0]
+    pad = (-k) % 4
+    d = np.array(light_dirs, np.float32, order="C")  # a writeable copy
+    c = np.array(light_colors, np.float32, order="C")
+    if pad:
+        extra = np.zeros((pad, 3), np.float32)
+        extra[:, 2] = 1.0
+        d = np.concatenate([d, extra])
+        c = np.concatenate([c, np.zeros((pad, 3), np.float32)])
+    return d, c
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def shade_points(
+    normals, view_dirs, albedo, light_dirs, light_colors, sh, use_sh, ambient, ka, kd, ks, ns, out
+):
+    """The paper's eq. 3 for N points and K lights, written into ``out``.
+
+    Parameters
+    ----------
+    normals, view_dirs, albedo : (N, 3) float32, C-contiguous
+        Unit normals, unit directions toward the viewer, linear RGB albedo.
+    light_dirs, light_colors : (K, 3) float32, C-contiguous
+        Unit directions toward the lights; RGB radiance x solid angle. K must be a
+        multiple of 4 (pad with zero-colour lights: :func:`pad_lights`).
+    sh : (9, 3) float32
+        Irradiance SH coefficients (used when ``use_sh``).
+    use_sh : bool
+    ambient : (3,) float32
+        Ambient radiance I_a.
+    ka, kd, ks, ns : float
+        Material: ambient, diffuse, specular coefficients and the Phong exponent (>= 0).
+    out : (N, 3) float32
+        Written with linear RGB radiance.
+    """
+    n = normals.shape[0]
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    inv_pi = np.float32(1.0 / np.pi)
+    kd_pi = np.float32(kd) * inv_pi
+    ks_n = np.float32(ks * (ns + 2.0) / (2.0 * np.pi))
+    ar = np.float32(ka) * ambient[0]
+    ag = np.float32(ka) * ambient[1]
+    ab = np.float32(ka) * ambient[2]
+    e_flt = np.float32(ns)
+    is_int = ns == np.floor(ns) and ns <= LADDER_MAX
+    e_int = np.int64(ns) if is_int else np.int64(0)
+    # Specular terms with max(0, r.v)^n below 2^-100 are dropped (relative 1e-30).
+    if ns > 0:
+        smin = np.float32(2.0 ** (-100.0 / ns))
+    else:
+        smin = np.float32(-2.0)  # x^0 = 1 for every light above the surface
+    for c in prange(n_chunks):
+        csr = _get_fpcsr()
+        _set_fpcsr(csr | _FTZ_DAZ)
+        i0 = c * _CHUNK
+        m = min(n, i0 + _CHUNK) - i0
+        buf = np.empty((12, _CHUNK + _PAD), np.float32)
+        for j in range(m):
+            i = i0 + j
+            a, b, cc = normals[i, 0], normals[i, 1], normals[i, 2]
+            vx, vy, vz = view_dirs[i, 0], view_dirs[i, 1], view_dirs[i, 2]
+            nv2 = np.float32(2.0) * (a * vx + b * vy + cc * vz)
+            buf[0, j] = a
+            buf[1, j] = b
+            buf[2, j] = cc
+            # The mirror of v about n: r_k . v = l_k . (2 (n.v) n - v).
+            buf[3, j] = nv2 * a - vx
+            buf[4, j] = nv2 * b - vy
+            buf[5, j] = nv2 * cc - vz
+            for q in range(6, 12):
+                buf[q, j] = 0.0
+        if is_int:
+            _all_lights(light_dirs, light_colors, m, buf, smin, e_int, e_flt, 8)
+        else:
+            _all_lights(light_dirs, light_colors, m, buf, smin, e_int, e_flt, 0)
+        for j in range(m):
+            i = i0 + j
+            er, eg, eb = buf[6, j], buf[7, j], buf[8, j]
+            if use_sh:
+                x, y, z = buf[0, j], buf[1, j], buf[2, j]
+                y0 = np.float32(0.282095)
+                y1 = np.float32(0.488603) * y
+                y2 = np.float32(0.488603) * z
+                y3 = np.float32(0.488603) * x
+                y4 = np.float32(1.092548) * x * y
+                y5 = np.float32(1.092548) * y * z
+                y6 = np.float32(0.315392) * (np.float32(3.0) * z * z - np.float32(1.0))
+                y7 = np.float32(1.092548) * x * z
+                y8 = np.float32(0.546274) * (x * x - y * y)
+                for ch in range(3):
+                    v = (
+                        sh[0, ch] * y0
+                        + sh[1, ch] * y1
+                        + sh[2, ch] * y2
+                        + sh[3, ch] * y3
+                        + sh[4, ch] * y4
+                        + sh[5, ch] * y5
+                        + sh[6, ch] * y6
+                        + sh[7, ch] * y7
+                        + sh[8, ch] * y8
+                    )
+                    v = max(v, np.float32(0.0))
+                    if ch == 0:
+                        er += v
+                    elif ch == 1:
+                        eg += v
+                    else:
+                        eb += v
+            out[i, 0] = albedo[i, 0] * (ar + kd_pi * er) + ks_n * buf[9, j]
+            out[i, 1] = albedo[i, 1] * (ag + kd_pi * eg) + ks_n * buf[10, j]
+            out[i, 2] = albedo[i, 2] * (ab + kd_pi * eb) + ks_n * buf[11, j]
+        _set_fpcsr(csr)
+
+
+# ---------------------------------------------------------------------------------------------
+# Median cut (Debevec 2005) on a summed-area table.
+
+
+@nb.njit(inline="always", cache=True)
+def _sat_sum(sat, r0, r1, c0, c1):
+    """Sum of the cells [r0, r1) x [c0, c1) from an (H+1, W+1) summed-area table."""
+    return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
+
+
+@nb.njit(cache=True)
+def _best_cut(sat, r0, r1, c0, c1, along_rows):
+    """The cut index that halves the region's energy (rows or columns); -1 if unsplittable."""
+    if along_rows:
+        lo, hi = r0, r1
+    else:
+        lo, hi = c0, c1
+    if hi - lo < 2:
+        return -1
+    total = _sat_sum(sat, r0, r1, c0, c1)
+    best = lo + 1
+    best_err = np.inf
+    for s in range(lo + 1, hi):
+        if along_rows:
+            left = _sat_sum(sat, r0, s, c0, c1)
+        else:
+            left = _sat_sum(sat, r0, r1, c0, s)
+        err = abs(2.0 * left - total)
+        if err < best_err:
+            best_err = err
+            best = s
+    return best
+
+
+@nb.njit(cache=True)
+def median_cut_regions(energy, k, row_sin, by_extent):
+    """Partition a lat-long energy map into ``k`` rectangles by median cuts.
+
+    Parameters
+    ----------
+    energy : (H, W) float64
+        Luminance x solid angle per texel (>= 0).
+    k : int
+        Number of regions wanted (1 <= k <= H W).
+    row_sin : (H,) float64
+        sin(theta) of each row's centre (a region's width in radians is scaled by it).
+    by_extent : bool
+        Split next the region with the largest energy x (angular extent)^2 (what a point
+        light's irradiance error grows with); False: the largest energy.
+
+    Returns
+    -------
+    regions : (k, 4) int64
+        Rows [r0, r1) and columns [c0, c1) of every region; fewer rows when a map cannot
+        be split further (all regions single texels).
+
+    Each split cuts the region across its longer side (height in radians against width in
+    radians times sin(theta) at its middle row) where the energy on both sides is closest
+    to equal, as in Debevec's median cut.
+    """
+    h, w = energy.shape
+    sat = np.zeros((h + 1, w + 1))
+    for i in range(h):
+        run = 0.0
+        for j in range(w):
+            run += energy[i, j]
+            sat[i + 1, j + 1] = sat[i, j + 1] + run
+    regions = np.zeros((k, 4), np.int64)
+    prio = np.zeros(k)
+    regions[0, 0] = 0
+    regions[0, 1] = h
+    regions[0, 2] = 0
+    regions[0, 3] = w
+    dtheta = np.pi / h
+    dphi = 2 * np.pi / w
+    n = 1
+    prio[0] = _region_priority(sat, 0, h, 0, w, row_sin, dtheta, dphi, by_extent)
+    while n < k:
+        best = -1
+        best_p = -1.0
+        for q in range(n):
+            if prio[q] > best_p:
+                best_p = prio[q]
+                best = q
+        if best < 0:
+            break
+        r0, r1, c0, c1 = regions[best, 0], regions[best, 1], regions[best, 2], regions[best, 3]
+        height = (r1 - r0) * dtheta
+        width = (c1 - c0) * dphi * row_sin[(r0 + r1 - 1) // 2]
+        along_rows = height >= width
+        s = _best_cut(sat, r0, r1, c0, c1, along_rows)
+        if s < 0:
+            along_rows = not along_rows
+            s = _best_cut(sat, r0, r1, c0, c1, along_rows)
+        if s < 0:
+            prio[best] = -1.0  # a single texel
+            continue
+        if along_rows:
+            regions[best, 1] = s
+            regions[n, 0] = s
+            regions[n, 1] = r1
+            regions[n, 2] = c0
+            regions[n, 3] = c1
+        else:
+            regions[best, 3] = s
+            regions[n, 0] = r0
+            regions[n, 1] = r1
+            regions[n, 2] = s
+            regions[n, 3] = c1
+        for q in (best, n):
+            prio[q] = _region_priority(
+                sat,
+                regions[q, 0],
+                regions[q, 1],
+                regions[q, 2],
+                regions[q, 3],
+                row_sin,
+                dtheta,
+                dphi,
+                by_extent,
+            )
+        n += 1
+    return regions[:n]
+
+
+@nb.njit(cache=True)
+def _region_priority(sat, r0, r1, c0, c1, row_sin, dtheta, dphi, by_extent):
+    if r1 - r0 < 2 and c1 - c0 < 2:
+        return -1.0
+    e = _sat_sum(sat, r0, r1, c0, c1)
+    if not by_extent:
+        return e
+    height = (r1 - r0) * dtheta
+    width = (c1 - c0) * dphi * row_sin[(r0 + r1 - 1) // 2]
+    return e * (height * height + width * width) + 1e-300
+
+
+# ---------------------------------------------------------------------------------------------
+# Ball frames: per-pixel cell sums (LL / CA sampling straight from the probe image).
+
+
+@nb.njit(cache=True)
+def accumulate_cells_u8(frame, pix, cell, weight, lut, n_cells, clip_level):
+    """Weighted sums of linear radiance per cell from an 8-bit sRGB frame.
+
+    Parameters
+    ----------
+    frame : (H, W, 3) uint8
+    pix : (P,) int64
+        Flat pixel indices (row * W + col).
+    cell : (P,) int64
+        Cell of each pixel.
+    weight : (P,) float32
+        Weight of each pixel (its solid angle).
+    lut : (256,) float32
+        sRGB code -> linear value.
+    n_cells : int
+    clip_level : int
+        Codes at or above it count as clipped.
+
+    Returns
+    -------
+    sums : (n_cells, 3) float64
+    n_clipped : int
+        Pixels with a clipped channel.
+    """
+    flat = frame.reshape(-1, 3)
+    out = np.zeros((n_cells, 3))
+    n_clipped = 0
+    for p in range(pix.shape[0]):
+        q = pix[p]
+        c = cell[p]
+        wgt = weight[p]
+        a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+        if a >= clip_level or b >= clip_level or d >= clip_level:
+            n_clipped += 1
+        out[c, 0] += wgt * lut[a]
+        out[c, 1] += wgt * lut[b]
+        out[c, 2] += wgt * lut[d]
+    return out, n_clipped
+
+
+@nb.njit(cache=True)
+def accumulate_cells_f32(frame, pix, cell, weight, n_cells):
+    """As :func:`accumulate_cells_u8` for a linear float32 frame (H, W, 3).
+
+    Returns the sums and the number of pixels with a negative or non-finite channel.
+    """
+    flat = frame.reshape(-1, 3)
+    out = np.zeros((n_cells, 3))
+    n_bad = 0
+    for p in range(pix.shape[0]):
+        q = pix[p]
+        c = cell[p]
+        wgt = weight[p]
+        a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+        # Written so that NaN fails every comparison: a pixel is good only if all hold.
+        if not (a >= 0 and b >= 0 and d >= 0 and a < np.inf and b < np.inf and d < np.inf):
+            n_bad += 1
+        out[c, 0] += wgt * a
+        out[c, 1] += wgt * b
+        out[c, 2] += wgt * d
+    return out, n_bad
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def shade_points_visible(
+    normals,
+    view_dirs,
+    albedo,
+    light_dirs,
+    light_colors,
+    visible,
+    sh,
+    use_sh,
+    ambient,
+    ka,
+    kd,
+    ks,
+    ns,
+    out,
+):
+    """:func:`shade_points` with a per point and light visibility (shadows).
+
+    ``visible`` : (K, N) uint8 — 1 where light k reaches point i. The SH term and the
+    ambient term are not shadowed. One light at a time (the quality mode's kernel).
+    """
+    n = normals.shape[0]
+    n_lights = light_dirs.shape[0]
+    inv_pi = np.float32(1.0 / np.pi)
+    kd_pi = np.float32(kd) * inv_pi
+    ks_n = np.float32(ks * (ns + 2.0) / (2.0 * np.pi))
+    e_flt = np.float32(ns)
+    is_int = ns == np.floor(ns) and ns <= LADDER_MAX
+    e_int = np.int64(ns) if is_int else np.int64(0)
+    if ns > 0:
+        smin = np.float32(2.0 ** (-100.0 / ns))
+    else:
+        smin = np.float32(-2.0)
+    zero = np.float32(0.0)
+    n_chunks = (n + _CHUNK - 1) // _CHUNK
+    for c in prange(n_chunks):
+        csr = _get_fpcsr()
+        _set_fpcsr(csr | _FTZ_DAZ)
+        i0 = c * _CHUNK
+        m = min(n, i0 + _CHUNK) - i0
+        buf = np.empty((12, _CHUNK + _PAD), np.float32)
+        for j in range(m):
+            i = i0 + j
+            a, b, cc = normals[i, 0], normals[i, 1], normals[i, 2]
+            vx, vy, vz = view_dirs[i, 0], view_dirs[i, 1], view_dirs[i, 2]
+            nv2 = np.float32(2.0) * (a * vx + b * vy + cc * vz)
+            buf[0, j] = a
+            buf[1, j] = b
+            buf[2, j] = cc
+            buf[3, j] = nv2 * a - vx
+            buf[4, j] = nv2 * b - vy
+            buf[5, j] = nv2 * cc - vz
+            for q in range(6, 12):
+                buf[q, j] = 0.0
+        for k in range(n_lights):
+            lx, ly, lz = light_dirs[k, 0], light_dirs[k, 1], light_dirs[k, 2]
+            lr, lg, lb = light_colors[k, 0], light_colors[k, 1], light_colors[k, 2]
+            for j in range(m):
+                vis = np.float32(visible[k, i0 + j])
+                d1 = lx * buf[0, j] + ly * buf[1, j] + lz * buf[2, j]
+                s1 = lx * buf[3, j] + ly * buf[4, j] + lz * buf[5, j]
+                e1 = max(d1, zero) * vis
+                buf[6, j] += e1 * lr
+                buf[7, j] += e1 * lg
+                buf[8, j] += e1 * lb
+                if is_int:
+                    p1 = _spec_pow(s1, smin, e_int, e_flt, 8)
+                else:
+                    p1 = _spec_pow(s1, smin, e_int, e_flt, 0)
+                p1 = p1 * vis if (d1 > zero and s1 > smin) else zero
+                buf[9, j] += p1 * lr
+                buf[10, j] += p1 * lg
+                buf[11, j] += p1 * lb
+        ar = np.float32(ka) * ambient[0]
+        ag = np.float32(ka) * ambient[1]
+        ab = np.float32(ka) * ambient[2]
+        for j in range(m):
+            i = i0 + j
+            er, eg, eb = buf[6, j], buf[7, j], buf[8, j]
+            if use_sh:
+                x, y, z = buf[0, j], buf[1, j], buf[2, j]
+                basis = (
+                    np.float32(0.282095),
+                    np.float32(0.488603) * y,
+                    np.float32(0.488603) * z,
+                    np.float32(0.488603) * x,
+                    np.float32(1.092548) * x * y,
+                    np.float32(1.092548) * y * z,
+                    np.float32(0.315392) * (np.float32(3.0) * z * z - np.float32(1.0)),
+                    np.float32(1.092548) * x * z,
+                    np.float32(0.546274) * (x * x - y * y),
+                )
+                vr = zero
+                vg = zero
+                vb = zero
+                for q in range(9):
+                    vr += sh[q, 0] * basis[q]
+                    vg += sh[q, 1] * basis[q]
+                    vb += sh[q, 2] * basis[q]
+                er += max(vr, zero)
+                eg += max(vg, zero)
+                eb += max(vb, zero)
+            out[i, 0] = albedo[i, 0] * (ar + kd_pi * er) + ks_n * buf[9, j]
+            out[i, 1] = albedo[i, 1] * (ag + kd_pi * eg) + ks_n * buf[10, j]
+            out[i, 2] = albedo[i, 2] * (ab + kd_pi * eb) + ks_n * buf[11, j]
+        _set_fpcsr(csr)

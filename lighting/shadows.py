@@ -1,0 +1,295 @@
+"""Shadow rays with Embree (the optional ``embreex`` package), for the quality mode.
+
+For every shaded point and every light above its surface, one occlusion ray from the point
+(pushed off the surface along its normal) toward the light: is the light blocked by the
+object? The object is a triangle mesh or a set of oriented discs (surfels, each made a small
+polygon of triangles).
+
+``embreex`` is imported only when a :class:`ShadowScene` is made; without it that raises an
+ImportError that says so and carries the original message. Embree's ``run`` holds the GIL
+(two threads trace no faster than one, measured), so both cores are used by a helper process
+that traces half of the points (``workers=2``), while this process traces the other half.
+"""
+
+from __future__ import annotations
+
+import atexit
+import itertools
+
+import numpy as np
+
+_SCENE_IDS = itertools.count(1)
+_POOL = None  # the helper process (_Helper)
+_WORKER_SCENES: dict = {}  # in the helper process: scene id -> embree scene
+_SENT_SCENE = 0  # in this process: the scene id the helper holds
+
+
+def import_embree():
+    """The embreex modules (rtcore_scene, mesh_construction), or a clear ImportError."""
+    try:
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+    except ImportError as e:  # pragma: no cover - exercised with embreex hidden
+        raise ImportError(
+            f"shadow rays need the optional package 'embreex' (pip install embreex), which failed to import: {e}"
+        ) from e
+    return rtcore_scene, TriangleMesh
+
+
+def _build(triangles: np.ndarray):
+    rtcore_scene, TriangleMesh = import_embree()
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene, np.ascontiguousarray(triangles, np.float32))
+    return scene
+
+
+def _check_points(name: str, arr, n: int | None = None) -> np.ndarray:
+    a = np.asarray(arr, np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or (n is not None and len(a) != n):
+        want = f"({n}, 3)" if n is not None else "(N, 3)"
+        raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected finite values, got NaN or Inf")
+    return a
+
+
+def disc_triangles(centers, normals, radii, segments: int = 6) -> np.ndarray:
+    """Oriented discs as triangle fans: (N * segments, 3, 3) float32.
+
+    Each disc becomes a regular polygon of ``segments`` sides with the disc's area.
+
+    Parameters
+    ----------
+    centers, normals : (N, 3) float
+        Disc centres (metres) and unit normals.
+    radii : (N,) float or float
+        Disc radii (metres).
+    """
+    c = _check_points("centers", centers)
+    n = _check_points("normals", normals, len(c))
+    r = np.broadcast_to(np.asarray(radii, np.float64), (len(c),))
+    if not np.all(np.isfinite(r)) or np.any(r <= 0):
+        raise ValueError("radii: expected finite positive radii")
+    if segments < 3:
+        raise ValueError(f"segments: expected >= 3, got {segments}")
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    # Polygon with the disc's area: (s / 2) R^2 sin(2 pi / s) = pi r^2.
+    rp = r * np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
+    ang = np.arange(segments + 1) * (2 * np.pi / segments)
+    ring = c[:, None, :] + rp[:, None, None] * (
+        np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
+    )
+    tri = np.empty((len(c), segments, 3, 3))
+    tri[:, :, 0] = c[:, None, :]
+    tri[:, :, 1] = ring[:, :-1]
+    tri[:, :, 2] = ring[:, 1:]
+    return tri.reshape(-1, 3, 3).astype(np.float32)
+
+
+class ShadowScene:
+    """An occluder for shadow rays.
+
+    Parameters
+    ----------
+    triangles : (T, 3, 3) float
+        Triangle vertices, world, metres.
+    """
+
+    def __init__(self, triangles):
+        tri = np.asarray(triangles, np.float32)
+        if tri.ndim != 3 or tri.shape[1:] != (3, 3) or len(tri) == 0:
+            raise ValueError(f"triangles: expected shape (T, 3, 3) with T >= 1, got {tri.shape}")
+        if not np.all(np.isfinite(tri)):
+            raise ValueError("triangles: expected finite vertices, got NaN or Inf")
+        self.triangles = np.ascontiguousarray(tri)
+        self._scene = _build(self.triangles)
+        self._id = next(_SCENE_IDS)
+        lo, hi = self.triangles.reshape(-1, 3).min(0), self.triangles.reshape(-1, 3).max(0)
+        self.diagonal = float(np.linalg.norm(hi - lo))
+
+    @classmethod
+    def from_mesh(cls, vertices, faces) -> ShadowScene:
+        """From a mesh: vertices (V, 3) float, faces (F, 3) int."""
+        v = _check_points("vertices", vertices)
+        f = np.asarray(faces)
+        if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
+            raise ValueError(f"faces: expected an (F, 3) integer array, got {f.dtype} {f.shape}")
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError(f"faces: indices must be in [0, {len(v)}), got {f.min()}..{f.max()}")
+        return cls(v[f])
+
+    @classmethod
+    def from_discs(cls, centers, normals, radii, segments: int = 6) -> ShadowScene:
+        """From oriented discs (surfels); see :func:`disc_triangles`."""
+        return cls(disc_triangles(centers, normals, radii, segments))
+
+    def occluded(self, origins, directions) -> np.ndarray:
+        """(R,) bool: does the ray from each origin along its unit direction hit the scene?"""
+        o = np.ascontiguousarray(origins, np.float32)
+        d = np.ascontiguousarray(directions, np.float32)
+        if o.shape != d.shape or o.ndim != 2 or o.shape[1] != 3:
+            raise ValueError(
+                f"origins, directions: expected two (R, 3) arrays, got {o.shape} and {d.shape}"
+            )
+        if len(o) == 0:
+            return np.zeros(0, bool)
+        return self._scene.run(o, d, query="OCCLUDED") != -1
+
+    def light_visibility(
+        self,
+        points,
+        normals,
+        light_dirs,
+        *,
+        bias: float | None = None,
+        workers: int = 2,
+        batch: int = 1 << 20,
+    ) -> np.ndarray:
+        """Which lights reach which points.
+
+        Parameters
+        ----------
+        points, normals : (N, 3) float
+            Shaded points (world, metres) and their unit normals.
+        light_dirs : (K, 3) float
+            Unit directions toward the (distant) lights.
+        bias : float, optional
+            Ray origins are pushed this far along the normal (metres; default 1e-4 of the
+            scene's bounding-box diagonal) against self-shadowing.
+        workers : int
+            1: trace here; 2: a helper process traces half the points at the same time.
+        batch : int
+            Rays traced per call (memory bound).
+
+        Returns
+        -------
+        (N, K) bool
+            True where the light is above the surface (n . l > 0) and not blocked.
+        """
+        p = _check_points("points", points)
+        n = _check_points("normals", normals, len(p))
+        ld = _check_points("light_dirs", light_dirs)
+        if workers not in (1, 2):
+            raise ValueError(f"workers: expected 1 or 2, got {workers}")
+        b = 1e-4 * self.diagonal if bias is None else float(bias)
+        origins = (p + b * n).astype(np.float32)
+        n32 = n.astype(np.float32)
+        ld32 = ld.astype(np.float32)
+        if workers == 1 or len(p) < 4096:
+            return _visibility(self._scene, origins, n32, ld32, batch)
+        global _SENT_SCENE
+        half = len(p) // 2
+        helper = _pool()
+        send = None if _SENT_SCENE == self._id else self.triangles
+        helper.send(self._id, send, origins[half:], n32[half:], ld32, batch)
+        _SENT_SCENE = self._id
+        first = _visibility(self._scene, origins[:half], n32[:half], ld32, batch)
+        packed, shape = helper.receive()
+        second = np.unpackbits(packed, count=shape[0] * shape[1]).reshape(shape).astype(bool)
+        return np.concatenate([first, second])
+
+
+def _visibility(scene, origins, normals, light_dirs, batch) -> np.ndarray:
+    n_pts, k = len(origins), len(light_dirs)
+    vis = np.zeros((n_pts, k), bool)
+    if n_pts == 0 or k == 0:
+        return vis
+    step = max(1, batch // k)
+    for i in range(0, n_pts, step):
+        o = origins[i : i + step]
+        up = (normals[i : i + step] @ light_dirs.T) > 0
+        pi, li = np.nonzero(up)
+        if len(pi) == 0:
+            continue
+        hit = scene.run(
+            np.ascontiguousarray(o[pi]), np.ascontiguousarray(light_dirs[li]), query="OCCLUDED"
+        )
+        blk = up.copy()
+        blk[pi, li] = hit == -1
+        vis[i : i + step] = blk
+    return vis
+
+
+def _worker_visibility(scene_id, triangles, origins, normals, light_dirs, batch):
+    """Runs in the helper process; keeps the most recent scene built."""
+    scene = _WORKER_SCENES.get(scene_id)
+    if scene is None:
+        if triangles is None:
+            raise RuntimeError(f"shadow helper: scene {scene_id} was never sent")
+        _WORKER_SCENES.clear()
+        scene = _WORKER_SCENES[scene_id] = _build(triangles)
+    vis = _visibility(scene, origins, normals, light_dirs, batch)
+    return np.packbits(vis), vis.shape
+
+
+class _Helper:
+    """A helper Python process running :func:`_worker_visibility` on request.
+
+    Started as ``python -m lighting._shadow_worker`` with pickled messages over its standard
+    input and output, so nothing of the caller's main module is re-imported (unlike
+    multiprocessing's spawn) and no thread state is inherited (unlike fork).
+    """
+
+    def __init__(self):
+        import os
+        import subprocess
+        import sys
+
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "lighting._shadow_worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+        )
+
+    def send(self, *args) -> None:
+        import pickle
+        import struct
+
+        body = pickle.dumps(args, protocol=pickle.HIGHEST_PROTOCOL)
+        self.proc.stdin.write(struct.pack("<Q", len(body)))
+        self.proc.stdin.write(body)
+        self.proc.stdin.flush()
+
+    def receive(self):
+        import pickle
+        import struct
+
+        head = self.proc.stdout.read(8)
+        if len(head) < 8:
+            raise RuntimeError("shadow helper process ended unexpectedly")
+        (size,) = struct.unpack("<Q", head)
+        ok, value = pickle.loads(self.proc.stdout.read(size))
+        if not ok:
+            raise RuntimeError(f"shadow helper process failed: {value}")
+        return value
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=5)
+        except Exception:  # noqa: BLE001 - best effort at exit
+            self.proc.kill()
+
+
+def _pool() -> _Helper:
+    global _POOL
+    if _POOL is None or _POOL.proc.poll() is not None:
+        _POOL = _Helper()
+        atexit.register(_POOL.close)
+    return _POOL
+
+
+def shutdown_workers() -> None:
+    """Stop the helper process (it starts again when next needed)."""
+    global _POOL, _SENT_SCENE
+    _SENT_SCENE = 0
+    if _POOL is not None:
+        _POOL.close()
+        _POOL = None

@@ -1,0 +1,367 @@
+"""Temporal stability of sampled lights over video, and the mirror-ball video pipeline.
+
+Re-running median cut on every frame of a slowly changing environment makes lights jump:
+a small change of the map moves a cut, and a light moves with it. :class:`TemporalSampler`
+keeps the partition instead: each frame's lights are the energy centroids and sums of the
+*previous* regions over the *new* map, which change continuously with the map. The
+partition is renewed when it has gone stale (the energy balance between regions drifted)
+or after ``refresh_frames``, and the change is cross-faded over ``fade_frames`` frames
+(old and new lights together, weights summing to one), so nothing jumps. The hybrid keeps
+its threshold quantile and the partition of the excess; its colours and SH are refitted
+every frame (a strictly convex fit, continuous in the map).
+
+:func:`flicker_ratio` measures what the issue asks: the frame-to-frame change of a relit
+static sphere under the sampled lights, against the change of the exact result.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .envmap import EnvironmentMap, texel_directions
+from .lights import LightSet, Material
+from .sampling import (
+    METHODS,
+    SamplerConfig,
+    _regions_to_lights,
+    _work_map,
+    exact_irradiance,
+    fibonacci_sphere,
+    fit_lights_and_sh,
+    hybrid_thresholds,
+    light_irradiance,
+    median_cut_regions,
+    relative_rms,
+    sample_lights,
+    split_at_threshold,
+)
+
+
+@dataclass(frozen=True)
+class TemporalConfig:
+    """How :class:`TemporalSampler` keeps lights steady.
+
+    Attributes
+    ----------
+    refresh_frames : int
+        Renew the partition at least this often (0: only when stale).
+    stale_ratio : float
+        Renew when the largest region's share of the energy exceeds this many times its
+        share right after partitioning.
+    fade_frames : int
+        Frames over which an old and a new partition are cross-faded.
+    """
+
+    refresh_frames: int = 120
+    stale_ratio: float = 1.5
+    fade_frames: int = 8
+
+    def __post_init__(self):
+        if self.refresh_frames < 0 or self.fade_frames < 0 or self.stale_ratio <= 1:
+            raise ValueError(
+                "TemporalConfig: refresh_frames, fade_frames >= 0 and stale_ratio > 1 expected"
+            )
+
+
+def _scaled(ls: LightSet, w: float) -> LightSet:
+    return LightSet(ls.directions, ls.colors * w, None if ls.sh is None else ls.sh * w)
+
+
+def _union(a: LightSet, b: LightSet) -> LightSet:
+    sh = None
+    if a.sh is not None or b.sh is not None:
+        sh = (0 if a.sh is None else a.sh) + (0 if b.sh is None else b.sh)
+    return LightSet(
+        np.concatenate([a.directions, b.directions]), np.concatenate([a.colors, b.colors]), sh
+    )
+
+
+class TemporalSampler:
+    """Samples lights frame after frame without flicker (see the module doc).
+
+    Parameters
+    ----------
+    k : int
+    method : str
+        One of :data:`lighting.sampling.METHODS`; ``ll``, ``ca`` and ``sh`` are continuous
+        in the map already and pass through.
+    cfg : SamplerConfig, optional
+    temporal : TemporalConfig, optional
+    """
+
+    def __init__(self, k: int, method: str = "hybrid", cfg=None, temporal=None):
+        if method not in METHODS:
+            raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+        self.k = k
+        self.method = method
+        self.cfg = cfg or SamplerConfig()
+        self.temporal = temporal or TemporalConfig()
+        self._regions = None
+        self._old_regions = None
+        self._fade = 0
+        self._age = 0
+        self._share0 = 1.0
+        self._quantile = None
+        self._fit = None
+
+    def reset(self) -> None:
+        """Forget the partition (the next frame partitions afresh, without a fade)."""
+        self._regions = self._old_regions = None
+        self._fade = self._age = 0
+
+    # -- the per-region light sets -------------------------------------------------------
+    def _lights(self, env: EnvironmentMap, regions) -> LightSet:
+        if self.method == "median_cut":
+            return _regions_to_lights(
+                env.data, env.solid_angles(), env.directions(), regions, self.cfg.first_moment
+            )
+        residual, excess = split_at_threshold(env, self._threshold(env))
+        if excess.data.max() <= 0 or len(regions) == 0:
+            dirs = np.zeros((0, 3))
+        else:
+            dirs = _regions_to_lights(
+                excess.data, excess.solid_angles(), excess.directions(), regions, True
+            ).directions
+        normals, target = self._fit_target(env)
+        colors, sh, _ = fit_lights_and_sh(dirs, normals, target)
+        return LightSet(dirs, colors, sh=sh.astype(np.float32))
+
+    def _threshold(self, env) -> float:
+        return float(hybrid_thresholds(env, [self._quantile])[0])
+
+    def _fit_target(self, env):
+        h = max(4, min(self.cfg.hybrid_eval_height, env.height))
+        h = max(h, int(np.ceil(np.sqrt(4 * (self.k + 9) / 2))))
+        normals = texel_directions(h).reshape(-1, 3)
+        coarse = env.downsampled(min(env.height, 2 * h))
+        return normals, exact_irradiance(coarse, normals)
+
+    def _partition(self, env: EnvironmentMap):
+        if self.method == "median_cut":
+            return median_cut_regions(env, self.k, by_extent=self.cfg.median_cut_by_extent)
+        if self._quantile is None or self._age == 0:
+            self._quantile = self._choose_quantile(env)
+        _, excess = split_at_threshold(env, self._threshold(env))
+        if excess.data.max() <= 0:
+            return np.zeros((0, 4), np.int64)
+        return median_cut_regions(excess, self.k, by_extent=self.cfg.median_cut_by_extent)
+
+    def _choose_quantile(self, env) -> float:
+        """The hybrid's quantile with the smallest irradiance error on this map."""
+        normals = fibonacci_sphere(max(1000, 4 * (self.k + 9)))
+        exact = exact_irradiance(env, normals)
+        best, best_err = self.cfg.hybrid_quantiles[0], np.inf
+        for q in self.cfg.hybrid_quantiles:
+            self._quantile = q
+            _, excess = split_at_threshold(env, self._threshold(env))
+            regions = (
+                median_cut_regions(excess, self.k, by_extent=self.cfg.median_cut_by_extent)
+                if excess.data.max() > 0
+                else np.zeros((0, 4), np.int64)
+            )
+            err = relative_rms(light_irradiance(self._lights(env, regions), normals), exact)
+            if err < best_err:
+                best, best_err = q, err
+        return best
+
+    def _max_share(self, env, regions) -> float:
+        if len(regions) == 0:
+            return 1.0
+        src = env
+        if self.method == "hybrid":
+            _, src = split_at_threshold(env, self._threshold(env))
+        e = (src.data.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])) * src.solid_angles()
+        tot = e.sum()
+        if tot <= 0:
+            return 1.0
+        return max(e[r0:r1, c0:c1].sum() for r0, r1, c0, c1 in regions) / tot
+
+    # -- per frame ---------------------------------------------------------------------------
+    def __call__(self, source) -> LightSet:
+        """The lights of the next frame (an EnvironmentMap or an UnwrappedBall)."""
+        env = source if isinstance(source, EnvironmentMap) else getattr(source, "env", None)
+        if not isinstance(env, EnvironmentMap):
+            raise TypeError(
+                f"source: expected an EnvironmentMap or an UnwrappedBall, got {type(source).__name__}"
+            )
+        if self.method in ("ll", "ca", "sh"):
+            return sample_lights(env, self.k, self.method, self.cfg)
+        env = _work_map(env, self.cfg)
+        tc = self.temporal
+        if self._regions is None:
+            self._age = 0
+            self._regions = self._partition(env)
+            self._share0 = self._max_share(env, self._regions)
+        else:
+            self._age += 1
+            stale = self._max_share(env, self._regions) > tc.stale_ratio * self._share0
+            due = tc.refresh_frames and self._age >= tc.refresh_frames
+            if (stale or due) and self._fade == 0:
+                self._old_regions = self._regions
+                self._age = 0
+                self._regions = self._partition(env)
+                self._share0 = self._max_share(env, self._regions)
+                self._fade = tc.fade_frames
+        new = self._lights(env, self._regions)
+        if self._fade > 0 and self._old_regions is not None:
+            w = 1.0 - self._fade / (tc.fade_frames + 1)
+            old = self._lights(env, self._old_regions)
+            self._fade -= 1
+            if self._fade == 0:
+                self._old_regions = None
+            return _union(_scaled(old, 1 - w), _scaled(new, w))
+        return new
+
+
+# ---------------------------------------------------------------------------------------------
+# Measuring flicker.
+
+
+def sphere_normals(size: int = 64) -> np.ndarray:
+    """(P, 3) float32 normals of the visible pixels of a unit sphere seen along -Z
+    (orthographic, ``size`` x ``size`` image, viewer at +Z)."""
+    y, x = np.mgrid[0:size, 0:size]
+    u = (x + 0.5) / size * 2 - 1
+    v = 1 - (y + 0.5) / size * 2
+    inside = u * u + v * v < 1
+    n = np.stack([u, v, np.sqrt(np.maximum(1 - u * u - v * v, 0))], axis=-1)[inside]
+    return n.astype(np.float32)
+
+
+def relit_sphere(lights: LightSet, material: Material, size: int = 64, albedo=0.8) -> np.ndarray:
+    """(P, 3) float32 radiance of the visible pixels of a sphere relit by ``lights``."""
+    from .shading import shade
+
+    n = sphere_normals(size)
+    view = np.broadcast_to(np.array([0.0, 0.0, 1.0], np.float32), n.shape).copy()
+    alb = np.broadcast_to(np.asarray(albedo, np.float32), n.shape).copy()
+    return shade(n, view, alb, lights, material)
+
+
+def flicker_ratio(sampled: list, exact: list) -> float:
+    """Mean frame-to-frame RMS change of the sampled images over that of the exact ones.
+
+    1 means the sampled result changes exactly as much as the truth; flicker shows as more.
+    """
+    if len(sampled) != len(exact) or len(sampled) < 2:
+        raise ValueError("sampled, exact: expected two sequences of the same length >= 2")
+
+    def change(seq):
+        return np.mean(
+            [
+                np.sqrt(np.mean((np.asarray(b) - np.asarray(a)) ** 2))
+                for a, b in zip(seq[:-1], seq[1:], strict=True)
+            ]
+        )
+
+    ref = change(exact)
+    return float(change(sampled) / ref) if ref > 0 else np.inf
+
+
+# ---------------------------------------------------------------------------------------------
+# Mirror-ball video -> lights.
+
+
+@dataclass(frozen=True)
+class VideoConfig:
+    """The mirror-ball video pipeline.
+
+    Attributes
+    ----------
+    keep_last_on_loss : bool
+        When the ball is not found in a frame, return the previous frame's lights with a
+        warning instead of raising (raising is the default).
+    move_tolerance_px : float
+        The ball geometry (and the samplers' precomputation) is renewed when the tracked
+        circle moves or grows more than this.
+    ball_radius : float
+        Ball radius in metres when placing the ball from its circle (directions do not
+        depend on it).
+    """
+
+    keep_last_on_loss: bool = False
+    move_tolerance_px: float = 0.5
+    ball_radius: float = 1.0
+
+
+class BallVideoLights:
+    """Frames of a mirror-ball video in, light sets out: track the ball, place it in the
+    probe camera's world, sample (LL / CA straight from the pixels; other methods through
+    an unwrapped map and a :class:`TemporalSampler`).
+
+    Parameters
+    ----------
+    camera : camera-like
+        The probe camera (``K``, ``R``, ``t``, ``width``, ``height``).
+    k, method, cfg : see :func:`lighting.sampling.sample_lights`
+    detect : BallDetectConfig, optional
+    unwrap : UnwrapConfig, optional
+    video : VideoConfig, optional
+    initial : BallCircle, optional
+        The user's circle for the first frame (no search then).
+    """
+
+    def __init__(
+        self,
+        camera,
+        k: int,
+        method: str = "ll",
+        cfg=None,
+        *,
+        detect=None,
+        unwrap=None,
+        video=None,
+        initial=None,
+        temporal=None,
+    ):
+        from .mirrorball import BallDetectConfig, BallTracker, UnwrapConfig
+
+        self.camera = camera
+        self.k, self.method = k, method
+        self.cfg = cfg or SamplerConfig()
+        self.unwrap = unwrap or UnwrapConfig()
+        self.video = video or VideoConfig()
+        self.tracker = BallTracker(detect or BallDetectConfig(), initial)
+        self._temporal = TemporalSampler(k, method, self.cfg, temporal)
+        self._sampler = None
+        self._circle = None
+        self.last_lights: LightSet | None = None
+
+    def __call__(self, frame, *, name: str = "frame") -> LightSet:
+        from .mirrorball import BallNotFoundError, ball_from_circle
+        from .sampling import BallLightSampler
+
+        try:
+            circle = self.tracker.update(frame, name=name)
+        except BallNotFoundError as e:
+            if self.video.keep_last_on_loss and self.last_lights is not None:
+                warnings.warn(f"{e}; keeping the previous frame's lights", stacklevel=2)
+                return self.last_lights
+            raise
+        c0 = self._circle
+        moved = (
+            c0 is None
+            or max(abs(circle.cx - c0.cx), abs(circle.cy - c0.cy), abs(circle.radius - c0.radius))
+            > self.video.move_tolerance_px
+        )
+        if moved:
+            geom = ball_from_circle(self.camera, circle, self.video.ball_radius)
+            if self.method in ("ll", "ca"):
+                self._sampler = BallLightSampler(geom, self.k, self.method, self.cfg, self.unwrap)
+            else:
+                from dataclasses import replace
+
+                from .mirrorball import BallUnwrapper
+
+                h = self.cfg.work_height or self.unwrap.height
+                self._unwrapper = BallUnwrapper(geom, replace(self.unwrap, height=h))
+            self._circle = circle
+        if self.method in ("ll", "ca"):
+            lights = self._sampler(frame, name=name)
+        else:
+            lights = self._temporal(self._unwrapper(frame, name=name))
+        self.last_lights = lights
+        return lights
