@@ -1,0 +1,1590 @@
+"""numba kernels of the visual hull and its texture (plain arrays in and out).
+
+Every kernel here has a slow, obviously-correct twin in :mod:`hull._reference`; the tests
+compare the two. Nothing here validates input, logs, or knows about dataclasses: the stage
+functions in :mod:`hull.visual_hull` and :mod:`hull.texture` do that.
+
+Silhouette models (``model`` argument)
+--------------------------------------
+0 ``pixel``
+    A point (u, v) is inside when the pixel it falls in, ``mask[floor(v + .5), floor(u + .5)]``,
+    is at or above the threshold: the silhouette is a union of pixel squares.
+1 ``linear``
+    The mask is interpolated linearly over triangles (each cell between four pixel centres is
+    cut along its down-right diagonal) and a point is inside where the interpolated value is
+    at or above the threshold: the boundary is a polygon through sub-pixel crossing positions.
+
+Both models treat the pixels beyond the image as outside (value 0), so every silhouette is
+bounded by closed contours inside the rectangle ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
+
+Contours are sets of oriented edges with the inside on the left: for an edge a -> b and an
+inside point x, ``cross(b - a, x - a) > 0`` with ``cross(p, q) = p_x q_y - p_y q_x`` in image
+coordinates (x right, y down).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+MODEL_PIXEL = 0
+MODEL_LINEAR = 1
+
+# Capacity of a ray's interval list. A ray whose list would grow past it keeps its nearest
+# intervals: the first surface is what is asked for, and a farther interval matters only if
+# every nearer one is carved later.
+MAX_INTERVALS = 16
+
+_INF = np.inf
+
+
+# ----------------------------------------------------------------------------- contours
+@njit(cache=True, error_model="numpy", nogil=True)
+def mask_bbox(mask, thr):
+    """Inclusive bounding box (i0, i1, j0, j1) of ``mask >= thr``; i0 > i1 when empty."""
+    H, W = mask.shape
+    i0, i1, j0, j1 = H, -1, W, -1
+    for i in range(H):
+        cnt = 0
+        for j in range(W):  # a plain count: vectorised
+            cnt += mask[i, j] >= thr
+        if cnt == 0:
+            continue
+        lo = 0
+        while mask[i, lo] < thr:
+            lo += 1
+        hi = W - 1
+        while mask[i, hi] < thr:
+            hi -= 1
+        if i < i0:
+            i0 = i
+        i1 = i
+        j0 = min(j0, lo)
+        j1 = max(j1, hi)
+    return i0, i1, j0, j1
+
+
+@njit(cache=True, error_model="numpy")
+def _val(mask, i, j):
+    H, W = mask.shape
+    if i < 0 or j < 0 or i >= H or j >= W:
+        return 0.0
+    return np.float64(mask[i, j])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def contour_pixel(mask, thr):
+    """Oriented boundary edges of the pixel-square silhouette.
+
+    Returns
+    -------
+    verts : (V, 2) float64, image coordinates (x, y) of the pixel corners used
+    edges : (E, 2) int32, vertex indices (a, b) of each oriented edge
+    bbox : (4,) int64, (i0, i1, j0, j1) inclusive box of the pixels at or above ``thr``
+    """
+    H, W = mask.shape
+    i0, i1, j0, j1 = mask_bbox(mask, thr)
+    bbox = np.array([i0, i1, j0, j1], np.int64)
+    if i0 > i1:
+        return np.zeros((0, 2)), np.zeros((0, 2), np.int32), bbox
+    # corner (i + .5, j + .5) for i in [i0 - 1, i1], j in [j0 - 1, j1]
+    ch = i1 - i0 + 2
+    cw = j1 - j0 + 2
+    cid = np.full((ch, cw), -1, np.int32)
+    cap = 4 * (ch + cw) + 16
+    verts = np.empty((cap, 2))
+    edges = np.empty((cap, 2), np.int32)
+    nv = 0
+    ne = 0
+    for i in range(i0 - 1, i1 + 1):
+        for j in range(j0 - 1, j1 + 1):
+            a = _val(mask, i, j) >= thr
+            right = _val(mask, i, j + 1) >= thr
+            down = _val(mask, i + 1, j) >= thr
+            for kind in range(2):
+                if kind == 0:
+                    if a == right:
+                        continue
+                    # vertical edge at x = j + .5 between corners (i - 1, j) and (i, j)
+                    ca_i, ca_j, cb_i, cb_j = i - 1, j, i, j
+                    if not a:  # inside on the +x side: run upward
+                        ca_i, cb_i = cb_i, ca_i
+                else:
+                    if a == down:
+                        continue
+                    # horizontal edge at y = i + .5 between corners (i, j - 1) and (i, j)
+                    ca_i, ca_j, cb_i, cb_j = i, j, i, j - 1
+                    if not a:  # inside on the +y side: run rightward
+                        ca_j, cb_j = cb_j, ca_j
+                ids = np.empty(2, np.int32)
+                for q in range(2):
+                    ci = ca_i if q == 0 else cb_i
+                    cj = ca_j if q == 0 else cb_j
+                    k = cid[ci - i0 + 1, cj - j0 + 1]
+                    if k < 0:
+                        if nv == verts.shape[0]:
+                            verts = _grow2(verts)
+                        k = nv
+                        verts[nv, 0] = cj + 0.5
+                        verts[nv, 1] = ci + 0.5
+                        nv += 1
+                        cid[ci - i0 + 1, cj - j0 + 1] = k
+                    ids[q] = k
+                if ne == edges.shape[0]:
+                    edges = _grow2i(edges)
+                edges[ne, 0] = ids[0]
+                edges[ne, 1] = ids[1]
+                ne += 1
+    return verts[:nv].copy(), edges[:ne].copy(), bbox
+
+
+@njit(cache=True, error_model="numpy")
+def _grow2(a):
+    b = np.empty((2 * a.shape[0], a.shape[1]), a.dtype)
+    b[: a.shape[0]] = a
+    return b
+
+
+@njit(cache=True, error_model="numpy")
+def _grow2i(a):
+    b = np.empty((2 * a.shape[0], a.shape[1]), a.dtype)
+    b[: a.shape[0]] = a
+    return b
+
+
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")
+def _row_classes(mask, thr, ii, j0, out):
+    """out[b] = 1 where pixel (ii, j0 - 1 + b) is at or above thr (0 beyond the image)."""
+    H, W = mask.shape
+    n = out.shape[0]
+    for b in range(n):
+        out[b] = 0
+    if ii < 0 or ii >= H:
+        return
+    b_lo = max(0, 1 - j0)
+    b_hi = min(n, W - j0 + 1)
+    for b in range(b_lo, b_hi):  # no branch: vectorised
+        out[b] = mask[ii, j0 - 1 + b] >= thr
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def contour_linear(mask, thr):
+    """Oriented isoline edges of the linearly interpolated silhouette (marching triangles).
+
+    Each cell between pixel centres (i, j), (i, j+1), (i+1, j), (i+1, j+1) is cut along the
+    diagonal (i, j)-(i+1, j+1). Vertices lie on the grid edges (horizontal, vertical,
+    diagonal) where the interpolated value crosses ``thr``; the grid edges of one row of
+    cells are numbered in rolling buffers, so a vertex shared by two cells is made once.
+
+    Returns
+    -------
+    verts : (V, 2) float64, image coordinates (x, y)
+    edges : (E, 2) int32, vertex indices of each oriented edge (inside on the left)
+    bbox : (4,) int64, (i0, i1, j0, j1) inclusive box of the pixels at or above ``thr``
+        (i0 > i1 when there is none)
+    """
+    H, W = mask.shape
+    i0, i1, j0, j1 = mask_bbox(mask, thr)
+    bbox = np.array([i0, i1, j0, j1], np.int64)
+    if i0 > i1:
+        return np.zeros((0, 2)), np.zeros((0, 2), np.int32), bbox
+    # grid nodes: rows i0 - 1 .. i1 + 1, columns j0 - 1 .. j1 + 1 (b = column - j0 + 1)
+    gw = j1 - j0 + 3
+    cap = 8 * (i1 - i0 + gw) + 16
+    verts = np.empty((cap, 2))
+    edges = np.empty((cap, 2), np.int32)
+    nv = 0
+    ne = 0
+    top = np.empty(gw, np.uint8)
+    bot = np.empty(gw, np.uint8)
+    h_top = np.full(gw, -1, np.int64)  # horizontal grid edges of the cells' top row
+    h_bot = np.full(gw, -1, np.int64)
+    v_row = np.empty(gw, np.int64)  # vertical grid edges of this row of cells
+    _row_classes(mask, thr, i0 - 1, j0, top)
+    # triangle corners as (di, dj) in positive winding order; for each winding edge the
+    # grid edge that carries it: 0 horizontal (top: di 0, bottom: di 1), 1 vertical
+    # (left: dj 0, right: dj 1), 2 the cell's diagonal
+    tri_c = np.array([[[0, 0], [0, 1], [1, 1]], [[0, 0], [1, 1], [1, 0]]])
+    tri_e = np.array([[[0, 0, 0], [1, 0, 1], [2, 0, 0]], [[2, 0, 0], [0, 1, 0], [1, 0, 0]]])
+    ins = np.empty(3, np.bool_)
+    for ia in range(i0 - 1, i1 + 1):
+        _row_classes(mask, thr, ia + 1, j0, bot)
+        for b in range(gw):
+            h_bot[b] = -1
+            v_row[b] = -1
+        for b in range(gw - 1):
+            n_in = top[b] + top[b + 1] + bot[b] + bot[b + 1]
+            if n_in == 0 or n_in == 4:
+                continue
+            d_id = -1
+            jb = j0 - 1 + b
+            for t in range(2):
+                for c in range(3):
+                    di = tri_c[t, c, 0]
+                    dj = tri_c[t, c, 1]
+                    ins[c] = (top[b + dj] if di == 0 else bot[b + dj]) == 1
+                if ins[0] == ins[1] and ins[0] == ins[2]:
+                    continue
+                p_exit = -1
+                p_entry = -1
+                for c in range(3):
+                    if ins[c] == ins[(c + 1) % 3]:
+                        continue
+                    kind = tri_e[t, c, 0]
+                    di = tri_e[t, c, 1]
+                    dj = tri_e[t, c, 2]
+                    if kind == 0:
+                        k = h_top[b] if di == 0 else h_bot[b]
+                    elif kind == 1:
+                        k = v_row[b + dj]
+                    else:
+                        k = d_id
+                    if k < 0:
+                        # along the grid edge's canonical direction: from node (gi, gj) to
+                        # (gi, gj + 1), (gi + 1, gj) or (gi + 1, gj + 1)
+                        gi = ia + di
+                        gj = jb + dj
+                        fa = _val(mask, gi, gj)
+                        if kind == 0:
+                            fb = _val(mask, gi, gj + 1)
+                            ddi, ddj = 0.0, 1.0
+                        elif kind == 1:
+                            fb = _val(mask, gi + 1, gj)
+                            ddi, ddj = 1.0, 0.0
+                        else:
+                            fb = _val(mask, gi + 1, gj + 1)
+                            ddi, ddj = 1.0, 1.0
+                        tt = (thr - fa) / (fb - fa)
+                        if nv == verts.shape[0]:
+                            verts = _grow2(verts)
+                        k = nv
+                        verts[nv, 0] = gj + tt * ddj
+                        verts[nv, 1] = gi + tt * ddi
+                        nv += 1
+                        if kind == 0:
+                            if di == 0:
+                                h_top[b] = k
+                            else:
+                                h_bot[b] = k
+                        elif kind == 1:
+                            v_row[b + dj] = k
+                        else:
+                            d_id = k
+                    if ins[c]:
+                        p_exit = k
+                    else:
+                        p_entry = k
+                if ne == edges.shape[0]:
+                    edges = _grow2i(edges)
+                edges[ne, 0] = p_exit
+                edges[ne, 1] = p_entry
+                ne += 1
+        top, bot = bot, top
+        h_top, h_bot = h_bot, h_top
+    return verts[:nv].copy(), edges[:ne].copy(), bbox
+
+
+# ------------------------------------------------------------------------- contour loops
+@njit(cache=True, error_model="numpy", nogil=True)
+def chain_loops(verts, edges):
+    """Order a contour's oriented edges into closed loops.
+
+    Parameters
+    ----------
+    verts : (V, 2) float64
+    edges : (E, 2) int32, every vertex with as many incoming as outgoing edges
+
+    Returns
+    -------
+    slots : (S, 2) float64
+        Vertex positions in loop order; each loop lists its first vertex again at its end.
+    is_edge : (S,) bool
+        True where slot j starts an edge (from slot j to slot j + 1); False at each loop's
+        closing slot.
+    """
+    nv = verts.shape[0]
+    ne = edges.shape[0]
+    out_cnt = np.zeros(nv + 1, np.int64)
+    for k in range(ne):
+        out_cnt[edges[k, 0] + 1] += 1
+    for v in range(nv):
+        out_cnt[v + 1] += out_cnt[v]
+    out_list = np.empty(ne, np.int64)
+    fill = out_cnt[:nv].copy()
+    for k in range(ne):
+        a = edges[k, 0]
+        out_list[fill[a]] = k
+        fill[a] += 1
+    used = np.zeros(ne, np.bool_)
+    nxt = out_cnt[:nv].copy()  # next unused outgoing edge of each vertex
+    slots = np.empty((ne + ne // 2 + 2, 2))
+    is_edge = np.zeros(ne + ne // 2 + 2, np.bool_)
+    ns = 0
+    for k0 in range(ne):
+        if used[k0]:
+            continue
+        k = k0
+        while True:
+            used[k] = True
+            a = edges[k, 0]
+            if ns + 2 > slots.shape[0]:
+                slots = _grow2(slots)
+                ie = np.zeros(slots.shape[0], np.bool_)
+                ie[: is_edge.shape[0]] = is_edge
+                is_edge = ie
+            slots[ns, 0] = verts[a, 0]
+            slots[ns, 1] = verts[a, 1]
+            is_edge[ns] = True
+            ns += 1
+            b = edges[k, 1]
+            k = -1
+            while nxt[b] < out_cnt[b + 1]:
+                cand = out_list[nxt[b]]
+                nxt[b] += 1
+                if not used[cand]:
+                    k = cand
+                    break
+            if k < 0:
+                # closed (b is the loop's start) or, for a malformed contour, open: either way
+                # the loop ends at b
+                slots[ns, 0] = verts[b, 0]
+                slots[ns, 1] = verts[b, 1]
+                is_edge[ns] = False
+                ns += 1
+                break
+    return slots[:ns].copy(), is_edge[:ns].copy()
+
+
+# ------------------------------------------------------------------ epipolar binning
+@njit(cache=True, error_model="numpy", inline="always")
+def _pencil(gx, gy, rx, ry):
+    """Pseudo-angle in [-1, 1] of the line with direction (gx, gy), relative to (rx, ry).
+
+    Monotonic in the line's angle in (-pi/2, pi/2] about the reference direction; a line
+    and its reverse get the same value.
+    """
+    dx = gx * rx + gy * ry
+    dy = rx * gy - ry * gx
+    if dx < 0.0:
+        dx = -dx
+        dy = -dy
+    den = dx + abs(dy)
+    if den == 0.0:
+        return 0.0
+    return dy / den
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def build_bins(slots, is_edge, lines, e, ref_dir, nbins, slot_base, rec_out):
+    """Sort a contour's edges into bins of the pencil of epipolar lines through ``e``.
+
+    Parameters
+    ----------
+    slots : (S, 2) float64 and is_edge : (S,) bool, from :func:`chain_loops`
+    lines : (S, 3) float64, the homogeneous line of each edge (``[a, 1] x [b, 1]``)
+    e : (3,) float64, the epipole (homogeneous image point)
+    ref_dir : (2,) float64, unit reference direction of the pencil parameter
+    nbins : int
+    slot_base : int, added to the edge indices written to the bins
+    rec_out : (S, 10) float32, written: per edge j (from slot j to j + 1) the record
+        ``(g_a, g_b, line, line . e)`` with ``g_v = [v, 1] x e``: the side of v from the line
+        through e and m is ``m . g_v``, and the line meets the edge's line at depth
+        ``-(line . e) / (line . m)``
+
+    Returns
+    -------
+    p_min, scale : float, bin index = floor((p - p_min) * scale)
+    bin_start : (nbins + 1,) int64
+    items : (M,) int32, edge indices (plus ``slot_base``) of each bin
+    bin_dir : (nbins, 2) float64, unit direction of each bin's central epipolar line
+    item_r : (M, 2) float64, each item's range of ``x . bin_dir`` over its edge; a bin's
+        items are sorted by the range's lower end
+    """
+    ns = slots.shape[0]
+    ex, ey, ew = e[0], e[1], e[2]
+    rx, ry = ref_dir[0], ref_dir[1]
+    dxs = np.empty(ns)
+    pv = np.empty(ns)
+    g = np.empty((ns, 3))
+    for k in range(ns):
+        x = slots[k, 0]
+        y = slots[k, 1]
+        g[k, 0] = y * ew - ey
+        g[k, 1] = ex - x * ew
+        g[k, 2] = x * ey - y * ex
+        gx = x * ew - ex
+        gy = y * ew - ey
+        dxs[k] = gx * rx + gy * ry
+        pv[k] = _pencil(gx, gy, rx, ry)
+    for k in range(ns):
+        if is_edge[k]:
+            for c in range(3):
+                rec_out[k, c] = g[k, c]
+                rec_out[k, 3 + c] = g[k + 1, c]
+                rec_out[k, 6 + c] = lines[k, c]
+            rec_out[k, 9] = lines[k, 0] * ex + lines[k, 1] * ey + lines[k, 2] * ew
+        else:
+            for c in range(10):
+                rec_out[k, c] = 0.0
+    wrap = np.zeros(ns, np.bool_)
+    lo = np.empty(ns)
+    hi = np.empty(ns)
+    p_min = 1.0
+    p_max = -1.0
+    any_edge = False
+    for k in range(ns):
+        if not is_edge[k]:
+            continue
+        any_edge = True
+        pa = pv[k]
+        pb = pv[k + 1]
+        lo[k] = min(pa, pb)
+        hi[k] = max(pa, pb)
+        if dxs[k] * dxs[k + 1] <= 0.0:
+            # the edge's sweep about e crosses the fold at +-pi/2: it covers [hi, 1] and
+            # [-1, lo]
+            wrap[k] = True
+            p_min = -1.0
+            p_max = 1.0
+        else:
+            if lo[k] < p_min:
+                p_min = lo[k]
+            if hi[k] > p_max:
+                p_max = hi[k]
+    if not any_edge:
+        bd = np.zeros((nbins, 2))
+        bd[:, 0] = 1.0
+        return 0.0, 0.0, np.zeros(nbins + 1, np.int64), np.zeros(0, np.int32), bd, np.zeros((0, 2))
+    span = p_max - p_min
+    scale = nbins / span if span > 0.0 else 0.0
+    # a line through an edge's end point has the end point's pseudo-angle up to rounding
+    # (~1e-16); EPS keeps such a line in the edge's bins
+    eps = 1e-9
+    b_lo = np.empty(ns, np.int64)
+    b_hi = np.empty(ns, np.int64)
+    counts = np.zeros(nbins + 1, np.int64)
+    for k in range(ns):
+        if not is_edge[k]:
+            continue
+        if wrap[k]:
+            q1 = min(max(int(np.floor((hi[k] - eps - p_min) * scale)), 0), nbins - 1)
+            q2 = min(max(int(np.floor((lo[k] + eps - p_min) * scale)), 0), nbins - 1)
+            if q1 <= q2 + 1:
+                q1 = 0
+                q2 = nbins - 1
+            b_lo[k] = q1  # covers [q1, nbins) and [0, q2] when q1 > q2
+            b_hi[k] = q2
+        else:
+            b_lo[k] = min(max(int(np.floor((lo[k] - eps - p_min) * scale)), 0), nbins - 1)
+            b_hi[k] = min(max(int(np.floor((hi[k] + eps - p_min) * scale)), 0), nbins - 1)
+        if b_lo[k] <= b_hi[k]:
+            for q in range(b_lo[k], b_hi[k] + 1):
+                counts[q + 1] += 1
+        else:
+            for q in range(b_lo[k], nbins):
+                counts[q + 1] += 1
+            for q in range(0, b_hi[k] + 1):
+                counts[q + 1] += 1
+    for q in range(nbins):
+        counts[q + 1] += counts[q]
+    items = np.empty(counts[nbins], np.int32)
+    fill = counts[:nbins].copy()
+    for k in range(ns):
+        if not is_edge[k]:
+            continue
+        if b_lo[k] <= b_hi[k]:
+            for q in range(b_lo[k], b_hi[k] + 1):
+                items[fill[q]] = k + slot_base
+                fill[q] += 1
+        else:
+            for q in range(b_lo[k], nbins):
+                items[fill[q]] = k + slot_base
+                fill[q] += 1
+            for q in range(0, b_hi[k] + 1):
+                items[fill[q]] = k + slot_base
+                fill[q] += 1
+    # each bin's central line direction, and each item's range of the coordinate along
+    # it (a crossing on the edge lies in that range); items sorted by its lower end
+    bin_dir = np.empty((nbins, 2))
+    perp_x = -ry
+    perp_y = rx
+    for q in range(nbins):
+        pc = p_min + (q + 0.5) / scale if scale > 0.0 else p_min
+        pc = min(max(pc, -1.0), 1.0)
+        dx = (1.0 - abs(pc)) * rx + pc * perp_x
+        dy = (1.0 - abs(pc)) * ry + pc * perp_y
+        nn = np.sqrt(dx * dx + dy * dy)
+        bin_dir[q, 0] = dx / nn
+        bin_dir[q, 1] = dy / nn
+    item_r = np.empty((items.shape[0], 2))
+    for q in range(nbins):
+        dqx = bin_dir[q, 0]
+        dqy = bin_dir[q, 1]
+        for it in range(counts[q], counts[q + 1]):
+            k = items[it] - slot_base
+            ra = slots[k, 0] * dqx + slots[k, 1] * dqy
+            rb = slots[k + 1, 0] * dqx + slots[k + 1, 1] * dqy
+            item_r[it, 0] = min(ra, rb)
+            item_r[it, 1] = max(ra, rb)
+        # insertion sort of the bin by the range's lower end
+        for it in range(counts[q] + 1, counts[q + 1]):
+            r0 = item_r[it, 0]
+            r1 = item_r[it, 1]
+            kk = items[it]
+            u = it
+            while u > counts[q] and item_r[u - 1, 0] > r0:
+                item_r[u, 0] = item_r[u - 1, 0]
+                item_r[u, 1] = item_r[u - 1, 1]
+                items[u] = items[u - 1]
+                u -= 1
+            item_r[u, 0] = r0
+            item_r[u, 1] = r1
+            items[u] = kk
+    return p_min, scale, counts, items, bin_dir, item_r
+
+
+# ------------------------------------------------------------------------ interval lists
+@njit(cache=True, error_model="numpy", inline="always")
+def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
+    """Intersection of two sorted, disjoint interval lists; returns the count written."""
+    i = 0
+    j = 0
+    n = 0
+    while i < na and j < nb:
+        lo = alo[i] if alo[i] > blo[j] else blo[j]
+        hi = ahi[i] if ahi[i] < bhi[j] else bhi[j]
+        if lo < hi:
+            if n < olo.shape[0]:
+                olo[n] = lo
+                ohi[n] = hi
+                n += 1
+        if ahi[i] < bhi[j]:
+            i += 1
+        else:
+            j += 1
+    return n
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _push(Klo, Khi, nK, lo, hi):
+    """Append [lo, hi) to a sorted keep-list, merging with its last entry when they touch."""
+    if not lo < hi:
+        return nK
+    if nK > 0 and lo <= Khi[nK - 1]:
+        if hi > Khi[nK - 1]:
+            Khi[nK - 1] = hi
+        return nK
+    if nK < Klo.shape[0]:
+        Klo[nK] = lo
+        Khi[nK] = hi
+        return nK + 1
+    return nK
+
+
+# ---------------------------------------------------------------------------- the hull
+@njit(cache=True, parallel=True, error_model="numpy")
+def ibvh_depth(
+    H,
+    W,
+    origin,
+    dmat,
+    row_order,
+    spans,
+    box,
+    use_box,
+    near,
+    far,
+    cam_h,
+    cam_e,
+    cam_ref,
+    cam_rect,
+    cam_full,
+    cam_unknown,
+    cam_pmin,
+    cam_scale,
+    cam_nbins,
+    cam_bin_off,
+    bin_start,
+    bin_items,
+    bin_dir,
+    item_r,
+    recs,
+    max_items,
+    masks,
+    mask_off,
+    mask_hw,
+    model,
+    thr,
+    extra_cov,
+    pre_ok,
+    min_views,
+    depth_out,
+    start_inside,
+):
+    """Image-based visual hull: first entry depth along every pixel ray of a virtual camera.
+
+    The ray of pixel (x, y) is ``X(s) = origin + s * dmat @ (x, y, 1)``, s the depth along the
+    virtual camera's z. For reference camera k, ``m = cam_h[k] @ (x, y, 1)`` and
+    ``e = cam_e[k]`` give its image ``e + s m`` (homogeneous; third component proportional to
+    camera k's depth).
+
+    A row is done camera by camera: every live pixel of the row intersects its interval list
+    with camera k's, then the pixels left empty drop out. Along a row the epipolar lines of
+    camera k turn steadily, so its bins are read in order.
+
+    Parameters
+    ----------
+    H, W : int, output size
+    origin : (3,) float64; dmat : (3, 3) float64
+    row_order : (H,) int64, the order rows are handed to threads (load balance)
+    spans : (H, 2) int64, per row the inclusive column range that can meet the bounding volume
+    box : (6,) float64 world AABB (xmin, xmax, ymin, ymax, zmin, zmax); use_box : bool
+    near, far : float, ray depth range
+    cam_h (n, 3, 3), cam_e (n, 3), cam_ref (n, 2) : per reference camera, in processing order
+    cam_rect : (n, 4) image rectangle (xlo, xhi, ylo, yhi) in the cameras' image coordinates
+    cam_full : (n,) bool, the bounding box lies in front of camera k and inside its image
+    cam_unknown : (n,) bool, outside camera k's image (or behind it) does not carve
+    cam_pmin, cam_scale, cam_nbins, cam_bin_off : the bins of each camera (see build_bins)
+    bin_start, bin_items, bin_dir, item_r : concatenated bins (see build_bins)
+    recs : (S, 10) float32 edge records; max_items : int, the largest bin
+    masks : (sum H_k W_k,) float32 silhouettes (0..1), in processing order; mask_off (n,)
+        int64; mask_hw (n, 2) int64; model : int (MODEL_PIXEL or MODEL_LINEAR); thr : float
+    extra_cov : (H, W) int32, silhouettes that hold a pixel's whole ray (cameras whose
+        centre is the virtual one's), or shape (0, 0) for none
+    pre_ok : (H, W) bool, False where such a camera empties the whole ray; or (0, 0)
+    min_views : int, a kept point must lie inside at least this many silhouettes
+    depth_out : (H, W) float32, written: first entry depth, NaN where the ray misses
+    start_inside : (H, W) bool, written: True where the ray starts inside the hull at ``near``
+    """
+    ncam = cam_h.shape[0]
+    have_extra = extra_cov.shape[0] > 0
+    have_pre = pre_ok.shape[0] > 0
+    MI = MAX_INTERVALS
+    for ii in prange(H):
+        y = row_order[ii]
+        fy = np.float64(y)
+        Llo = np.empty((W, MI))
+        Lhi = np.empty((W, MI))
+        nLs = np.zeros(W, np.int64)
+        live = np.empty(W, np.int64)
+        Tlo = np.empty(MI)
+        Thi = np.empty(MI)
+        Klo = np.empty(max_items // 2 + 3)
+        Khi = np.empty(max_items // 2 + 3)
+        cs = np.empty(max_items + 1)
+        cx = np.empty(max_items + 1, np.bool_)
+        qb = np.empty(W, np.int64)
+        mxb = np.empty(W)
+        myb = np.empty(W)
+        mwb = np.empty(W)
+        for x in range(W):
+            depth_out[y, x] = np.nan
+            start_inside[y, x] = False
+        # the rays' depth ranges inside the bounding box
+        nlive = 0
+        for x in range(spans[y, 0], spans[y, 1] + 1):
+            if have_pre and not pre_ok[y, x]:
+                continue
+            fx = np.float64(x)
+            s0 = near
+            s1 = far
+            if use_box:
+                for ax in range(3):
+                    d = dmat[ax, 0] * fx + dmat[ax, 1] * fy + dmat[ax, 2]
+                    o = origin[ax]
+                    if d == 0.0:
+                        if o < box[2 * ax] or o > box[2 * ax + 1]:
+                            s0 = 1.0
+                            s1 = 0.0
+                    else:
+                        t0 = (box[2 * ax] - o) / d
+                        t1 = (box[2 * ax + 1] - o) / d
+                        if t0 > t1:
+                            t0, t1 = t1, t0
+                        s0 = max(s0, t0)
+                        s1 = min(s1, t1)
+            if s0 < s1:
+                Llo[x, 0] = s0
+                Lhi[x, 0] = s1
+                nLs[x] = 1
+                live[nlive] = x
+                nlive += 1
+        for k in range(ncam):
+            if nlive == 0:
+                break
+            h00, h01, h02 = cam_h[k, 0, 0], cam_h[k, 0, 1], cam_h[k, 0, 2]
+            h10, h11, h12 = cam_h[k, 1, 0], cam_h[k, 1, 1], cam_h[k, 1, 2]
+            h20, h21, h22 = cam_h[k, 2, 0], cam_h[k, 2, 1], cam_h[k, 2, 2]
+            ex = cam_e[k, 0]
+            ey = cam_e[k, 1]
+            ew = cam_e[k, 2]
+            rfx = cam_ref[k, 0]
+            rfy = cam_ref[k, 1]
+            pmin = cam_pmin[k]
+            pscale = cam_scale[k]
+            nbin = cam_nbins[k]
+            boff = cam_bin_off[k]
+            unknown = cam_unknown[k]
+            full = cam_full[k]
+            xlo, xhi, ylo, yhi = cam_rect[k, 0], cam_rect[k, 1], cam_rect[k, 2], cam_rect[k, 3]
+            # first, without branches (so the compiler can vectorise it), each live pixel's
+            # epipolar line: its bin and the image of its extent along the bin's direction
+            for li in range(nlive):
+                x = live[li]
+                fx = np.float64(x)
+                mx = h00 * fx + h01 * fy + h02
+                my = h10 * fx + h11 * fy + h12
+                mw = h20 * fx + h21 * fy + h22
+                gx = mx * ew - ex * mw
+                gy = my * ew - ey * mw
+                ddx = gx * rfx + gy * rfy
+                ddy = rfx * gy - rfy * gx
+                sg = 1.0 if ddx >= 0.0 else -1.0
+                ddx *= sg
+                ddy *= sg
+                pp = ddy / max(ddx + abs(ddy), 1e-300)
+                qf = min(max(np.floor((pp - pmin) * pscale), -2.0), nbin + 1.0)
+                q = int(qf)
+                q = 0 if q == -1 else (nbin - 1 if q == nbin else q)
+                qb[li] = q
+                mxb[li] = mx
+                myb[li] = my
+                mwb[li] = mw
+            kept = 0
+            for li in range(nlive):
+                x = live[li]
+                nL = nLs[x]
+                mx = mxb[li]
+                my = myb[li]
+                mw = mwb[li]
+                # the ray's depth range in front of camera k and inside its image rectangle
+                a = -_INF
+                b = _INF
+                if not full:
+                    for c in range(5):
+                        if c == 0:
+                            al = ew
+                            be = mw
+                        elif c == 1:
+                            al = ex - xlo * ew
+                            be = mx - xlo * mw
+                        elif c == 2:
+                            al = xhi * ew - ex
+                            be = xhi * mw - mx
+                        elif c == 3:
+                            al = ey - ylo * ew
+                            be = my - ylo * mw
+                        else:
+                            al = yhi * ew - ey
+                            be = yhi * mw - my
+                        if be > 0.0:
+                            a = max(a, -al / be)
+                        elif be < 0.0:
+                            b = min(b, -al / be)
+                        elif al < 0.0 or (c == 0 and al <= 0.0):
+                            a = _INF
+                            b = -_INF
+                ext_lo = Llo[x, 0]
+                ext_hi = Lhi[x, nL - 1]
+                if unknown and (b <= ext_lo or a >= ext_hi):
+                    live[kept] = x  # camera k does not see what is left of the ray
+                    kept += 1
+                    continue
+                # crossings of the epipolar line with the contour, in front of camera k and
+                # inside the extent of what is left of the ray
+                nc = 0
+                q = qb[li]  # a line just past either end of the range reads the end bin
+                if q >= 0 and q < nbin:
+                    qq = boff + q
+                    # the extent's image, as the coordinate along the bin's direction: only
+                    # edges whose range meets it can hold a crossing inside the extent
+                    r_lo = -_INF
+                    r_hi = _INF
+                    w0 = ew + ext_lo * mw
+                    w1 = ew + ext_hi * mw
+                    if w0 > 0.0 and w1 > 0.0 and w1 < _INF:
+                        dqx = bin_dir[qq, 0]
+                        dqy = bin_dir[qq, 1]
+                        ra = ((ex + ext_lo * mx) * dqx + (ey + ext_lo * my) * dqy) / w0
+                        rb = ((ex + ext_hi * mx) * dqx + (ey + ext_hi * my) * dqy) / w1
+                        slack = 1e-9 * (abs(ra) + abs(rb) + 1.0)
+                        r_lo = min(ra, rb) - slack
+                        r_hi = max(ra, rb) + slack
+                    for it in range(bin_start[qq], bin_start[qq + 1]):
+                        if item_r[it, 0] > r_hi:
+                            break
+                        if item_r[it, 1] < r_lo:
+                            continue
+                        j = bin_items[it]
+                        sa = mx * recs[j, 0] + my * recs[j, 1] + mw * recs[j, 2]
+                        sb = mx * recs[j, 3] + my * recs[j, 4] + mw * recs[j, 5]
+                        den = mx * recs[j, 6] + my * recs[j, 7] + mw * recs[j, 8]
+                        s = -recs[j, 9] / den
+                        pb = sb >= 0.0
+                        # den == 0 cannot cross; pb: the edge ends on the line's left, the
+                        # ray leaves the silhouette
+                        cs[nc] = s
+                        cx[nc] = pb
+                        nc += (
+                            ((sa >= 0.0) != pb)
+                            and s > ext_lo
+                            and s < ext_hi
+                            and (ew + s * mw > 0.0)
+                        )
+                # the state just after ext_lo: before the first crossing, the opposite of
+                # what that crossing does; with none, the silhouette's value at a point of
+                # the extent inside the image
+                if nc > 0:
+                    c0 = 0
+                    for w in range(1, nc):
+                        if cs[w] < cs[c0]:
+                            c0 = w
+                    inside0 = cx[c0]
+                else:
+                    lo_ = max(ext_lo, a)
+                    hi_ = min(ext_hi, b)
+                    inside0 = False
+                    if lo_ < hi_:
+                        sm = 0.5 * (lo_ + hi_) if hi_ < _INF else 2.0 * lo_ + 1.0
+                        wm = ew + sm * mw
+                        if wm > 0.0:
+                            um = (ex + sm * mx) / wm - xlo - 0.5
+                            vm = (ey + sm * my) / wm - ylo - 0.5
+                            inside0 = (
+                                _mask_value(
+                                    masks, mask_off[k], mask_hw[k, 0], mask_hw[k, 1], um, vm, model
+                                )
+                                >= thr
+                            )
+                if nc == 0 and a <= ext_lo and b >= ext_hi:
+                    if inside0:
+                        live[kept] = x  # the silhouette holds all that is left
+                        kept += 1
+                    else:
+                        nLs[x] = 0  # it holds none of it
+                    continue
+                # insertion sort by depth
+                for w in range(1, nc):
+                    sv = cs[w]
+                    xv = cx[w]
+                    u = w
+                    while u > 0 and cs[u - 1] > sv:
+                        cs[u] = cs[u - 1]
+                        cx[u] = cx[u - 1]
+                        u -= 1
+                    cs[u] = sv
+                    cx[u] = xv
+                # keep-set of camera k over the extent: inside the silhouette within [a, b],
+                # and (unknown policy) everything outside [a, b]
+                nK = 0
+                if unknown and a > -_INF:
+                    nK = _push(Klo, Khi, nK, -_INF, a)
+                inside = inside0
+                start = ext_lo
+                for w in range(nc):
+                    if cx[w]:
+                        if inside:
+                            nK = _push(Klo, Khi, nK, max(start, a), min(cs[w], b))
+                        inside = False
+                    else:
+                        if not inside:
+                            start = cs[w]
+                        inside = True
+                if inside:
+                    nK = _push(Klo, Khi, nK, max(start, a), b)
+                if unknown and b < _INF:
+                    nK = _push(Klo, Khi, nK, b, _INF)
+                nL = _intersect(Llo[x], Lhi[x], nL, Klo, Khi, nK, Tlo, Thi)
+                for w in range(nL):
+                    Llo[x, w] = Tlo[w]
+                    Lhi[x, w] = Thi[w]
+                nLs[x] = nL
+                if nL > 0:
+                    live[kept] = x
+                    kept += 1
+            nlive = kept
+        # the first depth inside at least min_views silhouettes
+        for li in range(nlive):
+            x = live[li]
+            fx = np.float64(x)
+            extra = extra_cov[y, x] if have_extra else 0
+            found = False
+            best = 0.0
+            for w in range(nLs[x]):
+                lo = Llo[x, w]
+                hi = Lhi[x, w]
+                cand = lo  # then every later start of an in-image range inside (lo, hi)
+                while True:
+                    cnt = extra
+                    nxt = _INF
+                    for k in range(ncam):
+                        if cam_full[k]:
+                            cnt += 1
+                            continue
+                        mx = cam_h[k, 0, 0] * fx + cam_h[k, 0, 1] * fy + cam_h[k, 0, 2]
+                        my = cam_h[k, 1, 0] * fx + cam_h[k, 1, 1] * fy + cam_h[k, 1, 2]
+                        mw = cam_h[k, 2, 0] * fx + cam_h[k, 2, 1] * fy + cam_h[k, 2, 2]
+                        a, b = _in_image(mx, my, mw, cam_e[k], cam_rect[k])
+                        if a <= cand and cand <= b:
+                            cnt += 1
+                        elif a > cand and a < nxt:
+                            nxt = a
+                    if cnt >= min_views:
+                        found = True
+                        best = cand
+                        break
+                    if nxt >= hi:
+                        break
+                    cand = nxt
+                if found:
+                    break
+            if found:
+                depth_out[y, x] = best
+                if best <= near:
+                    start_inside[y, x] = True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _mask_value(masks, off, h, w, u, v, model):
+    """A silhouette's value at image point (u, v) in the given model (0 beyond the image)."""
+    if model == MODEL_PIXEL:
+        j = int(np.floor(u + 0.5))
+        i = int(np.floor(v + 0.5))
+        if i < 0 or j < 0 or i >= h or j >= w:
+            return 0.0
+        return np.float64(masks[off + i * w + j])
+    j0 = int(np.floor(u))
+    i0 = int(np.floor(v))
+    fx = u - j0
+    fy = v - i0
+    r0 = i0 >= 0 and i0 < h
+    r1 = i0 + 1 >= 0 and i0 + 1 < h
+    c0 = j0 >= 0 and j0 < w
+    c1 = j0 + 1 >= 0 and j0 + 1 < w
+    f00 = np.float64(masks[off + i0 * w + j0]) if (r0 and c0) else 0.0
+    f01 = np.float64(masks[off + i0 * w + j0 + 1]) if (r0 and c1) else 0.0
+    f10 = np.float64(masks[off + (i0 + 1) * w + j0]) if (r1 and c0) else 0.0
+    f11 = np.float64(masks[off + (i0 + 1) * w + j0 + 1]) if (r1 and c1) else 0.0
+    if fx >= fy:
+        return f00 + fx * (f01 - f00) + fy * (f11 - f01)
+    return f00 + fy * (f10 - f00) + fx * (f11 - f10)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _in_image(mx, my, mw, e, rect):
+    """The ray's depth range [a, b] in front of a camera and inside its image rectangle."""
+    ex, ey, ew = e[0], e[1], e[2]
+    a = -_INF
+    b = _INF
+    for c in range(5):
+        if c == 0:
+            al = ew
+            be = mw
+        elif c == 1:
+            al = ex - rect[0] * ew
+            be = mx - rect[0] * mw
+        elif c == 2:
+            al = rect[1] * ew - ex
+            be = rect[1] * mw - mx
+        elif c == 3:
+            al = ey - rect[2] * ew
+            be = my - rect[2] * mw
+        else:
+            al = rect[3] * ew - ey
+            be = rect[3] * mw - my
+        if be > 0.0:
+            a = max(a, -al / be)
+        elif be < 0.0:
+            b = min(b, -al / be)
+        elif al < 0.0 or (c == 0 and al <= 0.0):
+            a = _INF
+            b = -_INF
+    return a, b
+
+
+# --------------------------------------------------------------- bounding polyhedron
+@njit(cache=True, error_model="numpy")
+def clip_polyhedron(box, planes):
+    """Vertices of ``box`` cut by half-spaces ``planes[k] . (x, y, z, 1) >= 0``.
+
+    Parameters
+    ----------
+    box : (6,) float64 (xmin, xmax, ymin, ymax, zmin, zmax)
+    planes : (P, 4) float64
+
+    Returns
+    -------
+    (V, 3) float64, the vertices of the clipped convex polyhedron (V = 0 when empty);
+    duplicates within a relative 1e-12 of the box size removed.
+    """
+    P = planes.shape[0]
+    FM = 6 + P
+    VM = 4 + P + 4
+    fv = np.zeros((FM, VM, 3))
+    fn = np.zeros(FM, np.int64)
+    # the six faces of the box, each as a 4-gon
+    xs = (box[0], box[1])
+    ys = (box[2], box[3])
+    zs = (box[4], box[5])
+    corners = np.empty((8, 3))
+    for c in range(8):
+        corners[c, 0] = xs[c & 1]
+        corners[c, 1] = ys[(c >> 1) & 1]
+        corners[c, 2] = zs[(c >> 2) & 1]
+    quads = np.array(
+        [[0, 2, 6, 4], [1, 5, 7, 3], [0, 4, 5, 1], [2, 3, 7, 6], [0, 1, 3, 2], [4, 6, 7, 5]]
+    )
+    nf = 6
+    for f in range(6):
+        for c in range(4):
+            fv[f, c] = corners[quads[f, c]]
+        fn[f] = 4
+    size = max(box[1] - box[0], box[3] - box[2], box[5] - box[4])
+    tol = 1e-12 * size
+    tmp = np.empty((VM, 3))
+    cap = np.empty((2 * FM, 3))
+    for k in range(P):
+        pl = planes[k]
+        nrm = np.sqrt(pl[0] ** 2 + pl[1] ** 2 + pl[2] ** 2)
+        if nrm == 0.0:
+            continue
+        ncap = 0
+        nf2 = 0
+        for f in range(nf):
+            n = fn[f]
+            nt = 0
+            for c in range(n):
+                p0 = fv[f, c]
+                p1 = fv[f, (c + 1) % n]
+                d0 = (pl[0] * p0[0] + pl[1] * p0[1] + pl[2] * p0[2] + pl[3]) / nrm
+                d1 = (pl[0] * p1[0] + pl[1] * p1[1] + pl[2] * p1[2] + pl[3]) / nrm
+                if d0 >= 0.0:
+                    if nt < VM:
+                        tmp[nt] = p0
+                        nt += 1
+                if (d0 >= 0.0) != (d1 >= 0.0):
+                    t = d0 / (d0 - d1)
+                    q = p0 + t * (p1 - p0)
+                    if nt < VM:
+                        tmp[nt] = q
+                        nt += 1
+                    if ncap < cap.shape[0]:
+                        cap[ncap] = q
+                        ncap += 1
+            if nt >= 3:
+                for c in range(nt):
+                    fv[nf2, c] = tmp[c]
+                fn[nf2] = nt
+                nf2 += 1
+        nf = nf2
+        if ncap >= 3 and nf < FM:
+            # order the cap's points by angle about their centroid in the plane
+            cen = np.zeros(3)
+            for c in range(ncap):
+                cen += cap[c]
+            cen /= ncap
+            nvec = np.array([pl[0], pl[1], pl[2]]) / nrm
+            u = np.array([1.0, 0.0, 0.0])
+            if abs(nvec[0]) > 0.9:
+                u = np.array([0.0, 1.0, 0.0])
+            u = u - np.dot(u, nvec) * nvec
+            u /= np.sqrt(np.dot(u, u))
+            v = np.cross(nvec, u)
+            ang = np.empty(ncap)
+            for c in range(ncap):
+                dd = cap[c] - cen
+                ang[c] = np.arctan2(np.dot(dd, v), np.dot(dd, u))
+            order = np.argsort(ang)
+            m = 0
+            for c in range(ncap):
+                q = cap[order[c]]
+                if m > 0:
+                    dd = q - fv[nf, m - 1]
+                    if np.sqrt(np.dot(dd, dd)) <= tol:
+                        continue
+                if m < VM:
+                    fv[nf, m] = q
+                    m += 1
+            if m >= 3:
+                fn[nf] = m
+                nf += 1
+        if nf == 0:
+            return np.zeros((0, 3))
+    # collect unique vertices
+    out = np.empty((nf * VM, 3))
+    no = 0
+    for f in range(nf):
+        for c in range(fn[f]):
+            q = fv[f, c]
+            dup = False
+            for o in range(no):
+                dd = out[o] - q
+                if abs(dd[0]) <= tol and abs(dd[1]) <= tol and abs(dd[2]) <= tol:
+                    dup = True
+                    break
+            if not dup:
+                out[no] = q
+                no += 1
+    return out[:no].copy()
+
+
+# ---------------------------------------------------------------------------- texture
+@njit(cache=True, error_model="numpy", inline="always")
+def _bilinear_rgb(img, off, h, w, u, v, out):
+    """Bilinear sample of image rows ``img[off : off + h * w]`` (clamped at the border)."""
+    uu = min(max(u, 0.0), w - 1.0)
+    vv = min(max(v, 0.0), h - 1.0)
+    j0 = min(int(uu), w - 2) if w > 1 else 0
+    i0 = min(int(vv), h - 2) if h > 1 else 0
+    fx = uu - j0
+    fy = vv - i0
+    j1 = j0 + 1 if w > 1 else 0
+    i1 = i0 + 1 if h > 1 else 0
+    for c in range(3):
+        a = img[off + i0 * w + j0, c] * (1 - fx) + img[off + i0 * w + j1, c] * fx
+        b = img[off + i1 * w + j0, c] * (1 - fx) + img[off + i1 * w + j1, c] * fx
+        out[c] = a * (1 - fy) + b * fy
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def blend_texture(
+    depth,
+    origin,
+    dmat,
+    cam_p,
+    cam_c,
+    img,
+    img_off,
+    img_hw,
+    vis_p,
+    vis_depth,
+    vis_off,
+    vis_hw,
+    k_blend,
+    tol,
+    color_out,
+    seen_out,
+):
+    """View-dependent texture: blend the reference colours that see each surface point.
+
+    Parameters
+    ----------
+    depth : (H, W) float32, the virtual view's hull depth (NaN off the hull)
+    origin : (3,) float64; dmat : (3, 3) float64, rays ``origin + depth * dmat @ (x, y, 1)``
+    cam_p : (N, 3, 4) float64, projection matrices of the reference images
+    cam_c : (N, 3) float64, camera centres
+    img : (sum H_i W_i, 3) float32, the reference images' pixels, row by row
+    img_off : (N,) int64, first row of image i in ``img``; img_hw : (N, 2) int64
+    vis_p : (N, 3, 4) float64, projection matrices of the visibility depth maps
+    vis_depth : (sum h_i w_i,) float32, each reference camera's own hull depth (NaN off it)
+    vis_off : (N,) int64; vis_hw : (N, 2) int64
+    k_blend : int, how many of the nearest (by ray angle) cameras that see a point are blended
+    tol : float, relative depth tolerance of the visibility test
+    color_out : (H, W, 3) float32, written; black where no camera's image holds the point
+    seen_out : (H, W) uint64, written: bit i set where camera i sees the point
+
+    Notes
+    -----
+    Weights follow the unstructured-lumigraph rule: with penalties ``p_i = 1 - cos(angle)``
+    between the virtual and the reference rays, sorted, and ``t`` the penalty of the first
+    camera not blended, ``w_i = (1 - p_i / t) / p_i``: a camera's weight falls to zero as it
+    leaves the k nearest, so seams between camera sets are soft. A point no camera sees
+    (occluded everywhere) takes the colour of the camera nearest in angle whose image holds it.
+    """
+    H, W = depth.shape
+    N = cam_p.shape[0]
+    for y in prange(H):
+        pen = np.empty(N)
+        idx = np.empty(N, np.int64)
+        us = np.empty(N)
+        vs = np.empty(N)
+        vis = np.empty(N, np.bool_)
+        col = np.empty(3)
+        acc = np.empty(3)
+        for x in range(W):
+            d = depth[y, x]
+            color_out[y, x, 0] = 0.0
+            color_out[y, x, 1] = 0.0
+            color_out[y, x, 2] = 0.0
+            seen_out[y, x] = 0
+            if not d == d:
+                continue
+            fx = np.float64(x)
+            fy = np.float64(y)
+            rx = dmat[0, 0] * fx + dmat[0, 1] * fy + dmat[0, 2]
+            ry = dmat[1, 0] * fx + dmat[1, 1] * fy + dmat[1, 2]
+            rz = dmat[2, 0] * fx + dmat[2, 1] * fy + dmat[2, 2]
+            rn = np.sqrt(rx * rx + ry * ry + rz * rz)
+            X0 = origin[0] + d * rx
+            X1 = origin[1] + d * ry
+            X2 = origin[2] + d * rz
+            n_in = 0
+            bits = np.uint64(0)
+            for i in range(N):
+                hz = (
+                    cam_p[i, 2, 0] * X0 + cam_p[i, 2, 1] * X1 + cam_p[i, 2, 2] * X2 + cam_p[i, 2, 3]
+                )
+                if not hz > 0.0:
+                    continue
+                ihz = 1.0 / hz
+                u = (
+                    cam_p[i, 0, 0] * X0 + cam_p[i, 0, 1] * X1 + cam_p[i, 0, 2] * X2 + cam_p[i, 0, 3]
+                ) * ihz
+                v = (
+                    cam_p[i, 1, 0] * X0 + cam_p[i, 1, 1] * X1 + cam_p[i, 1, 2] * X2 + cam_p[i, 1, 3]
+                ) * ihz
+                hi = img_hw[i, 0]
+                wi = img_hw[i, 1]
+                if u < -0.5 or v < -0.5 or u > wi - 0.5 or v > hi - 0.5:
+                    continue
+                # visibility against camera i's own hull depth (largest of the 2x2 taps)
+                iqz = 1.0 / (
+                    vis_p[i, 2, 0] * X0 + vis_p[i, 2, 1] * X1 + vis_p[i, 2, 2] * X2 + vis_p[i, 2, 3]
+                )
+                qu = (
+                    vis_p[i, 0, 0] * X0 + vis_p[i, 0, 1] * X1 + vis_p[i, 0, 2] * X2 + vis_p[i, 0, 3]
+                ) * iqz
+                qv = (
+                    vis_p[i, 1, 0] * X0 + vis_p[i, 1, 1] * X1 + vis_p[i, 1, 2] * X2 + vis_p[i, 1, 3]
+                ) * iqz
+                vh = vis_hw[i, 0]
+                vw = vis_hw[i, 1]
+                j0 = int(np.floor(qu))
+                i0 = int(np.floor(qv))
+                dmax = -1.0
+                for di in range(2):
+                    for dj in range(2):
+                        ii = min(max(i0 + di, 0), vh - 1)
+                        jj = min(max(j0 + dj, 0), vw - 1)
+                        dv = vis_depth[vis_off[i] + ii * vw + jj]
+                        if dv == dv and dv > dmax:
+                            dmax = dv
+                cx = X0 - cam_c[i, 0]
+                cy = X1 - cam_c[i, 1]
+                cz = X2 - cam_c[i, 2]
+                cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+                cosang = (cx * rx + cy * ry + cz * rz) / (cn * rn)
+                p = 1.0 - cosang
+                if p < 0.0:
+                    p = 0.0
+                # insert by penalty
+                pos = n_in
+                while pos > 0 and pen[pos - 1] > p:
+                    pen[pos] = pen[pos - 1]
+                    idx[pos] = idx[pos - 1]
+                    us[pos] = us[pos - 1]
+                    vs[pos] = vs[pos - 1]
+                    vis[pos] = vis[pos - 1]
+                    pos -= 1
+                pen[pos] = p
+                idx[pos] = i
+                us[pos] = u
+                vs[pos] = v
+                vis[pos] = dmax >= 0.0 and hz <= dmax * (1.0 + tol)
+                n_in += 1
+            if n_in == 0:
+                continue
+            n_vis = 0
+            for c in range(n_in):
+                if vis[c]:
+                    bits |= np.uint64(1) << np.uint64(idx[c])
+                    n_vis += 1
+            seen_out[y, x] = bits
+            if n_vis == 0:
+                # nearest camera whose image holds the point
+                i = idx[0]
+                _bilinear_rgb(img, img_off[i], img_hw[i, 0], img_hw[i, 1], us[0], vs[0], col)
+                for c in range(3):
+                    color_out[y, x, c] = col[c]
+                continue
+            # threshold: the penalty of the first visible camera past the k nearest
+            thr = -1.0
+            m = 0
+            pmax = 0.0
+            for c in range(n_in):
+                if vis[c]:
+                    if m == k_blend:
+                        thr = pen[c]
+                        break
+                    pmax = pen[c]
+                    m += 1
+            if thr < 0.0:
+                thr = 2.0 * pmax + 1e-6
+            acc[0] = 0.0
+            acc[1] = 0.0
+            acc[2] = 0.0
+            wsum = 0.0
+            m = 0
+            for c in range(n_in):
+                if not vis[c]:
+                    continue
+                if m == k_blend:
+                    break
+                m += 1
+                pc = max(pen[c], 1e-12)
+                w = (1.0 - pc / thr) / pc
+                if w <= 0.0:
+                    continue
+                i = idx[c]
+                _bilinear_rgb(img, img_off[i], img_hw[i, 0], img_hw[i, 1], us[c], vs[c], col)
+                for ch in range(3):
+                    acc[ch] += w * col[ch]
+                wsum += w
+            if wsum > 0.0:
+                for ch in range(3):
+                    color_out[y, x, ch] = acc[ch] / wsum
+            else:
+                # every blended weight vanished (tied penalties): the nearest visible camera
+                c = 0
+                while not vis[c]:
+                    c += 1
+                i = idx[c]
+                _bilinear_rgb(img, img_off[i], img_hw[i, 0], img_hw[i, 1], us[c], vs[c], col)
+                for ch in range(3):
+                    color_out[y, x, ch] = col[ch]
+
+
+# ------------------------------------------------------------------ voxel grid (mesh, baseline)
+@njit(cache=True, parallel=True, error_model="numpy")
+def carve_grid(
+    lo, step, shape, cam_p, masks, mask_off, mask_hw, carve_outside, thr, min_views, soft, out
+):
+    """Voxel carving: the hull's occupancy (or a smooth field) at grid points.
+
+    Parameters
+    ----------
+    lo : (3,) float64, world position of grid point (0, 0, 0); step : (3,) float64 spacing
+    shape : (3,) int64, grid points along x, y, z
+    cam_p : (N, 3, 4) float64 projections; masks : (sum H_i W_i,) float32 0..1 values
+    mask_off : (N,) int64; mask_hw : (N, 2) int64
+    carve_outside : (N,) bool, True where outside camera i's image carves
+    thr : float; min_views : int
+    soft : bool
+        False: ``out`` is 1 where every camera that sees the point has it inside its
+        silhouette (nearest pixel) and at least ``min_views`` do, else 0. True: ``out`` is the
+        smallest over those cameras of (bilinear mask value - thr), -0.5 where the point is
+        carved for being outside an image or seen by too few: its zero level is the hull's
+        surface, with the silhouettes' sub-pixel boundary.
+    out : (nx, ny, nz) float32, written
+    """
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    N = cam_p.shape[0]
+    for ix in prange(nx):
+        X0 = lo[0] + ix * step[0]
+        for iy in range(ny):
+            X1 = lo[1] + iy * step[1]
+            for iz in range(nz):
+                X2 = lo[2] + iz * step[2]
+                val = 0.5
+                cnt = 0
+                carved = False
+                for i in range(N):
+                    P = cam_p[i]
+                    hz = P[2, 0] * X0 + P[2, 1] * X1 + P[2, 2] * X2 + P[2, 3]
+                    h = mask_hw[i, 0]
+                    w = mask_hw[i, 1]
+                    inimg = False
+                    u = 0.0
+                    v = 0.0
+                    if hz > 0.0:
+                        u = (P[0, 0] * X0 + P[0, 1] * X1 + P[0, 2] * X2 + P[0, 3]) / hz
+                        v = (P[1, 0] * X0 + P[1, 1] * X1 + P[1, 2] * X2 + P[1, 3]) / hz
+                        inimg = u >= -0.5 and v >= -0.5 and u <= w - 0.5 and v <= h - 0.5
+                    if not inimg:
+                        if carve_outside[i]:
+                            carved = True
+                            break
+                        continue
+                    off = mask_off[i]
+                    if soft:
+                        uu = min(max(u, 0.0), w - 1.0)
+                        vv = min(max(v, 0.0), h - 1.0)
+                        j0 = min(int(uu), w - 2) if w > 1 else 0
+                        i0 = min(int(vv), h - 2) if h > 1 else 0
+                        fx = uu - j0
+                        fy = vv - i0
+                        j1 = j0 + 1 if w > 1 else 0
+                        i1 = i0 + 1 if h > 1 else 0
+                        a = masks[off + i0 * w + j0] * (1 - fx) + masks[off + i0 * w + j1] * fx
+                        b = masks[off + i1 * w + j0] * (1 - fx) + masks[off + i1 * w + j1] * fx
+                        m = a * (1 - fy) + b * fy - thr
+                        if m < val:
+                            val = m
+                        if m >= 0.0:
+                            cnt += 1
+                    else:
+                        jj = min(max(int(np.floor(u + 0.5)), 0), w - 1)
+                        ii = min(max(int(np.floor(v + 0.5)), 0), h - 1)
+                        if masks[off + ii * w + jj] < thr:
+                            carved = True
+                            break
+                        cnt += 1
+                if soft:
+                    if carved or cnt < min_views:
+                        val = min(val, -0.5)
+                    out[ix, iy, iz] = val
+                else:
+                    out[ix, iy, iz] = 0.0 if (carved or cnt < min_views) else 1.0
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def march_grid(H, W, origin, dmat, lo, step, occ, depth_out):
+    """First occupied voxel along each pixel ray (3-D DDA through the grid's cells).
+
+    Parameters
+    ----------
+    origin, dmat : the virtual camera's rays ``origin + s * dmat @ (x, y, 1)``
+    lo, step : (3,) float64, the grid (cell (i, j, k) spans lo + [i, i + 1) * step)
+    occ : (nx, ny, nz) float32, occupied where > 0
+    depth_out : (H, W) float32, written: depth along the camera's z of the entry into the
+        first occupied cell, NaN where none
+    """
+    nx, ny, nz = occ.shape
+    hi0 = lo[0] + nx * step[0]
+    hi1 = lo[1] + ny * step[1]
+    hi2 = lo[2] + nz * step[2]
+    for y in prange(H):
+        for x in range(W):
+            depth_out[y, x] = np.nan
+            d0 = dmat[0, 0] * x + dmat[0, 1] * y + dmat[0, 2]
+            d1 = dmat[1, 0] * x + dmat[1, 1] * y + dmat[1, 2]
+            d2 = dmat[2, 0] * x + dmat[2, 1] * y + dmat[2, 2]
+            t0 = 0.0
+            t1 = np.inf
+            for ax in range(3):
+                o = origin[ax]
+                d = d0 if ax == 0 else (d1 if ax == 1 else d2)
+                a = lo[ax]
+                b = hi0 if ax == 0 else (hi1 if ax == 1 else hi2)
+                if d == 0.0:
+                    if o < a or o > b:
+                        t1 = -1.0
+                else:
+                    ta = (a - o) / d
+                    tb = (b - o) / d
+                    if ta > tb:
+                        ta, tb = tb, ta
+                    t0 = max(t0, ta)
+                    t1 = min(t1, tb)
+            if not t0 < t1:
+                continue
+            # cell of the entry point and the DDA increments
+            t = t0
+            p0 = origin[0] + t * d0
+            p1 = origin[1] + t * d1
+            p2 = origin[2] + t * d2
+            i = min(max(int((p0 - lo[0]) / step[0]), 0), nx - 1)
+            j = min(max(int((p1 - lo[1]) / step[1]), 0), ny - 1)
+            k = min(max(int((p2 - lo[2]) / step[2]), 0), nz - 1)
+            si = 1 if d0 > 0 else -1
+            sj = 1 if d1 > 0 else -1
+            sk = 1 if d2 > 0 else -1
+            tdx = abs(step[0] / d0) if d0 != 0 else np.inf
+            tdy = abs(step[1] / d1) if d1 != 0 else np.inf
+            tdz = abs(step[2] / d2) if d2 != 0 else np.inf
+            nbx = lo[0] + (i + (1 if si > 0 else 0)) * step[0]
+            nby = lo[1] + (j + (1 if sj > 0 else 0)) * step[1]
+            nbz = lo[2] + (k + (1 if sk > 0 else 0)) * step[2]
+            tmx = (nbx - origin[0]) / d0 if d0 != 0 else np.inf
+            tmy = (nby - origin[1]) / d1 if d1 != 0 else np.inf
+            tmz = (nbz - origin[2]) / d2 if d2 != 0 else np.inf
+            while True:
+                if occ[i, j, k] > 0.0:
+                    depth_out[y, x] = t
+                    break
+                if tmx <= tmy and tmx <= tmz:
+                    t = tmx
+                    tmx += tdx
+                    i += si
+                    if i < 0 or i >= nx:
+                        break
+                elif tmy <= tmz:
+                    t = tmy
+                    tmy += tdy
+                    j += sj
+                    if j < 0 or j >= ny:
+                        break
+                else:
+                    t = tmz
+                    tmz += tdz
+                    k += sk
+                    if k < 0 or k >= nz:
+                        break
+                if t > t1:
+                    break
+
+
+@njit(cache=True, error_model="numpy")
+def polygon_spans(poly, H, W, spans):
+    """Per image row, the columns a convex polygon can cover (one pixel of margin).
+
+    Parameters
+    ----------
+    poly : (n, 2) float64, the polygon's corners (x, y) in order
+    H, W : int
+    spans : (H, 2) int64, written: inclusive column range per row, (0, -1) for none
+    """
+    n = poly.shape[0]
+    for y in range(H):
+        xl = np.inf
+        xr = -np.inf
+        fy = np.float64(y)
+        for k in range(n):
+            x0 = poly[k, 0]
+            y0 = poly[k, 1]
+            x1 = poly[(k + 1) % n, 0]
+            y1 = poly[(k + 1) % n, 1]
+            if fy < min(y0, y1) - 1.0 or fy > max(y0, y1) + 1.0:
+                continue
+            if abs(y1 - y0) < 1e-12:
+                xa = min(x0, x1)
+                xb = max(x0, x1)
+            else:
+                t = min(max((fy - y0) / (y1 - y0), 0.0), 1.0)
+                xa = x0 + t * (x1 - x0)
+                xb = xa
+            xl = min(xl, xa)
+            xr = max(xr, xb)
+        lo = np.floor(xl - 1.0)
+        hi = np.ceil(xr + 1.0)
+        if not lo <= hi or hi < 0 or lo > W - 1:
+            spans[y, 0] = 0
+            spans[y, 1] = -1
+        else:
+            spans[y, 0] = int(max(lo, 0.0))
+            spans[y, 1] = int(min(hi, W - 1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def coincident_lookup(hm, masks, off, h, w, model, thr, rect, unknown, pre_ok, extra_cov):
+    """Apply a camera whose centre is the virtual camera's: each ray is wholly in or out.
+
+    Parameters
+    ----------
+    hm : (3, 3) float64, pixel (x, y, 1) -> the ray's direction in the camera's centred image
+    masks, off, h, w, model, thr : the camera's silhouette (as in ibvh_depth)
+    rect : (4,) float64, its image rectangle in centred coordinates
+    unknown : bool, outside its image does not carve
+    pre_ok : (H, W) bool, and-ed: False where the ray is outside the silhouette
+    extra_cov : (H, W) int32, incremented where the ray is inside it
+    """
+    H, W = pre_ok.shape
+    for y in range(H):  # light work: a parallel launch would cost more than it saves
+        fy = np.float64(y)
+        for x in range(W):
+            fx = np.float64(x)
+            mw = hm[2, 0] * fx + hm[2, 1] * fy + hm[2, 2]
+            inimg = False
+            ins = False
+            if mw > 0.0:
+                u = (hm[0, 0] * fx + hm[0, 1] * fy + hm[0, 2]) / mw
+                v = (hm[1, 0] * fx + hm[1, 1] * fy + hm[1, 2]) / mw
+                inimg = u >= rect[0] and u <= rect[1] and v >= rect[2] and v <= rect[3]
+                if inimg:
+                    ui = u - rect[0] - 0.5
+                    vi = v - rect[2] - 0.5
+                    ins = _mask_value(masks, off, h, w, ui, vi, model) >= thr
+            if ins:
+                extra_cov[y, x] += 1
+            elif inimg or not unknown:
+                pre_ok[y, x] = False

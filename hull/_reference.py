@@ -1,0 +1,381 @@
+"""Slow, obviously-correct numpy twins of the kernels in :mod:`hull._kernels`.
+
+For tests only: they sample densely where the kernels are exact, and loop where the kernels
+are clever.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def inside_silhouette(mask: np.ndarray, u: np.ndarray, v: np.ndarray, model: str, thr: float):
+    """Whether image points (u, v) lie inside a silhouette.
+
+    Parameters
+    ----------
+    mask : (H, W) float, 0..1 values
+    u, v : (N,) float, image coordinates (pixel centres at integers)
+    model : {"pixel", "linear"}
+        "pixel": the value of the pixel the point falls in. "linear": the value interpolated
+        over the triangles of each cell (cut along the down-right diagonal). Pixels beyond the
+        image count as 0.
+    thr : float
+    """
+    H, W = mask.shape
+    u = np.asarray(u, np.float64)
+    v = np.asarray(v, np.float64)
+
+    def val(i, j):
+        ok = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+        out = np.zeros(i.shape)
+        out[ok] = mask[i[ok], j[ok]]
+        return out
+
+    if model == "pixel":
+        return val(np.floor(v + 0.5).astype(np.int64), np.floor(u + 0.5).astype(np.int64)) >= thr
+    i0 = np.floor(v).astype(np.int64)
+    j0 = np.floor(u).astype(np.int64)
+    fy = v - i0
+    fx = u - j0
+    f00 = val(i0, j0)
+    f01 = val(i0, j0 + 1)
+    f10 = val(i0 + 1, j0)
+    f11 = val(i0 + 1, j0 + 1)
+    # upper-right triangle (0,0)-(0,1)-(1,1) where fx >= fy, else (0,0)-(1,1)-(1,0)
+    up = f00 + fx * (f01 - f00) + fy * (f11 - f01)
+    lo = f00 + fy * (f10 - f00) + fx * (f11 - f10)
+    return np.where(fx >= fy, up, lo) >= thr
+
+
+def point_in_hull(
+    points, cameras, masks, *, model="linear", thr=0.5, outside="unknown", min_views=2, box=None
+):
+    """Whether world points lie in the visual hull.
+
+    A point is in the hull when, for every camera, it is inside the silhouette if it projects
+    into the image in front of the camera (outside the image or behind: kept when that
+    camera's policy is "unknown", carved when "empty"), it lies inside at least ``min_views``
+    silhouettes, and it lies inside ``box`` when one is given.
+
+    Parameters
+    ----------
+    points : (N, 3) float, world
+    cameras : sequence of Camera
+    masks : sequence of (H, W) float 0..1
+    outside : "unknown", "empty", or a sequence of them, one per camera
+    box : (6,) float (xmin, xmax, ymin, ymax, zmin, zmax), optional
+    """
+    pts = np.asarray(points, np.float64)
+    keep = np.ones(len(pts), bool)
+    if box is not None:
+        b = np.asarray(box, np.float64)
+        for ax in range(3):
+            keep &= (pts[:, ax] >= b[2 * ax]) & (pts[:, ax] <= b[2 * ax + 1])
+    count = np.zeros(len(pts), np.int64)
+    policies = [outside] * len(cameras) if isinstance(outside, str) else list(outside)
+    for cam, m, pol in zip(cameras, masks, policies, strict=True):
+        P = np.asarray(cam.K) @ np.hstack([np.asarray(cam.R), np.asarray(cam.t).reshape(3, 1)])
+        h = pts @ P[:, :3].T + P[:, 3]
+        front = h[:, 2] > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.where(front, h[:, 0] / h[:, 2], np.nan)
+            v = np.where(front, h[:, 1] / h[:, 2], np.nan)
+        H, W = m.shape
+        inimg = front & (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+        ins = np.zeros(len(pts), bool)
+        ins[inimg] = inside_silhouette(m, u[inimg], v[inimg], model, thr)
+        count += ins
+        if pol == "unknown":
+            keep &= ins | ~inimg
+        else:
+            keep &= ins
+    keep &= count >= min_views
+    return keep
+
+
+def hull_depth_dense(
+    cameras,
+    masks,
+    virtual,
+    pixels,
+    near,
+    far,
+    *,
+    n_samples=4000,
+    model="linear",
+    thr=0.5,
+    outside="unknown",
+    min_views=2,
+    box=None,
+):
+    """First-inside depth along pixel rays by dense sampling.
+
+    Parameters
+    ----------
+    pixels : (N, 2) float, (x, y) pixel coordinates of the virtual camera
+    near, far : float, depth range along the virtual camera's z
+    n_samples : int, samples per ray, evenly spaced over [near, far] (ends included)
+
+    Returns
+    -------
+    (N,) float64, the depth of the first sample inside the hull, NaN where none is.
+    """
+    pix = np.asarray(pixels, np.float64)
+    Kinv = np.linalg.inv(np.asarray(virtual.K, np.float64))
+    R = np.asarray(virtual.R, np.float64)
+    c = -R.T @ np.asarray(virtual.t, np.float64).reshape(3)
+    d = (np.hstack([pix, np.ones((len(pix), 1))]) @ Kinv.T) @ R  # z = 1 rays in world
+    s = np.linspace(near, far, n_samples)
+    out = np.full(len(pix), np.nan)
+    for k in range(len(pix)):
+        pts = c + s[:, None] * d[k]
+        ins = point_in_hull(
+            pts,
+            cameras,
+            masks,
+            model=model,
+            thr=thr,
+            outside=outside,
+            min_views=min_views,
+            box=box,
+        )
+        idx = np.flatnonzero(ins)
+        if len(idx):
+            out[k] = s[idx[0]]
+    return out
+
+
+# ------------------------------------------------------------- analytic test scenes
+def ellipsoid_hits(camera, centres, radii, rotations=None, uv=None):
+    """Exact ray casting of a union of ellipsoids: the nearest hit depth along camera z.
+
+    For tests and benchmarks, where it renders exact silhouettes and ground-truth depth.
+
+    Parameters
+    ----------
+    camera : Camera
+    centres : (M, 3) float, metres
+    radii : (M, 3) float, semi-axes along each ellipsoid's own axes
+    rotations : (M, 3, 3) float, optional; columns are the ellipsoid's axes in world
+    uv : (N, 2) float, optional pixel positions (default every pixel centre)
+
+    Returns
+    -------
+    (H, W) or (N,) float64, depth along the camera's z of the nearest hit, NaN where none.
+    """
+    centres = np.asarray(centres, np.float64).reshape(-1, 3)
+    radii = np.asarray(radii, np.float64).reshape(-1, 3)
+    if rotations is None:
+        rotations = np.broadcast_to(np.eye(3), (len(centres), 3, 3))
+    o, d = camera.pixel_rays(uv)
+    shape = d.shape[:-1]
+    d = d.reshape(-1, 3)
+    zdir = np.asarray(camera.R)[2]
+    best = np.full(len(d), np.inf)
+    for c, r, Rm in zip(centres, radii, rotations, strict=True):
+        oc = (o - c) @ Rm / r  # ellipsoid frame, scaled to a unit sphere
+        dl = (d @ Rm) / r
+        a = np.einsum("ij,ij->i", dl, dl)
+        b = dl @ oc
+        cc = oc @ oc - 1.0
+        disc = b * b - a * cc
+        ok = disc >= 0
+        sq = np.sqrt(np.where(ok, disc, 0.0))
+        t0 = (-b - sq) / a
+        t1 = (-b + sq) / a
+        t = np.where(t0 > 0, t0, t1)
+        ok &= t > 0
+        best = np.where(ok & (t < best), t, best)
+    z = best * (d @ zdir)
+    z[~np.isfinite(best)] = np.nan
+    return z.reshape(shape)
+
+
+def supersampled_mask(camera, centres, radii, rotations=None, factor=1):
+    """(H, W) float32 coverage of a union of ellipsoids, ``factor`` x ``factor`` samples per
+    pixel (1: the exact binary mask at pixel centres)."""
+    H, W = camera.height, camera.width
+    if factor == 1:
+        return np.isfinite(ellipsoid_hits(camera, centres, radii, rotations)).astype(np.float32)
+    off = (np.arange(factor) + 0.5) / factor - 0.5
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
+    acc = np.zeros((H, W))
+    for oy in off:
+        for ox in off:
+            uv = np.stack([(xs + ox).ravel(), (ys + oy).ravel()], axis=1)
+            acc += np.isfinite(ellipsoid_hits(camera, centres, radii, rotations, uv)).reshape(H, W)
+    return (acc / factor**2).astype(np.float32)
+
+
+def humanoid_ellipsoids():
+    """A humanoid-ish union of ellipsoids, 1.8 m tall, feet at y = 0, facing +z.
+
+    Returns
+    -------
+    centres (M, 3), radii (M, 3), rotations (M, 3, 3)
+    """
+
+    def rot_z(deg):
+        a = np.radians(deg)
+        return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+    parts = [
+        ((0.0, 1.68, 0.0), (0.10, 0.12, 0.11), 0),  # head
+        ((0.0, 1.52, 0.0), (0.05, 0.06, 0.05), 0),  # neck
+        ((0.0, 1.22, 0.0), (0.20, 0.30, 0.12), 0),  # torso
+        ((0.0, 0.92, 0.0), (0.17, 0.12, 0.11), 0),  # hips
+        ((-0.30, 1.20, 0.02), (0.05, 0.28, 0.05), -20),  # arms
+        ((0.30, 1.20, 0.02), (0.05, 0.28, 0.05), 20),
+        ((-0.10, 0.45, 0.0), (0.075, 0.42, 0.08), -3),  # legs
+        ((0.10, 0.45, 0.0), (0.075, 0.42, 0.08), 3),
+        ((-0.11, 0.04, 0.06), (0.05, 0.04, 0.11), 0),  # feet
+        ((0.11, 0.04, 0.06), (0.05, 0.04, 0.11), 0),
+    ]
+    centres = np.array([p[0] for p in parts])
+    radii = np.array([p[1] for p in parts])
+    rots = np.array([rot_z(p[2]) for p in parts])
+    return centres, radii, rots
+
+
+# ------------------------------------------------------------------------- texture
+def _bilinear(img, u, v):
+    h, w = img.shape[:2]
+    uu = min(max(u, 0.0), w - 1.0)
+    vv = min(max(v, 0.0), h - 1.0)
+    j0 = min(int(np.floor(uu)), max(w - 2, 0))
+    i0 = min(int(np.floor(vv)), max(h - 2, 0))
+    j1 = min(j0 + 1, w - 1)
+    i1 = min(i0 + 1, h - 1)
+    fx = uu - j0
+    fy = vv - i0
+    top = img[i0, j0] * (1 - fx) + img[i0, j1] * fx
+    bot = img[i1, j0] * (1 - fx) + img[i1, j1] * fx
+    return top * (1 - fy) + bot * fy
+
+
+def texture_loop(depth, virtual, cameras, images, vis_maps, k_blend=3, tol=0.02):
+    """Per-pixel loop twin of :func:`hull._kernels.blend_texture`.
+
+    Parameters
+    ----------
+    depth : (H, W) float, the virtual view's hull depth (NaN off the hull)
+    virtual : Camera
+    cameras : sequence of N Camera; images : sequence of N (H_i, W_i, 3) float
+    vis_maps : sequence of N (depth (h_i, w_i), camera) pairs, each camera's own hull depth
+    k_blend, tol : as in :class:`hull.texture.TextureConfig`
+
+    Returns
+    -------
+    color (H, W, 3) float64, seen_by (H, W) uint64
+    """
+    H, W = depth.shape
+    color = np.zeros((H, W, 3))
+    seen = np.zeros((H, W), np.uint64)
+    o = -np.asarray(virtual.R).T @ np.asarray(virtual.t)
+    Kinv = np.linalg.inv(np.asarray(virtual.K))
+    for y in range(H):
+        for x in range(W):
+            d = depth[y, x]
+            if not np.isfinite(d):
+                continue
+            ray = np.asarray(virtual.R).T @ (Kinv @ np.array([x, y, 1.0]))
+            X = o + d * ray
+            cands = []  # (penalty, i, u, v, visible)
+            for i, cam in enumerate(cameras):
+                pc = np.asarray(cam.R) @ X + np.asarray(cam.t)
+                if not pc[2] > 0:
+                    continue
+                uvw = np.asarray(cam.K) @ pc
+                u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
+                if u < -0.5 or v < -0.5 or u > cam.width - 0.5 or v > cam.height - 0.5:
+                    continue
+                vd, vc = vis_maps[i]
+                q = np.asarray(vc.K) @ (np.asarray(vc.R) @ X + np.asarray(vc.t))
+                qu, qv = q[0] / q[2], q[1] / q[2]
+                taps = []
+                for di in (0, 1):
+                    for dj in (0, 1):
+                        ii = int(np.clip(np.floor(qv) + di, 0, vd.shape[0] - 1))
+                        jj = int(np.clip(np.floor(qu) + dj, 0, vd.shape[1] - 1))
+                        if np.isfinite(vd[ii, jj]):
+                            taps.append(vd[ii, jj])
+                visible = bool(taps) and pc[2] <= max(taps) * (1 + tol)
+                c = -np.asarray(cam.R).T @ np.asarray(cam.t)
+                a = X - c
+                cosang = a @ ray / (np.linalg.norm(a) * np.linalg.norm(ray))
+                cands.append((max(1.0 - cosang, 0.0), i, u, v, visible))
+            if not cands:
+                continue
+            cands.sort(key=lambda t: t[0])
+            vis = [cd for cd in cands if cd[4]]
+            seen[y, x] = sum(np.uint64(1) << np.uint64(cd[1]) for cd in vis) if vis else 0
+            if not vis:
+                _, i, u, v, _ = cands[0]
+                color[y, x] = _bilinear(images[i], u, v)
+                continue
+            thr = vis[k_blend][0] if len(vis) > k_blend else 2.0 * vis[-1][0] + 1e-6
+            acc = np.zeros(3)
+            wsum = 0.0
+            for pen, i, u, v, _ in vis[:k_blend]:
+                pc_ = max(pen, 1e-12)
+                w = (1.0 - pc_ / thr) / pc_
+                if w <= 0:
+                    continue
+                acc += w * _bilinear(images[i], u, v)
+                wsum += w
+            if wsum > 0:
+                color[y, x] = acc / wsum
+            else:
+                _, i, u, v, _ = vis[0]
+                color[y, x] = _bilinear(images[i], u, v)
+    return color, seen
+
+
+def ellipsoid_outline_masks(camera, centres, radii, rotations=None, factor=1):
+    """(H, W) float32 coverage of a union of ellipsoids from their projected outlines.
+
+    Each ellipsoid's outline is the conic ``C = (P Q* P^T)^-1`` of its dual quadric Q*, so a
+    sample is inside when ``x^T C x`` has the sign it has at the projected centre. Exact and
+    fast; every ellipsoid must lie wholly in front of the camera. ``factor`` x ``factor``
+    samples per pixel (1: the binary mask at pixel centres).
+    """
+    centres = np.asarray(centres, np.float64).reshape(-1, 3)
+    radii = np.asarray(radii, np.float64).reshape(-1, 3)
+    if rotations is None:
+        rotations = np.broadcast_to(np.eye(3), (len(centres), 3, 3))
+    P = np.asarray(camera.K) @ np.hstack([np.asarray(camera.R), np.asarray(camera.t).reshape(3, 1)])
+    H, W = camera.height, camera.width
+    off = (np.arange(factor) + 0.5) / factor - 0.5
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
+    acc = np.zeros((H, W))
+    conics = []
+    for c, r, Rm in zip(centres, radii, rotations, strict=True):
+        A = Rm @ np.diag(1.0 / r**2) @ Rm.T
+        Q = np.zeros((4, 4))
+        Q[:3, :3] = A
+        Q[:3, 3] = -A @ c
+        Q[3, :3] = -A @ c
+        Q[3, 3] = c @ A @ c - 1.0
+        Cs = P @ np.linalg.inv(Q) @ P.T
+        Cm = np.linalg.inv(Cs)
+        ch = P @ np.append(c, 1.0)
+        sign = np.sign(ch @ Cm @ ch)
+        conics.append(Cm * sign)  # positive inside
+    for oy in off:
+        for ox in off:
+            x = xs + ox
+            y = ys + oy
+            inside = np.zeros((H, W), bool)
+            for Cm in conics:
+                val = (
+                    Cm[0, 0] * x * x
+                    + 2 * Cm[0, 1] * x * y
+                    + Cm[1, 1] * y * y
+                    + 2 * Cm[0, 2] * x
+                    + 2 * Cm[1, 2] * y
+                    + Cm[2, 2]
+                )
+                inside |= val > 0
+            acc += inside
+    return (acc / factor**2).astype(np.float32)

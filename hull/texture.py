@@ -1,0 +1,222 @@
+"""View-dependent texture of the visual hull: per pixel, a blend of the reference colours.
+
+Each surface point of the virtual view's hull depth is projected into every reference
+image. A camera sees the point when the point is no farther from it than that camera's own
+view of the hull (its hull depth map, computed once per frame and cached in the
+:class:`~hull.visual_hull.HullFrame`). The cameras that see the point are blended with
+weights that fall with the angle between the virtual and the reference rays (the
+unstructured-lumigraph rule over the ``blend_cameras`` nearest), so the seams where the set
+of cameras changes are soft. A point that no camera sees takes the colour of the camera
+nearest in angle whose image holds it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from .visual_hull import HullDepth, HullFrame, _centre, _check_camera, _projection, hull_depth
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    """Settings of the view-dependent texture.
+
+    Attributes
+    ----------
+    blend_cameras : int
+        How many of the cameras that see a point, nearest in ray angle first, are blended
+        (default 3).
+    visibility_tolerance : float
+        Relative depth tolerance of the visibility test (default 0.02: a point up to 2 %
+        behind a camera's own hull depth still counts as seen).
+    visibility_scale : float
+        Resolution of the reference views' hull depth maps used for visibility, relative to
+        the reference images (default 0.5; 1.0 for full resolution). Coarser maps cost less
+        per frame and blur the visibility only at occlusion edges.
+    """
+
+    blend_cameras: int = 3
+    visibility_tolerance: float = 0.02
+    visibility_scale: float = 0.5
+
+    def __post_init__(self):
+        if not (isinstance(self.blend_cameras, int | np.integer) and self.blend_cameras >= 1):
+            raise ValueError(f"blend_cameras: expected an integer >= 1, got {self.blend_cameras!r}")
+        if not self.visibility_tolerance >= 0:
+            raise ValueError(
+                f"visibility_tolerance: expected >= 0, got {self.visibility_tolerance!r}"
+            )
+        if not 0 < self.visibility_scale <= 1:
+            raise ValueError(
+                f"visibility_scale: expected a value in (0, 1], got {self.visibility_scale!r}"
+            )
+
+
+@dataclass(frozen=True)
+class TextureMaps:
+    """The texture of a virtual view.
+
+    Attributes
+    ----------
+    color : (H, W, 3) float32
+        Linear RGB; 0 off the hull and where no reference image holds the point.
+    seen_by : (H, W) uint64
+        Bit i set where reference camera i sees the surface point (not occluded, inside its
+        image). 0 off the hull and where the colour came from the fallback camera.
+    """
+
+    color: np.ndarray
+    seen_by: np.ndarray
+
+
+def _as_images(images, cameras) -> tuple[np.ndarray, np.ndarray]:
+    """The images as one (sum H_i W_i, 3) float32 array of rows, and their (N, 2) sizes.
+
+    An (N, H, W, 3) float32 C-contiguous array is used in place (no copy).
+    """
+    n = len(cameras)
+    if isinstance(images, np.ndarray) and images.ndim == 4:
+        arr = images
+        if arr.shape[0] != n:
+            raise ValueError(
+                f"images: expected {n} images to match {n} cameras, got {arr.shape[0]}"
+            )
+        seq = None
+    else:
+        seq = list(images)
+        if len(seq) != n:
+            raise ValueError(f"images: expected {n} images to match {n} cameras, got {len(seq)}")
+        arr = None
+    hw = np.array([(int(c.height), int(c.width)) for c in cameras], np.int64)
+    for i, cam in enumerate(cameras):
+        shape = (int(cam.height), int(cam.width), 3)
+        got = arr.shape[1:] if arr is not None else np.shape(seq[i])
+        if tuple(got) != shape:
+            raise ValueError(
+                f"images[{i}]: expected shape {shape} (height, width, RGB) to match its camera, got {tuple(got)}"
+            )
+
+    def linear(im, where):
+        im = np.asarray(im)
+        if im.dtype == np.uint8:
+            from .dataset import srgb_to_linear
+
+            return srgb_to_linear(im)
+        if not np.issubdtype(im.dtype, np.floating):
+            raise TypeError(
+                f"{where}: expected float linear RGB (or uint8 sRGB), got dtype {im.dtype}"
+            )
+        return np.ascontiguousarray(im, dtype=np.float32)
+
+    if arr is not None:
+        flat = linear(arr, "images").reshape(-1, 3)
+    else:
+        flat = np.concatenate(
+            [linear(im, f"images[{i}]").reshape(-1, 3) for i, im in enumerate(seq)]
+        )
+    return flat, hw
+
+
+def reference_depths(frame: HullFrame, scale: float = 0.5) -> tuple[HullDepth, ...]:
+    """Each reference camera's own view of the hull, cached in ``frame``.
+
+    Parameters
+    ----------
+    frame : HullFrame
+    scale : float
+        Resolution relative to the reference images (the cameras are
+        :meth:`~hull.camera.Camera.scaled`).
+
+    Returns
+    -------
+    tuple of N HullDepth
+    """
+    key = ("reference_depths", float(scale))
+    if key not in frame._cache:
+        maps = []
+        for cam in frame.cameras:
+            c = cam.scaled(scale) if scale != 1.0 and hasattr(cam, "scaled") else cam
+            maps.append(hull_depth(frame, c))
+        frame._cache[key] = tuple(maps)
+    return frame._cache[key]
+
+
+def texture(
+    frame: HullFrame, images, hull: HullDepth, cfg: TextureConfig = TextureConfig()
+) -> TextureMaps:
+    """Colour the virtual view's hull surface from the reference images.
+
+    Parameters
+    ----------
+    frame : HullFrame
+        The frame the hull was computed from (:func:`~hull.visual_hull.prepare_frame`).
+    images : sequence of N (H_i, W_i, 3) float32, or (N, H, W, 3)
+        The reference images, linear RGB (uint8 is read as sRGB).
+    hull : HullDepth
+        The virtual view's hull depth (:func:`~hull.visual_hull.hull_depth`).
+    cfg : TextureConfig
+
+    Returns
+    -------
+    TextureMaps
+    """
+    if not isinstance(frame, HullFrame):
+        raise TypeError(
+            f"frame: expected a HullFrame from prepare_frame(), got {type(frame).__name__}"
+        )
+    if not isinstance(hull, HullDepth):
+        raise TypeError(f"hull: expected a HullDepth from hull_depth(), got {type(hull).__name__}")
+    if len(frame.cameras) > 64:
+        raise ValueError(
+            f"cameras: seen_by holds at most 64 cameras as bits, got {len(frame.cameras)}"
+        )
+    img, img_hw = _as_images(images, frame.cameras)
+    virtual = hull.camera
+    _check_camera(virtual, "hull.camera")
+    H, W = hull.depth.shape
+    if not hull.mask.any():
+        return TextureMaps(
+            color=np.zeros((H, W, 3), np.float32), seen_by=np.zeros((H, W), np.uint64)
+        )
+    color = np.empty((H, W, 3), np.float32)
+    seen = np.empty((H, W), np.uint64)
+    refs = reference_depths(frame, cfg.visibility_scale)
+    N = len(frame.cameras)
+    cam_p = np.array([_projection(c) for c in frame.cameras])
+    cam_c = np.array([_centre(c) for c in frame.cameras])
+    img_off = np.concatenate([[0], np.cumsum(img_hw[:, 0] * img_hw[:, 1])[:-1]]).astype(np.int64)
+    key = ("visibility_arrays", float(cfg.visibility_scale))
+    if key not in frame._cache:
+        vis_hw = np.array([r.depth.shape for r in refs], np.int64)
+        frame._cache[key] = (
+            np.array([_projection(r.camera) for r in refs]),
+            np.concatenate([r.depth.ravel() for r in refs]).astype(np.float32),
+            np.concatenate([[0], np.cumsum(vis_hw[:, 0] * vis_hw[:, 1])[:-1]]).astype(np.int64),
+            vis_hw,
+        )
+    vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
+    Kv = np.asarray(virtual.K, np.float64)
+    Rv = np.asarray(virtual.R, np.float64)
+    dmat = Rv.T @ np.linalg.inv(Kv)
+    K.blend_texture(
+        np.ascontiguousarray(hull.depth, dtype=np.float32),
+        _centre(virtual),
+        dmat,
+        cam_p,
+        cam_c,
+        img,
+        img_off,
+        img_hw,
+        vis_p,
+        vis_depth,
+        vis_off,
+        vis_hw,
+        int(min(cfg.blend_cameras, N)),
+        float(cfg.visibility_tolerance),
+        color,
+        seen,
+    )
+    return TextureMaps(color=color, seen_by=seen)

@@ -1,0 +1,964 @@
+"""Image-based visual hull (Matusik et al., SIGGRAPH 2000): silhouettes to a virtual view's depth.
+
+For every pixel of a virtual camera, the parts of its ray that lie inside every silhouette
+cone are found along the ray's epipolar line in each reference image and intersected; the
+start of the first part is the depth. The result is exact with respect to the silhouettes
+(no voxel grid) and costs, per output pixel, a few edge tests per reference camera, however
+large the scene.
+
+How it is done (kernels in :mod:`hull._kernels`):
+
+- per frame (:func:`prepare_frame`): each silhouette becomes a set of oriented contour edges
+  (pixel squares, or the linearly interpolated mask's isoline for sub-pixel accuracy), and the
+  hull's bounding polyhedron is cut from the cones of the silhouettes' bounding octagons;
+- per virtual view (:func:`hull_depth`): for each reference camera the contour edges are sorted
+  into bins of the pencil of epipolar lines through the epipole; each pixel ray looks up its
+  line's bin, intersects the few edges there exactly (a side test on the two end points, then
+  the depth where the ray meets the edge's plane), and turns the crossings into depth intervals.
+  Rays outside the bounding polyhedron's outline do no work; a ray stops as soon as its interval
+  list is empty, and the cameras are taken in the order most likely to empty it first.
+
+Outside a reference image (and behind its camera) is "unknown" by default: it does not carve,
+so a camera that sees only part of the object keeps the rest. ``outside="empty"`` carves it.
+With the unknown policy a point must also lie inside at least ``min_views`` silhouettes, so
+that space seen by no camera (or only one) is not taken for the object.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _kernels as K
+
+_OUTSIDE = ("unknown", "empty")
+
+
+class HullWarning(UserWarning):
+    """Raised (as a warning) for degenerate but legal input: empty silhouettes, an empty hull,
+    a virtual camera inside the hull."""
+
+
+@dataclass(frozen=True)
+class HullConfig:
+    """Settings of the visual hull.
+
+    Attributes
+    ----------
+    near, far : float or None
+        Depth range along the virtual camera's z, metres. ``None`` (default): from the
+        bounding polyhedron of the silhouette cones (``near`` then a tiny positive depth and
+        ``far`` infinite where there is none).
+    bounds : ((xmin, xmax), (ymin, ymax), (zmin, zmax)) or None
+        A world box known to hold the object; cut further by the silhouette cones. Default
+        ``None``: the box is found from the cones of the silhouettes that lie wholly inside
+        their images (such a camera is taken to see all of the object).
+    outside : {"unknown", "empty"}
+        What a reference camera says about points outside its image or behind it. "unknown"
+        (default): nothing, they are not carved. "empty": they are carved.
+    min_views : int
+        With ``outside="unknown"``, a point of the hull must lie inside at least this many
+        silhouettes (default 2). With ``outside="empty"`` every camera must see it anyway.
+    subpixel : bool
+        True (default): the mask is interpolated linearly and thresholded, so the silhouette
+        boundary passes between pixel centres at sub-pixel positions. False: the silhouette is
+        the union of the pixel squares at or above the threshold.
+    threshold : float
+        Mask level of the silhouette boundary (default 0.5); masks are read as 0..1
+        (bool as 0/1, uint8 / 255, uint16 / 65535, float as given).
+    bounds_margin_px : float
+        Margin in pixels added around each silhouette's bounding octagon when the bounding
+        polyhedron is cut (default 1.0); only guards against rounding, never changes the hull.
+    bins_per_edge : float
+        Epipolar bins per contour edge (default 1.0); a speed setting, results do not depend
+        on it.
+    """
+
+    near: float | None = None
+    far: float | None = None
+    bounds: tuple | None = None
+    outside: str = "unknown"
+    min_views: int = 2
+    subpixel: bool = True
+    threshold: float = 0.5
+    bounds_margin_px: float = 1.0
+    bins_per_edge: float = 1.0
+
+    def __post_init__(self):
+        if self.outside not in _OUTSIDE:
+            raise ValueError(f"outside: expected one of {_OUTSIDE}, got {self.outside!r}")
+        if not (isinstance(self.min_views, int | np.integer) and self.min_views >= 1):
+            raise ValueError(f"min_views: expected an integer >= 1, got {self.min_views!r}")
+        if not 0.0 < float(self.threshold) <= 1.0:
+            raise ValueError(f"threshold: expected a value in (0, 1], got {self.threshold!r}")
+        for name in ("near", "far"):
+            v = getattr(self, name)
+            if (
+                v is not None
+                and not (np.isfinite(v) and v > 0)
+                and not (name == "far" and v == np.inf)
+            ):
+                raise ValueError(f"{name}: expected a positive depth in metres, got {v!r}")
+        if self.near is not None and self.far is not None and not self.near < self.far:
+            raise ValueError(f"near, far: expected near < far, got {self.near} and {self.far}")
+        if self.bounds is not None:
+            b = np.asarray(self.bounds, dtype=np.float64)
+            if b.shape != (3, 2) or not np.all(np.isfinite(b)) or not np.all(b[:, 0] < b[:, 1]):
+                raise ValueError(
+                    f"bounds: expected ((xmin, xmax), (ymin, ymax), (zmin, zmax)) with min < max, got {self.bounds!r}"
+                )
+        if not self.bounds_margin_px >= 0:
+            raise ValueError(f"bounds_margin_px: expected >= 0, got {self.bounds_margin_px!r}")
+        if not self.bins_per_edge > 0:
+            raise ValueError(f"bins_per_edge: expected > 0, got {self.bins_per_edge!r}")
+
+
+@dataclass(frozen=True)
+class HullDepth:
+    """The hull's first surface seen by a camera.
+
+    Attributes
+    ----------
+    depth : (H, W) float32
+        Metres along the camera's z; NaN where the ray misses the hull.
+    mask : (H, W) bool
+        True where the ray hits the hull (``isfinite(depth)``).
+    camera : Camera
+        The camera the maps belong to.
+    starts_inside : (H, W) bool
+        True where the ray starts inside the hull (its depth is then the near plane): the
+        camera centre lies inside the hull.
+    """
+
+    depth: np.ndarray
+    mask: np.ndarray
+    camera: object
+    starts_inside: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class HullFrame:
+    """One frame's silhouettes, prepared for any number of virtual views.
+
+    Made by :func:`prepare_frame`. Besides the prepared arrays it caches the hull depth seen
+    by each reference camera (for texture visibility), so keep one per frame.
+
+    Attributes
+    ----------
+    cameras : tuple of Camera, N
+    masks : tuple of (H_i, W_i) float32, the silhouettes as 0..1 values
+    cfg : HullConfig
+    slots, is_edge, lines : tuple of (S_i, 2) float64, (S_i,) bool, (S_i, 3) float64
+        The contour of each silhouette as closed loops (see :func:`hull._kernels.chain_loops`),
+        in image coordinates relative to the image centre, and each edge's homogeneous line
+    fully_seen : (N,) bool, True where the silhouette lies wholly inside its image
+    carve_outside : (N,) bool, True where outside the image (and behind the camera) is carved:
+        every camera with ``outside="empty"``; with "unknown" and automatic bounds, the cameras
+        whose silhouette lies wholly inside their image (they are taken to see all of the object)
+    polyhedron : (P, 3) float64 or None, vertices of a convex polyhedron holding the hull
+    box : (6,) float64 or None, its bounding box (xmin, xmax, ymin, ymax, zmin, zmax)
+    empty : bool, True when the hull is known to be empty
+    """
+
+    cameras: tuple
+    masks: tuple
+    cfg: HullConfig
+    slots: tuple
+    is_edge: tuple
+    lines: tuple
+    fully_seen: np.ndarray
+    carve_outside: np.ndarray
+    polyhedron: np.ndarray | None
+    box: np.ndarray | None
+    empty: bool
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+
+# ------------------------------------------------------------------------- validation
+def _check_camera(cam, where: str):
+    for attr in ("K", "R", "t", "width", "height"):
+        if not hasattr(cam, attr):
+            raise TypeError(
+                f"{where}: expected a Camera (K, R, t, width, height), got {type(cam).__name__}"
+            )
+    Km = np.asarray(cam.K, dtype=np.float64)
+    R = np.asarray(cam.R, dtype=np.float64)
+    t = np.asarray(cam.t, dtype=np.float64).reshape(-1)
+    if Km.shape != (3, 3) or R.shape != (3, 3) or t.shape != (3,):
+        raise ValueError(
+            f"{where}: expected K (3, 3), R (3, 3), t (3,), got {Km.shape}, {R.shape}, {t.shape}"
+        )
+    for name, arr in (("K", Km), ("R", R), ("t", t)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{where}: expected finite {name}, got NaN or Inf in {arr.tolist()}")
+    if not (Km[0, 0] > 0 and Km[1, 1] > 0):
+        raise ValueError(f"{where}: expected positive focal lengths, got {Km[0, 0]}, {Km[1, 1]}")
+    if int(cam.width) <= 0 or int(cam.height) <= 0:
+        raise ValueError(f"{where}: expected a positive image size, got {cam.width}x{cam.height}")
+
+
+def _projection(cam) -> np.ndarray:
+    Km = np.asarray(cam.K, dtype=np.float64)
+    return Km @ np.hstack(
+        [np.asarray(cam.R, np.float64), np.asarray(cam.t, np.float64).reshape(3, 1)]
+    )
+
+
+def _centre(cam) -> np.ndarray:
+    R = np.asarray(cam.R, dtype=np.float64)
+    return -R.T @ np.asarray(cam.t, dtype=np.float64).reshape(3)
+
+
+def _as_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
+    arr = np.asarray(m)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim != 2:
+        raise ValueError(f"{where}: expected a 2-D mask of shape {shape}, got shape {arr.shape}")
+    if arr.shape != shape:
+        raise ValueError(
+            f"{where}: expected shape {shape} (height, width) to match its camera, got {arr.shape}"
+        )
+    if arr.dtype == np.bool_:
+        out = arr.astype(np.float32)
+    elif arr.dtype == np.uint8:
+        out = arr.astype(np.float32) / 255.0
+    elif arr.dtype == np.uint16:
+        out = arr.astype(np.float32) / 65535.0
+    elif np.issubdtype(arr.dtype, np.floating):
+        out = arr.astype(np.float32, copy=False)
+        if not np.all(np.isfinite(out)):
+            raise ValueError(f"{where}: expected finite mask values, got NaN or Inf")
+    elif np.issubdtype(arr.dtype, np.integer):
+        out = arr.astype(np.float32)
+    else:
+        raise TypeError(f"{where}: expected a bool, integer or float mask, got dtype {arr.dtype}")
+    return np.ascontiguousarray(out)
+
+
+def _check_inputs(cameras, masks):
+    if isinstance(cameras, np.ndarray) or not isinstance(cameras, Sequence):
+        cameras = list(cameras)
+    cameras = tuple(cameras)
+    if len(cameras) == 0:
+        raise ValueError("cameras: expected at least one camera, got none")
+    if isinstance(masks, np.ndarray) and masks.ndim == 3:
+        masks = list(masks)
+    masks = list(masks)
+    if len(masks) != len(cameras):
+        raise ValueError(
+            f"masks: expected {len(cameras)} masks to match {len(cameras)} cameras, got {len(masks)}"
+        )
+    for i, cam in enumerate(cameras):
+        _check_camera(cam, f"cameras[{i}]")
+    out = tuple(
+        _as_mask(m, f"masks[{i}]", (int(c.height), int(c.width)))
+        for i, (m, c) in enumerate(zip(masks, cameras, strict=True))
+    )
+    return cameras, out
+
+
+# --------------------------------------------------------------------- frame preparation
+def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
+    """Prepare one frame's silhouettes for :func:`hull_depth`.
+
+    Parameters
+    ----------
+    cameras : sequence of N Camera
+        The reference cameras (:class:`hull.camera.Camera` or any object with K, R, t, width,
+        height).
+    masks : sequence of N (H_i, W_i) arrays, or (N, H, W) array
+        Silhouettes, 1 (or True, 255) on the object. Soft values are allowed: with
+        ``cfg.subpixel`` the boundary is where the interpolated value crosses the threshold.
+    cfg : HullConfig
+
+    Returns
+    -------
+    HullFrame
+
+    Raises
+    ------
+    ValueError, TypeError
+        Counts that do not match, a mask of the wrong size, a camera with NaN.
+    """
+    cameras, fmasks = _check_inputs(cameras, masks)
+    thr = float(cfg.threshold)
+    slots, is_edge, lines, fully, nonempty = [], [], [], [], []
+    for sl, ie, ln, bbox, shape in _map_cameras(
+        lambda m: _contour_loops(m, thr, cfg.subpixel), fmasks
+    ):
+        i0, i1, j0, j1 = bbox
+        slots.append(sl)
+        is_edge.append(ie)
+        lines.append(ln)
+        ok = bool(i0 <= i1)
+        nonempty.append(ok)
+        H, W = shape
+        fully.append(ok and i0 > 0 and j0 > 0 and i1 < H - 1 and j1 < W - 1)
+    fully = np.array(fully, dtype=bool)
+    nonempty = np.array(nonempty, dtype=bool)
+    empty = False
+    if not nonempty.any():
+        warnings.warn(
+            "masks: every silhouette is empty; the hull is empty", HullWarning, stacklevel=2
+        )
+        empty = True
+    elif cfg.outside == "empty" and not nonempty.all():
+        bad = np.flatnonzero(~nonempty).tolist()
+        warnings.warn(
+            f"masks: silhouettes {bad} are empty and outside='empty' carves everything they see; the hull is empty",
+            HullWarning,
+            stacklevel=2,
+        )
+        empty = True
+    if cfg.outside == "empty":
+        carve = np.ones(len(cameras), bool)
+    elif cfg.bounds is None:
+        carve = fully.copy()
+    else:
+        carve = np.zeros(len(cameras), bool)
+    poly, box = (None, None)
+    if not empty:
+        poly, box = _bounding_polyhedron(cameras, fmasks, slots, carve & nonempty, cfg)
+        if poly is not None and len(poly) == 0:
+            warnings.warn(
+                "masks: the silhouette cones have no common region; the hull is empty",
+                HullWarning,
+                stacklevel=2,
+            )
+            empty = True
+            poly, box = None, None
+    return HullFrame(
+        cameras=cameras,
+        masks=fmasks,
+        cfg=cfg,
+        slots=tuple(slots),
+        is_edge=tuple(is_edge),
+        lines=tuple(lines),
+        fully_seen=fully,
+        carve_outside=carve,
+        polyhedron=poly,
+        box=box,
+        empty=empty,
+    )
+
+
+def _map_cameras(fn, items):
+    """``[fn(x) for x in items]`` on two threads (the kernels release the GIL)."""
+    items = list(items)
+    if len(items) < 4:
+        return [fn(x) for x in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="hull")
+    return list(_POOL.map(fn, items))
+
+
+_POOL = None
+
+
+def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool):
+    """A silhouette's contour as closed loops in centred image coordinates, with each edge's
+    homogeneous line, the silhouette's pixel bounding box and the mask's shape."""
+    contour = K.contour_linear if subpixel else K.contour_pixel
+    v, e, bbox = contour(mask, thr)
+    sl, ie = K.chain_loops(v, e)
+    sl -= _image_centre(mask.shape)
+    nxt = np.roll(sl, -1, axis=0)
+    ln = np.empty((len(sl), 3))
+    ln[:, 0] = sl[:, 1] - nxt[:, 1]
+    ln[:, 1] = nxt[:, 0] - sl[:, 0]
+    ln[:, 2] = sl[:, 0] * nxt[:, 1] - sl[:, 1] * nxt[:, 0]
+    ln[~ie] = 0.0
+    return sl, ie, ln, tuple(int(b) for b in bbox), mask.shape
+
+
+def _image_centre(shape) -> np.ndarray:
+    """(2,) the (x, y) origin of the centred image coordinates the kernels work in."""
+    H, W = shape
+    return np.array([(W - 1) / 2.0, (H - 1) / 2.0])
+
+
+def _centred_projection(cam) -> np.ndarray:
+    """(3, 4) projection to image coordinates relative to the image centre."""
+    P = _projection(cam)
+    c = _image_centre((int(cam.height), int(cam.width)))
+    return P - np.outer(np.array([c[0], c[1], 0.0]), P[2])
+
+
+def _octagon_lines(slots: np.ndarray, shape, margin: float) -> list[np.ndarray]:
+    """Image lines l (l . (u, v, 1) >= 0 inside) of a bounding octagon of a contour.
+
+    ``slots`` are the contour's vertices in centred coordinates: the silhouette lies within
+    their extents along x, y, x + y and x - y.
+    """
+    pts = slots + _image_centre(shape)
+    lines = []
+    for a, b in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (1.0, -1.0)):
+        proj = a * pts[:, 0] + b * pts[:, 1]
+        pad = margin * (abs(a) + abs(b))
+        lines.append(np.array([a, b, -(proj.min() - pad)]))  # a u + b v - lo >= 0
+        lines.append(np.array([-a, -b, proj.max() + pad]))  # hi - a u - b v >= 0
+    return lines
+
+
+def _bounding_polyhedron(cameras, masks, slots, use, cfg: HullConfig):
+    """Vertices and bounding box of a convex polyhedron holding the hull, or (None, None).
+
+    Cut from the cones of the bounding octagons of the silhouettes of the cameras in ``use``
+    (those that carve outside their image), inside ``cfg.bounds`` when given.
+    """
+    planes = []
+    for i in np.flatnonzero(use):
+        P = _projection(cameras[i])
+        for line in _octagon_lines(slots[i], masks[i].shape, cfg.bounds_margin_px):
+            planes.append(line @ P)
+        planes.append(P[2].copy())  # in front of the camera
+    centres = np.array([_centre(c) for c in cameras])
+    if cfg.bounds is not None:
+        b = np.asarray(cfg.bounds, dtype=np.float64)
+        box0 = b.reshape(-1).copy()
+        given = True
+    else:
+        if len(planes) == 0:
+            return None, None
+        mid = centres.mean(axis=0)
+        spread = max(float(np.ptp(centres, axis=0).max()), 1e-9) if len(centres) > 1 else 1.0
+        half = 1e3 * spread
+        box0 = np.array(
+            [
+                mid[0] - half,
+                mid[0] + half,
+                mid[1] - half,
+                mid[1] + half,
+                mid[2] - half,
+                mid[2] + half,
+            ]
+        )
+        given = False
+    if len(planes) == 0:
+        corners = (
+            np.array(np.meshgrid(box0[0:2], box0[2:4], box0[4:6], indexing="ij")).reshape(3, -1).T
+        )
+        return corners, box0
+    pl = np.array(planes)
+    pl /= np.linalg.norm(pl[:, :3], axis=1, keepdims=True)
+    verts = K.clip_polyhedron(box0, pl)
+    if len(verts) == 0:
+        return verts, None
+    if not given:
+        size = box0[1] - box0[0]
+        lo = box0[0::2]
+        hi = box0[1::2]
+        on_box = np.any(np.abs(verts - lo) < 1e-6 * size) or np.any(
+            np.abs(verts - hi) < 1e-6 * size
+        )
+        if on_box:
+            return None, None  # the cones do not close around the object
+    box = np.empty(6)
+    ext = float(np.ptp(verts, axis=0).max()) + 1e-12
+    box[0::2] = verts.min(axis=0) - 1e-9 * ext
+    box[1::2] = verts.max(axis=0) + 1e-9 * ext
+    return verts, box
+
+
+# ------------------------------------------------------------------------- per view
+@functools.lru_cache(maxsize=16)
+def _row_order(H: int, block: int = 8) -> np.ndarray:
+    """Rows in blocks of ``block`` consecutive rows, the blocks in bit-reversed order: any
+    contiguous share of the order spreads over the whole image, and neighbouring rows
+    (which read neighbouring epipolar bins) run one after the other."""
+    nb = (H + block - 1) // block
+    bits = max(1, int(np.ceil(np.log2(max(nb, 2)))))
+    idx = np.arange(1 << bits)
+    rev = np.zeros_like(idx)
+    for b in range(bits):
+        rev |= ((idx >> b) & 1) << (bits - 1 - b)
+    blocks = rev[rev < nb]
+    rows = (blocks[:, None] * block + np.arange(block)[None, :]).ravel()
+    return rows[rows < H].astype(np.int64)
+
+
+def _spans(poly: np.ndarray | None, virtual, H: int, W: int) -> np.ndarray:
+    """Per row, the inclusive column range whose rays can meet the polyhedron."""
+    spans = np.empty((H, 2), np.int64)
+    spans[:, 0] = 0
+    spans[:, 1] = W - 1
+    if poly is None or len(poly) == 0:
+        return spans
+    R = np.asarray(virtual.R, np.float64)
+    t = np.asarray(virtual.t, np.float64).reshape(3)
+    pc = poly @ R.T + t
+    if not np.all(pc[:, 2] > 1e-9 * np.abs(pc).max()):
+        return spans  # the polyhedron reaches behind the virtual camera
+    Km = np.asarray(virtual.K, np.float64)
+    uv = pc @ Km.T
+    u = uv[:, 0] / uv[:, 2]
+    v = uv[:, 1] / uv[:, 2]
+    pts = np.stack([u, v], axis=1)
+    hull = _convex_hull_2d(pts)
+    K.polygon_spans(np.ascontiguousarray(hull, dtype=np.float64).reshape(-1, 2), H, W, spans)
+    return spans
+
+
+def _convex_hull_2d(pts: np.ndarray) -> np.ndarray:
+    """Convex hull (Andrew's monotone chain), counter-clockwise, without repeated points."""
+    p = np.unique(pts, axis=0)
+    if len(p) <= 2:
+        return p
+    p = p[np.lexsort((p[:, 1], p[:, 0]))]
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list = []
+    for q in p:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    upper: list = []
+    for q in p[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _flat_masks(frame: HullFrame):
+    """The frame's masks as one float32 array of pixels, with offsets and sizes (cached)."""
+    if "flat_masks" not in frame._cache:
+        hw = np.array([m.shape for m in frame.masks], np.int64)
+        off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
+        flat = np.concatenate([m.ravel() for m in frame.masks]).astype(np.float32, copy=False)
+        frame._cache["flat_masks"] = (flat, off, hw)
+    return frame._cache["flat_masks"]
+
+
+def _view_setup(frame: HullFrame, virtual):
+    """Everything :func:`hull._kernels.ibvh_depth` needs for one virtual view."""
+    cfg = frame.cfg
+    H, W = int(virtual.height), int(virtual.width)
+    Kv = np.asarray(virtual.K, np.float64)
+    Rv = np.asarray(virtual.R, np.float64)
+    origin = _centre(virtual)
+    dmat = Rv.T @ np.linalg.inv(Kv)
+    box = frame.box
+    scene = float(np.ptp(box.reshape(3, 2), axis=1).max()) if box is not None else 1.0
+    near = cfg.near if cfg.near is not None else 1e-9 * max(scene, 1e-9)
+    far = cfg.far if cfg.far is not None else np.inf
+    # cameras: epipole e = P [O, 1] and m = P[:, :3] dmat (x, y, 1)
+    keep, coincident = [], []
+    for i, cam in enumerate(frame.cameras):
+        c = _centre(cam)
+        if np.linalg.norm(c - origin) <= 1e-9 * max(scene, np.linalg.norm(c), 1e-12):
+            coincident.append(i)
+        else:
+            keep.append(i)
+    # order: the camera looking most like the virtual one first (it empties most rays)
+    target = 0.5 * (box[0::2] + box[1::2]) if box is not None else None
+    view_dir = Rv[2]
+    scores = []
+    for i in keep:
+        cam = frame.cameras[i]
+        d = (target - _centre(cam)) if target is not None else np.asarray(cam.R, np.float64)[2]
+        n = np.linalg.norm(d)
+        scores.append(float(np.dot(d / n, view_dir)) if n > 0 else -2.0)
+    keep = [keep[k] for k in np.argsort(-np.asarray(scores), kind="stable")] if keep else []
+    return H, W, origin, dmat, near, far, keep, coincident
+
+
+def _box_in_view(box: np.ndarray, cam) -> bool:
+    corners = np.array(np.meshgrid(box[0:2], box[2:4], box[4:6], indexing="ij")).reshape(3, -1).T
+    P = _projection(cam)
+    h = corners @ P[:, :3].T + P[:, 3]
+    if not np.all(h[:, 2] > 0):
+        return False
+    u = h[:, 0] / h[:, 2]
+    v = h[:, 1] / h[:, 2]
+    Wc, Hc = int(cam.width), int(cam.height)
+    return bool(np.all((u > -0.5) & (u < Wc - 0.5) & (v > -0.5) & (v < Hc - 0.5)))
+
+
+def hull_depth(frame: HullFrame, virtual) -> HullDepth:
+    """Depth of the visual hull's first surface seen by a virtual camera.
+
+    Parameters
+    ----------
+    frame : HullFrame
+        From :func:`prepare_frame`.
+    virtual : Camera
+        The virtual camera (any size and intrinsics).
+
+    Returns
+    -------
+    HullDepth
+        ``depth`` (H, W) float32 metres along the virtual camera's z (NaN off the hull),
+        ``mask`` (H, W) bool, ``starts_inside`` (H, W) bool.
+
+    Warns
+    -----
+    HullWarning
+        When the hull is empty, or when the virtual camera sits inside the hull (the rays
+        that start inside get the near depth).
+    """
+    if not isinstance(frame, HullFrame):
+        raise TypeError(
+            f"frame: expected a HullFrame from prepare_frame(), got {type(frame).__name__}"
+        )
+    _check_camera(virtual, "virtual")
+    H, W = int(virtual.height), int(virtual.width)
+    if frame.empty:
+        warnings.warn("the hull is empty: every depth is NaN", HullWarning, stacklevel=2)
+        return _empty_depth(virtual)
+    depth, starts = _run_kernel(frame, virtual)
+    mask = np.isfinite(depth)
+    if starts.any():
+        warnings.warn(
+            f"virtual: the camera centre lies inside the visual hull; {int(starts.sum())} of {H * W} rays start inside and get the near depth",
+            HullWarning,
+            stacklevel=2,
+        )
+    return HullDepth(depth=depth, mask=mask, camera=virtual, starts_inside=starts)
+
+
+def _empty_depth(virtual) -> HullDepth:
+    H, W = int(virtual.height), int(virtual.width)
+    return HullDepth(
+        depth=np.full((H, W), np.nan, np.float32),
+        mask=np.zeros((H, W), bool),
+        camera=virtual,
+        starts_inside=np.zeros((H, W), bool),
+    )
+
+
+def _run_kernel(frame: HullFrame, virtual):
+    cfg = frame.cfg
+    H, W, origin, dmat, near, far, keep, coincident = _view_setup(frame, virtual)
+    thr = float(cfg.threshold)
+    unknown_all = ~frame.carve_outside
+    # cameras whose centre is the virtual one's: each ray is wholly inside or outside
+    extra = np.zeros((0, 0), np.int32)
+    pre = np.zeros((0, 0), bool)
+    if coincident:
+        extra = np.zeros((H, W), np.int32)
+        pre = np.ones((H, W), bool)
+        flat, all_off, all_hw = _flat_masks(frame)
+        for i in coincident:
+            cam = frame.cameras[i]
+            Hc, Wc = frame.masks[i].shape
+            cx, cy = _image_centre((Hc, Wc))
+            rect = np.array([-0.5 - cx, Wc - 0.5 - cx, -0.5 - cy, Hc - 0.5 - cy])
+            K.coincident_lookup(
+                _centred_projection(cam)[:, :3] @ dmat,
+                flat,
+                int(all_off[i]),
+                int(Hc),
+                int(Wc),
+                K.MODEL_LINEAR if cfg.subpixel else K.MODEL_PIXEL,
+                thr,
+                rect,
+                bool(unknown_all[i]),
+                pre,
+                extra,
+            )
+    n = len(keep)
+    cam_h = np.empty((n, 3, 3))
+    cam_e = np.empty((n, 3))
+    cam_ref = np.empty((n, 2))
+    cam_rect = np.empty((n, 4))
+    cam_full = np.zeros(n, bool)
+    cam_pmin = np.empty(n)
+    cam_scale = np.empty(n)
+    cam_nbins = np.empty(n, np.int64)
+    bin_off = np.zeros(n, np.int64)
+    slot_off = np.zeros(n + 1, np.int64)
+    for k, i in enumerate(keep):
+        slot_off[k + 1] = slot_off[k] + len(frame.slots[i])
+    S = int(slot_off[n])
+    recs = np.empty((S, 10), np.float32)
+    bin_starts, bin_lists, bin_dirs, item_rs = [], [], [], []
+    nb_tot = 0
+    ni_tot = 0
+    max_items = 1
+
+    def bins_of(k):
+        i = keep[k]
+        cam = frame.cameras[i]
+        P = _centred_projection(cam)
+        e = P @ np.append(origin, 1.0)
+        h = P[:, :3] @ dmat
+        # a common positive scale keeps the numbers near 1 (the signs carry the meaning)
+        sc = 1.0 / max(np.abs(e).max(), np.abs(h).max())
+        e *= sc
+        h *= sc
+        sl = frame.slots[i]
+        ie = frame.is_edge[i]
+        if len(sl):
+            c = sl.mean(axis=0)
+            g = c * e[2] - e[:2]
+            gn = np.linalg.norm(g)
+            ref = g / gn if gn > 1e-300 else np.array([1.0, 0.0])
+        else:
+            ref = np.array([1.0, 0.0])
+        nbins = max(16, int(cfg.bins_per_edge * int(ie.sum())))
+        a0, a1 = slot_off[k], slot_off[k + 1]
+        out = K.build_bins(sl, ie, frame.lines[i], e, ref, nbins, int(a0), recs[a0:a1])
+        return e, h, ref, nbins, out
+
+    for k, (e, h, ref, nbins, (pmin, scale, bstart, items, bdir, ir)) in enumerate(
+        _map_cameras(bins_of, range(n))
+    ):
+        i = keep[k]
+        cam = frame.cameras[i]
+        bin_dirs.append(bdir)
+        item_rs.append(ir)
+        if nbins:
+            max_items = max(max_items, int(np.diff(bstart).max()))
+        cam_h[k] = h
+        cam_e[k] = e
+        cam_ref[k] = ref
+        Hc, Wc = frame.masks[i].shape
+        cx, cy = _image_centre((Hc, Wc))
+        cam_rect[k] = (-0.5 - cx, Wc - 0.5 - cx, -0.5 - cy, Hc - 0.5 - cy)
+        cam_full[k] = frame.box is not None and _box_in_view(frame.box, cam)
+        cam_pmin[k] = pmin
+        cam_scale[k] = scale
+        cam_nbins[k] = nbins
+        bin_off[k] = nb_tot
+        bin_starts.append((bstart[:-1] if k < n - 1 else bstart) + ni_tot)
+        bin_lists.append(items)
+        nb_tot += nbins
+        ni_tot += len(items)
+    if n:
+        bin_start = np.concatenate(bin_starts)
+        bin_items = np.concatenate(bin_lists)
+        bin_dir = np.concatenate(bin_dirs)
+        item_r = np.concatenate(item_rs)
+        masks, all_off, all_hw = _flat_masks(frame)
+        mask_hw = all_hw[keep]
+        mask_off = all_off[keep]
+    else:
+        bin_start = np.zeros(1, np.int64)
+        bin_items = np.zeros(0, np.int32)
+        bin_dir = np.zeros((0, 2))
+        item_r = np.zeros((0, 2))
+        masks = np.zeros(0, np.float32)
+        mask_hw = np.zeros((0, 2), np.int64)
+        mask_off = np.zeros(0, np.int64)
+    spans = _spans(frame.polyhedron, virtual, H, W)
+    box = frame.box if frame.box is not None else np.zeros(6)
+    depth = np.empty((H, W), np.float32)
+    starts_inside = np.empty((H, W), bool)
+    K.ibvh_depth(
+        H,
+        W,
+        origin,
+        dmat,
+        _row_order(H),
+        spans,
+        box,
+        frame.box is not None,
+        float(near),
+        float(far),
+        cam_h,
+        cam_e,
+        cam_ref,
+        cam_rect,
+        cam_full,
+        np.ascontiguousarray(unknown_all[keep]) if n else np.zeros(0, bool),
+        cam_pmin,
+        cam_scale,
+        cam_nbins,
+        bin_off,
+        bin_start,
+        bin_items,
+        bin_dir,
+        item_r,
+        recs,
+        max_items,
+        masks,
+        mask_off.astype(np.int64),
+        mask_hw,
+        K.MODEL_LINEAR if cfg.subpixel else K.MODEL_PIXEL,
+        thr,
+        extra,
+        pre,
+        int(cfg.min_views) if cfg.outside == "unknown" else 1,
+        depth,
+        starts_inside,
+    )
+    return depth, starts_inside
+
+
+# ------------------------------------------------------------------ voxels and meshes
+@dataclass(frozen=True)
+class VoxelGrid:
+    """Values of the hull on a regular grid of points.
+
+    Attributes
+    ----------
+    values : (nx, ny, nz) float32
+        Occupancy (1 inside, 0 out) or, for a smooth grid, a field whose zero level is the
+        hull's surface (positive inside).
+    lo : (3,) float64, world position of grid point (0, 0, 0), metres
+    step : (3,) float64, grid spacing along x, y, z, metres
+    """
+
+    values: np.ndarray
+    lo: np.ndarray
+    step: np.ndarray
+
+
+@dataclass(frozen=True)
+class HullMesh:
+    """A triangle mesh of the visual hull.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float32, world positions, metres
+    faces : (F, 3) int32, vertex indices, counter-clockwise seen from outside
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+def carve_voxels(frame: HullFrame, voxel_size: float, *, smooth: bool = False) -> VoxelGrid:
+    """Voxel carving of the frame's hull inside its bounding box (the classic method).
+
+    Parameters
+    ----------
+    frame : HullFrame
+    voxel_size : float
+        Grid spacing, metres.
+    smooth : bool
+        False: binary occupancy with nearest-pixel silhouette lookups. True: a field whose
+        zero level is the hull surface (interpolated masks), for :func:`hull_mesh`.
+
+    Returns
+    -------
+    VoxelGrid
+    """
+    if not isinstance(frame, HullFrame):
+        raise TypeError(
+            f"frame: expected a HullFrame from prepare_frame(), got {type(frame).__name__}"
+        )
+    if frame.box is None:
+        raise ValueError(
+            "frame: the hull has no bounding box (the silhouette cones do not close); give HullConfig(bounds=...)"
+        )
+    if not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise ValueError(f"voxel_size: expected a positive length in metres, got {voxel_size!r}")
+    box = frame.box
+    lo = box[0::2].astype(np.float64)
+    size = box[1::2] - lo
+    shape = np.maximum(np.ceil(size / voxel_size).astype(np.int64) + 1, 2)
+    if int(np.prod(shape)) > 400_000_000:
+        raise ValueError(
+            f"voxel_size: {voxel_size} m gives a grid of {shape.tolist()} points; expected at most 4e8"
+        )
+    step = size / (shape - 1)
+    cam_p = np.array([_projection(c) for c in frame.cameras])
+    masks = np.concatenate([m.ravel() for m in frame.masks]).astype(np.float32)
+    hw = np.array([m.shape for m in frame.masks], np.int64)
+    off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
+    out = np.empty(tuple(int(s) for s in shape), np.float32)
+    cfg = frame.cfg
+    K.carve_grid(
+        lo,
+        step,
+        shape,
+        cam_p,
+        masks,
+        off,
+        hw,
+        frame.carve_outside.copy(),
+        float(cfg.threshold),
+        int(cfg.min_views) if cfg.outside == "unknown" else 1,
+        bool(smooth),
+        out,
+    )
+    return VoxelGrid(values=out, lo=lo, step=step)
+
+
+def render_voxels(grid: VoxelGrid, virtual) -> np.ndarray:
+    """(H, W) float32 depth of the first occupied voxel along each pixel ray (NaN: none).
+
+    The carving baseline's renderer: a 3-D DDA through the grid's cells (cell (i, j, k)
+    spans ``lo + [i, i + 1) * step`` and is occupied when ``values[i, j, k] > 0``).
+    """
+    _check_camera(virtual, "virtual")
+    H, W = int(virtual.height), int(virtual.width)
+    dmat = np.asarray(virtual.R, np.float64).T @ np.linalg.inv(np.asarray(virtual.K, np.float64))
+    depth = np.empty((H, W), np.float32)
+    K.march_grid(H, W, _centre(virtual), dmat, grid.lo, grid.step, grid.values, depth)
+    return depth
+
+
+def hull_mesh(frame: HullFrame, voxel_size: float) -> HullMesh:
+    """A closed triangle mesh of the visual hull, for shadow rays and previews.
+
+    The hull's smooth field (:func:`carve_voxels` with ``smooth=True``) is contoured at zero
+    with VTK's marching cubes (through pyvista), so the surface follows the silhouettes'
+    sub-pixel boundaries to within a fraction of ``voxel_size``.
+
+    Parameters
+    ----------
+    frame : HullFrame
+    voxel_size : float, metres
+
+    Returns
+    -------
+    HullMesh (no faces when the hull is empty)
+    """
+    if frame.empty:
+        return HullMesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32))
+    grid = carve_voxels(frame, voxel_size, smooth=True)
+    import pyvista as pv
+
+    vals = np.pad(grid.values, 1, constant_values=-0.5)  # closes the surface at the box
+    img = pv.ImageData(
+        dimensions=vals.shape, spacing=tuple(grid.step), origin=tuple(grid.lo - grid.step)
+    )
+    img.point_data["f"] = vals.ravel(order="F")
+    surf = img.contour([0.0], scalars="f").triangulate()
+    if surf.n_cells == 0:
+        return HullMesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32))
+    faces = np.asarray(surf.faces).reshape(-1, 4)[:, 1:].astype(np.int32)
+    verts = np.asarray(surf.points, np.float32)
+    # orient counter-clockwise seen from outside: the field grows inward
+    tri = verts[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    c = tri.mean(axis=1)
+    probe = c + 0.25 * float(grid.step.min()) * n / np.maximum(
+        np.linalg.norm(n, axis=1, keepdims=True), 1e-30
+    )
+    inside = _sample_grid(grid, probe) > 0
+    if inside.mean() > 0.5:
+        faces = faces[:, ::-1].copy()
+    return HullMesh(vertices=verts, faces=faces)
+
+
+def _sample_grid(grid: VoxelGrid, pts: np.ndarray) -> np.ndarray:
+    """Trilinear sample of a grid's values at world points (clamped at the grid's edge)."""
+    f = (pts - grid.lo) / grid.step
+    n = np.array(grid.values.shape)
+    i0 = np.clip(np.floor(f).astype(np.int64), 0, n - 2)
+    t = np.clip(f - i0, 0.0, 1.0)
+    out = np.zeros(len(pts))
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                w = (
+                    (t[:, 0] if dx else 1 - t[:, 0])
+                    * (t[:, 1] if dy else 1 - t[:, 1])
+                    * (t[:, 2] if dz else 1 - t[:, 2])
+                )
+                out += w * grid.values[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
+    return out

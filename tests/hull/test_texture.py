@@ -1,0 +1,144 @@
+"""View-dependent texture of the visual hull: kernel vs loop reference, analytic colours."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hull import _reference as ref
+from hull.camera import Camera
+from hull.texture import TextureConfig, reference_depths, texture
+from hull.viewmaps import ViewMaps, compute_view_maps
+from hull.visual_hull import HullConfig, hull_depth, prepare_frame
+
+C = np.zeros(3)
+R = 0.5
+
+
+def ring(n, size=64, radius=2.5):
+    cams = []
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        eye = [radius * np.sin(a), 0.5 * (1 if k % 2 else -1), radius * np.cos(a)]
+        cams.append(Camera.look_at(eye, [0, 0, 0], width=size, height=size, fov_y_deg=40))
+    return cams
+
+
+def surface_colour(points):
+    """A smooth colour field on the sphere (linear RGB in 0..1)."""
+    p = np.asarray(points)
+    return np.stack(
+        [
+            0.5 + 0.5 * np.sin(4 * p[..., 0]),
+            0.5 + 0.5 * np.sin(4 * p[..., 1]),
+            0.5 + 0.5 * np.cos(4 * p[..., 2]),
+        ],
+        axis=-1,
+    )
+
+
+def render(cam):
+    """Exact mask and image of the coloured sphere (colour at each pixel centre's hit)."""
+    depth = ref.ellipsoid_hits(cam, [C], [[R] * 3])
+    o, d = cam.pixel_rays()
+    pts = o + d * (depth / (d @ cam.R[2]))[..., None]
+    hit = np.isfinite(depth)
+    img = np.where(hit[..., None], surface_colour(np.nan_to_num(pts)), 0.0).astype(np.float32)
+    return hit.astype(np.float32), img, pts
+
+
+def scene(n=8, size=64):
+    cams = ring(n, size)
+    masks, images = zip(*[render(c)[:2] for c in cams], strict=True)
+    return cams, list(masks), list(images)
+
+
+def test_texture_matches_loop_reference():
+    cams, masks, images = scene(6, 48)
+    frame = prepare_frame(cams, masks)
+    virtual = Camera.look_at([1.5, 1.0, 2.0], [0, 0, 0], width=40, height=40, fov_y_deg=40)
+    cfg = TextureConfig(blend_cameras=2, visibility_scale=0.5)
+    hd = hull_depth(frame, virtual)
+    tex = texture(frame, images, hd, cfg)
+    vis = [(r.depth, r.camera) for r in reference_depths(frame, 0.5)]
+    color, seen = ref.texture_loop(hd.depth, virtual, cams, images, vis, 2, 0.02)
+    np.testing.assert_array_equal(tex.seen_by, seen)
+    # float32 images and float64 loop arithmetic: 1e-5 is float32 rounding of values <= 1
+    np.testing.assert_allclose(tex.color, color, atol=1e-5)
+    assert (tex.seen_by[hd.mask] > 0).mean() > 0.9
+
+
+def test_texture_of_a_coloured_sphere():
+    cams, masks, images = scene(8, 96)
+    virtual = Camera.look_at([1.5, 1.0, 2.0], [0, 0, 0], width=96, height=96, fov_y_deg=40)
+    vm = compute_view_maps(cams, masks, images, virtual)
+    assert isinstance(vm, ViewMaps)
+    assert vm.color.dtype == np.float32 and vm.color.shape == (96, 96, 3)
+    _, _, pts = render(virtual)
+    truth = surface_colour(pts)
+    ok = vm.mask & np.isfinite(pts[..., 0])
+    err = np.abs(vm.color[ok] - truth[ok]).mean(axis=1)
+    # measured mean 0.013 at 128 px: the hull stands a little off the sphere, so colours
+    # are fetched a little off the true point; 0.03 leaves room at 96 px
+    assert err.mean() < 0.03
+    assert np.all(vm.color[~vm.mask] == 0)
+    # each surface point is seen by the cameras in front of it: two to four of eight
+    n = vm.n_seen[vm.mask]
+    assert 2.0 <= n.mean() <= 4.5
+    assert vm.seen_by_camera(0).sum() > 0
+
+
+def test_virtual_camera_at_a_reference_camera_reproduces_its_image():
+    cams, masks, images = scene(8, 64)
+    vm = compute_view_maps(cams, masks, images, cams[3])
+    sil = masks[3] >= 0.5
+    inner = (
+        sil & np.roll(sil, 1, 0) & np.roll(sil, -1, 0) & np.roll(sil, 1, 1) & np.roll(sil, -1, 1)
+    )
+    assert vm.seen_by_camera(3)[inner].all()
+    # the camera with zero angle takes all the weight: its own pixels, to float32 rounding
+    np.testing.assert_allclose(vm.color[inner], images[3][inner], atol=1e-5)
+
+
+def test_occluded_points_fall_back_to_the_nearest_camera():
+    cams, masks, images = scene(4, 48)
+    frame = prepare_frame(cams, masks)
+    virtual = Camera.look_at([0.0, 3.0, 0.01], [0, 0, 0], width=32, height=32, fov_y_deg=40)
+    hd = hull_depth(frame, virtual)
+    # seen from above, the hull's top lies a little behind what the four side cameras' own
+    # hull depths hold; with no tolerance the test rejects it, so many points are seen by
+    # nobody (measured: 95 of 196) and must still get a colour
+    tex = texture(frame, images, hd, TextureConfig(visibility_tolerance=0.0, blend_cameras=1))
+    nobody = hd.mask & (tex.seen_by == 0)
+    assert nobody.sum() > 20
+    assert np.all(tex.color[hd.mask].max(axis=1) > 0)  # every hull pixel got a colour
+    vis = [(r.depth, r.camera) for r in reference_depths(frame, 0.5)]
+    color, _ = ref.texture_loop(hd.depth, virtual, cams, images, vis, 1, 0.0)
+    np.testing.assert_allclose(tex.color[nobody], color[nobody], atol=1e-5)
+
+
+def test_texture_bad_input():
+    cams, masks, images = scene(4, 32)
+    frame = prepare_frame(cams, masks)
+    hd = hull_depth(frame, cams[0])
+    with pytest.raises(ValueError, match="images: expected 4 images to match 4 cameras, got 3"):
+        texture(frame, images[:3], hd)
+    bad = list(images)
+    bad[1] = np.zeros((32, 31, 3), np.float32)
+    with pytest.raises(ValueError, match=r"images\[1\]: expected shape \(32, 32, 3\)"):
+        texture(frame, bad, hd)
+    with pytest.raises(ValueError, match="visibility_scale"):
+        TextureConfig(visibility_scale=0.0)
+    with pytest.raises(TypeError, match="hull"):
+        texture(frame, images, hd.depth)
+
+
+def test_reference_depths_are_cached_per_frame():
+    cams, masks, _ = scene(4, 32)
+    frame = prepare_frame(cams, masks, HullConfig())
+    a = reference_depths(frame, 0.5)
+    b = reference_depths(frame, 0.5)
+    assert a is b and len(a) == 4
+    assert a[0].depth.shape == (16, 16)
+    # each camera's own hull mask lies within its silhouette (at half resolution)
+    assert a[0].mask.sum() > 0

@@ -1,0 +1,374 @@
+"""The image-based visual hull against a dense-sampling reference, analytic shapes, real data."""
+
+from __future__ import annotations
+
+import warnings
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hull import _kernels as K
+from hull import _reference as ref
+from hull.camera import Camera
+from hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
+
+SIZE = 96
+SPHERE_C = np.zeros(3)
+SPHERE_R = 0.5
+
+
+def ring(n, radius=2.5, size=SIZE, fov=40.0, height=0.5, target=(0.0, 0.0, 0.0), arc=360.0):
+    """n cameras around the origin (alternately above and below), looking at ``target``."""
+    cams = []
+    for k in range(n):
+        a = np.radians(arc) * k / n
+        eye = [radius * np.sin(a), height * (1 if k % 2 else -1), radius * np.cos(a)]
+        cams.append(Camera.look_at(eye, target, width=size, height=size, fov_y_deg=fov))
+    return cams
+
+
+def sphere_masks(cams, centre=SPHERE_C, radius=SPHERE_R):
+    return [
+        np.isfinite(ref.ellipsoid_hits(c, [centre], [[radius] * 3])).astype(np.float32)
+        for c in cams
+    ]
+
+
+def box_corners(half=(0.35, 0.25, 0.3)):
+    h = np.asarray(half)
+    return np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+
+
+def box_masks(cams, corners):
+    """Exact binary masks of a box: pixel centres inside its projected convex outline."""
+    from hull.visual_hull import _convex_hull_2d
+
+    out = []
+    for c in cams:
+        uv, _, valid = c.project(corners)
+        assert valid.all()
+        poly = _convex_hull_2d(uv)
+        ys, xs = np.mgrid[0 : c.height, 0 : c.width].astype(np.float64)
+        inside = np.ones(xs.shape, bool)
+        for k in range(len(poly)):
+            p0, p1 = poly[k], poly[(k + 1) % len(poly)]
+            # counter-clockwise in (x, y) with y down: inside is cross >= 0
+            inside &= (p1[0] - p0[0]) * (ys - p0[1]) - (p1[1] - p0[1]) * (xs - p0[0]) >= 0
+        out.append(inside.astype(np.float32))
+    return out
+
+
+def virtual_cam(size=SIZE):
+    return Camera.look_at([1.5, 1.0, 2.0], [0, 0, 0], width=size, height=size, fov_y_deg=40)
+
+
+def _compare_with_reference(cams, masks, virtual, cfg, n_pixels=500, seed=0):
+    """Kernel depth vs the dense reference on random pixels; returns per-pixel diffs."""
+    frame = prepare_frame(cams, masks, cfg)
+    hd = hull_depth(frame, virtual)
+    rng = np.random.default_rng(seed)
+    # most pixels from the hull's bounding rectangle (grown by 3 px), the rest anywhere
+    hy, hx = np.nonzero(hd.mask)
+    near_box = np.zeros(hd.mask.shape, bool)
+    near_box[max(hy.min() - 3, 0) : hy.max() + 4, max(hx.min() - 3, 0) : hx.max() + 4] = True
+    ys_in, xs_in = np.nonzero(near_box)
+    ys_all, xs_all = np.nonzero(~near_box)
+    a = rng.choice(len(ys_in), min(len(ys_in), 4 * n_pixels // 5), replace=False)
+    b = rng.choice(len(ys_all), min(len(ys_all), n_pixels // 5), replace=False)
+    ys = np.concatenate([ys_in[a], ys_all[b]])
+    xs = np.concatenate([xs_in[a], xs_all[b]])
+    pix = np.stack([xs, ys], axis=1).astype(np.float64)
+    policies = ["empty" if c else "unknown" for c in frame.carve_outside]
+    model = "linear" if cfg.subpixel else "pixel"
+    near, far, n = 1.0, 5.0, 4000
+    kw = dict(model=model, outside=policies, min_views=cfg.min_views, box=frame.box)
+    d_ref = ref.hull_depth_dense(cams, masks, virtual, pix, near, far, n_samples=n, **kw)
+    d_k = hd.depth[ys, xs].astype(np.float64)
+    return pix, d_k, d_ref, (far - near) / (n - 1), kw, virtual
+
+
+def _check_against_reference(cams, masks, cfg):
+    virtual = virtual_cam()
+    pix, d_k, d_ref, step, kw, _ = _compare_with_reference(cams, masks, virtual, cfg)
+    hit_k, hit_r = np.isfinite(d_k), np.isfinite(d_ref)
+    assert hit_k.sum() > 100  # the comparison covers the object
+    # the reference samples every 1 mm, so it can only miss slivers thinner than that: any
+    # pixel where the two disagree must be such a sliver, which a local 100x finer
+    # sampling around the kernel's depth finds
+    footprint = d_k / virtual.fx  # metres per pixel at the surface
+    both = hit_k & hit_r
+    # sampling finds the first inside sample at or after the exact entry; 1e-5 m is the
+    # float32 rounding of the kernel's depth
+    assert np.all(d_k[both] <= d_ref[both] + 1e-5)
+    far_off = both & (d_ref - d_k > 0.5 * footprint)
+    suspicious = np.flatnonzero(far_off | (hit_k & ~hit_r))
+    assert not np.any(hit_r & ~hit_k), "the kernel misses hull points the reference finds"
+    assert len(suspicious) <= 0.05 * hit_k.sum()
+    for k in suspicious:
+        fine = ref.hull_depth_dense(
+            cams, masks, virtual, pix[k : k + 1], d_k[k] - 2e-4, d_k[k] + 2e-4, n_samples=4001, **kw
+        )
+        # 1e-5 m: float32 rounding of the kernel depth, plus the fine step (1e-7 m)
+        assert np.isfinite(fine[0]) and abs(fine[0] - d_k[k]) <= 1e-5
+
+
+@pytest.mark.parametrize("subpixel", [True, False])
+def test_sphere_depth_matches_dense_reference(subpixel):
+    cams = ring(8)
+    _check_against_reference(cams, sphere_masks(cams), HullConfig(subpixel=subpixel))
+
+
+def test_box_depth_matches_dense_reference():
+    cams = ring(6)
+    _check_against_reference(cams, box_masks(cams, box_corners()), HullConfig())
+
+
+def test_soft_masks_match_dense_reference():
+    cams = ring(8)
+    masks = [ref.supersampled_mask(c, [SPHERE_C], [[SPHERE_R] * 3], factor=3) for c in cams]
+    assert any(((m > 0) & (m < 1)).any() for m in masks)
+    _check_against_reference(cams, masks, HullConfig(subpixel=True))
+
+
+def two_rings(n, elevation=35.0, radius=2.5, size=128):
+    """n cameras around the origin, alternately ``elevation`` degrees above and below."""
+    cams = []
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        e = np.radians(elevation * (1 if k % 2 else -1))
+        eye = [radius * np.cos(e) * np.sin(a), radius * np.sin(e), radius * np.cos(e) * np.cos(a)]
+        cams.append(Camera.look_at(eye, [0, 0, 0], width=size, height=size, fov_y_deg=40))
+    return cams
+
+
+def _relative_depth_error(cams):
+    virtual = virtual_cam(128)
+    hd = hull_depth(prepare_frame(cams, sphere_masks(cams), HullConfig()), virtual)
+    true = ref.ellipsoid_hits(virtual, [SPHERE_C], [[SPHERE_R] * 3])
+    sees = np.isfinite(true)
+    assert hd.mask[sees].all()  # every pixel that sees the sphere sees the hull
+    rel = np.abs(hd.depth - true) / true
+    # how squarely the pixel sees the sphere: cos of the angle between ray and normal
+    o, d = virtual.pixel_rays()
+    pts = o + d * (true / (d @ virtual.R[2]))[..., None]
+    cos_incidence = -np.einsum("ijk,ijk->ij", (pts - SPHERE_C) / SPHERE_R, d)
+    return rel[sees], rel[sees & (cos_incidence > 0.5)]
+
+
+def test_convex_object_seen_by_eight_cameras_within_one_percent():
+    rel, _ = _relative_depth_error(ring(8, size=128))
+    # measured median 0.23 %, 90th percentile 0.94 %; the worst pixels are at grazing rims,
+    # where the hull's corners between the eight cones stand off the sphere along the ray
+    assert np.median(rel) < 0.005
+    assert np.percentile(rel, 90) < 0.01
+
+
+def test_convex_object_seen_by_ten_spread_cameras_within_one_percent_everywhere_it_faces():
+    _, rel_facing = _relative_depth_error(two_rings(10))
+    # pixels whose ray meets the sphere within 60 degrees of its normal: measured max 0.81 %
+    assert rel_facing.max() < 0.01
+
+
+def test_contours_are_oriented_with_the_inside_on_the_left():
+    rng = np.random.default_rng(3)
+    mask = (rng.random((20, 24)) < 0.5).astype(np.float32)
+    mask[5:15, 6:18] = 1.0
+    for fn, model in ((K.contour_linear, "linear"), (K.contour_pixel, "pixel")):
+        verts, edges, _ = fn(mask, 0.5)
+        a = verts[edges[:, 0]]
+        b = verts[edges[:, 1]]
+        mid = 0.5 * (a + b)
+        t = b - a
+        left = np.stack([-t[:, 1], t[:, 0]], axis=1)  # cross(t, left) > 0 in image coordinates
+        left /= np.linalg.norm(left, axis=1, keepdims=True)
+        # 1e-3 px off the edge: well inside the neighbouring cells for this mask
+        ins = ref.inside_silhouette(mask, *(mid + 1e-3 * left).T, model, 0.5)
+        out = ref.inside_silhouette(mask, *(mid - 1e-3 * left).T, model, 0.5)
+        assert ins.all() and not out.any()
+        slots, is_edge = K.chain_loops(verts, edges)
+        assert is_edge.sum() == len(edges)
+        # each loop closes on its first vertex
+        ends = np.flatnonzero(~is_edge)
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        np.testing.assert_array_equal(slots[starts], slots[ends])
+
+
+def test_bounding_polyhedron_of_a_cube_cut_by_a_plane():
+    box = np.array([0.0, 1.0, 0.0, 1.0, 0.0, 1.0])
+    verts = K.clip_polyhedron(box, np.array([[-1.0, -1.0, -1.0, 1.5]]))  # x + y + z <= 1.5
+    assert len(verts) == 10  # the 4 corners below the plane and 6 points on cut edges
+    assert np.all(verts.sum(axis=1) <= 1.5 + 1e-12)
+    assert K.clip_polyhedron(box, np.array([[1.0, 0.0, 0.0, -2.0]])).shape == (0, 3)
+
+
+# --------------------------------------------------------------------- outside the image
+def test_a_camera_that_sees_part_of_the_object_does_not_carve_the_rest():
+    cams = ring(8)
+    close = Camera.look_at([0.0, 1.2, 0.9], [0.0, 0.3, 0.0], width=SIZE, height=SIZE, fov_y_deg=25)
+    masks = sphere_masks(cams + [close])
+    crop = masks[-1]
+    assert crop[0].any() or crop[-1].any() or crop[:, 0].any() or crop[:, -1].any()
+    virtual = virtual_cam()
+    base = hull_depth(prepare_frame(cams, masks[:-1], HullConfig()), virtual)
+    unk = hull_depth(prepare_frame(cams + [close], masks, HullConfig()), virtual)
+    emp = hull_depth(prepare_frame(cams + [close], masks, HullConfig(outside="empty")), virtual)
+    iou_unknown = (unk.mask & base.mask).sum() / (unk.mask | base.mask).sum()
+    iou_empty = (emp.mask & base.mask).sum() / (emp.mask | base.mask).sum()
+    # measured: 1.0 and about 0.3; 0.98 allows the close camera's own small carving
+    assert iou_unknown >= 0.98
+    assert iou_empty < 0.8
+
+
+# --------------------------------------------------------------------------- bad input
+def test_masks_and_cameras_of_different_counts():
+    cams = ring(4)
+    with pytest.raises(ValueError, match="masks: expected 4 masks to match 4 cameras, got 3"):
+        prepare_frame(cams, sphere_masks(cams)[:3])
+
+
+def test_mask_of_the_wrong_size():
+    cams = ring(4)
+    masks = sphere_masks(cams)
+    masks[2] = np.zeros((SIZE, SIZE + 1), np.float32)
+    with pytest.raises(ValueError, match=r"masks\[2\]: expected shape \(96, 96\)"):
+        prepare_frame(cams, masks)
+
+
+def test_empty_mask_in_every_view_gives_an_empty_hull_and_a_warning():
+    cams = ring(4)
+    masks = [np.zeros((SIZE, SIZE), np.float32) for _ in cams]
+    with pytest.warns(HullWarning, match="every silhouette is empty"):
+        frame = prepare_frame(cams, masks)
+    with pytest.warns(HullWarning, match="empty"):
+        hd = hull_depth(frame, virtual_cam())
+    assert not hd.mask.any() and np.isnan(hd.depth).all()
+
+
+def test_all_cameras_on_one_side_of_the_object():
+    cams = ring(4, arc=40.0)  # four cameras within 30 degrees
+    masks = sphere_masks(cams)
+    virtual = Camera.look_at([-2.0, 0.5, -1.5], [0, 0, 0], width=SIZE, height=SIZE, fov_y_deg=40)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        hd = hull_depth(prepare_frame(cams, masks), virtual)
+    true = ref.ellipsoid_hits(virtual, [SPHERE_C], [[SPHERE_R] * 3])
+    sees = np.isfinite(true)
+    # the hull holds the object: every ray that meets the sphere meets the hull, and first,
+    # up to the silhouettes' discretisation: binary masks lose up to half a pixel (1.2 cm at
+    # 2.5 m), and seen from the far side the cones' faces run nearly along the rays, which
+    # stretches that to a few centimetres of depth (measured: at most 3.6 cm)
+    assert hd.mask[sees].all()
+    assert np.all(hd.depth[sees] <= true[sees] + 0.05)
+    assert np.median(true[sees] - hd.depth[sees]) > 0.1  # the hull reaches far toward us
+    assert np.all(np.isfinite(hd.depth[hd.mask]))
+
+
+def test_object_behind_a_camera_does_not_change_the_hull():
+    cams = ring(8)
+    masks = sphere_masks(cams)
+    away = Camera.look_at([0.0, 0.0, 2.0], [0.0, 0.0, 5.0], width=SIZE, height=SIZE, fov_y_deg=40)
+    empty = np.zeros((SIZE, SIZE), np.float32)
+    virtual = virtual_cam()
+    base = hull_depth(prepare_frame(cams, masks), virtual)
+    more = hull_depth(prepare_frame(cams + [away], masks + [empty]), virtual)
+    np.testing.assert_array_equal(base.mask, more.mask)
+    np.testing.assert_allclose(base.depth[base.mask], more.depth[more.mask], rtol=1e-6)
+
+
+def test_nan_in_a_camera_matrix():
+    K_nan = np.array([[100.0, 0, 48], [0, 100, 48], [0, 0, 1]])
+    K_nan[0, 2] = np.nan
+    with pytest.raises(ValueError, match="K"):
+        Camera(K_nan, np.eye(3), [0, 0, 3], 96, 96)
+    cams = ring(4)
+    bad = cams[1]
+    duck = SimpleNamespace(K=bad.K, R=bad.R, t=np.array([0.0, np.nan, 2.5]), width=96, height=96)
+    with pytest.raises(ValueError, match=r"cameras\[1\]: expected finite t"):
+        prepare_frame([cams[0], duck, cams[2], cams[3]], sphere_masks(cams))
+
+
+def test_virtual_camera_inside_the_hull():
+    cams = ring(8)
+    frame = prepare_frame(cams, sphere_masks(cams))
+    inside = Camera.look_at([0.0, 0.05, 0.1], [0, 0, -1], width=32, height=32, fov_y_deg=60)
+    with pytest.warns(HullWarning, match="inside the visual hull"):
+        hd = hull_depth(frame, inside)
+    assert hd.starts_inside.all()  # every ray starts in the sphere's hull
+    assert np.all(hd.depth[hd.mask] < 1e-6)  # ... at the near depth
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="outside"):
+        HullConfig(outside="maybe")
+    with pytest.raises(ValueError, match="near, far"):
+        HullConfig(near=2.0, far=1.0)
+    with pytest.raises(ValueError, match="min_views"):
+        HullConfig(min_views=0)
+
+
+# ---------------------------------------------------------------------------- real data
+def _read_tum_bunny(root, scale):
+    import cv2
+
+    cams, masks = [], []
+    for k in range(36):
+        lines = (root / "calib" / f"{k:04d}.txt").read_text().split("\n")
+        P = np.array([[float(v) for v in line.split()] for line in lines[1:4]])
+        sil = cv2.imread(str(root / "silhouettes" / f"{k:04d}.png"), cv2.IMREAD_GRAYSCALE)
+        H, W = sil.shape
+        cam = Camera.from_projection(P, W, H).scaled(scale)
+        m = (sil == 0).astype(np.float32)  # 0 (black) is the object
+        cams.append(cam)
+        masks.append(cv2.resize(m, (cam.width, cam.height), interpolation=cv2.INTER_AREA))
+    return cams, masks
+
+
+@pytest.mark.slow
+def test_tum_bunny_leave_one_out_iou(real_data):
+    root = real_data / "multiview" / "tum_bunny"
+    cams, masks = _read_tum_bunny(root, 0.25)  # 256 x 192: the full figure is in the bench
+    ious = []
+    for k in range(0, 36, 5):
+        others = [i for i in range(36) if i != k]
+        frame = prepare_frame([cams[i] for i in others], [masks[i] for i in others])
+        hd = hull_depth(frame, cams[k])
+        sil = masks[k] >= 0.5
+        ious.append((hd.mask & sil).sum() / (hd.mask | sil).sum())
+    # the issue's acceptance bound on the mean; measured 0.963 mean, 0.939 worst over all 36
+    # at this resolution
+    assert np.mean(ious) >= 0.95
+    assert np.min(ious) >= 0.92
+
+
+# ------------------------------------------------------------------- voxels and meshes
+def test_voxel_carving_matches_point_reference():
+    from hull.visual_hull import carve_voxels
+
+    cams = ring(6, size=48)
+    masks = sphere_masks(cams)
+    frame = prepare_frame(cams, masks, HullConfig(subpixel=False))
+    grid = carve_voxels(frame, 0.05)
+    nx, ny, nz = grid.values.shape
+    idx = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"), -1)
+    pts = grid.lo + idx.reshape(-1, 3) * grid.step
+    policies = ["empty" if c else "unknown" for c in frame.carve_outside]
+    want = ref.point_in_hull(pts, cams, masks, model="pixel", outside=policies, min_views=2)
+    np.testing.assert_array_equal(grid.values.reshape(-1) > 0, want)
+    assert want.sum() > 100
+
+
+def test_hull_mesh_is_closed_and_on_the_sphere():
+    import trimesh
+
+    from hull.visual_hull import hull_mesh
+
+    cams = ring(8, size=96)
+    mesh = hull_mesh(prepare_frame(cams, sphere_masks(cams)), 0.04)
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
+    assert tm.is_watertight
+    assert tm.volume > 0  # faces wound counter-clockwise seen from outside
+    r = np.linalg.norm(mesh.vertices - SPHERE_C, axis=1)
+    # the hull holds the sphere and bulges between the 8 cones by up to ~8 % of the radius;
+    # marching cubes on a 4 cm grid places the surface within a fraction of a cell
+    assert r.min() > SPHERE_R - 0.02 and r.max() < SPHERE_R * 1.12
