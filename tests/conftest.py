@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+# As the command line does (tools/cli.py): numba's workqueue layer, unless chosen otherwise.
+os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

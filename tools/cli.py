@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
 
@@ -41,7 +42,21 @@ def _cmd_verify(args) -> int:
 def _cmd_import(args) -> int:
     from hull.importers import import_dataset
 
-    out = import_dataset(args.src, args.format, args.out, overwrite=args.overwrite)
+    silhouette = None
+    if args.silhouette:
+        from hull.silhouettes import SilhouetteConfig, dark_backdrop_config
+
+        from .modes import override
+
+        silhouette = dark_backdrop_config() if args.format == "middlebury" else SilhouetteConfig()
+        for pair in args.silhouette:
+            key, sep, value = pair.partition("=")
+            if not sep:
+                raise ValueError(f"--silhouette: expected KEY=VALUE, got {pair!r}")
+            silhouette = override(silhouette, key.strip(), value.strip(), "--silhouette ")
+    out = import_dataset(
+        args.src, args.format, args.out, overwrite=args.overwrite, silhouette=silhouette
+    )
     print(f"data set written to {out}")
     return 0
 
@@ -66,11 +81,72 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _probe_source(args):
+    """The mirror-ball video named by --probe (a data set, or a folder of frames + --probe-camera)."""
+    if not args.probe:
+        return None
+    from hull.camera import Camera
+    from hull.dataset import MANIFEST, Dataset
+
+    from .pipeline import ProbeSource
+
+    probe = Path(args.probe)
+    if (probe / MANIFEST).is_file():
+        return ProbeSource.from_dataset(Dataset(probe))
+    if not probe.is_dir():
+        raise ValueError(f"--probe: {probe} is neither a data set nor a folder of probe frames")
+    if not args.probe_camera:
+        raise ValueError(
+            "--probe-camera: a folder of probe frames needs its camera (a JSON file with K, R, t, width, height)"
+        )
+    import json
+
+    cam_path = Path(args.probe_camera)
+    try:
+        camera = Camera.from_dict(json.loads(cam_path.read_text()), str(cam_path))
+    except FileNotFoundError:
+        raise ValueError(f"--probe-camera: {cam_path}: file not found") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--probe-camera: {cam_path}: not valid JSON ({e})") from None
+    return ProbeSource.from_folder(probe, camera)
+
+
+def _print_summary(summary) -> None:
+    total = summary.median_ms.get("total")
+    line = (
+        f"relit {summary.frames} frames: median {total:.1f} ms/frame ({1000 / total:.1f} frames/s)"
+    )
+    if summary.psnr:
+        line += f", PSNR {sum(summary.psnr) / len(summary.psnr):.2f} dB"
+    print(line)
+    print(f"video:  {summary.out / 'relit.mp4'}")
+    print(f"report: {summary.out / 'report.html'}")
+
+
+def _cmd_run(args) -> int:
+    from .relight import run_dataset
+
+    summary = run_dataset(
+        args.dataset,
+        args.out,
+        schedule=args.mode_schedule or args.mode,
+        settings=args.set,
+        settings_file=args.config,
+        probe=_probe_source(args),
+        frames=args.frames,
+        exr=args.exr,
+        progress=not args.quiet,
+    )
+    _print_summary(summary)
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from datasets_synth.generate import generate
     from datasets_synth.recipe import load_recipe
-
     from hull.dataset import MANIFEST, verify_dataset
+
+    from .relight import run_dataset
 
     out = Path(args.out)
     dataset = out / "dataset"
@@ -79,6 +155,7 @@ def _cmd_demo(args) -> int:
     else:
         generate(load_recipe("demo"), dataset, overwrite=True, progress=True)
         print(f"demo data set written to {dataset}")
+    _print_summary(run_dataset(dataset, out, schedule="fast", progress=True))
     return 0
 
 
@@ -102,12 +179,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("import", help="make a data set from a real multi-view capture")
     i.add_argument("src", help="source folder or calibration file")
-    i.add_argument(
-        "--format",
-        required=True,
-        help="tum (P-matrix folder), middlebury (*_par.txt), opencv (FileStorage)",
-    )
+    i.add_argument("--format", required=True, help="tum | middlebury | pmatrix | opencv")
     i.add_argument("--out", required=True)
+    i.add_argument(
+        "--silhouette",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="silhouette setting (hull.silhouettes.SilhouetteConfig), e.g. method=threshold, "
+        "threshold=0.05, margin=2, invert=true; repeatable",
+    )
     i.add_argument("--overwrite", action="store_true")
     i.set_defaults(func=_cmd_import)
 
@@ -119,13 +200,50 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.set_defaults(func=_cmd_bench)
 
+    r = sub.add_parser("run", help="relight a data set: video, report, timings")
+    r.add_argument("dataset")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--mode", default="fast", choices=("fast", "quality"))
+    r.add_argument("--mode-schedule", help="switch modes at frames, e.g. 0:fast,24:quality")
+    r.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a setting, e.g. lights=16 or normals.method=angle; repeatable",
+    )
+    r.add_argument("--config", help="a TOML file of settings (tables mirror the config)")
+    r.add_argument("--probe", help="mirror-ball video: another data set, or a folder of frames")
+    r.add_argument(
+        "--probe-camera", help="JSON camera (K, R, t, width, height) of a folder of probe frames"
+    )
+    r.add_argument("--frames", type=int, help="relight only the first N frames")
+    r.add_argument("--exr", action="store_true", help="also write every relit frame as EXR")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=_cmd_run)
+
+    from . import regenerate
+
+    regenerate.add_parser(sub)
+
     d = sub.add_parser("demo", help="run the main job on the embedded demo recipe")
     d.add_argument("--out", default=str(DEFAULT_DEMO_OUT))
     d.set_defaults(func=_cmd_demo)
     return p
 
 
+def _threading_defaults() -> None:
+    """Numba's workqueue threading layer, unless the user chose one.
+
+    OpenMP's worker threads spin while they wait; on a two-core machine whose other core is
+    busy that turned each parallel region into milliseconds of waiting. The pipeline calls
+    its kernels from one thread at a time, which is all workqueue asks.
+    """
+    os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+
+
 def main(argv: list[str] | None = None) -> int:
+    _threading_defaults()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

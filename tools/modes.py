@@ -14,6 +14,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hull.texture import TextureConfig
 from hull.visual_hull import HullConfig
 from lighting.lights import Material
 from lighting.sampling import SamplerConfig
@@ -34,7 +35,7 @@ class PipelineConfig:
     ----------
     name : str
         The mode's name (reported per frame).
-    hull, lowpass, normals, surfels : stage configs
+    hull, texture, lowpass, normals, surfels : stage configs
     simplify : SimplifyConfig or None
         None: one surfel per pixel.
     lights : int
@@ -50,6 +51,7 @@ class PipelineConfig:
 
     name: str = "fast"
     hull: HullConfig = field(default_factory=HullConfig)
+    texture: TextureConfig = field(default_factory=TextureConfig)
     lowpass: LowpassConfig = field(default_factory=LowpassConfig)
     normals: NormalConfig = field(default_factory=NormalConfig)
     surfels: SurfelConfig = field(default_factory=SurfelConfig)
@@ -58,7 +60,9 @@ class PipelineConfig:
     sampler: str = "ll"
     sampler_cfg: SamplerConfig = field(default_factory=SamplerConfig)
     render: RenderConfig = field(default_factory=lambda: RenderConfig(mode="disc"))
-    material: Material = field(default_factory=lambda: Material(diffuse=1.0, specular=0.15, shininess=24.0))
+    material: Material = field(
+        default_factory=lambda: Material(diffuse=1.0, specular=0.15, shininess=24.0)
+    )
     shadows: bool = False
 
     def __post_init__(self):
@@ -78,7 +82,7 @@ def preset(name: str) -> PipelineConfig:
             lights=256,
             sampler="median_cut",
             render=RenderConfig(mode="ewa"),
-            shadows=True,
+            shadows=False,  # TODO(shadows): on once the renderer takes a visibility term
         )
     raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {name!r}")
 
@@ -144,6 +148,8 @@ def override(cfg, key: str, value, _prefix: str = ""):
         return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], full)})
     except (ValueError, TypeError) as e:
         msg = str(e)
+        own = f"{type(cfg).__name__}.{head}: "  # configs name themselves; say it once
+        msg = msg[len(own) :] if msg.startswith(own) else msg
         raise ValueError(msg if msg.startswith(full) else f"{full}: {msg}") from None
 
 
@@ -157,7 +163,9 @@ def _flatten(table: dict, prefix: str = "") -> list[tuple[str, object]]:
     return out
 
 
-def apply_overrides(cfg: PipelineConfig, pairs: list[str] = (), toml_path: str | None = None) -> PipelineConfig:
+def apply_overrides(
+    cfg: PipelineConfig, pairs: list[str] = (), toml_path: str | None = None
+) -> PipelineConfig:
     """Apply a TOML file's settings, then ``KEY=VALUE`` strings, to ``cfg``."""
     if toml_path:
         path = Path(toml_path)
@@ -200,7 +208,9 @@ class ModeSchedule:
             try:
                 start = int(frame)
             except ValueError:
-                raise ValueError(f"--mode-schedule: expected FRAME:MODE, got {part.strip()!r}") from None
+                raise ValueError(
+                    f"--mode-schedule: expected FRAME:MODE, got {part.strip()!r}"
+                ) from None
             if start < 0:
                 raise ValueError(f"--mode-schedule: frame numbers must be >= 0, got {start}")
             preset(mode.strip())

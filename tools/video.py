@@ -48,7 +48,9 @@ class VideoWriter:
         import av
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".tmp.mp4", dir=self.path.parent)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{self.path.stem}.", suffix=".tmp.mp4", dir=self.path.parent
+        )
         os.close(fd)
         self._tmp = Path(tmp)
         self._container = av.open(str(self._tmp), mode="w", options={"movflags": "+faststart"})
@@ -74,7 +76,9 @@ class VideoWriter:
             raise ValueError(
                 f"frame: expected {self._stream.width}x{self._stream.height} like the first frame, got {w}x{h}"
             )
-        for packet in self._stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
+        for packet in self._stream.encode(
+            av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+        ):
             self._container.mux(packet)
         self.frames += 1
 

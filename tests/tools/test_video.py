@@ -23,7 +23,9 @@ def test_writes_a_browser_playable_h264_mp4(tmp_path):
     assert abs(float(decoded[3][:33].mean()) - 30) < 3
     with open(path, "rb") as fh:  # faststart: the moov atom precedes mdat
         head = fh.read(4096)
-    assert head.find(b"moov") != -1 and (head.find(b"mdat") == -1 or head.find(b"moov") < head.find(b"mdat"))
+    assert head.find(b"moov") != -1 and (
+        head.find(b"mdat") == -1 or head.find(b"moov") < head.find(b"mdat")
+    )
 
 
 def test_a_failed_write_leaves_no_file(tmp_path):

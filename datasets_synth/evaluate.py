@@ -1,0 +1,144 @@
+"""Ground truth of relighting, and the image metrics that compare a relit frame against it.
+
+The reference relit image of a synthetic frame shades the exact ground truth of the virtual
+view (depth, normals, albedo) with every texel of the frame's environment as a light (the
+brute-force integrator of :mod:`lighting.sampling`), through the same reflection model the
+renderer uses (:func:`lighting.shading.shade`). What a relit frame loses against it is what
+the visual hull, the normals, the texture, the splats and the light sampling lose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hull.dataset import Dataset, env_path, gt_path, read_png
+from lighting.hdr_io import read_exr
+from lighting.lights import Material
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruthView:
+    """The virtual view's ground truth of one frame (see ``datasets_synth.generate``).
+
+    Attributes
+    ----------
+    depth : (H, W) float32, metres, NaN outside ``mask``
+    normal : (H, W, 3) float32, camera-space unit normals
+    albedo : (H, W, 3) float32, linear RGB
+    mask : (H, W) bool
+    """
+
+    depth: np.ndarray
+    normal: np.ndarray
+    albedo: np.ndarray
+    mask: np.ndarray
+
+
+def read_ground_truth(dataset: Dataset, frame: int) -> GroundTruthView:
+    """Read ``gt/<frame>/*``; a data set without ground truth raises ValueError naming the file."""
+    root = dataset.root
+    rel = gt_path(frame, "depth.exr")
+    if not dataset.has(rel):
+        raise ValueError(f"{root / rel}: the data set has no ground truth for frame {frame}")
+    return GroundTruthView(
+        depth=read_exr(root / rel),
+        normal=read_exr(root / gt_path(frame, "normal.exr")),
+        albedo=read_exr(root / gt_path(frame, "albedo.exr")),
+        mask=read_png(root / gt_path(frame, "mask.png"), grey=True) > 127,
+    )
+
+
+def reference_relit(
+    dataset: Dataset,
+    frame: int,
+    material: Material,
+    *,
+    env_height: int = 32,
+    background=(0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """The exact relit image of the virtual view at ``frame``.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        A synthetic data set (with ``gt/`` and ``env/``).
+    frame : int
+    material : Material
+        The reflection model's coefficients (the same the pipeline renders with).
+    env_height : int
+        The environment is downsampled (solid-angle weighted) to env_height x 2 env_height
+        texels, each one light (32: 2048 lights).
+    background : (3,) float
+        Linear RGB outside the object.
+
+    Returns
+    -------
+    (H, W, 3) float32 linear RGB.
+    """
+    from lighting.envmap import EnvironmentMap
+    from lighting.sampling import brute_force_lights
+    from lighting.shading import shade
+
+    cam = dataset.virtual_camera
+    gt = read_ground_truth(dataset, frame)
+    env = EnvironmentMap(read_exr(dataset.root / env_path(frame)))
+    lights = brute_force_lights(env, env_height)
+    m = gt.mask & np.isfinite(gt.depth)
+    R = np.asarray(cam.R, np.float64)
+    p_cam = cam.camera_rays()[m] * gt.depth[m, None]
+    view = -p_cam / np.linalg.norm(p_cam, axis=1, keepdims=True)
+    n_world = gt.normal[m].astype(np.float64) @ R  # R^T n for row vectors
+    v_world = view @ R
+    out = np.empty(gt.depth.shape + (3,), np.float32)
+    out[:] = np.asarray(background, np.float32)
+    out[m] = shade(
+        n_world.astype(np.float32), v_world.astype(np.float32), gt.albedo[m], lights, material
+    )
+    return out
+
+
+# ------------------------------------------------------------------------------ metrics
+def _display(image: np.ndarray) -> np.ndarray:
+    """Linear RGB -> display-referred sRGB in [0, 1] (values clipped), float64."""
+    x = np.clip(np.asarray(image, np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def psnr(image: np.ndarray, reference: np.ndarray) -> float:
+    """Peak signal-to-noise ratio in dB of two linear RGB images, compared as displayed.
+
+    Both are clipped to [0, 1] and sRGB-encoded first (the error a viewer sees); the peak
+    is 1. Identical images give ``inf``.
+    """
+    a, b = _display(image), _display(reference)
+    if a.shape != b.shape:
+        raise ValueError(f"image: expected shape {b.shape} to match the reference, got {a.shape}")
+    mse = float(np.mean((a - b) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def ssim(image: np.ndarray, reference: np.ndarray) -> float:
+    """Structural similarity (Wang et al. 2004) of the displayed luma, Gaussian window sigma 1.5.
+
+    Constants K1 = 0.01, K2 = 0.03, dynamic range 1; the mean of the SSIM map.
+    """
+    import cv2
+
+    w = np.array([0.2126, 0.7152, 0.0722])
+    a, b = _display(image) @ w, _display(reference) @ w
+    if a.shape != b.shape:
+        raise ValueError(f"image: expected shape {b.shape} to match the reference, got {a.shape}")
+    c1, c2 = 0.01**2, 0.03**2
+
+    def blur(x):
+        return cv2.GaussianBlur(x, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)
+
+    mu_a, mu_b = blur(a), blur(b)
+    s_aa = blur(a * a) - mu_a**2
+    s_bb = blur(b * b) - mu_b**2
+    s_ab = blur(a * b) - mu_a * mu_b
+    num = (2 * mu_a * mu_b + c1) * (2 * s_ab + c2)
+    den = (mu_a**2 + mu_b**2 + c1) * (s_aa + s_bb + c2)
+    return float(np.mean(num / den))

@@ -1,0 +1,1318 @@
+"""Numba kernels of the splat package: plain arrays in and out, no dataclasses, no I/O.
+
+Every kernel has a slow, readable numpy twin in ``splat/_reference.py``; the tests compare
+them. Conventions: OpenCV camera (x right, y down, z forward), pixel centres at integer
+coordinates, depth in metres along +z, ``kinv`` the inverse intrinsic matrix, so the camera
+ray of pixel (row i, column j) with z = 1 is ``(kinv00 j + kinv01 i + kinv02, kinv11 i + kinv12, 1)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+from numba import prange
+
+# Fast-math flags without nnan/ninf, so that NaN tests keep working inside the kernels.
+_FM = {"contract", "arcp", "nsz", "afn", "reassoc"}
+
+METHOD_HEIGHT = 0  # the paper's (a): height difference of the opposite neighbours
+METHOD_ANGLE = 1  # the paper's (b): mean of the two one-sided slope angles
+METHOD_CROSS = 2  # cross product of back-projected neighbour differences
+
+# Neighbour choice of one image axis (see _pick).
+_NONE, _LEFT, _RIGHT, _BOTH = 0, 1, 2, 3
+
+
+# ---------------------------------------------------------------------------------- input checks
+@nb.njit(parallel=True, cache=True)
+def depth_stats(depth, mask):
+    """Check the depths inside ``mask``: counts of bad values, and the range of the good ones.
+
+    Parameters
+    ----------
+    depth : (H, W) float32
+    mask : (H, W) bool
+
+    Returns
+    -------
+    n_nonfinite, n_nonpositive, n_valid : int
+    zmin, zmax : float
+        Range of the finite, positive depths (inf, -inf when there are none).
+    """
+    h, w = depth.shape
+    stats = np.zeros((h, 3), np.int64)
+    lo = np.full(h, np.inf)
+    hi = np.full(h, -np.inf)
+    for i in prange(h):
+        a = 0
+        b = 0
+        c = 0
+        zl = np.inf
+        zh = -np.inf
+        for j in range(w):
+            if mask[i, j]:
+                z = depth[i, j]
+                if not np.isfinite(z):
+                    a += 1
+                elif z <= 0:
+                    b += 1
+                else:
+                    c += 1
+                    zl = min(zl, z)
+                    zh = max(zh, z)
+        stats[i, 0] = a
+        stats[i, 1] = b
+        stats[i, 2] = c
+        lo[i] = zl
+        hi[i] = zh
+    return stats[:, 0].sum(), stats[:, 1].sum(), stats[:, 2].sum(), lo.min(), hi.max()
+
+
+@nb.njit(parallel=True, cache=True)
+def count_bad_surfels(positions, normals, radii, albedo):
+    """Count surfels with a non-finite value, a radius <= 0, or a normal not of unit length.
+
+    Returns
+    -------
+    n_nonfinite, n_bad_radius, n_bad_normal, first_bad_normal : int
+        ``first_bad_normal`` is the smallest index with ``| |n| - 1 | > 1e-3``, or -1.
+    """
+    n = positions.shape[0]
+    n_nf = 0
+    n_r = 0
+    n_n = 0
+    first = n
+    for s in prange(n):
+        ok = True
+        for c in range(3):
+            if not (
+                np.isfinite(positions[s, c])
+                and np.isfinite(normals[s, c])
+                and np.isfinite(albedo[s, c])
+            ):
+                ok = False
+        if not np.isfinite(radii[s]):
+            ok = False
+        if not ok:
+            n_nf += 1
+            continue
+        if radii[s] <= 0:
+            n_r += 1
+        l2 = normals[s, 0] ** 2 + normals[s, 1] ** 2 + normals[s, 2] ** 2
+        if abs(math.sqrt(l2) - 1.0) > 1e-3:
+            n_n += 1
+            first = min(first, s)
+    return n_nf, n_r, n_n, (first if first < n else -1)
+
+
+# ----------------------------------------------------------------------------------- low-pass
+@nb.njit(parallel=True, cache=True)
+def masked_median_at(depth, mask, where, radius, out):
+    """Median of the in-mask depths of the (2 radius + 1)^2 window, at the pixels of ``where``.
+
+    Even counts take the mean of the two middle values. Pixels of ``where`` outside ``mask``
+    are left untouched, so are all pixels not in ``where``.
+
+    Parameters
+    ----------
+    depth : (H, W) float32
+    mask, where : (H, W) bool
+    radius : int
+    out : (H, W) float32, written in place.
+    """
+    h, w = depth.shape
+    k = 2 * radius + 1
+    for i in prange(h):
+        buf = np.empty(k * k, np.float32)
+        for j in range(w):
+            if not (where[i, j] and mask[i, j]):
+                continue
+            n = 0
+            for ii in range(max(i - radius, 0), min(i + radius + 1, h)):
+                for jj in range(max(j - radius, 0), min(j + radius + 1, w)):
+                    if mask[ii, jj]:
+                        # insertion into the sorted prefix buf[:n]
+                        v = depth[ii, jj]
+                        q = n
+                        while q > 0 and buf[q - 1] > v:
+                            buf[q] = buf[q - 1]
+                            q -= 1
+                        buf[q] = v
+                        n += 1
+            if n % 2 == 1:
+                out[i, j] = buf[n // 2]
+            else:
+                out[i, j] = np.float32(0.5) * (buf[n // 2 - 1] + buf[n // 2])
+
+
+# ------------------------------------------------------------------------------------ normals
+@nb.njit(inline="always", cache=True)
+def _pick(z5, zl, okl, zr, okr, thr):
+    """Which differences of one axis to use: one-sided, central, or none.
+
+    ``dl = z5 - zl`` and ``dr = zr - z5``. With both neighbours present, a second difference
+    ``|dr - dl|`` above ``thr`` marks a depth discontinuity: the smaller one-sided difference
+    (the side on the same surface) is used alone.
+    """
+    dl = z5 - zl
+    dr = zr - z5
+    if okl and okr:
+        if abs(dr - dl) > thr:
+            if abs(dl) <= abs(dr):
+                return _LEFT, dl, dr
+            return _RIGHT, dl, dr
+        return _BOTH, dl, dr
+    if okl:
+        return _LEFT, dl, dr
+    if okr:
+        return _RIGHT, dl, dr
+    return _NONE, dl, dr
+
+
+@nb.njit(inline="always", cache=True)
+def _atan_tab(s, tab, half):
+    """atan(s) by nearest lookup; the table samples u = s / (1 + |s|) uniformly on [-1, 1]."""
+    u = s / (np.float32(1.0) + abs(s))
+    return tab[int((u + np.float32(1.0)) * half + np.float32(0.5))]
+
+
+@nb.njit(inline="always", cache=True)
+def _psi(mode, dl, dr, a, method, tab, half):
+    """Slope angle psi (radians) of one axis: depth change per metre of footprint ``a``."""
+    if mode == _NONE:
+        return np.float32(0.0)
+    if method == METHOD_HEIGHT:
+        if mode == _BOTH:
+            d = np.float32(0.5) * (dl + dr)
+        elif mode == _LEFT:
+            d = dl
+        else:
+            d = dr
+        return _atan_tab(d / a, tab, half)
+    # METHOD_ANGLE: the normal bisects the two one-sided segments
+    if mode == _BOTH:
+        return np.float32(0.5) * (_atan_tab(dl / a, tab, half) + _atan_tab(dr / a, tab, half))
+    if mode == _LEFT:
+        return _atan_tab(dl / a, tab, half)
+    return _atan_tab(dr / a, tab, half)
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def normals_grid(
+    depth, mask, kinv, method, paper_combine, perspective, disc, atan_tab, sc_tab, out
+):
+    """Per-pixel unit normals of a depth map, camera space, facing the camera.
+
+    Parameters
+    ----------
+    depth : (H, W) float32
+        Metres along +z; finite and > 0 inside ``mask``.
+    mask : (H, W) bool
+    kinv : (3, 3) float64
+        Inverse intrinsics.
+    method : int
+        METHOD_HEIGHT, METHOD_ANGLE or METHOD_CROSS.
+    paper_combine : bool
+        (height/angle) True: the paper's printed ``N = (cos t, cos p, sin t sin p)``;
+        False: the exact normal of the two slopes, ``(cos t sin p, sin t cos p, sin t sin p)``.
+    perspective : bool
+        (height/angle) add the perspective term ``-(n_x r_x + n_y r_y)`` to n_z (exact for a
+        plane seen off-axis); False treats the footprint as an orthographic height field.
+    disc : float
+        Discontinuity threshold: second differences above ``disc`` footprints select a
+        one-sided difference.
+    atan_tab : (T,) float32
+        ``atan(u / (1 - |u|))`` at ``u = -1 + 2 k / (T - 1)``.
+    sc_tab : (T, 2) float32
+        ``sin, cos`` of ``psi = -pi/2 + pi k / (T - 1)``.
+    out : (H, W, 3) float32
+        Written: unit normals inside ``mask``, zeros outside.
+    """
+    h, w = depth.shape
+    k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
+    k11, k12 = kinv[1, 1], kinv[1, 2]
+    half = np.float32((atan_tab.shape[0] - 1) / 2.0)
+    sc_scale = np.float32((sc_tab.shape[0] - 1) / np.pi)
+    hpi = np.float32(np.pi / 2)
+    for i in prange(h):
+        for j in range(w):
+            if not mask[i, j]:
+                out[i, j, 0] = 0.0
+                out[i, j, 1] = 0.0
+                out[i, j, 2] = 0.0
+                continue
+            z5 = depth[i, j]
+            okl = j > 0 and mask[i, j - 1]
+            okr = j < w - 1 and mask[i, j + 1]
+            oku = i > 0 and mask[i - 1, j]
+            okd = i < h - 1 and mask[i + 1, j]
+            zl = depth[i, j - 1] if okl else z5
+            zr = depth[i, j + 1] if okr else z5
+            zu = depth[i - 1, j] if oku else z5
+            zd = depth[i + 1, j] if okd else z5
+            ax = np.float32(z5 * k00)  # footprint of one pixel step, metres
+            ay = np.float32(z5 * k11)
+            rx = np.float32(k00 * j + k01 * i + k02)
+            ry = np.float32(k11 * i + k12)
+            mx, dlx, drx = _pick(z5, zl, okl, zr, okr, disc * ax)
+            my, dly, dry = _pick(z5, zu, oku, zd, okd, disc * ay)
+            if method == METHOD_CROSS:
+                fk00 = np.float32(k00)
+                fk01 = np.float32(k01)
+                fk11 = np.float32(k11)
+                # tangent along +u (columns)
+                if mx == _BOTH:
+                    tux = zr * (rx + fk00) - zl * (rx - fk00)
+                    tuy = (zr - zl) * ry
+                    tuz = zr - zl
+                elif mx == _LEFT:
+                    tux = z5 * rx - zl * (rx - fk00)
+                    tuy = (z5 - zl) * ry
+                    tuz = z5 - zl
+                elif mx == _RIGHT:
+                    tux = zr * (rx + fk00) - z5 * rx
+                    tuy = (zr - z5) * ry
+                    tuz = zr - z5
+                else:
+                    tux = z5 * fk00
+                    tuy = np.float32(0.0)
+                    tuz = np.float32(0.0)
+                # tangent along +v (rows, downward)
+                if my == _BOTH:
+                    tvx = zd * (rx + fk01) - zu * (rx - fk01)
+                    tvy = zd * (ry + fk11) - zu * (ry - fk11)
+                    tvz = zd - zu
+                elif my == _LEFT:
+                    tvx = z5 * rx - zu * (rx - fk01)
+                    tvy = z5 * ry - zu * (ry - fk11)
+                    tvz = z5 - zu
+                elif my == _RIGHT:
+                    tvx = zd * (rx + fk01) - z5 * rx
+                    tvy = zd * (ry + fk11) - z5 * ry
+                    tvz = zd - z5
+                else:
+                    tvx = z5 * fk01
+                    tvy = z5 * fk11
+                    tvz = np.float32(0.0)
+                nx = tvy * tuz - tvz * tuy
+                ny = tvz * tux - tvx * tuz
+                nz = tvx * tuy - tvy * tux
+                if nx * rx + ny * ry + nz > 0:  # face the camera: n . p < 0
+                    nx, ny, nz = -nx, -ny, -nz
+            else:
+                psx = _psi(mx, dlx, drx, ax, method, atan_tab, half)
+                psy = _psi(my, dly, dry, ay, method, atan_tab, half)
+                kx = int((psx + hpi) * sc_scale + np.float32(0.5))
+                ky = int((psy + hpi) * sc_scale + np.float32(0.5))
+                sx, cx = sc_tab[kx, 0], sc_tab[kx, 1]
+                sy, cy = sc_tab[ky, 0], sc_tab[ky, 1]
+                # paper angles: theta = pi/2 - psx, phi = pi/2 + psy (sign flips for depth
+                # along +z, y down): cos theta = sx, sin theta = cx, -cos phi = sy, sin phi = cy
+                if paper_combine:
+                    nx = sx
+                    ny = sy
+                else:
+                    nx = sx * cy
+                    ny = sy * cx
+                nz = -cx * cy
+                if perspective:
+                    nz -= nx * rx + ny * ry
+            inv = np.float32(1.0) / math.sqrt(nx * nx + ny * ny + nz * nz)
+            out[i, j, 0] = nx * inv
+            out[i, j, 1] = ny * inv
+            out[i, j, 2] = nz * inv
+
+
+# ------------------------------------------------------------------------------------ surfels
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos):
+    """Radius of the disc, centred at the pixel's surface point in the tangent plane, that
+    covers the pixel's footprint (a parallelogram with edges dP/du, dP/dv): half the
+    longer diagonal. ``|cos|`` between normal and ray is clamped below at ``min_cos``."""
+    rn = math.sqrt(rx * rx + ry * ry + 1.0)
+    nr = nx * rx + ny * ry + nz
+    lim = min_cos * rn
+    if nr > -lim and nr < lim:
+        nr = -lim if nr <= 0 else lim
+    # d ray / du = (k00, 0, 0), d ray / dv = (k01, k11, 0)
+    fu = (nx * k00) / nr
+    fv = (nx * k01 + ny * k11) / nr
+    ax = z * (k00 - fu * rx)
+    ay = z * (-fu * ry)
+    az = z * (-fu)
+    bx = z * (k01 - fv * rx)
+    by = z * (k11 - fv * ry)
+    bz = z * (-fv)
+    d1 = (ax + bx) ** 2 + (ay + by) ** 2 + (az + bz) ** 2
+    d2 = (ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2
+    return 0.5 * math.sqrt(max(d1, d2))
+
+
+@nb.njit(cache=True)
+def _row_offsets(mask):
+    h = mask.shape[0]
+    counts = np.zeros(h + 1, np.int64)
+    for i in prange(h):
+        c = 0
+        for j in range(mask.shape[1]):
+            if mask[i, j]:
+                c += 1
+        counts[i + 1] = c
+    for i in range(h):
+        counts[i + 1] += counts[i]
+    return counts
+
+
+@nb.njit(cache=True)
+def row_offsets(mask):
+    """(H + 1,) int64 — start of each row's valid pixels in row-major order of ``mask``."""
+    return _row_offsets(mask)
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def surfels_grid(
+    depth,
+    mask,
+    normals,
+    albedo,
+    kinv,
+    c2w,
+    center,
+    radius_scale,
+    min_cos,
+    offsets,
+    pos,
+    nrm,
+    rad,
+    alb,
+):
+    """One surfel per valid pixel, row-major order, world space.
+
+    Parameters
+    ----------
+    depth : (H, W) float32; mask : (H, W) bool
+    normals : (H, W, 3) float32
+        Unit camera-space normals.
+    albedo : (H, W, 3) float32
+    kinv : (3, 3) float64
+    c2w : (3, 3) float64
+        Camera-to-world rotation ``R^T``; ``center`` (3,) float64 the camera centre.
+    radius_scale, min_cos : float
+    offsets : (H + 1,) int64
+        From :func:`row_offsets`.
+    pos, nrm, alb : (N, 3) float32 and rad : (N,) float32, written.
+
+    Returns
+    -------
+    n_bad_normal, n_bad_albedo : int
+        Valid pixels whose normal is not finite and of unit length (within 1e-3), and whose
+        albedo is not finite (their surfels are written all the same).
+    """
+    h, w = depth.shape
+    k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
+    k11, k12 = kinv[1, 1], kinv[1, 2]
+    n_bad_n = 0
+    n_bad_a = 0
+    for i in prange(h):
+        s = offsets[i]
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            l2 = normals[i, j, 0] ** 2 + normals[i, j, 1] ** 2 + normals[i, j, 2] ** 2
+            if not (abs(l2 - 1.0) <= 2e-3):  # |n| within 1e-3 of 1; NaN fails too
+                n_bad_n += 1
+            if not (
+                np.isfinite(albedo[i, j, 0])
+                and np.isfinite(albedo[i, j, 1])
+                and np.isfinite(albedo[i, j, 2])
+            ):
+                n_bad_a += 1
+            z = depth[i, j]
+            rx = k00 * j + k01 * i + k02
+            ry = k11 * i + k12
+            px, py, pz = z * rx, z * ry, z
+            nx, ny, nz = normals[i, j, 0], normals[i, j, 1], normals[i, j, 2]
+            for c in range(3):
+                pos[s, c] = c2w[c, 0] * px + c2w[c, 1] * py + c2w[c, 2] * pz + center[c]
+                nrm[s, c] = c2w[c, 0] * nx + c2w[c, 1] * ny + c2w[c, 2] * nz
+                alb[s, c] = albedo[i, j, c]
+            rad[s] = radius_scale * _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos)
+            s += 1
+    return n_bad_n, n_bad_a
+
+
+# --------------------------------------------------------------------------------- simplify
+# Block statistics, one row of ``_NSTAT`` floats per block:
+_S_OK = 0  # 1 where every pixel of the block is valid
+_S_NX, _S_NY, _S_NZ = 1, 2, 3  # unit mean normal (camera space)
+_S_PX, _S_PY, _S_PZ = 4, 5, 6  # mean position (camera space)
+_S_AR, _S_AG, _S_AB = 7, 8, 9  # mean albedo
+_S_ANG = 10  # bound on the angle (degrees) between any pixel normal and the mean normal
+_S_PLANE = 11  # bound on the distance of any pixel point from the block's mean plane
+_S_EXT = 12  # bound on the distance of any pixel point from the mean position
+_S_ALB = 13  # bound on the largest albedo difference from the mean albedo
+_S_ERR = 14  # the block's merge error (degrees; inf where the block may not merge)
+_NSTAT = 15
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _angle_deg(c):
+    """acos(c) in degrees, polynomial (Abramowitz & Stegun 4.4.45: |error| <= 6.7e-5 rad,
+    0.004 deg), a third of ``math.acos``'s cost; c is clamped to [-1, 1]."""
+    x = min(abs(c), 1.0)
+    a = math.sqrt(1.0 - x) * (1.5707288 + x * (-0.2121144 + x * (0.0742610 - 0.0187293 * x)))
+    if c < 0:
+        a = math.pi - a
+    return a * (180.0 / math.pi)
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def simplify_level1(depth, mask, normals, albedo, kinv, max_plane_px, max_albedo, st):
+    """Statistics of the 2x2 blocks (from the pixels). ``st``: (H // 2, W // 2, _NSTAT) float32."""
+    hb, wb = st.shape[0], st.shape[1]
+    k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
+    k11, k12 = kinv[1, 1], kinv[1, 2]
+    for bi in prange(hb):
+        for bj in range(wb):
+            ok = True
+            for di in range(2):
+                for dj in range(2):
+                    if not mask[2 * bi + di, 2 * bj + dj]:
+                        ok = False
+            if not ok:
+                st[bi, bj, _S_OK] = 0.0
+                st[bi, bj, _S_ERR] = np.inf
+                continue
+            snx = 0.0
+            sny = 0.0
+            snz = 0.0
+            spx = 0.0
+            spy = 0.0
+            spz = 0.0
+            sar = 0.0
+            sag = 0.0
+            sab = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    i = 2 * bi + di
+                    j = 2 * bj + dj
+                    z = depth[i, j]
+                    snx += normals[i, j, 0]
+                    sny += normals[i, j, 1]
+                    snz += normals[i, j, 2]
+                    spx += z * (k00 * j + k01 * i + k02)
+                    spy += z * (k11 * i + k12)
+                    spz += z
+                    sar += albedo[i, j, 0]
+                    sag += albedo[i, j, 1]
+                    sab += albedo[i, j, 2]
+            ln = math.sqrt(snx * snx + sny * sny + snz * snz)
+            if ln < 1e-12:
+                st[bi, bj, _S_OK] = 0.0
+                st[bi, bj, _S_ERR] = np.inf
+                continue
+            mnx, mny, mnz = snx / ln, sny / ln, snz / ln
+            mpx, mpy, mpz = 0.25 * spx, 0.25 * spy, 0.25 * spz
+            mar, mag, mab = 0.25 * sar, 0.25 * sag, 0.25 * sab
+            cmin = 1.0
+            plane = 0.0
+            ext = 0.0
+            adev = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    i = 2 * bi + di
+                    j = 2 * bj + dj
+                    z = depth[i, j]
+                    cmin = min(
+                        cmin,
+                        normals[i, j, 0] * mnx + normals[i, j, 1] * mny + normals[i, j, 2] * mnz,
+                    )
+                    qx = z * (k00 * j + k01 * i + k02) - mpx
+                    qy = z * (k11 * i + k12) - mpy
+                    qz = z - mpz
+                    plane = max(plane, abs(qx * mnx + qy * mny + qz * mnz))
+                    ext = max(ext, math.sqrt(qx * qx + qy * qy + qz * qz))
+                    adev = max(adev, abs(albedo[i, j, 0] - mar))
+                    adev = max(adev, abs(albedo[i, j, 1] - mag))
+                    adev = max(adev, abs(albedo[i, j, 2] - mab))
+            ang = _angle_deg(cmin)
+            row = st[bi, bj]
+            row[_S_OK] = 1.0
+            row[_S_NX], row[_S_NY], row[_S_NZ] = mnx, mny, mnz
+            row[_S_PX], row[_S_PY], row[_S_PZ] = mpx, mpy, mpz
+            row[_S_AR], row[_S_AG], row[_S_AB] = mar, mag, mab
+            row[_S_ANG], row[_S_PLANE], row[_S_EXT], row[_S_ALB] = ang, plane, ext, adev
+            foot = mpz * k00  # one pixel's footprint at the block's depth, metres
+            if plane <= max_plane_px * foot and adev <= max_albedo:
+                row[_S_ERR] = ang
+            else:
+                row[_S_ERR] = np.inf
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def simplify_parent(child, kinv, max_plane_px, max_albedo, st):
+    """Statistics of the next level's blocks from their four children's (conservative bounds).
+
+    ``child``: (Hc, Wc, _NSTAT), ``st``: (Hc // 2, Wc // 2, _NSTAT), both float32. The bounds
+    follow from the triangle inequality: a pixel's angle to the parent's mean normal is at most
+    its angle to the child's mean plus the child mean's angle to the parent's; likewise for the
+    plane distance, the extent and the albedo difference. A parent's error is at least each
+    child's, so merging is monotone in the threshold.
+    """
+    hb, wb = st.shape[0], st.shape[1]
+    k00 = kinv[0, 0]
+    for bi in prange(hb):
+        for bj in range(wb):
+            ok = True
+            snx = 0.0
+            sny = 0.0
+            snz = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    c = child[2 * bi + di, 2 * bj + dj]
+                    if c[_S_OK] == 0.0 or not np.isfinite(c[_S_ERR]):
+                        ok = False
+                    snx += c[_S_NX]
+                    sny += c[_S_NY]
+                    snz += c[_S_NZ]
+            ln = math.sqrt(snx * snx + sny * sny + snz * snz)
+            if not ok or ln < 1e-12:
+                st[bi, bj, _S_OK] = 0.0
+                st[bi, bj, _S_ERR] = np.inf
+                continue
+            mnx, mny, mnz = snx / ln, sny / ln, snz / ln
+            mpx = 0.0
+            mpy = 0.0
+            mpz = 0.0
+            mar = 0.0
+            mag = 0.0
+            mab = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    c = child[2 * bi + di, 2 * bj + dj]
+                    mpx += 0.25 * c[_S_PX]
+                    mpy += 0.25 * c[_S_PY]
+                    mpz += 0.25 * c[_S_PZ]
+                    mar += 0.25 * c[_S_AR]
+                    mag += 0.25 * c[_S_AG]
+                    mab += 0.25 * c[_S_AB]
+            ang = 0.0
+            plane = 0.0
+            ext = 0.0
+            adev = 0.0
+            err = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    c = child[2 * bi + di, 2 * bj + dj]
+                    dot = c[_S_NX] * mnx + c[_S_NY] * mny + c[_S_NZ] * mnz
+                    ang = max(ang, c[_S_ANG] + _angle_deg(dot))
+                    qx = c[_S_PX] - mpx
+                    qy = c[_S_PY] - mpy
+                    qz = c[_S_PZ] - mpz
+                    dq = math.sqrt(qx * qx + qy * qy + qz * qz)
+                    dn = math.sqrt(
+                        (c[_S_NX] - mnx) ** 2 + (c[_S_NY] - mny) ** 2 + (c[_S_NZ] - mnz) ** 2
+                    )
+                    plane = max(
+                        plane, c[_S_PLANE] + c[_S_EXT] * dn + abs(qx * mnx + qy * mny + qz * mnz)
+                    )
+                    ext = max(ext, c[_S_EXT] + dq)
+                    da = max(abs(c[_S_AR] - mar), max(abs(c[_S_AG] - mag), abs(c[_S_AB] - mab)))
+                    adev = max(adev, c[_S_ALB] + da)
+                    err = max(err, c[_S_ERR])
+            row = st[bi, bj]
+            row[_S_OK] = 1.0
+            row[_S_NX], row[_S_NY], row[_S_NZ] = mnx, mny, mnz
+            row[_S_PX], row[_S_PY], row[_S_PZ] = mpx, mpy, mpz
+            row[_S_AR], row[_S_AG], row[_S_AB] = mar, mag, mab
+            row[_S_ANG], row[_S_PLANE], row[_S_EXT], row[_S_ALB] = ang, plane, ext, adev
+            foot = mpz * k00
+            if plane <= max_plane_px * foot and adev <= max_albedo:
+                row[_S_ERR] = max(err, ang)
+            else:
+                row[_S_ERR] = np.inf
+
+
+@nb.njit(inline="always", cache=True)
+def _block_merged(lv1, lv2, lv3, level, bi, bj, tau):
+    if level == 1:
+        return lv1[bi, bj, _S_ERR] <= tau
+    if level == 2:
+        return lv2[bi, bj, _S_ERR] <= tau
+    return lv3[bi, bj, _S_ERR] <= tau
+
+
+@nb.njit(inline="always", cache=True)
+def _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, emit, h, w):
+    """Walk the quadtree of top block (ti, tj): each surfel it yields goes into ``emit``
+    ((K, 3) int64) as (level, block row, block column); returns how many."""
+    n = 0
+    # explicit stack of (level, bi, bj)
+    stack = np.empty((4 * levels + 4, 3), np.int64)
+    stack[0, 0] = levels
+    stack[0, 1] = ti
+    stack[0, 2] = tj
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        lv = stack[sp, 0]
+        bi = stack[sp, 1]
+        bj = stack[sp, 2]
+        if lv == 0:
+            if bi < h and bj < w and mask[bi, bj]:
+                emit[n, 0] = 0
+                emit[n, 1] = bi
+                emit[n, 2] = bj
+                n += 1
+            continue
+        bs = 1 << lv
+        if (
+            (bi + 1) * bs <= h
+            and (bj + 1) * bs <= w
+            and _block_merged(lv1, lv2, lv3, lv, bi, bj, tau)
+        ):
+            emit[n, 0] = lv
+            emit[n, 1] = bi
+            emit[n, 2] = bj
+            n += 1
+            continue
+        if bi * bs >= h or bj * bs >= w:
+            continue
+        for q in range(4):
+            stack[sp, 0] = lv - 1
+            stack[sp, 1] = 2 * bi + (q >> 1)
+            stack[sp, 2] = 2 * bj + (q & 1)
+            sp += 1
+    return n
+
+
+@nb.njit(cache=True)
+def compact_segments(starts, counts, pos, nrm, rad, alb, lvl):
+    """Gather the rows ``starts[k] .. starts[k] + counts[k] - 1`` of the five arrays, in order.
+
+    Returns new (M, 3), (M, 3), (M,), (M, 3), (M,) arrays, M = counts.sum().
+    """
+    m = counts.sum()
+    p2 = np.empty((m, 3), np.float32)
+    n2 = np.empty((m, 3), np.float32)
+    r2 = np.empty(m, np.float32)
+    a2 = np.empty((m, 3), np.float32)
+    l2 = np.empty(m, np.int8)
+    q = 0
+    for k in range(starts.shape[0]):
+        for e in range(starts[k], starts[k] + counts[k]):
+            for c in range(3):
+                p2[q, c] = pos[e, c]
+                n2[q, c] = nrm[e, c]
+                a2[q, c] = alb[e, c]
+            r2[q] = rad[e]
+            l2[q] = lvl[e]
+            q += 1
+    return p2, n2, r2, a2, l2
+
+
+@nb.njit(cache=True)
+def finite_errors(lv1, lv2, lv3, levels):
+    """(M,) float32 — the finite merge errors of the blocks of levels 1..``levels``."""
+    total = lv1.shape[0] * lv1.shape[1]
+    if levels >= 2:
+        total += lv2.shape[0] * lv2.shape[1]
+    if levels >= 3:
+        total += lv3.shape[0] * lv3.shape[1]
+    out = np.empty(total, np.float32)
+    q = 0
+    for lv in range(1, levels + 1):
+        st = lv1 if lv == 1 else (lv2 if lv == 2 else lv3)
+        for bi in range(st.shape[0]):
+            for bj in range(st.shape[1]):
+                e = st[bi, bj, _S_ERR]
+                if np.isfinite(e):
+                    out[q] = e
+                    q += 1
+    return out[:q]
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def simplify_emit(
+    depth,
+    mask,
+    normals,
+    albedo,
+    lv1,
+    lv2,
+    lv3,
+    levels,
+    tau,
+    kinv,
+    c2w,
+    center,
+    radius_scale,
+    min_cos,
+    offsets,
+    pos,
+    nrm,
+    rad,
+    alb,
+    lvl,
+):
+    """Write the simplified surfels (world space), top-block rows in parallel.
+
+    A merged block becomes one surfel at its mean position with its mean normal and albedo,
+    radius = (extent bound) + (the covering radius of one pixel at the block's centre), so
+    it covers every pixel's own disc. ``lvl`` (N,) int8 gets the block level (0 = pixel).
+
+    Row ``ti`` of top blocks writes from ``offsets[ti]``, the number of valid pixels above it
+    (an upper bound of the surfels before it), so one traversal suffices; the returned
+    ``(n_top_rows,)`` int64 counts say how many each row wrote (:func:`compact_segments`
+    gathers them).
+    """
+    h, w = depth.shape
+    size = 1 << levels
+    th = (h + size - 1) // size
+    tw = (w + size - 1) // size
+    k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
+    k11, k12 = kinv[1, 1], kinv[1, 2]
+    counts = np.zeros(th, np.int64)
+    for ti in prange(th):
+        buf = np.empty((size * size, 3), np.int64)
+        s = offsets[ti]
+        for tj in range(tw):
+            m = _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, buf, h, w)
+            for e in range(m):
+                lv = buf[e, 0]
+                bi = buf[e, 1]
+                bj = buf[e, 2]
+                if lv == 0:
+                    z = depth[bi, bj]
+                    rx = k00 * bj + k01 * bi + k02
+                    ry = k11 * bi + k12
+                    px, py, pz = z * rx, z * ry, z
+                    nx, ny, nz = normals[bi, bj, 0], normals[bi, bj, 1], normals[bi, bj, 2]
+                    ar, ag, ab = albedo[bi, bj, 0], albedo[bi, bj, 1], albedo[bi, bj, 2]
+                    r = _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos)
+                else:
+                    if lv == 1:
+                        row = lv1[bi, bj]
+                    elif lv == 2:
+                        row = lv2[bi, bj]
+                    else:
+                        row = lv3[bi, bj]
+                    px, py, pz = row[_S_PX], row[_S_PY], row[_S_PZ]
+                    nx, ny, nz = row[_S_NX], row[_S_NY], row[_S_NZ]
+                    ar, ag, ab = row[_S_AR], row[_S_AG], row[_S_AB]
+                    bs = 1 << lv
+                    ci = bi * bs + 0.5 * (bs - 1)
+                    cj = bj * bs + 0.5 * (bs - 1)
+                    rx = k00 * cj + k01 * ci + k02
+                    ry = k11 * ci + k12
+                    r = row[_S_EXT] + _pixel_radius(pz, rx, ry, nx, ny, nz, k00, k01, k11, min_cos)
+                for c in range(3):
+                    pos[s, c] = c2w[c, 0] * px + c2w[c, 1] * py + c2w[c, 2] * pz + center[c]
+                    nrm[s, c] = c2w[c, 0] * nx + c2w[c, 1] * ny + c2w[c, 2] * nz
+                alb[s, 0] = ar
+                alb[s, 1] = ag
+                alb[s, 2] = ab
+                rad[s] = radius_scale * r
+                lvl[s] = lv
+                s += 1
+        counts[ti] = s - offsets[ti]
+    return counts
+
+
+# ----------------------------------------------------------------------------------- renderer
+# Per-surfel setup, one row of _NG floats per surfel (camera space):
+_G_PX, _G_PY, _G_PZ = 0, 1, 2
+_G_NX, _G_NY, _G_NZ = 3, 4, 5
+_G_NP = 6  # n . p
+_G_R2 = 7  # squared support radius (metres^2)
+_G_UC, _G_VC = 8, 9  # projected centre (pixels)
+_G_TOL = 10  # blending depth tolerance (metres)
+_G_R = 11  # support radius (metres)
+_G_IR2 = 12  # 1 / squared support radius
+_NG = 13
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def splat_setup(
+    positions,
+    normals,
+    radii,
+    R,
+    t,
+    K,
+    width,
+    height,
+    near,
+    cull_back,
+    support,
+    prefilter,
+    tol,
+    geom,
+    box,
+):
+    """Transform surfels into the camera and find each one's pixel bounding box.
+
+    Parameters
+    ----------
+    positions, normals : (N, 3) float32 (world); radii : (N,) float32 (metres)
+    R : (3, 3) float64, t : (3,) float64 — world to camera; K : (3, 3) float64
+    width, height : int
+    near : float — surfels whose disc reaches closer than ``near`` are dropped
+    cull_back : bool — drop surfels facing away; otherwise flip their normal
+    support : float — the splat's radius is ``support * radius``
+    prefilter : float — screen-space low-pass radius in pixels (0: none)
+    tol : float — blending depth tolerance, in support radii
+    geom : (N, _NG) float32, written
+    box : (N, 4) int32, written: i0, i1, j0, j1 inclusive; i0 > i1 for a dropped surfel
+    """
+    n = positions.shape[0]
+    fx, s01, cx = K[0, 0], K[0, 1], K[0, 2]
+    fy, cy = K[1, 1], K[1, 2]
+    for s in prange(n):
+        box[s, 0] = 1
+        box[s, 1] = 0
+        box[s, 2] = 1
+        box[s, 3] = 0
+        wx, wy, wz = positions[s, 0], positions[s, 1], positions[s, 2]
+        ux, uy, uz = normals[s, 0], normals[s, 1], normals[s, 2]
+        x = R[0, 0] * wx + R[0, 1] * wy + R[0, 2] * wz + t[0]
+        y = R[1, 0] * wx + R[1, 1] * wy + R[1, 2] * wz + t[1]
+        z = R[2, 0] * wx + R[2, 1] * wy + R[2, 2] * wz + t[2]
+        nx = R[0, 0] * ux + R[0, 1] * uy + R[0, 2] * uz
+        ny = R[1, 0] * ux + R[1, 1] * uy + R[1, 2] * uz
+        nz = R[2, 0] * ux + R[2, 1] * uy + R[2, 2] * uz
+        npd = nx * x + ny * y + nz * z
+        if npd >= 0:
+            if cull_back:
+                continue
+            nx, ny, nz, npd = -nx, -ny, -nz, -npd
+        r = support * radii[s]
+        ez = r * math.sqrt(max(0.0, 1.0 - nz * nz))
+        if z - ez <= near:
+            continue
+        iz = 1.0 / z
+        uc = (fx * x + s01 * y) * iz + cx
+        vc = fy * y * iz + cy
+        # Exact screen bounding box of the projected disc: with M = K [r u | r v | p] (u, v a
+        # tangent frame) the disc's outline has the dual conic Q* = M diag(1, 1, -1) M^T, and
+        # the vertical tangents x = c solve Q*11 - 2 c Q*13 + c^2 Q*33 = 0 (rows: likewise).
+        if abs(nx) < 0.9:
+            ux, uy, uz = 0.0, -nz, ny  # e_x x n
+        else:
+            ux, uy, uz = nz, 0.0, -nx  # e_y x n
+        il = 1.0 / math.sqrt(ux * ux + uy * uy + uz * uz)
+        ux, uy, uz = ux * il, uy * il, uz * il
+        vx = ny * uz - nz * uy
+        vy = nz * ux - nx * uz
+        vz = nx * uy - ny * ux
+        a1x = r * (fx * ux + s01 * uy + cx * uz)
+        a1y = r * (fy * uy + cy * uz)
+        a1z = r * uz
+        a2x = r * (fx * vx + s01 * vy + cx * vz)
+        a2y = r * (fy * vy + cy * vz)
+        a2z = r * vz
+        a3x = fx * x + s01 * y + cx * z
+        a3y = fy * y + cy * z
+        a3z = z
+        q11 = a1x * a1x + a2x * a2x - a3x * a3x
+        q22 = a1y * a1y + a2y * a2y - a3y * a3y
+        q13 = a1x * a1z + a2x * a2z - a3x * a3z
+        q23 = a1y * a1z + a2y * a2z - a3y * a3z
+        q33 = a1z * a1z + a2z * a2z - a3z * a3z  # < 0: the disc lies in front of the camera
+        dxx = q13 * q13 - q11 * q33
+        dyy = q23 * q23 - q22 * q33
+        if q33 >= 0 or dxx < 0 or dyy < 0:
+            continue
+        sx = math.sqrt(dxx)
+        sy = math.sqrt(dyy)
+        iq = 1.0 / q33
+        ul = (q13 + sx) * iq
+        uh = (q13 - sx) * iq
+        vl = (q23 + sy) * iq
+        vh = (q23 - sy) * iq
+        # rounding margin: the reference tests every pixel against every splat
+        ul -= 1e-3
+        vl -= 1e-3
+        uh += 1e-3
+        vh += 1e-3
+        if prefilter > 0:
+            ul = min(ul, uc - prefilter)
+            uh = max(uh, uc + prefilter)
+            vl = min(vl, vc - prefilter)
+            vh = max(vh, vc + prefilter)
+        # clamp before converting: far-off boxes must not overflow int32
+        i0 = int(math.ceil(max(vl, -1.0)))
+        i1 = int(math.floor(min(vh, height)))
+        j0 = int(math.ceil(max(ul, -1.0)))
+        j1 = int(math.floor(min(uh, width)))
+        i0 = max(i0, 0)
+        j0 = max(j0, 0)
+        i1 = min(i1, height - 1)
+        j1 = min(j1, width - 1)
+        if i0 > i1 or j0 > j1:
+            continue
+        g = geom[s]
+        g[_G_PX], g[_G_PY], g[_G_PZ] = x, y, z
+        g[_G_NX], g[_G_NY], g[_G_NZ] = nx, ny, nz
+        g[_G_NP] = npd
+        g[_G_R2] = r * r
+        g[_G_IR2] = 1.0 / (r * r)
+        g[_G_UC], g[_G_VC] = uc, vc
+        g[_G_TOL] = tol * r
+        g[_G_R] = r
+        box[s, 0], box[s, 1], box[s, 2], box[s, 3] = i0, i1, j0, j1
+
+
+@nb.njit(cache=True)
+def bin_rows(box, band_rows, n_bands):
+    """Bucket surfels by the bands of ``band_rows`` image rows their boxes touch.
+
+    Returns
+    -------
+    offsets : (n_bands + 1,) int64; items : (M,) int32 — surfel indices of band b are
+    ``items[offsets[b]:offsets[b + 1]]``, in increasing order.
+    """
+    n = box.shape[0]
+    counts = np.zeros(n_bands + 1, np.int64)
+    bands = np.empty((n, 2), np.int32)
+    for s in range(n):
+        if box[s, 0] <= box[s, 1]:
+            b0 = np.uint32(box[s, 0]) // np.uint32(band_rows)
+            b1 = np.uint32(box[s, 1]) // np.uint32(band_rows)
+            bands[s, 0] = b0
+            bands[s, 1] = b1
+            counts[b0 + 1] += 1
+            if b1 != b0:
+                for b in range(b0 + 1, b1 + 1):
+                    counts[b + 1] += 1
+        else:
+            bands[s, 0] = 1
+            bands[s, 1] = 0
+    for b in range(n_bands):
+        counts[b + 1] += counts[b]
+    fill = counts[:-1].copy()
+    items = np.empty(counts[n_bands], np.int32)
+    for s in range(n):
+        for b in range(bands[s, 0], bands[s, 1] + 1):
+            items[fill[b]] = s
+            fill[b] += 1
+    return counts, items
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _plane_hit(g, dx, dy):
+    """Ray (dx, dy, 1) against the surfel plane, division-free.
+
+    Returns ``den = n . ray`` (< 0 for a hit from the front, else 0) and ``e2``: the hit's
+    squared distance from the centre times ``den^2``. The hit depth is ``n.p / den``.
+    """
+    den = g[_G_NX] * dx + g[_G_NY] * dy + g[_G_NZ]
+    if den > -1e-6:
+        return np.float32(0.0), np.float32(np.inf)
+    npd = g[_G_NP]
+    ex = npd * dx - den * g[_G_PX]
+    ey = npd * dy - den * g[_G_PY]
+    ez = npd - den * g[_G_PZ]
+    return den, ex * ex + ey * ey + ez * ez
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, ids):
+    """Flat opaque discs (no blending): per-pixel ray-disc intersection, the front one wins.
+
+    A disc whose hit is nearer than the current one by more than its depth tolerance wins;
+    within the tolerance (the same surface: on a curved surface a neighbour's tangent plane
+    lies in front of the pixel's own), the disc whose centre is nearer the hit (smaller
+    ``rho^2 = d^2 / r^2``) wins, so each pixel shows the surfel it is nearest to.
+
+    ``zbuf`` (H, W) float32 (set to inf), ``rbuf`` (H, W) float32 (any) and ``ids`` (H, W)
+    int32 (set to -1) are written: depth, rho^2 and index of the winner.
+    """
+    h, w = zbuf.shape
+    n_bands = offsets.shape[0] - 1
+    k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
+    k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
+    for b in prange(n_bands):
+        r0 = b * band_rows
+        r1 = min(r0 + band_rows, h) - 1
+        for q in range(offsets[b], offsets[b + 1]):
+            s = items[q]
+            g = geom[s]
+            r2 = g[_G_R2]
+            ir2 = g[_G_IR2]
+            npd = g[_G_NP]
+            tol = g[_G_TOL]
+            for i in range(max(box[s, 0], r0), min(box[s, 1], r1) + 1):
+                dy = k11 * i + k12
+                for j in range(box[s, 2], box[s, 3] + 1):
+                    dx = k00 * j + k01 * i + k02
+                    den, e2 = _plane_hit(g, dx, dy)
+                    # inside the disc: e2 / den^2 <= r^2 (den < 0 where there is a hit)
+                    if e2 <= r2 * den * den:
+                        iden = np.float32(1.0) / den
+                        tt = npd * iden
+                        z = zbuf[i, j]
+                        if tt < z - tol:
+                            zbuf[i, j] = tt
+                            rbuf[i, j] = e2 * iden * iden * ir2
+                            ids[i, j] = s
+                        elif tt <= z + tol:
+                            rho2 = e2 * iden * iden * ir2
+                            if rho2 < rbuf[i, j]:
+                                zbuf[i, j] = tt
+                                rbuf[i, j] = rho2
+                                ids[i, j] = s
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _ewa_sample(g, dx, dy, i, j, pf2i):
+    """(rho^2, depth) of a pixel for an EWA splat: rho^2 the smaller of the object-space one
+    (ray-disc hit over the support radius) and the screen-space one (distance to the projected
+    centre over the prefilter radius); rho^2 > 1 where neither covers the pixel."""
+    den, e2 = _plane_hit(g, dx, dy)
+    if den < 0:
+        iden = np.float32(1.0) / den
+        tt = g[_G_NP] * iden
+        ro = e2 * iden * iden * g[_G_IR2]
+    else:
+        tt = g[_G_PZ]
+        ro = np.float32(np.inf)
+    if pf2i > 0:
+        du = j - g[_G_UC]
+        dv = i - g[_G_VC]
+        rs = (du * du + dv * dv) * pf2i
+        if rs < ro:
+            # prefilter-only pixel: depth from the plane, kept within the disc's extent
+            r = g[_G_R]
+            tt = min(max(tt, g[_G_PZ] - r), g[_G_PZ] + r)
+            return rs, tt
+    return ro, tt
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def raster_ewa(geom, box, offsets, items, band_rows, kinv, prefilter, wtab, albedo, zbuf, acc):
+    """Two passes per band (Botsch et al. 2005): visibility, then blending.
+
+    Pass 1 writes the nearest splat depth into ``zbuf``; pass 2 adds every splat within its
+    depth tolerance of that front with the Gaussian weight ``wtab(rho^2)``, ``rho <= 1``.
+
+    Parameters
+    ----------
+    prefilter : float — screen-space low-pass radius, pixels (0: none)
+    wtab : (T,) float32 — the weight at ``rho^2 = k / (T - 1)``, linearly interpolated
+    albedo : (N, 3) float32 — splat colours
+    zbuf : (H, W) float32 — set to inf, written
+    acc : (H, W, 8) float32 — set to 0, written: sum w, sum w*albedo (3), sum w*normal (3),
+        sum w*depth
+    """
+    h, w = zbuf.shape
+    n_bands = offsets.shape[0] - 1
+    k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
+    k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
+    pf2i = np.float32(1.0 / (prefilter * prefilter)) if prefilter > 0 else np.float32(0.0)
+    tscale = np.float32(wtab.shape[0] - 1)
+    for b in prange(n_bands):
+        r0 = b * band_rows
+        r1 = min(r0 + band_rows, h) - 1
+        for q in range(offsets[b], offsets[b + 1]):
+            s = items[q]
+            g = geom[s]
+            for i in range(max(box[s, 0], r0), min(box[s, 1], r1) + 1):
+                dy = k11 * i + k12
+                for j in range(box[s, 2], box[s, 3] + 1):
+                    dx = k00 * j + k01 * i + k02
+                    rho2, tt = _ewa_sample(g, dx, dy, i, j, pf2i)
+                    if rho2 <= 1.0 and tt < zbuf[i, j]:
+                        zbuf[i, j] = tt
+        for q in range(offsets[b], offsets[b + 1]):
+            s = items[q]
+            g = geom[s]
+            a0, a1, a2 = albedo[s, 0], albedo[s, 1], albedo[s, 2]
+            nx, ny, nz = g[_G_NX], g[_G_NY], g[_G_NZ]
+            tol = g[_G_TOL]
+            for i in range(max(box[s, 0], r0), min(box[s, 1], r1) + 1):
+                dy = k11 * i + k12
+                for j in range(box[s, 2], box[s, 3] + 1):
+                    dx = k00 * j + k01 * i + k02
+                    rho2, tt = _ewa_sample(g, dx, dy, i, j, pf2i)
+                    if rho2 <= 1.0 and tt <= zbuf[i, j] + tol:
+                        x = rho2 * tscale
+                        k = min(int(x), wtab.shape[0] - 2)
+                        f = x - k
+                        wt = wtab[k] + f * (wtab[k + 1] - wtab[k])
+                        a = acc[i, j]
+                        a[0] += wt
+                        a[1] += wt * a0
+                        a[2] += wt * a1
+                        a[3] += wt * a2
+                        a[4] += wt * nx
+                        a[5] += wt * ny
+                        a[6] += wt * nz
+                        a[7] += wt * tt
+
+
+@nb.njit(cache=True)
+def row_offsets_ids(ids):
+    """(H + 1,) int64 — start of each row's pixels with ``ids >= 0``, row-major."""
+    h, w = ids.shape
+    counts = np.zeros(h + 1, np.int64)
+    for i in range(h):
+        c = 0
+        for j in range(w):
+            if ids[i, j] >= 0:
+                c += 1
+        counts[i + 1] = counts[i] + c
+    return counts
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def resolve_disc(
+    ids,
+    zbuf,
+    geom,
+    albedo,
+    kinv,
+    background,
+    image,
+    out_alb,
+    out_nrm,
+    out_depth,
+    out_mask,
+    offsets,
+    g_n,
+    g_v,
+    g_a,
+    g_i,
+):
+    """Per-pixel attributes of the front disc, and the compact arrays to shade.
+
+    Outputs images (albedo, normal, depth, mask; ``image`` gets ``background`` where nothing
+    covers) and, for the covered pixels in row-major order, normals ``g_n``, view directions
+    ``g_v`` (unit, toward the camera), albedo ``g_a`` (all (M, 3) float32) and pixel indices
+    ``g_i`` (M,) int64. ``offsets`` from :func:`row_offsets_ids`.
+    """
+    h, w = ids.shape
+    k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
+    k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
+    b0, b1, b2 = background[0], background[1], background[2]
+    nan = np.float32(np.nan)
+    z0 = np.float32(0.0)
+    for i in prange(h):
+        m = offsets[i]
+        dy = k11 * i + k12
+        for j in range(w):
+            s = ids[i, j]
+            if s < 0:
+                out_mask[i, j] = False
+                out_depth[i, j] = nan
+                out_alb[i, j, 0] = z0
+                out_alb[i, j, 1] = z0
+                out_alb[i, j, 2] = z0
+                out_nrm[i, j, 0] = z0
+                out_nrm[i, j, 1] = z0
+                out_nrm[i, j, 2] = z0
+                image[i, j, 0] = b0
+                image[i, j, 1] = b1
+                image[i, j, 2] = b2
+                continue
+            out_mask[i, j] = True
+            out_depth[i, j] = zbuf[i, j]
+            dx = k00 * j + k01 * i + k02
+            il = np.float32(1.0) / math.sqrt(dx * dx + dy * dy + np.float32(1.0))
+            a0, a1, a2 = albedo[s, 0], albedo[s, 1], albedo[s, 2]
+            n0, n1, n2 = geom[s, _G_NX], geom[s, _G_NY], geom[s, _G_NZ]
+            out_alb[i, j, 0] = a0
+            out_alb[i, j, 1] = a1
+            out_alb[i, j, 2] = a2
+            out_nrm[i, j, 0] = n0
+            out_nrm[i, j, 1] = n1
+            out_nrm[i, j, 2] = n2
+            g_a[m, 0] = a0
+            g_a[m, 1] = a1
+            g_a[m, 2] = a2
+            g_n[m, 0] = n0
+            g_n[m, 1] = n1
+            g_n[m, 2] = n2
+            g_v[m, 0] = -dx * il
+            g_v[m, 1] = -dy * il
+            g_v[m, 2] = -il
+            g_i[m] = i * w + j
+            m += 1
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def row_offsets_acc(acc):
+    """(H + 1,) int64 — start of each row's pixels with a positive weight sum, row-major."""
+    h, w = acc.shape[0], acc.shape[1]
+    counts = np.zeros(h + 1, np.int64)
+    for i in prange(h):
+        c = 0
+        for j in range(w):
+            if acc[i, j, 0] > 0.0:
+                c += 1
+        counts[i + 1] = c
+    for i in range(h):
+        counts[i + 1] += counts[i]
+    return counts
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def resolve_ewa(
+    acc, kinv, background, image, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, g_v, g_a, g_i
+):
+    """Normalise the blended sums (see :func:`resolve_disc` for the outputs)."""
+    h, w = out_mask.shape
+    k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
+    k11, k12 = kinv[1, 1], kinv[1, 2]
+    for i in prange(h):
+        m = offsets[i]
+        for j in range(w):
+            a = acc[i, j]
+            if not a[0] > 0.0:
+                out_mask[i, j] = False
+                out_depth[i, j] = np.nan
+                for c in range(3):
+                    out_alb[i, j, c] = 0.0
+                    out_nrm[i, j, c] = 0.0
+                    image[i, j, c] = background[c]
+                continue
+            iw = 1.0 / a[0]
+            nx, ny, nz = a[4], a[5], a[6]
+            ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+            if ln > 0:
+                nx, ny, nz = nx / ln, ny / ln, nz / ln
+            else:
+                nx, ny, nz = 0.0, 0.0, -1.0
+            dx = k00 * j + k01 * i + k02
+            dy = k11 * i + k12
+            il = 1.0 / math.sqrt(dx * dx + dy * dy + 1.0)
+            out_mask[i, j] = True
+            out_depth[i, j] = a[7] * iw
+            for c in range(3):
+                out_alb[i, j, c] = a[1 + c] * iw
+                g_a[m, c] = a[1 + c] * iw
+            out_nrm[i, j, 0] = nx
+            out_nrm[i, j, 1] = ny
+            out_nrm[i, j, 2] = nz
+            g_n[m, 0] = nx
+            g_n[m, 1] = ny
+            g_n[m, 2] = nz
+            g_v[m, 0] = -dx * il
+            g_v[m, 1] = -dy * il
+            g_v[m, 2] = -il
+            g_i[m] = i * w + j
+            m += 1
+
+
+@nb.njit(parallel=True, cache=True)
+def scatter_shaded(shaded, g_i, image):
+    """Write ``shaded`` (M, 3) into ``image`` (H, W, 3) at the row-major pixel indices ``g_i``."""
+    w = image.shape[1]
+    for m in prange(g_i.shape[0]):
+        p = g_i[m]
+        i = p // w
+        j = p - i * w
+        for c in range(3):
+            image[i, j, c] = shaded[m, c]

@@ -1,0 +1,461 @@
+"""Slow, obviously-correct versions of splat's kernels (and of its masked cv2 filters).
+
+Pixel loops in plain Python and float64 arithmetic; for tiny images in the tests only.
+Each function states which kernel (or function) it mirrors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# ----------------------------------------------------------------------------------- low-pass
+
+
+def masked_median_reference(depth, mask, radius):
+    """Twin of the ``median`` low-pass: median of the in-mask window values at every mask pixel."""
+    h, w = depth.shape
+    out = np.full((h, w), np.nan, np.float64)
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            win = depth[max(i - radius, 0) : i + radius + 1, max(j - radius, 0) : j + radius + 1]
+            wm = mask[max(i - radius, 0) : i + radius + 1, max(j - radius, 0) : j + radius + 1]
+            out[i, j] = np.median(win[wm].astype(np.float64))
+    return out
+
+
+def masked_bilateral_reference(depth, mask, radius, sigma_space, sigma_depth):
+    """Twin of the ``bilateral`` low-pass: Gaussian space x range weights over in-mask pixels
+    of the circular window of ``radius`` (as ``cv2.bilateralFilter`` with d = 2 radius + 1)."""
+    h, w = depth.shape
+    out = np.full((h, w), np.nan, np.float64)
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            num = 0.0
+            den = 0.0
+            for di in range(-radius, radius + 1):
+                for dj in range(-radius, radius + 1):
+                    ii, jj = i + di, j + dj
+                    if di * di + dj * dj > radius * radius:
+                        continue
+                    if not (0 <= ii < h and 0 <= jj < w and mask[ii, jj]):
+                        continue
+                    dz = float(depth[ii, jj]) - float(depth[i, j])
+                    wt = math.exp(-(di * di + dj * dj) / (2 * sigma_space**2)) * math.exp(
+                        -dz * dz / (2 * sigma_depth**2)
+                    )
+                    num += wt * float(depth[ii, jj])
+                    den += wt
+            out[i, j] = num / den
+    return out
+
+
+def masked_guided_reference(depth, mask, radius, eps):
+    """Twin of the ``guided`` low-pass: the self-guided filter whose window statistics run
+    over in-mask pixels only, averaged over the windows centred at in-mask pixels."""
+    h, w = depth.shape
+    x = np.where(mask, depth, 0.0).astype(np.float64)
+    a = np.zeros((h, w))
+    b = np.zeros((h, w))
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            sl = (
+                slice(max(i - radius, 0), i + radius + 1),
+                slice(max(j - radius, 0), j + radius + 1),
+            )
+            vals = x[sl][mask[sl]]
+            mu = vals.mean()
+            var = vals.var()
+            a[i, j] = var / (var + eps)
+            b[i, j] = (1 - a[i, j]) * mu
+    out = np.full((h, w), np.nan)
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            sl = (
+                slice(max(i - radius, 0), i + radius + 1),
+                slice(max(j - radius, 0), j + radius + 1),
+            )
+            mm = mask[sl]
+            out[i, j] = a[sl][mm].mean() * x[i, j] + b[sl][mm].mean()
+    return out
+
+
+# ------------------------------------------------------------------------------------ normals
+
+
+def _pick_reference(z5, zl, okl, zr, okr, thr):
+    """Which differences of one axis: 'both', 'left', 'right' or 'none' (see _kernels._pick)."""
+    dl = z5 - zl if okl else None
+    dr = zr - z5 if okr else None
+    if okl and okr:
+        if abs(dr - dl) > thr:
+            return ("left" if abs(dl) <= abs(dr) else "right"), dl, dr
+        return "both", dl, dr
+    if okl:
+        return "left", dl, dr
+    if okr:
+        return "right", dl, dr
+    return "none", dl, dr
+
+
+def _difference(mode, minus, centre, plus, none):
+    """The neighbour difference of one axis for a choice of :func:`_pick_reference`."""
+    if mode == "both":
+        return plus - minus
+    if mode == "left":
+        return centre - minus
+    if mode == "right":
+        return plus - centre
+    return none
+
+
+def _slope_angle(method, mode, dl, dr, a):
+    """The paper's slope angle of one axis: atan of the (central) difference over the
+    footprint ``a`` (height), or the mean of the one-sided angles (angle)."""
+    if mode == "none":
+        return 0.0
+    if method == "height":
+        d = {"both": lambda: 0.5 * (dl + dr), "left": lambda: dl, "right": lambda: dr}[mode]()
+        return math.atan(d / a)
+    if mode == "both":
+        return 0.5 * (math.atan(dl / a) + math.atan(dr / a))
+    return math.atan((dl if mode == "left" else dr) / a)
+
+
+def normals_reference(
+    depth, mask, kinv, method, paper_combine=False, perspective=True, disc=4.0
+) -> np.ndarray:
+    """Twin of ``_kernels.normals_grid`` with exact trigonometry (``math.atan``, sin, cos).
+
+    ``method``: "height", "angle" or "cross". Returns (H, W, 3) float64, zeros outside.
+    """
+    h, w = depth.shape
+    out = np.zeros((h, w, 3))
+    kinv = np.asarray(kinv, np.float64)
+
+    def ray(i, j):
+        return np.array(
+            [kinv[0, 0] * j + kinv[0, 1] * i + kinv[0, 2], kinv[1, 1] * i + kinv[1, 2], 1.0]
+        )
+
+    def ok(i, j):
+        return 0 <= i < h and 0 <= j < w and bool(mask[i, j])
+
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            z5 = float(depth[i, j])
+            nb = {}
+            for name, (ii, jj) in {
+                "l": (i, j - 1),
+                "r": (i, j + 1),
+                "u": (i - 1, j),
+                "d": (i + 1, j),
+            }.items():
+                z = float(depth[ii, jj]) if ok(ii, jj) else z5
+                nb[name] = (z, ok(ii, jj), z * ray(ii, jj) if ok(ii, jj) else None)
+            ax = z5 * kinv[0, 0]
+            ay = z5 * kinv[1, 1]
+            mx, dlx, drx = _pick_reference(
+                z5, nb["l"][0], nb["l"][1], nb["r"][0], nb["r"][1], disc * ax
+            )
+            my, dly, dry = _pick_reference(
+                z5, nb["u"][0], nb["u"][1], nb["d"][0], nb["d"][1], disc * ay
+            )
+            r = ray(i, j)
+            if method == "cross":
+                p5 = z5 * r
+                tu = _difference(
+                    mx, nb["l"][2], p5, nb["r"][2], z5 * np.array([kinv[0, 0], 0.0, 0.0])
+                )
+                tv = _difference(
+                    my, nb["u"][2], p5, nb["d"][2], z5 * np.array([kinv[0, 1], kinv[1, 1], 0.0])
+                )
+                n = np.cross(tv, tu)
+                if n @ r > 0:
+                    n = -n
+            else:
+                px = _slope_angle(method, mx, dlx, drx, ax)
+                py = _slope_angle(method, my, dly, dry, ay)
+                if paper_combine:
+                    n = np.array([math.sin(px), math.sin(py), -math.cos(px) * math.cos(py)])
+                else:
+                    n = np.array(
+                        [
+                            math.sin(px) * math.cos(py),
+                            math.sin(py) * math.cos(px),
+                            -math.cos(px) * math.cos(py),
+                        ]
+                    )
+                if perspective:
+                    n[2] -= n[0] * r[0] + n[1] * r[1]
+            out[i, j] = n / np.linalg.norm(n)
+    return out
+
+
+# ------------------------------------------------------------------------------------ surfels
+
+
+def pixel_radius_reference(z, ray, n, kinv, min_cos):
+    """Twin of ``_kernels._pixel_radius``: half the longer diagonal of the pixel's footprint
+    parallelogram on the tangent plane. Its edges are the derivatives of the point where the
+    ray meets the plane through ``z * ray`` of normal ``n``, as the ray moves by one column /
+    one row: ``z (dr - (n . dr) / (n . r) r)``."""
+    ray = np.asarray(ray, np.float64)
+    n = np.asarray(n, np.float64)
+    nr = n @ ray
+    lim = min_cos * np.linalg.norm(ray)
+    if abs(nr) < lim:
+        nr = -lim if nr <= 0 else lim
+
+    def edge(dr):
+        return z * (dr - (n @ dr) / nr * ray)
+
+    a = edge(np.array([kinv[0, 0], 0.0, 0.0]))
+    b = edge(np.array([kinv[0, 1], kinv[1, 1], 0.0]))
+    return 0.5 * max(np.linalg.norm(a + b), np.linalg.norm(a - b))
+
+
+def surfels_reference(depth, mask, normals, albedo, K, R, t, radius_scale=1.0, min_cos=0.2):
+    """Twin of ``_kernels.surfels_grid``: (positions, normals, radii, albedo), world space."""
+    kinv = np.linalg.inv(K)
+    R = np.asarray(R, np.float64)
+    t = np.asarray(t, np.float64)
+    pos, nrm, rad, alb = [], [], [], []
+    for i, j in zip(*np.nonzero(mask), strict=True):
+        ray = kinv @ np.array([j, i, 1.0])
+        ray = ray / ray[2]
+        z = float(depth[i, j])
+        n = normals[i, j].astype(np.float64)
+        pos.append(R.T @ (z * ray - t))
+        nrm.append(R.T @ n)
+        rad.append(radius_scale * pixel_radius_reference(z, ray, n, kinv, min_cos))
+        alb.append(albedo[i, j])
+    if not pos:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+    return np.array(pos), np.array(nrm), np.array(rad), np.array(alb, np.float64)
+
+
+# ----------------------------------------------------------------------------------- simplify
+
+
+def _angle(c):
+    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
+
+
+def simplify_reference(depth, mask, normals, albedo, K, levels, tau, max_plane_px, max_albedo):
+    """Twin of the quadtree simplification: the list of emitted blocks.
+
+    Angles use ``math.acos``; the kernel's polynomial acos differs by at most 0.004 deg, so
+    compare with thresholds no block error lies that close to.
+
+    Returns
+    -------
+    list of (level, block_row, block_col, stats) with stats a dict (mean normal ``n``, mean
+    position ``p``, mean albedo ``a``, bound ``ext``) for level >= 1, None for pixels. Order:
+    row-major over top blocks, then depth-first in the kernel's order (children pushed
+    0, 1, 2, 3 and popped in reverse).
+    """
+    h, w = depth.shape
+    kinv = np.linalg.inv(K)
+
+    def point(i, j):
+        return float(depth[i, j]) * np.array(
+            [kinv[0, 0] * j + kinv[0, 1] * i + kinv[0, 2], kinv[1, 1] * i + kinv[1, 2], 1.0]
+        )
+
+    stats = {}  # (level, bi, bj) -> dict or None (not mergeable / not full)
+    for bi in range(h // 2):
+        for bj in range(w // 2):
+            pix = [(2 * bi + a, 2 * bj + b) for a in range(2) for b in range(2)]
+            if not all(mask[p] for p in pix):
+                stats[(1, bi, bj)] = None
+                continue
+            ns = np.array([normals[p] for p in pix], np.float64)
+            ps = np.array([point(*p) for p in pix])
+            al = np.array([albedo[p] for p in pix], np.float64)
+            mn = ns.sum(0) / np.linalg.norm(ns.sum(0))
+            mp, ma = ps.mean(0), al.mean(0)
+            ang = max(_angle(n @ mn) for n in ns)
+            plane = max(abs((p - mp) @ mn) for p in ps)
+            ext = max(np.linalg.norm(p - mp) for p in ps)
+            adev = np.abs(al - ma).max()
+            ok = plane <= max_plane_px * mp[2] * kinv[0, 0] and adev <= max_albedo
+            stats[(1, bi, bj)] = dict(
+                n=mn, p=mp, a=ma, ang=ang, plane=plane, ext=ext, alb=adev, err=ang if ok else np.inf
+            )
+    for lv in range(2, levels + 1):
+        hb, wb = (h >> lv), (w >> lv)
+        for bi in range(hb):
+            for bj in range(wb):
+                ch = [
+                    stats.get((lv - 1, 2 * bi + a, 2 * bj + b)) for a in range(2) for b in range(2)
+                ]
+                if any(c is None or not np.isfinite(c["err"]) for c in ch):
+                    stats[(lv, bi, bj)] = None
+                    continue
+                sn = sum(c["n"] for c in ch)
+                mn = sn / np.linalg.norm(sn)
+                mp = sum(c["p"] for c in ch) / 4
+                ma = sum(c["a"] for c in ch) / 4
+                ang = max(c["ang"] + _angle(c["n"] @ mn) for c in ch)
+                plane = max(
+                    c["plane"] + c["ext"] * np.linalg.norm(c["n"] - mn) + abs((c["p"] - mp) @ mn)
+                    for c in ch
+                )
+                ext = max(c["ext"] + np.linalg.norm(c["p"] - mp) for c in ch)
+                adev = max(c["alb"] + np.abs(c["a"] - ma).max() for c in ch)
+                err = max(c["err"] for c in ch)
+                ok = plane <= max_plane_px * mp[2] * kinv[0, 0] and adev <= max_albedo
+                stats[(lv, bi, bj)] = dict(
+                    n=mn, p=mp, a=ma, ang=ang, plane=plane, ext=ext, alb=adev,
+                    err=max(err, ang) if ok else np.inf,
+                )  # fmt: skip
+    out = []
+    size = 1 << levels
+    for ti in range((h + size - 1) // size):
+        for tj in range((w + size - 1) // size):
+            stack = [(levels, ti, tj)]
+            while stack:
+                lv, bi, bj = stack.pop()
+                if lv == 0:
+                    if bi < h and bj < w and mask[bi, bj]:
+                        out.append((0, bi, bj, None))
+                    continue
+                bs = 1 << lv
+                st = stats.get((lv, bi, bj))
+                inside = (bi + 1) * bs <= h and (bj + 1) * bs <= w
+                if inside and st is not None and st["err"] <= tau:
+                    out.append((lv, bi, bj, st))
+                    continue
+                if bi * bs >= h or bj * bs >= w:
+                    continue
+                for q in range(4):
+                    stack.append((lv - 1, 2 * bi + (q >> 1), 2 * bj + (q & 1)))
+    return out
+
+
+# ----------------------------------------------------------------------------------- renderer
+
+
+def render_reference(
+    positions,
+    normals,
+    radii,
+    albedo,
+    K,
+    R,
+    t,
+    width,
+    height,
+    mode="disc",
+    near=1e-3,
+    cull_backfaces=True,
+    support=1.0,
+    prefilter=1.0,
+    sharpness=2.0,
+    tolerance=1.0,
+):
+    """Twin of the rasteriser (``splat_setup`` + ``raster_disc`` / ``raster_ewa`` + resolve).
+
+    Every surfel is tested against **every** pixel (no bounding boxes), so the kernel's boxes
+    are checked for being conservative. Returns (albedo, normal, depth, mask) images, the
+    normal in camera space.
+    """
+    K = np.asarray(K, np.float64)
+    R = np.asarray(R, np.float64)
+    kinv = np.linalg.inv(K)
+    h, w = height, width
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    dx = kinv[0, 0] * xs + kinv[0, 1] * ys + kinv[0, 2]
+    dy = kinv[1, 1] * ys + kinv[1, 2]
+    setups = []
+    for s in range(len(positions)):
+        p = R @ np.asarray(positions[s], np.float64) + t
+        n = R @ np.asarray(normals[s], np.float64)
+        if np.linalg.norm(n) < 1e-12:
+            setups.append(None)
+            continue
+        n = n / np.linalg.norm(n)
+        if n @ p >= 0:
+            if cull_backfaces:
+                setups.append(None)
+                continue
+            n = -n
+        r = support * float(radii[s])
+        ez = r * math.sqrt(max(0.0, 1 - n[2] ** 2))
+        if p[2] - ez <= near:
+            setups.append(None)
+            continue
+        uc = K[0, 0] * p[0] / p[2] + K[0, 1] * p[1] / p[2] + K[0, 2]
+        vc = K[1, 1] * p[1] / p[2] + K[1, 2]
+        setups.append((p, n, r, uc, vc))
+
+    def hits(st):
+        p, n, r, uc, vc = st
+        den = n[0] * dx + n[1] * dy + n[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = np.where(den < -1e-6, (n @ p) / den, p[2])
+            q2 = (tt * dx - p[0]) ** 2 + (tt * dy - p[1]) ** 2 + (tt - p[2]) ** 2
+        q2 = np.where(den < -1e-6, q2, np.inf)
+        rho2 = q2 / (r * r)
+        if mode == "ewa" and prefilter > 0:
+            rs = ((xs - uc) ** 2 + (ys - vc) ** 2) / prefilter**2
+            pre = rs < rho2
+            tt = np.where(pre, np.clip(tt, p[2] - r, p[2] + r), tt)
+            rho2 = np.where(pre, rs, rho2)
+        return tt, rho2
+
+    zbuf = np.full((h, w), np.inf)
+    alb = np.zeros((h, w, 3))
+    nrm = np.zeros((h, w, 3))
+    if mode == "disc":
+        rbuf = np.full((h, w), np.inf)
+        for s, st in enumerate(setups):
+            if st is None:
+                continue
+            tt, rho2 = hits(st)
+            tol = tolerance * st[2]
+            cov = rho2 <= 1.0
+            win = cov & ((tt < zbuf - tol) | ((tt <= zbuf + tol) & (rho2 < rbuf)))
+            zbuf[win] = tt[win]
+            rbuf[win] = rho2[win]
+            alb[win] = albedo[s]
+            nrm[win] = st[1]
+        mask = np.isfinite(zbuf)
+        depth = np.where(mask, zbuf, np.nan)
+        return alb, nrm, depth, mask
+    for st in setups:
+        if st is None:
+            continue
+        tt, rho2 = hits(st)
+        cov = rho2 <= 1.0
+        zbuf[cov] = np.minimum(zbuf[cov], tt[cov])
+    wsum = np.zeros((h, w))
+    zsum = np.zeros((h, w))
+    for s, st in enumerate(setups):
+        if st is None:
+            continue
+        tt, rho2 = hits(st)
+        ok = (rho2 <= 1.0) & (tt <= zbuf + tolerance * st[2])
+        wt = np.where(ok, np.exp(-sharpness * np.where(ok, rho2, 0.0)), 0.0)
+        wsum += wt
+        zsum += wt * np.where(ok, tt, 0.0)
+        alb += wt[..., None] * np.asarray(albedo[s], np.float64)
+        nrm += wt[..., None] * st[1]
+    mask = wsum > 0
+    alb[mask] /= wsum[mask][:, None]
+    ln = np.linalg.norm(nrm, axis=2)
+    nrm[mask] /= ln[mask][:, None]
+    depth = np.where(mask, zsum / np.where(mask, wsum, 1.0), np.nan)
+    return alb, nrm, depth, mask

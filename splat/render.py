@@ -1,0 +1,298 @@
+"""The splatting renderer with deferred Phong shading, after Botsch et al. 2005.
+
+Three stages, all per frame:
+
+1. **Visibility.** Every surfel is moved into the camera (positions, normals), culled if it
+   faces away or reaches behind the near plane, and bounded on screen by the exact bounding
+   box of its projected disc (from the outline's dual conic; in ``ewa`` mode joined with the
+   prefilter's circle). Each pixel of that box casts its ray against the disc's plane
+   (perspectively exact, as Botsch et al.'s per-pixel ray casting): the hit is inside the
+   splat when its distance from the centre is within the splat radius; the nearest hit's
+   depth goes into the depth buffer.
+2. **Blending** (``ewa`` mode). Every splat whose hit lies within a depth tolerance of that
+   front (``blend_tolerance`` support radii) adds its albedo, normal and depth with the
+   Gaussian weight ``exp(-sharpness rho^2)``; ``rho`` is the smaller of the object-space
+   distance (over the support radius) and the screen-space distance to the projected centre
+   (over ``prefilter_px``): Botsch et al.'s approximation of the EWA resampling filter (the
+   reconstruction kernel convolved with a screen-space low-pass), which keeps every splat at
+   least a prefilter wide, so surfels smaller than a pixel neither alias nor leave holes.
+   ``disc`` mode blends nothing: the front disc wins, and among discs within the depth
+   tolerance of the front (one surface: on a curved surface a neighbour's tangent plane lies
+   in front of the pixel's own) the one whose centre is nearest the hit. Flat, fast, aliased
+   when discs shrink below a pixel.
+3. **Deferred shading.** Per covered pixel, the normalised blended normal, the view
+   direction and the blended albedo go through ``lighting.shading.shade`` (the one shading
+   code of the project) once.
+
+Spaces: surfels are world space. Shading happens in the renderer's camera space: the
+LightSet's directions are world space and are rotated into the camera once per frame
+(``l_cam = R l_world``: K rotations, not one per pixel). A LightSet with an SH term is shaded
+in world space instead (normals and view directions rotated back per pixel), since SH
+coefficients do not rotate by a 3x3 matrix. The rasteriser works on horizontal bands of
+``band_rows`` rows in parallel (each band owns its pixels; no atomics).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from lighting.lights import LightSet, Material
+from lighting.shading import shade
+
+from . import _kernels
+from .surfels import Surfels
+
+RENDER_MODES = ("disc", "ewa")
+
+
+@functools.cache
+def _weight_table(sharpness: float, size: int = 1025) -> np.ndarray:
+    """``exp(-sharpness rho^2)`` at ``rho^2 = k / (size - 1)``; linear interpolation in it
+    errs by at most ``(sharpness / (size - 1))^2 / 8`` relative (5e-7 for the default 2)."""
+    tab = np.exp(-sharpness * np.linspace(0.0, 1.0, size)).astype(np.float32)
+    tab.setflags(write=False)
+    return tab
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Settings of :func:`render_surfels`.
+
+    Attributes
+    ----------
+    mode : str
+        ``"ewa"`` (default; blended elliptical Gaussians with a screen-space prefilter) or
+        ``"disc"`` (flat opaque discs, nearest wins).
+    background : (3,) float
+        Linear RGB of uncovered pixels (default black).
+    near : float
+        Near plane, metres (default 1 mm).
+    cull_backfaces : bool
+        Drop surfels facing away from the camera (default True); otherwise they are drawn
+        two-sided (normal flipped toward the camera).
+    radius_scale : float
+        Multiplies every surfel radius (default 1).
+    ewa_support : float
+        ewa: splat support radius in surfel radii (default 1.5, so neighbours overlap and
+        blend).
+    ewa_sharpness : float
+        ewa: Gaussian weight ``exp(-sharpness rho^2)`` for ``rho`` in [0, 1] (default 2: the
+        weight falls to 0.135 at the support's edge).
+    prefilter_px : float
+        ewa: screen-space low-pass radius, pixels (default 0.71 = sqrt(2)/2: every pixel
+        centre lies that close to a splat centre wherever the projected surfels are at most a
+        pixel apart, so minified surfels leave no holes; larger radii grow the silhouette).
+    blend_tolerance : float
+        Depth tolerance in support radii (default 1): ewa blends the splats whose hit is
+        within it behind the front; disc picks, among those, the one with the nearest centre.
+    band_rows : int
+        Rows per parallel raster band (default 8).
+    """
+
+    mode: str = "ewa"
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    near: float = 1e-3
+    cull_backfaces: bool = True
+    radius_scale: float = 1.0
+    ewa_support: float = 1.5
+    ewa_sharpness: float = 2.0
+    prefilter_px: float = 0.71
+    blend_tolerance: float = 1.0
+    band_rows: int = 8
+
+    def __post_init__(self):
+        if self.mode not in RENDER_MODES:
+            raise ValueError(
+                f"RenderConfig.mode: expected one of {RENDER_MODES}, got {self.mode!r}"
+            )
+        bg = np.asarray(self.background, np.float64)
+        if bg.shape != (3,) or not np.all(np.isfinite(bg)):
+            raise ValueError(
+                f"RenderConfig.background: expected 3 finite values (RGB), got {self.background!r}"
+            )
+        for name in ("near", "radius_scale", "ewa_support", "ewa_sharpness"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"RenderConfig.{name}: expected a finite value > 0, got {v}")
+        for name in ("prefilter_px", "blend_tolerance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"RenderConfig.{name}: expected a finite value >= 0, got {v}")
+        if int(self.band_rows) != self.band_rows or self.band_rows < 1:
+            raise ValueError(
+                f"RenderConfig.band_rows: expected an integer >= 1, got {self.band_rows}"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class RenderResult:
+    """A rendered frame.
+
+    Attributes
+    ----------
+    image : (H, W, 3) float32
+        Shaded linear RGB; ``background`` where nothing was drawn.
+    albedo : (H, W, 3) float32
+        Blended albedo (0 outside ``mask``).
+    normal : (H, W, 3) float32
+        Unit normals in the render camera's space (0 outside ``mask``).
+    depth : (H, W) float32
+        Depth along the render camera's +z, metres (NaN outside ``mask``).
+    mask : (H, W) bool
+        Pixels covered by at least one splat.
+    """
+
+    image: np.ndarray
+    albedo: np.ndarray
+    normal: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+
+
+def render_surfels(
+    surfels: Surfels,
+    camera,
+    lights: LightSet,
+    material: Material | None = None,
+    ambient=None,
+    cfg: RenderConfig | None = None,
+) -> RenderResult:
+    """Splat ``surfels`` into ``camera`` and shade them with ``lights``.
+
+    Parameters
+    ----------
+    surfels : Surfels
+        World space.
+    camera : hull.Camera (or camera-like: K, R, t, width, height)
+        The view to render; it sets the image size.
+    lights : LightSet
+        World-space light directions (rotated into the camera here).
+    material : Material, optional
+        Default ``Material()`` (Lambertian).
+    ambient : (3,) float, optional
+        Ambient radiance I_a.
+    cfg : RenderConfig, optional
+
+    Returns
+    -------
+    RenderResult
+    """
+    cfg = RenderConfig() if cfg is None else cfg
+    material = Material() if material is None else material
+    if not isinstance(surfels, Surfels):
+        raise TypeError(f"surfels: expected Surfels, got {type(surfels).__name__}")
+    if not isinstance(lights, LightSet):
+        raise TypeError(f"lights: expected a LightSet, got {type(lights).__name__}")
+    if not isinstance(cfg, RenderConfig):
+        raise TypeError(f"cfg: expected a RenderConfig, got {type(cfg).__name__}")
+    if not isinstance(material, Material):
+        raise TypeError(f"material: expected a Material, got {type(material).__name__}")
+    try:
+        K = np.asarray(camera.K, np.float64)
+        R = np.asarray(camera.R, np.float64)
+        t = np.asarray(camera.t, np.float64).reshape(3)
+        w, h = int(camera.width), int(camera.height)
+    except AttributeError:
+        raise TypeError(
+            f"camera: expected a camera with K, R, t, width, height, got {type(camera).__name__}"
+        ) from None
+    if K.shape != (3, 3) or R.shape != (3, 3) or w <= 0 or h <= 0:
+        raise ValueError(
+            f"camera: expected K and R of shape (3, 3) and a positive size, got {K.shape}, {R.shape}, {w}x{h}"
+        )
+    kinv = np.linalg.inv(K)
+    bg = np.asarray(cfg.background, np.float32)
+    n = len(surfels)
+    ewa = cfg.mode == "ewa"
+    geom = np.empty((n, _kernels._NG), np.float32)
+    box = np.empty((n, 4), np.int32)
+    support = cfg.radius_scale * (cfg.ewa_support if ewa else 1.0)
+    if n:
+        _kernels.splat_setup(
+            surfels.positions,
+            surfels.normals,
+            surfels.radii,
+            R,
+            t,
+            K,
+            w,
+            h,
+            float(cfg.near),
+            bool(cfg.cull_backfaces),
+            float(support),
+            float(cfg.prefilter_px) if ewa else 0.0,
+            float(cfg.blend_tolerance),
+            geom,
+            box,
+        )
+    band = int(cfg.band_rows)
+    n_bands = (h + band - 1) // band
+    offsets, items = _kernels.bin_rows(box, band, n_bands)
+    albedo = np.empty((h, w, 3), np.float32)
+    normal = np.empty((h, w, 3), np.float32)
+    depth = np.empty((h, w), np.float32)
+    mask = np.empty((h, w), np.bool_)
+    zbuf = np.full((h, w), np.inf, np.float32)
+    if ewa:
+        acc = np.zeros((h, w, 8), np.float32)
+        _kernels.raster_ewa(
+            geom,
+            box,
+            offsets,
+            items,
+            band,
+            kinv,
+            float(cfg.prefilter_px),
+            _weight_table(float(cfg.ewa_sharpness)),
+            surfels.albedo,
+            zbuf,
+            acc,
+        )
+        rows = _kernels.row_offsets_acc(acc)
+    else:
+        ids = np.full((h, w), -1, np.int32)
+        rbuf = np.empty((h, w), np.float32)
+        _kernels.raster_disc(geom, box, offsets, items, band, kinv, zbuf, rbuf, ids)
+        rows = _kernels.row_offsets_ids(ids)
+    m = int(rows[-1])
+    g_n = np.empty((m, 3), np.float32)
+    g_v = np.empty((m, 3), np.float32)
+    g_a = np.empty((m, 3), np.float32)
+    g_i = np.empty(m, np.int64)
+    image = np.empty((h, w, 3), np.float32)
+    if ewa:
+        _kernels.resolve_ewa(
+            acc, kinv, bg, image, albedo, normal, depth, mask, rows, g_n, g_v, g_a, g_i
+        )
+    else:
+        _kernels.resolve_disc(
+            ids,
+            zbuf,
+            geom,
+            surfels.albedo,
+            kinv,
+            bg,
+            image,
+            albedo,
+            normal,
+            depth,
+            mask,
+            rows,
+            g_n,
+            g_v,
+            g_a,
+            g_i,
+        )
+    shaded = np.empty((m, 3), np.float32)
+    if m:
+        if lights.sh is None:
+            lights_cam = LightSet(lights.directions @ R.T.astype(np.float32), lights.colors)
+            shade(g_n, g_v, g_a, lights_cam, material, ambient, out=shaded)
+        else:
+            Rf = R.astype(np.float32)
+            shade(g_n @ Rf, g_v @ Rf, g_a, lights, material, ambient, out=shaded)
+        _kernels.scatter_shaded(shaded, g_i, image)
+    return RenderResult(image, albedo, normal, depth, mask)

@@ -1,0 +1,168 @@
+"""The frame pipeline on the tiny synthetic data set: modes, schedules, the run command's outputs."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets_synth.generate import generate
+from datasets_synth.recipe import load_recipe
+from hull.dataset import Dataset
+from tools.cli import main
+from tools.modes import ModeSchedule, apply_overrides, preset
+from tools.pipeline import Pipeline, ProbeSource, dataset_frames
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("tiny") / "ds"
+    generate(load_recipe("tiny"), root, progress=False)
+    return root
+
+
+def test_schedule_parsing():
+    s = ModeSchedule.parse("0:fast,24:quality")
+    assert [s.mode_at(f) for f in (0, 23, 24, 99)] == ["fast", "fast", "quality", "quality"]
+    assert ModeSchedule.parse("quality").mode_at(5) == "quality"
+    assert ModeSchedule.parse("10:quality").mode_at(3) == "fast"  # before the first entry: fast
+    for bad, match in (
+        ("0:slow", "mode: expected"),
+        ("5:fast,2:quality", "must increase"),
+        ("x:fast", "FRAME:MODE"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            ModeSchedule.parse(bad)
+
+
+def test_overrides_from_pairs_and_toml(tmp_path):
+    toml = tmp_path / "m.toml"
+    toml.write_text('lights = 32\n[normals]\nmethod = "angle"\n[render]\nmode = "ewa"\n')
+    cfg = apply_overrides(preset("fast"), ["lights=8", "simplify.target_fraction=0.5"], str(toml))
+    assert (cfg.lights, cfg.normals.method, cfg.render.mode) == (8, "angle", "ewa")
+    assert cfg.simplify.target_fraction == 0.5
+    with pytest.raises(ValueError, match="normals.bogus: unknown setting"):
+        apply_overrides(cfg, ["normals.bogus=1"])
+    with pytest.raises(ValueError, match="lights: expected an integer"):
+        apply_overrides(cfg, ["lights=many"])
+    with pytest.raises(ValueError, match="normals.method: expected one of"):
+        apply_overrides(cfg, ["normals.method=guess"])
+    toml.write_text("[normals]\nnope = 1\n")
+    with pytest.raises(ValueError, match=r"m.toml: normals.nope: unknown setting"):
+        apply_overrides(cfg, [], str(toml))
+
+
+def test_mode_switch_changes_exactly_the_scheduled_frames(tiny):
+    ds = Dataset(tiny)
+    probe = ProbeSource.from_dataset(ds)
+    fast_only = list(
+        Pipeline(ds.virtual_camera, probe.camera, "fast").run(dataset_frames(ds, probe))
+    )
+    switched = list(
+        Pipeline(ds.virtual_camera, probe.camera, "fast").run(
+            dataset_frames(ds, probe), ModeSchedule.parse("0:fast,2:quality")
+        )
+    )
+    assert [r.mode for r in switched] == ["fast", "fast", "quality"]
+    assert [r.stats["lights"] for r in switched] == [64, 64, preset("quality").lights]
+    for a, b in zip(fast_only[:2], switched[:2], strict=True):
+        np.testing.assert_array_equal(a.image, b.image)  # same mode, same frame: same pixels
+        assert a.stats == b.stats
+    # The quality frame differs from the fast frame by far more than float noise: a mean
+    # absolute difference above 1e-4 of the image's mean is a different rendering.
+    diff = np.abs(switched[2].image - fast_only[2].image).mean()
+    assert diff > 1e-4 * max(fast_only[2].image.mean(), 1e-6)
+    assert set(switched[2].timings) >= {
+        "hull",
+        "texture",
+        "normals",
+        "surfels",
+        "lights",
+        "render",
+        "total",
+    }
+    assert switched[2].stats["surfels"] > fast_only[2].stats["surfels"]  # quality does not simplify
+
+
+def test_run_writes_video_report_and_timings(tiny, tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", str(tiny), "--out", str(out), "--quiet", "--set", "lights=16"]) == 0
+    timings = json.loads((out / "timings.json").read_text())
+    assert len(timings["frames"]) == 3
+    assert all(f["lights"] == 16 for f in timings["frames"])
+    # The relit frames of the tiny set (4 cameras at 128x128: a coarse hull) reach about
+    # 19-22 dB against the exact relighting; 15 dB would mean the shading or geometry broke.
+    assert timings["psnr_mean_db"] > 15 and 0 < timings["ssim_mean"] <= 1
+    assert (out / "relit.mp4").stat().st_size > 1000
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 2 + 3 * 6  # charts + 3 sample rows of 6
+    for word in ("Time per stage", "Quality per frame", "Light samplers"):
+        assert word in html
+
+
+def test_run_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such data-set folder" in err[0]
+    assert (
+        main(
+            [
+                "run",
+                str(tmp_path / "nope"),
+                "--out",
+                str(tmp_path / "o"),
+                "--mode-schedule",
+                "0:slow",
+            ]
+        )
+        == 2
+    )
+    assert "mode: expected" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_report_loads_in_headless_chromium(tiny, tmp_path):
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium not installed (make test installs Debian's chromium where it can)")
+    out = tmp_path / "run"
+    assert main(["run", str(tiny), "--out", str(out), "--quiet", "--frames", "2"]) == 0
+    html = (out / "report.html").read_text()
+    probe = (
+        "<script>window.__errors=[];window.addEventListener('error',e=>window.__errors.push(String(e.message||e)),true);"
+        "const _ce=console.error;console.error=(...a)=>{window.__errors.push(a.join(' '));_ce(...a)};"
+        "window.addEventListener('load',()=>{const imgs=[...document.images];"
+        "document.body.setAttribute('data-images',imgs.length);"
+        "document.body.setAttribute('data-broken',imgs.filter(i=>!i.complete||i.naturalWidth===0).length);"
+        "document.body.setAttribute('data-errors',window.__errors.length)});</script>"
+    )
+    page = tmp_path / "check.html"
+    page.write_text(html.replace("<head>", "<head>" + probe, 1))
+    proc = subprocess.run(
+        [
+            browser,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--virtual-time-budget=5000",
+            "--dump-dom",
+            page.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    dom = proc.stdout
+    assert 'data-images="' in dom, proc.stderr[-2000:]
+    n_images = int(dom.split('data-images="')[1].split('"')[0])
+    assert n_images == html.count("<img ")
+    assert 'data-broken="0"' in dom
+    assert 'data-errors="0"' in dom

@@ -1,0 +1,298 @@
+"""The relighting pipeline: one frame of multi-view capture + one mirror-ball frame -> a relit image.
+
+hull -> texture -> low-pass -> normals -> surfels (+ simplify) -> lights from the ball ->
+splat + shade (+ Embree shadows in quality mode). State that outlives a frame — compiled
+kernels, the ball tracker and its per-geometry tables, the shadow helpers — is kept in the
+:class:`Pipeline` and reused; the mode (a :class:`~tools.modes.PipelineConfig`) may change
+from one frame to the next.
+
+This module wires stages together and times them; the numerical work is in ``hull``,
+``splat`` and ``lighting``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hull.camera import Camera
+from hull.dataset import Dataset, Probe, probe_path
+
+from .modes import ModeSchedule, PipelineConfig, preset
+
+STAGES = ("hull", "texture", "lowpass", "normals", "surfels", "lights", "shadows", "render")
+
+
+@dataclass(frozen=True, eq=False)
+class FrameInput:
+    """What one frame of the pipeline consumes.
+
+    Attributes
+    ----------
+    index : int
+        Frame number.
+    cameras : list[Camera]
+        The capture rig (N cameras).
+    masks : (N, H, W) bool
+        Silhouettes.
+    images : (N, H, W, 3) float32
+        Linear RGB capture images (the texture source).
+    probe : (h, w, 3) float32
+        The mirror-ball frame, linear RGB (HDR or linearised 8-bit).
+    """
+
+    index: int
+    cameras: list
+    masks: np.ndarray
+    images: np.ndarray
+    probe: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class FrameResult:
+    """One relit frame.
+
+    Attributes
+    ----------
+    index : int
+    mode : str
+        The mode's name.
+    image : (H, W, 3) float32
+        Relit linear RGB.
+    timings : dict[str, float]
+        Milliseconds per stage (keys from :data:`STAGES` that ran) and ``"total"``.
+    stats : dict[str, float]
+        Counts: hull pixels, surfels, lights.
+    depth : (H, W) float32
+        The hull's depth (NaN outside).
+    normals : (H, W, 3) float32
+        Camera-space normals (zeros outside).
+    color : (H, W, 3) float32
+        The texture map (linear RGB).
+    """
+
+    index: int
+    mode: str
+    image: np.ndarray
+    timings: dict
+    stats: dict
+    depth: np.ndarray
+    normals: np.ndarray
+    color: np.ndarray
+
+
+class _Clock:
+    def __init__(self):
+        self.times: dict[str, float] = {}
+        self._t = time.perf_counter()
+        self._start = self._t
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.times[stage] = self.times.get(stage, 0.0) + (now - self._t) * 1e3
+        self._t = now
+
+    def total(self) -> dict[str, float]:
+        self.times["total"] = (time.perf_counter() - self._start) * 1e3
+        return self.times
+
+
+class Pipeline:
+    """Relights frames of one capture rig seen from one virtual camera.
+
+    Parameters
+    ----------
+    virtual : Camera
+        The view to render.
+    probe_camera : camera-like
+        The camera that films the mirror ball (orients the environment in the world).
+    config : PipelineConfig or str
+        The starting mode (a preset name or a config).
+    """
+
+    def __init__(self, virtual: Camera, probe_camera, config: PipelineConfig | str = "fast"):
+        self.virtual = virtual
+        self.probe_camera = probe_camera
+        self.config = preset(config) if isinstance(config, str) else config
+        self._light_sources: dict[tuple, object] = {}
+
+    def set_config(self, config: PipelineConfig | str) -> None:
+        """Switch the mode; the next frame uses it (nothing is restarted)."""
+        self.config = preset(config) if isinstance(config, str) else config
+
+    def _lights(self, cfg: PipelineConfig, probe: np.ndarray, index: int):
+        from lighting.temporal import BallVideoLights
+
+        key = (cfg.lights, cfg.sampler, cfg.sampler_cfg)
+        source = self._light_sources.get(key)
+        if source is None:
+            source = BallVideoLights(self.probe_camera, cfg.lights, cfg.sampler, cfg.sampler_cfg)
+            self._light_sources[key] = source
+        return source(probe, name=f"probe frame {index}")
+
+    def process(self, frame: FrameInput, config: PipelineConfig | None = None) -> FrameResult:
+        """Relight one frame (with ``config`` for this frame only, if given)."""
+        from hull.texture import texture
+        from hull.visual_hull import hull_depth, prepare_frame
+        from splat.lowpass import lowpass_depth
+        from splat.normals import estimate_normals
+        from splat.render import render_surfels
+        from splat.simplify import simplify_surfels
+        from splat.surfels import make_surfels
+
+        cfg = config or self.config
+        clock = _Clock()
+        hull_frame = prepare_frame(frame.cameras, frame.masks, cfg.hull)
+        hd = hull_depth(hull_frame, self.virtual)
+        clock.lap("hull")
+        color = texture(hull_frame, frame.images, hd, cfg.texture).color
+        clock.lap("texture")
+        depth = lowpass_depth(hd.depth, hd.mask, cfg.lowpass)
+        clock.lap("lowpass")
+        normals = estimate_normals(depth, hd.mask, self.virtual, cfg.normals)
+        clock.lap("normals")
+        if cfg.simplify is None:
+            surfels = make_surfels(depth, hd.mask, normals, color, self.virtual, cfg.surfels)
+        else:
+            surfels = simplify_surfels(
+                depth, hd.mask, normals, color, self.virtual, cfg.simplify, cfg.surfels
+            ).surfels
+        clock.lap("surfels")
+        lights = self._lights(cfg, frame.probe, frame.index)
+        clock.lap("lights")
+        render = render_surfels(surfels, self.virtual, lights, cfg.material, cfg=cfg.render)
+        clock.lap("render")
+        stats = {
+            "hull_pixels": int(hd.mask.sum()),
+            "surfels": len(surfels),
+            "lights": len(lights),
+        }
+        return FrameResult(
+            index=frame.index,
+            mode=cfg.name,
+            image=render.image,
+            timings=clock.total(),
+            stats=stats,
+            depth=hd.depth,
+            normals=normals.normals,
+            color=color,
+        )
+
+    def run(
+        self, frames: Iterable[FrameInput], schedule: ModeSchedule | None = None
+    ) -> Iterator[FrameResult]:
+        """Process frames as they come; ``schedule`` switches the mode at given frames."""
+        for frame in frames:
+            if schedule is not None:
+                mode = schedule.mode_at(frame.index)
+                if mode != self.config.name:
+                    self.set_config(mode)
+            yield self.process(frame)
+
+
+# --------------------------------------------------------------------- frame sources
+def dataset_frames(
+    dataset: Dataset,
+    probe: ProbeSource | None = None,
+    frames: Iterable[int] | None = None,
+) -> Iterator[FrameInput]:
+    """Frames of a finished data set, with probe frames from ``probe`` (default: its own)."""
+    probe = probe or ProbeSource.from_dataset(dataset)
+    for f in range(dataset.num_frames) if frames is None else frames:
+        yield FrameInput(f, dataset.cameras, dataset.masks(f), dataset.images(f), probe.frame(f))
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeSource:
+    """Where the mirror-ball frames come from, and the camera that filmed them.
+
+    Attributes
+    ----------
+    camera : camera-like
+        The probe camera.
+    paths : list[Path]
+        One image per frame (EXR / HDR / 8-bit); frames past the end repeat the last.
+    """
+
+    camera: object
+    paths: list = field(default_factory=list)
+
+    @classmethod
+    def from_dataset(cls, dataset: Dataset) -> ProbeSource:
+        if dataset.probe is None:
+            raise ValueError(
+                f"{dataset.root}: the data set has no mirror-ball probe; give one with --probe"
+            )
+        paths = [dataset.root / probe_path(f) for f in range(dataset.num_frames)]
+        return cls(dataset.probe.camera, paths)
+
+    @classmethod
+    def from_folder(cls, folder: str | Path, camera) -> ProbeSource:
+        folder = Path(folder)
+        exts = {".exr", ".hdr", ".png", ".jpg", ".jpeg"}
+        paths = sorted(
+            p
+            for p in folder.iterdir()
+            if p.suffix.lower() in exts and not p.name.endswith("_preview.png")
+        )
+        if not paths:
+            raise ValueError(f"{folder}: no probe images (.exr, .hdr, .png, .jpg) found")
+        return cls(camera, paths)
+
+    def frame(self, index: int) -> np.ndarray:
+        """(h, w, 3) float32 linear RGB of probe frame ``index``."""
+        from lighting.hdr_io import read_hdr
+        from lighting.mirrorball import frame_to_linear
+
+        path = self.paths[min(index, len(self.paths) - 1)]
+        if path.suffix.lower() in (".exr", ".hdr"):
+            return read_hdr(path)
+        import cv2
+
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"{path}: not a readable image")
+        linear, _ = frame_to_linear(np.ascontiguousarray(bgr[..., ::-1]), name=str(path))
+        return linear
+
+
+def relight_frame(dataset_root, frame: int, *, probe_root=None, mode: str = "fast") -> np.ndarray:
+    """Relight one frame of a data set in one call (a fresh pipeline; for offline batch jobs).
+
+    Parameters
+    ----------
+    dataset_root : path
+        A finished data set.
+    frame : int
+    probe_root : path, optional
+        Another data set whose mirror-ball video lights the frame (default: the data set's own).
+    mode : str
+        ``fast`` or ``quality``.
+
+    Returns
+    -------
+    (H, W, 3) float32 linear RGB of the virtual view.
+    """
+    ds = Dataset(dataset_root)
+    if ds.virtual_camera is None:
+        raise ValueError(f"{dataset_root}: the data set has no virtual camera")
+    probe = ProbeSource.from_dataset(Dataset(probe_root) if probe_root else ds)
+    pipe = Pipeline(ds.virtual_camera, probe.camera, mode)
+    (result,) = list(pipe.run(dataset_frames(ds, probe, [frame])))
+    return result.image
+
+
+__all__ = [
+    "STAGES",
+    "FrameInput",
+    "FrameResult",
+    "Pipeline",
+    "ProbeSource",
+    "Probe",
+    "dataset_frames",
+    "relight_frame",
+]

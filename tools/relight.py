@@ -1,0 +1,373 @@
+"""``hullsplat run`` and ``hullsplat demo``: relight a data set, write the video, the frames and the report."""
+
+from __future__ import annotations
+
+import json
+import resource
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hull.dataset import Dataset, atomic_write_bytes, dumps_json, linear_to_srgb8, read_png
+
+from .modes import ModeSchedule, PipelineConfig, apply_overrides, preset
+from .pipeline import STAGES, FrameResult, Pipeline, ProbeSource, dataset_frames
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run wrote and measured.
+
+    Attributes
+    ----------
+    out : Path
+        The output folder (``relit.mp4``, ``report.html``, ``timings.json``).
+    frames : int
+    median_ms : dict[str, float]
+        Median milliseconds per stage and ``total``, over the frames after the first
+        (the first pays for compilation).
+    psnr, ssim : list[float]
+        Per frame against the ground truth, where the data set has one (else empty).
+    peak_rss_mb : float
+    """
+
+    out: Path
+    frames: int
+    median_ms: dict
+    psnr: list
+    ssim: list
+    peak_rss_mb: float
+
+
+def _exposure(result: FrameResult) -> float:
+    """One exposure for the whole run: the 99th percentile of the first frame's object maps to 0.8."""
+    lum = result.image @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    inside = lum[np.isfinite(result.depth)]
+    level = float(np.percentile(inside, 99)) if inside.size else 0.0
+    return 0.8 / level if level > 0 else 1.0
+
+
+def _fit_height(image: np.ndarray, height: int) -> np.ndarray:
+    import cv2
+
+    h, w = image.shape[:2]
+    if h == height:
+        return image
+    return cv2.resize(image, (max(1, round(w * height / h)), height), interpolation=cv2.INTER_AREA)
+
+
+def _side_by_side(capture: np.ndarray, relit: np.ndarray, probe: np.ndarray) -> np.ndarray:
+    h = relit.shape[0]
+    return np.concatenate([_fit_height(capture, h), relit, _fit_height(probe, h)], axis=1)
+
+
+def _probe_preview(probe: np.ndarray) -> np.ndarray:
+    lum = probe @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    level = float(np.percentile(lum, 99)) or 1.0
+    return linear_to_srgb8(probe * (0.8 / level))
+
+
+def _depth_image(depth: np.ndarray) -> np.ndarray:
+    m = np.isfinite(depth)
+    out = np.zeros(depth.shape, np.uint8)
+    if m.any():
+        lo, hi = np.percentile(depth[m], [1, 99])
+        out[m] = np.clip(255 * (1 - (depth[m] - lo) / max(hi - lo, 1e-9)), 0, 255).astype(np.uint8)
+    return out
+
+
+def _normal_image(normals: np.ndarray) -> np.ndarray:
+    # Camera space (x right, y down, z forward) shown as the usual (x, -y, -z) colour code.
+    vis = normals * np.array([1, -1, -1], np.float32)
+    img = np.round((vis * 0.5 + 0.5) * 255).astype(np.uint8)
+    img[~np.any(normals != 0, axis=-1)] = 0
+    return img
+
+
+def _error_image(image: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    import cv2
+
+    err = np.abs(image - reference).mean(axis=-1)
+    scale = float(np.percentile(err, 99.5)) or 1.0
+    grey = np.clip(err / scale * 255, 0, 255).astype(np.uint8)
+    return cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO)[..., ::-1].copy()
+
+
+def run_dataset(
+    dataset_root,
+    out,
+    *,
+    schedule: ModeSchedule | str = "fast",
+    settings: list[str] = (),
+    settings_file: str | None = None,
+    probe: ProbeSource | None = None,
+    frames: int | None = None,
+    exr: bool = False,
+    fps: int | None = None,
+    progress: bool = True,
+) -> RunSummary:
+    """Relight every frame of a data set and write ``relit.mp4``, ``report.html``, ``timings.json``.
+
+    Parameters
+    ----------
+    dataset_root : path
+        A finished data set with a virtual camera.
+    out : path
+        Output folder (created).
+    schedule : ModeSchedule or str
+        A mode name or a schedule (``"0:fast,24:quality"``).
+    settings : list of "KEY=VALUE"
+        Overrides applied to every mode (after ``settings_file``).
+    settings_file : path, optional
+        A TOML file of overrides.
+    probe : ProbeSource, optional
+        The mirror-ball video (default: the data set's own).
+    frames : int, optional
+        Relight only the first ``frames`` frames.
+    exr : bool
+        Also write each relit frame as ``frames/NNNNNN.exr``.
+    fps : int, optional
+        Video frame rate (default: the data set's, else 24).
+    progress : bool
+        Show a progress bar.
+    """
+    from tqdm import tqdm
+
+    from lighting.hdr_io import write_exr
+
+    from .video import VideoWriter
+
+    if isinstance(schedule, str):
+        schedule = ModeSchedule.parse(schedule)
+    ds = Dataset(dataset_root)
+    if ds.virtual_camera is None:
+        raise ValueError(f"{ds.root}: the data set has no virtual camera to relight")
+    probe = probe or ProbeSource.from_dataset(ds)
+    configs: dict[str, PipelineConfig] = {
+        name: apply_overrides(preset(name), list(settings), settings_file)
+        for name in set(schedule.modes)
+    }
+    n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
+    if n <= 0:
+        raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    has_gt = ds.has("gt/000000/depth.exr") and ds.has("env/000000.exr")
+    pipe = Pipeline(ds.virtual_camera, probe.camera, configs[schedule.mode_at(0)])
+
+    results: list[dict] = []
+    psnrs: list[float] = []
+    ssims: list[float] = []
+    samples: list[dict] = []
+    sample_at = set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist())
+    exposure = None
+    video_fps = fps or int(ds.manifest.get("fps", 24) or 24)
+    with VideoWriter(out / "relit.mp4", fps=video_fps) as video:
+        bar = tqdm(total=n, desc="relighting", unit="frame", disable=not progress)
+        for frame in dataset_frames(ds, probe, range(n)):
+            mode = schedule.mode_at(frame.index)
+            result = pipe.process(frame, configs[mode])
+            if exposure is None:
+                exposure = _exposure(result)
+            relit8 = linear_to_srgb8(result.image * exposure)
+            capture8 = linear_to_srgb8(frame.images[0])
+            video.write(_side_by_side(capture8, relit8, _probe_preview(frame.probe)))
+            if exr:
+                from hull.dataset import atomic_write
+
+                atomic_write(
+                    out / "frames" / f"{frame.index:06d}.exr",
+                    lambda p, r=result: write_exr(p, r.image),
+                )
+            entry = {
+                "frame": frame.index,
+                "mode": result.mode,
+                "timings_ms": result.timings,
+                **result.stats,
+            }
+            reference = None
+            if has_gt:
+                from datasets_synth.evaluate import psnr, reference_relit, ssim
+
+                reference = reference_relit(ds, frame.index, configs[mode].material)
+                entry["psnr_db"] = psnr(result.image * exposure, reference * exposure)
+                entry["ssim"] = ssim(result.image * exposure, reference * exposure)
+                psnrs.append(entry["psnr_db"])
+                ssims.append(entry["ssim"])
+            results.append(entry)
+            if frame.index in sample_at:
+                samples.append(
+                    {
+                        "frame": frame.index,
+                        "capture": capture8,
+                        "depth": _depth_image(result.depth),
+                        "normals": _normal_image(result.normals),
+                        "relit": relit8,
+                        "reference": None
+                        if reference is None
+                        else linear_to_srgb8(reference * exposure),
+                        "error": None
+                        if reference is None
+                        else _error_image(result.image, reference),
+                    }
+                )
+            bar.update(1)
+            postfix = {"ms": f"{result.timings['total']:.0f}", "mode": result.mode}
+            if psnrs:
+                postfix["psnr"] = f"{psnrs[-1]:.1f}"
+            bar.set_postfix(postfix)
+        bar.close()
+
+    steady = results[1:] or results
+    median_ms = {
+        stage: float(np.median([r["timings_ms"].get(stage, 0.0) for r in steady]))
+        for stage in (*STAGES, "total")
+        if any(stage in r["timings_ms"] for r in steady)
+    }
+    peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb)
+    atomic_write_bytes(
+        out / "timings.json",
+        dumps_json(
+            {
+                "dataset": ds.root.name,
+                "frames": results,
+                "median_ms": median_ms,
+                "fps_median": 1000.0 / median_ms["total"] if median_ms.get("total") else None,
+                "psnr_mean_db": float(np.mean(psnrs)) if psnrs else None,
+                "ssim_mean": float(np.mean(ssims)) if ssims else None,
+                "peak_rss_mb": peak_rss_mb,
+            }
+        ).encode(),
+    )
+    _write_report(out / "report.html", ds, results, summary, samples, configs, frame_zero_env(ds))
+    return summary
+
+
+def frame_zero_env(ds: Dataset):
+    """The environment of frame 0 (synthetic data sets), or None."""
+    from hull.dataset import env_path
+
+    if not ds.has(env_path(0)):
+        return None
+    from lighting.envmap import EnvironmentMap
+    from lighting.hdr_io import read_exr
+
+    return EnvironmentMap(read_exr(ds.root / env_path(0)))
+
+
+def _sampler_table(env) -> tuple[list[str], list[list]]:
+    from lighting.sampling import irradiance_error, sample_lights
+
+    header = ["sampler", "K = 16", "K = 64"]
+    rows = []
+    for method in ("ll", "ca", "median_cut", "hybrid"):
+        row = [method]
+        for k in (16, 64):
+            try:
+                row.append(f"{100 * irradiance_error(env, sample_lights(env, k, method)):.2f} %")
+            except ValueError as e:
+                row.append(f"n/a ({e})")
+        rows.append(row)
+    rows.append(
+        [
+            "sh (9 coefficients)",
+            f"{100 * irradiance_error(env, sample_lights(env, 1, 'sh')):.2f} %",
+            "",
+        ]
+    )
+    return header, rows
+
+
+def _write_report(
+    path: Path, ds: Dataset, results, summary: RunSummary, samples, configs, env
+) -> None:
+    from .report import Report, new_figure
+
+    rep = Report(f"hullsplat — relighting of {ds.root.name}")
+    total = summary.median_ms.get("total")
+    fps = 1000.0 / total if total else float("nan")
+    rep.paragraph(
+        f"{summary.frames} frames, virtual view {ds.virtual_camera.width}x{ds.virtual_camera.height}, "
+        f"{ds.num_cameras} cameras; median {total:.1f} ms per frame ({fps:.1f} frames/s) after the "
+        f"first; peak memory {summary.peak_rss_mb:.0f} MB."
+    )
+    if summary.psnr:
+        rep.paragraph(
+            f"Against the ground truth: PSNR mean {np.mean(summary.psnr):.2f} dB "
+            f"(min {np.min(summary.psnr):.2f}), SSIM mean {np.mean(summary.ssim):.4f}."
+        )
+
+    rep.heading("Time per stage")
+    stages = [s for s in STAGES if s in summary.median_ms]
+    rep.table(["stage", "median ms"], [[s, summary.median_ms[s]] for s in (*stages, "total")])
+    fig, ax = new_figure(9, 3.4)
+    bottom = np.zeros(len(results))
+    x = [r["frame"] for r in results]
+    for stage in stages:
+        values = np.array([r["timings_ms"].get(stage, 0.0) for r in results])
+        ax.bar(x, values, bottom=bottom, label=stage, width=0.9)
+        bottom += values
+    ax.set_xlabel("frame")
+    ax.set_ylabel("ms")
+    ax.set_ylim(0, max(1.0, float(np.percentile(bottom, 95)) * 1.3))
+    ax.legend(ncol=4, fontsize=8)
+    ax.set_title("stage times per frame (first frame includes compilation)")
+    rep.chart(fig)
+
+    if summary.psnr:
+        rep.heading("Quality per frame")
+        fig, ax = new_figure(9, 3.0)
+        ax.plot(x, summary.psnr, marker=".", label="PSNR (dB)")
+        ax.set_xlabel("frame")
+        ax.set_ylabel("PSNR dB")
+        ax2 = ax.twinx()
+        ax2.plot(x, summary.ssim, color="tab:orange", marker=".", label="SSIM")
+        ax2.set_ylabel("SSIM")
+        ax.set_title("relit frames against the ground truth")
+        rep.chart(fig)
+
+    modes = sorted({r["mode"] for r in results})
+    rep.heading("Modes")
+    rep.table(
+        ["mode", "frames", "lights", "sampler", "normals", "splats", "shadows"],
+        [
+            [
+                m,
+                sum(r["mode"] == m for r in results),
+                configs[m].lights,
+                configs[m].sampler,
+                configs[m].normals.method,
+                configs[m].render.mode,
+                configs[m].shadows,
+            ]
+            for m in modes
+        ],
+    )
+
+    if env is not None:
+        rep.heading("Light samplers on frame 0's environment (irradiance relative RMS)")
+        header, rows = _sampler_table(env)
+        rep.table(header, rows)
+
+    rep.heading("Frames")
+    for s in samples:
+        items = [
+            (s["capture"], f"capture (camera 0), frame {s['frame']}"),
+            (s["depth"], "hull depth"),
+            (s["normals"], "normals"),
+            (s["relit"], "relit"),
+        ]
+        if s["reference"] is not None:
+            items += [(s["reference"], "ground truth"), (s["error"], "error (|difference|)")]
+        rep.images(items, width=220)
+    rep.save(path)
+
+
+def read_report_images(path) -> int:
+    """Number of embedded images in a report (a helper for checks)."""
+    return Path(path).read_text().count('src="data:image/png;base64,')
+
+
+__all__ = ["RunSummary", "run_dataset", "read_png", "json"]
