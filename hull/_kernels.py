@@ -1588,3 +1588,36 @@ def coincident_lookup(hm, masks, off, h, w, model, thr, rect, unknown, pre_ok, e
                 extra_cov[y, x] += 1
             elif inimg or not unknown:
                 pre_ok[y, x] = False
+
+
+@njit(cache=True)
+def zbuffer_points(points, normals, eye, P, out):
+    """Nearest depth of points per pixel: a point z-buffer (serial: pixels are shared).
+
+    points, normals : (M, 3) float64, world; only points whose normal faces ``eye``
+    (``n . (eye - p) > 0``) are drawn. eye : (3,) float64, the camera centre.
+    P : (3, 4) float64, the camera's projection K [R | t].
+    out : (h, w) float32, filled with NaN by the caller; each point lands in the pixel whose
+    centre is nearest its projection and keeps the smallest depth there (NaN: no point).
+    """
+    h, w = out.shape
+    for m in range(points.shape[0]):
+        x, y, z = points[m, 0], points[m, 1], points[m, 2]
+        facing = (
+            normals[m, 0] * (eye[0] - x)
+            + normals[m, 1] * (eye[1] - y)
+            + normals[m, 2] * (eye[2] - z)
+        )
+        if not facing > 0.0:
+            continue
+        d = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
+        if not d > 0.0:
+            continue
+        u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / d
+        v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / d
+        j = int(np.floor(u + 0.5))
+        i = int(np.floor(v + 0.5))
+        if 0 <= i < h and 0 <= j < w:
+            cur = out[i, j]
+            if not (cur <= d):  # NaN (empty) or farther
+                out[i, j] = d

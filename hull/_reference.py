@@ -379,3 +379,20 @@ def ellipsoid_outline_masks(camera, centres, radii, rotations=None, factor=1):
                 inside |= val > 0
             acc += inside
     return (acc / factor**2).astype(np.float32)
+
+
+def zbuffer_points_reference(points, normals, eye, P, shape: tuple[int, int]) -> np.ndarray:
+    """Twin of ``_kernels.zbuffer_points``: (h, w) float32 nearest depth per pixel, NaN where empty."""
+    h, w = shape
+    points = np.asarray(points, np.float64)
+    points = points[np.sum(np.asarray(normals) * (np.asarray(eye) - points), axis=1) > 0]
+    hom = points @ P[:, :3].T + P[:, 3]
+    d = hom[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        j = np.floor(hom[:, 0] / d + 0.5)
+        i = np.floor(hom[:, 1] / d + 0.5)
+    ok = (d > 0) & (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    zb = np.full(h * w, np.inf)
+    np.minimum.at(zb, (i[ok] * w + j[ok]).astype(np.int64), d[ok])
+    zb[np.isinf(zb)] = np.nan
+    return zb.reshape(h, w).astype(np.float32)

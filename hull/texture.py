@@ -36,11 +36,19 @@ class TextureConfig:
         Resolution of the reference views' hull depth maps used for visibility, relative to
         the reference images (default 0.5; 1.0 for full resolution). Coarser maps cost less
         per frame and blur the visibility only at occlusion edges.
+    visibility : str
+        How each reference camera's depth for the visibility test is found. ``"hull"``
+        (default): the camera's own view of the hull (:func:`reference_depths`), exact.
+        ``"points"``: a z-buffer of the virtual view's hull points seen from the camera
+        (:func:`point_reference_depths`), about a hundred times cheaper; it misses
+        occluders the virtual view does not see itself (a point is then wrongly taken as
+        visible). Use a coarse ``visibility_scale`` (0.25) so the points cover the maps.
     """
 
     blend_cameras: int = 3
     visibility_tolerance: float = 0.02
     visibility_scale: float = 0.5
+    visibility: str = "hull"
 
     def __post_init__(self):
         if not (isinstance(self.blend_cameras, int | np.integer) and self.blend_cameras >= 1):
@@ -49,6 +57,8 @@ class TextureConfig:
             raise ValueError(
                 f"visibility_tolerance: expected >= 0, got {self.visibility_tolerance!r}"
             )
+        if self.visibility not in ("hull", "points"):
+            raise ValueError(f"visibility: expected 'hull' or 'points', got {self.visibility!r}")
         if not 0 < self.visibility_scale <= 1:
             raise ValueError(
                 f"visibility_scale: expected a value in (0, 1], got {self.visibility_scale!r}"
@@ -144,8 +154,68 @@ def reference_depths(frame: HullFrame, scale: float = 0.5) -> tuple[HullDepth, .
     return frame._cache[key]
 
 
+def _visibility_arrays(refs) -> tuple:
+    """The reference depth maps packed for the blending kernel: projections, depths, offsets, sizes."""
+    vis_hw = np.array([r.depth.shape for r in refs], np.int64)
+    return (
+        np.array([_projection(r.camera) for r in refs]),
+        np.concatenate([r.depth.ravel() for r in refs]).astype(np.float32),
+        np.concatenate([[0], np.cumsum(vis_hw[:, 0] * vis_hw[:, 1])[:-1]]).astype(np.int64),
+        vis_hw,
+    )
+
+
+def point_reference_depths(
+    frame: HullFrame, hull: HullDepth, normals: np.ndarray, scale: float = 0.25
+) -> tuple[HullDepth, ...]:
+    """Each reference camera's nearest depth of the virtual view's hull points (a z-buffer).
+
+    Parameters
+    ----------
+    frame : HullFrame
+    hull : HullDepth
+        The virtual view's hull; its valid pixels, back-projected, are the points.
+    normals : (H, W, 3) float
+        Unit normals of those pixels in the virtual camera's space (as
+        ``splat.normals.estimate_normals`` gives them). A camera draws only the points that
+        face it, so the far side of the object does not pass for visible.
+    scale : float
+        Resolution of the z-buffers relative to the reference images.
+
+    Returns
+    -------
+    tuple of N HullDepth
+        Depth (float32 metres, NaN where no point landed) in each scaled reference camera.
+    """
+    cam = hull.camera
+    Kinv = np.linalg.inv(np.asarray(cam.K, np.float64))
+    R = np.asarray(cam.R, np.float64)
+    t = np.asarray(cam.t, np.float64).reshape(3)
+    v, u = np.nonzero(hull.mask)
+    z = hull.depth[v, u].astype(np.float64)
+    p_cam = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ Kinv.T * z[:, None]
+    points = np.ascontiguousarray((p_cam - t) @ R)  # R^T (p - t) for row vectors
+    n = np.asarray(normals)
+    if n.shape != hull.depth.shape + (3,):
+        raise ValueError(
+            f"normals: expected shape {hull.depth.shape + (3,)} to match the hull depth, got {n.shape}"
+        )
+    n_world = np.ascontiguousarray(n[v, u].astype(np.float64) @ R)
+    maps = []
+    for ref in frame.cameras:
+        c = ref.scaled(scale) if scale != 1.0 and hasattr(ref, "scaled") else ref
+        zb = np.full((int(c.height), int(c.width)), np.nan, np.float32)
+        K.zbuffer_points(points, n_world, _centre(c), _projection(c), zb)
+        maps.append(HullDepth(zb, np.isfinite(zb), c, np.zeros(zb.shape, bool)))
+    return tuple(maps)
+
+
 def texture(
-    frame: HullFrame, images, hull: HullDepth, cfg: TextureConfig = TextureConfig()
+    frame: HullFrame,
+    images,
+    hull: HullDepth,
+    cfg: TextureConfig = TextureConfig(),
+    normals: np.ndarray | None = None,
 ) -> TextureMaps:
     """Colour the virtual view's hull surface from the reference images.
 
@@ -158,6 +228,8 @@ def texture(
     hull : HullDepth
         The virtual view's hull depth (:func:`~hull.visual_hull.hull_depth`).
     cfg : TextureConfig
+    normals : (H, W, 3) float, optional
+        Camera-space normals of the virtual view; needed by ``cfg.visibility == "points"``.
 
     Returns
     -------
@@ -183,21 +255,21 @@ def texture(
         )
     color = np.empty((H, W, 3), np.float32)
     seen = np.empty((H, W), np.uint64)
-    refs = reference_depths(frame, cfg.visibility_scale)
     N = len(frame.cameras)
     cam_p = np.array([_projection(c) for c in frame.cameras])
     cam_c = np.array([_centre(c) for c in frame.cameras])
     img_off = np.concatenate([[0], np.cumsum(img_hw[:, 0] * img_hw[:, 1])[:-1]]).astype(np.int64)
-    key = ("visibility_arrays", float(cfg.visibility_scale))
-    if key not in frame._cache:
-        vis_hw = np.array([r.depth.shape for r in refs], np.int64)
-        frame._cache[key] = (
-            np.array([_projection(r.camera) for r in refs]),
-            np.concatenate([r.depth.ravel() for r in refs]).astype(np.float32),
-            np.concatenate([[0], np.cumsum(vis_hw[:, 0] * vis_hw[:, 1])[:-1]]).astype(np.int64),
-            vis_hw,
+    if cfg.visibility == "points":
+        if normals is None:
+            raise ValueError("normals: visibility='points' needs the virtual view's normals")
+        vis_p, vis_depth, vis_off, vis_hw = _visibility_arrays(
+            point_reference_depths(frame, hull, normals, cfg.visibility_scale)
         )
-    vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
+    else:
+        key = ("visibility_arrays", float(cfg.visibility_scale))
+        if key not in frame._cache:
+            frame._cache[key] = _visibility_arrays(reference_depths(frame, cfg.visibility_scale))
+        vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
     Kv = np.asarray(virtual.K, np.float64)
     Rv = np.asarray(virtual.R, np.float64)
     dmat = Rv.T @ np.linalg.inv(Kv)

@@ -159,6 +159,7 @@ def render_surfels(
     material: Material | None = None,
     ambient=None,
     cfg: RenderConfig | None = None,
+    shadows=None,
 ) -> RenderResult:
     """Splat ``surfels`` into ``camera`` and shade them with ``lights``.
 
@@ -175,6 +176,9 @@ def render_surfels(
     ambient : (3,) float, optional
         Ambient radiance I_a.
     cfg : RenderConfig, optional
+    shadows : lighting.shadows.ShadowScene, optional
+        Occluders (world space): every shaded pixel traces one shadow ray per light and
+        lights it blocks do not reach it (the ambient and SH terms are not shadowed).
 
     Returns
     -------
@@ -288,11 +292,27 @@ def render_surfels(
         )
     shaded = np.empty((m, 3), np.float32)
     if m:
+        visibility = None
+        if shadows is not None and len(lights):
+            # World-space points of the shaded pixels: x_world = R^T (depth K^-1 [u, v, 1] - t).
+            u = (g_i % w).astype(np.float64)
+            v = (g_i // w).astype(np.float64)
+            z = depth.reshape(-1)[g_i].astype(np.float64)
+            p_cam = np.stack([u, v, np.ones_like(u)], axis=1) @ kinv.T * z[:, None]
+            p_world = (p_cam - t) @ R
+            # Start rays two typical surfel radii off the surface: the discs around a pixel
+            # tilt with the surface's curvature and would shadow it at grazing lights.
+            bias = 2.0 * float(np.median(surfels.radii))
+            visibility = shadows.light_visibility(
+                p_world, g_n @ R.astype(np.float32), lights.directions, bias=bias
+            )
         if lights.sh is None:
             lights_cam = LightSet(lights.directions @ R.T.astype(np.float32), lights.colors)
-            shade(g_n, g_v, g_a, lights_cam, material, ambient, out=shaded)
+            shade(g_n, g_v, g_a, lights_cam, material, ambient, out=shaded, visibility=visibility)
         else:
             Rf = R.astype(np.float32)
-            shade(g_n @ Rf, g_v @ Rf, g_a, lights, material, ambient, out=shaded)
+            shade(
+                g_n @ Rf, g_v @ Rf, g_a, lights, material, ambient, out=shaded, visibility=visibility
+            )
         _kernels.scatter_shaded(shaded, g_i, image)
     return RenderResult(image, albedo, normal, depth, mask)

@@ -73,16 +73,17 @@ class PipelineConfig:
 def preset(name: str) -> PipelineConfig:
     """The named mode: ``fast`` (live use) or ``quality`` (shadows, more lights, EWA splats)."""
     if name == "fast":
-        return PipelineConfig(name="fast")
+        # Texture visibility from the view's own hull points: ~1 ms instead of a hull per camera.
+        return PipelineConfig(name="fast", texture=TextureConfig(visibility="points"))
     if name == "quality":
         return PipelineConfig(
             name="quality",
             normals=NormalConfig(method="fals"),
             simplify=None,
-            lights=256,
+            lights=128,
             sampler="median_cut",
             render=RenderConfig(mode="ewa"),
-            shadows=False,  # TODO(shadows): on once the renderer takes a visibility term
+            shadows=True,
         )
     raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {name!r}")
 

@@ -1,6 +1,6 @@
 """The relighting pipeline: one frame of multi-view capture + one mirror-ball frame -> a relit image.
 
-hull -> texture -> low-pass -> normals -> surfels (+ simplify) -> lights from the ball ->
+hull -> low-pass -> normals -> texture -> surfels (+ simplify) -> lights from the ball ->
 splat + shade (+ Embree shadows in quality mode). State that outlives a frame — compiled
 kernels, the ball tracker and its per-geometry tables, the shadow helpers — is kept in the
 :class:`Pipeline` and reused; the mode (a :class:`~tools.modes.PipelineConfig`) may change
@@ -24,7 +24,7 @@ from hull.dataset import Dataset, Probe, probe_path
 
 from .modes import ModeSchedule, PipelineConfig, preset
 
-STAGES = ("hull", "texture", "lowpass", "normals", "surfels", "lights", "shadows", "render")
+STAGES = ("hull", "lowpass", "normals", "texture", "surfels", "lights", "shadows", "render")
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,12 +149,12 @@ class Pipeline:
         hull_frame = prepare_frame(frame.cameras, frame.masks, cfg.hull)
         hd = hull_depth(hull_frame, self.virtual)
         clock.lap("hull")
-        color = texture(hull_frame, frame.images, hd, cfg.texture).color
-        clock.lap("texture")
         depth = lowpass_depth(hd.depth, hd.mask, cfg.lowpass)
         clock.lap("lowpass")
         normals = estimate_normals(depth, hd.mask, self.virtual, cfg.normals)
         clock.lap("normals")
+        color = texture(hull_frame, frame.images, hd, cfg.texture, normals.normals).color
+        clock.lap("texture")
         if cfg.simplify is None:
             surfels = make_surfels(depth, hd.mask, normals, color, self.virtual, cfg.surfels)
         else:
@@ -164,7 +164,17 @@ class Pipeline:
         clock.lap("surfels")
         lights = self._lights(cfg, frame.probe, frame.index)
         clock.lap("lights")
-        render = render_surfels(surfels, self.virtual, lights, cfg.material, cfg=cfg.render)
+        occluders = None
+        if cfg.shadows:
+            from lighting.shadows import ShadowScene
+
+            # The object's own surfels, as discs, are the occluders (what the hull does not
+            # see from this view cannot cast shadows here).
+            occluders = ShadowScene.from_discs(surfels.positions, surfels.normals, surfels.radii)
+            clock.lap("shadows")
+        render = render_surfels(
+            surfels, self.virtual, lights, cfg.material, cfg=cfg.render, shadows=occluders
+        )
         clock.lap("render")
         stats = {
             "hull_pixels": int(hd.mask.sum()),

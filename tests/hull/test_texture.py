@@ -142,3 +142,45 @@ def test_reference_depths_are_cached_per_frame():
     assert a[0].depth.shape == (16, 16)
     # each camera's own hull mask lies within its silhouette (at half resolution)
     assert a[0].mask.sum() > 0
+
+
+def test_point_zbuffer_matches_reference():
+    from hull import _kernels
+
+    rng = np.random.default_rng(7)
+    cam = Camera.look_at([0.3, 0.2, 3.0], [0, 0, 0], width=37, height=29, fov_y_deg=45)
+    pts = rng.normal(size=(4000, 3)) * 0.6
+    pts[:50] = cam.center + [0, 0, 0.5]  # some behind or at the camera: skipped
+    nrm = rng.normal(size=pts.shape)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)  # about half face away: skipped
+    zb = np.full((29, 37), np.nan, np.float32)
+    _kernels.zbuffer_points(pts, nrm, cam.center, cam.P, zb)
+    expected = ref.zbuffer_points_reference(pts, nrm, cam.center, cam.P, (29, 37))
+    assert np.isfinite(expected).sum() > 100
+    np.testing.assert_array_equal(np.isnan(zb), np.isnan(expected))
+    # both keep the same float64 depth, rounded to float32 once
+    np.testing.assert_array_equal(zb[np.isfinite(zb)], expected[np.isfinite(expected)])
+
+
+def test_point_visibility_agrees_with_hull_visibility_on_a_sphere():
+    cams, masks, images = scene(8, 64)
+    frame = prepare_frame(cams, masks)
+    virtual = Camera.look_at([1.5, 1.0, 2.0], [0, 0, 0], width=64, height=64, fov_y_deg=40)
+    hd = hull_depth(frame, virtual)
+    # exact sphere normals in the virtual camera's space (what estimate_normals would give)
+    p_cam = virtual.camera_rays() * np.nan_to_num(hd.depth)[..., None]
+    c_cam = virtual.world_to_camera(np.array([C], float))[0]
+    normals = (p_cam - c_cam) / np.linalg.norm(p_cam - c_cam, axis=-1, keepdims=True)
+    exact = texture(frame, images, hd, TextureConfig(visibility_scale=0.5))
+    cfg = TextureConfig(visibility="points", visibility_scale=0.5)
+    fast = texture(frame, images, hd, cfg, normals=normals)
+    m = hd.mask
+    err = np.abs(fast.color - exact.color).max(axis=-1)[m]
+    # On a convex object the point z-buffers miss no occluder, so the two agree but at the
+    # rim, where a 32x32 z-buffer of 890 points is ragged: measured 91% of the pixels within
+    # 0.02 of the exact texture (median 0); 85% leaves room for the rim, not for a wrong test.
+    assert (err < 0.02).mean() >= 0.85 and np.median(err) < 1e-3
+    with pytest.raises(ValueError, match="visibility: expected"):
+        TextureConfig(visibility="rays")
+    with pytest.raises(ValueError, match="normals: visibility='points' needs"):
+        texture(frame, images, hd, cfg)

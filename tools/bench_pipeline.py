@@ -1,0 +1,102 @@
+"""Benchmarks of the whole relighting pipeline (``hullsplat bench pipeline``).
+
+On the demo data set (8 cameras at 512x512, 64 lights in fast mode), generated into a
+temporary folder unless ``out/demo/dataset`` already holds it:
+
+- ``pipeline/frame_fast``: one fast-mode frame, every stage, frames cycling through the
+  data set after a warm-up frame (compilation); metric ``pipeline/fps_fast`` and the
+  per-stage medians ``pipeline/stage_fast/<stage>_ms``.
+- ``pipeline/frame_quality``: the same in quality mode (Embree shadows); ``pipeline/fps_quality``.
+- ``pipeline/psnr_fast_mean``, ``pipeline/ssim_fast_mean``: fast-mode frames against the
+  ground-truth relit images.
+- ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child process).
+"""
+
+from __future__ import annotations
+
+import itertools
+import resource
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _demo_dataset(tmp: Path) -> Path:
+    from datasets_synth.generate import generate
+    from datasets_synth.recipe import load_recipe
+    from hull.dataset import MANIFEST, verify_dataset
+
+    cached = Path("out/demo/dataset")
+    if (cached / MANIFEST).is_file() and verify_dataset(cached).ok:
+        return cached
+    root = tmp / "demo"
+    generate(load_recipe("demo"), root, progress=False)
+    return root
+
+
+def _stage_medians(bench, mode: str, results) -> None:
+    stages = sorted({k for r in results for k in r.timings if k != "total"})
+    for stage in stages:
+        bench.metric(
+            f"pipeline/stage_{mode}/{stage}_ms",
+            float(np.median([r.timings.get(stage, 0.0) for r in results])),
+            "ms",
+        )
+
+
+def run(bench, quick: bool) -> None:
+    from datasets_synth.evaluate import psnr, reference_relit, ssim
+    from hull.dataset import Dataset
+
+    from .pipeline import Pipeline, ProbeSource, dataset_frames
+    from .relight import _exposure
+
+    with tempfile.TemporaryDirectory(prefix="hullsplat-bench-pipeline-") as tmp:
+        root = _demo_dataset(Path(tmp))
+        ds = Dataset(root)
+        probe = ProbeSource.from_dataset(ds)
+        n = 8 if quick else ds.num_frames
+        frames = list(dataset_frames(ds, probe, range(n)))
+        for mode, repeats in (("fast", 8 if quick else 30), ("quality", 3 if quick else 8)):
+            pipe = Pipeline(ds.virtual_camera, probe.camera, mode)
+            order = itertools.cycle(frames)
+            results = []
+
+            def one(pipe=pipe, order=order, results=results):
+                results.append(pipe.process(next(order)))
+
+            entry = bench.measure(f"pipeline/frame_{mode}", one, repeats=repeats, warmup=2)
+            bench.metric(f"pipeline/fps_{mode}", 1000.0 / entry["median_ms"], "frames/s")
+            _stage_medians(bench, mode, results[2:])
+
+        pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
+        psnrs, ssims = [], []
+        exposure = None
+        for frame in frames[: 6 if quick else n]:
+            result = pipe.process(frame)
+            exposure = exposure or _exposure(result)
+            ref = reference_relit(ds, frame.index, pipe.config.material)
+            psnrs.append(psnr(result.image * exposure, ref * exposure))
+            ssims.append(ssim(result.image * exposure, ref * exposure))
+        bench.metric("pipeline/psnr_fast_mean", float(np.mean(psnrs)), "dB")
+        bench.metric("pipeline/psnr_fast_min", float(np.min(psnrs)), "dB")
+        bench.metric("pipeline/ssim_fast_mean", float(np.mean(ssims)))
+
+        cmd = [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "run",
+            str(root),
+            "--out",
+            str(Path(tmp) / "run"),
+            "--quiet",
+        ]
+        if quick:
+            cmd += ["--frames", "4"]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        bench.metric("pipeline/peak_rss_mb", rss_kb / 1024.0, "MB")
