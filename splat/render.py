@@ -312,7 +312,14 @@ def render_surfels(
         else:
             Rf = R.astype(np.float32)
             shade(
-                g_n @ Rf, g_v @ Rf, g_a, lights, material, ambient, out=shaded, visibility=visibility
+                g_n @ Rf,
+                g_v @ Rf,
+                g_a,
+                lights,
+                material,
+                ambient,
+                out=shaded,
+                visibility=visibility,
             )
         _kernels.scatter_shaded(shaded, g_i, image)
     return RenderResult(image, albedo, normal, depth, mask)

@@ -80,7 +80,7 @@ def preset(name: str) -> PipelineConfig:
             name="quality",
             normals=NormalConfig(method="fals"),
             simplify=None,
-            lights=128,
+            lights=96,
             sampler="median_cut",
             render=RenderConfig(mode="ewa"),
             shadows=True,

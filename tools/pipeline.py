@@ -170,7 +170,9 @@ class Pipeline:
 
             # The object's own surfels, as discs, are the occluders (what the hull does not
             # see from this view cannot cast shadows here).
-            occluders = ShadowScene.from_discs(surfels.positions, surfels.normals, surfels.radii)
+            occluders = ShadowScene.from_discs(
+                surfels.positions, surfels.normals, surfels.radii, segments=4
+            )
             clock.lap("shadows")
         render = render_surfels(
             surfels, self.virtual, lights, cfg.material, cfg=cfg.render, shadows=occluders
