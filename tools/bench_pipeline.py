@@ -15,7 +15,7 @@ temporary folder unless ``out/demo/dataset`` already holds it:
 from __future__ import annotations
 
 import itertools
-import resource
+import os
 import subprocess
 import sys
 import tempfile
@@ -97,6 +97,11 @@ def run(bench, quick: bool) -> None:
         ]
         if quick:
             cmd += ["--frames", "4"]
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-        rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        bench.metric("pipeline/peak_rss_mb", rss_kb / 1024.0, "MB")
+        # wait4 gives this child's own peak (RUSAGE_CHILDREN would mix in other children,
+        # such as the shadow-ray helper of the quality runs above).
+        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+        _, status, usage = os.wait4(child.pid, 0)
+        child.returncode = os.waitstatus_to_exitcode(status)
+        if child.returncode != 0:
+            raise RuntimeError(f"hullsplat run exited with status {child.returncode}")
+        bench.metric("pipeline/peak_rss_mb", usage.ru_maxrss / 1024.0, "MB")
