@@ -228,10 +228,14 @@ class ProbeSource:
         The probe camera.
     paths : list[Path]
         One image per frame (EXR / HDR / 8-bit); frames past the end repeat the last.
+    pattern : str, optional
+        Instead of ``paths``: a path with one ``{}`` field for the frame number (for
+        example ``".../probe/{:06d}.exr"``), for frames that are still being written.
     """
 
     camera: object
     paths: list = field(default_factory=list)
+    pattern: str | None = None
 
     @classmethod
     def from_dataset(cls, dataset: Dataset) -> ProbeSource:
@@ -255,12 +259,18 @@ class ProbeSource:
             raise ValueError(f"{folder}: no probe images (.exr, .hdr, .png, .jpg) found")
         return cls(camera, paths)
 
+    def path(self, index: int) -> Path:
+        """The file of probe frame ``index``."""
+        if self.pattern is not None:
+            return Path(self.pattern.format(index))
+        return Path(self.paths[min(index, len(self.paths) - 1)])
+
     def frame(self, index: int) -> np.ndarray:
         """(h, w, 3) float32 linear RGB of probe frame ``index``."""
         from lighting.hdr_io import read_hdr
         from lighting.mirrorball import frame_to_linear
 
-        path = self.paths[min(index, len(self.paths) - 1)]
+        path = self.path(index)
         if path.suffix.lower() in (".exr", ".hdr"):
             return read_hdr(path)
         import cv2
@@ -270,6 +280,70 @@ class ProbeSource:
             raise ValueError(f"{path}: not a readable image")
         linear, _ = frame_to_linear(np.ascontiguousarray(bgr[..., ::-1]), name=str(path))
         return linear
+
+
+def follow_frames(
+    root,
+    probe: ProbeSource,
+    *,
+    poll_s: float = 0.05,
+    idle_timeout_s: float = 10.0,
+) -> Iterator[FrameInput]:
+    """Frames of a data-set folder that is still being filled, each as soon as it is complete.
+
+    The rig (``transforms.json``) must be there first. Frame ``f`` is complete when every
+    camera's image and mask and the probe frame exist; writers rename whole files into
+    place (``hull.dataset.atomic_write``), so an existing file is a finished one. The
+    frames are yielded in order; the generator ends when ``dataset.json`` has appeared and
+    every frame it counts has been yielded, or when no new frame has come for
+    ``idle_timeout_s`` seconds.
+
+    Parameters
+    ----------
+    root : path
+        The folder being filled.
+    probe : ProbeSource
+        Where each frame's mirror-ball image will appear (e.g. ``pattern=".../probe/{:06d}.exr"``).
+    poll_s : float
+        Seconds between looks at the folder.
+    idle_timeout_s : float
+        Give up waiting after this long without a new frame.
+    """
+    import json
+
+    from hull.dataset import MANIFEST, image_path, mask_path, read_png, srgb_to_linear
+    from hull.transforms import read_transforms
+
+    root = Path(root)
+    deadline = time.monotonic() + idle_timeout_s
+    while not (root / "transforms.json").is_file():
+        if time.monotonic() > deadline:
+            raise ValueError(
+                f"{root / 'transforms.json'}: not there after {idle_timeout_s} s (the rig comes first)"
+            )
+        time.sleep(poll_s)
+    cameras = read_transforms(root / "transforms.json").cameras
+    f = 0
+    while True:
+        needed = [root / image_path(f, c) for c in range(len(cameras))]
+        needed += [root / mask_path(f, c) for c in range(len(cameras))] + [probe.path(f)]
+        if all(p.is_file() for p in needed):
+            images = np.stack(
+                [srgb_to_linear(read_png(root / image_path(f, c))) for c in range(len(cameras))]
+            )
+            masks = np.stack(
+                [read_png(root / mask_path(f, c), grey=True) > 127 for c in range(len(cameras))]
+            )
+            yield FrameInput(f, cameras, masks, images, probe.frame(f))
+            f += 1
+            deadline = time.monotonic() + idle_timeout_s
+            continue
+        manifest = root / MANIFEST
+        if manifest.is_file() and f >= int(json.loads(manifest.read_text()).get("num_frames", 0)):
+            return
+        if time.monotonic() > deadline:
+            return
+        time.sleep(poll_s)
 
 
 def relight_frame(dataset_root, frame: int, *, probe_root=None, mode: str = "fast") -> np.ndarray:
@@ -306,5 +380,6 @@ __all__ = [
     "ProbeSource",
     "Probe",
     "dataset_frames",
+    "follow_frames",
     "relight_frame",
 ]

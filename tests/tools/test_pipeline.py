@@ -166,3 +166,49 @@ def test_report_loads_in_headless_chromium(tiny, tmp_path):
     assert n_images == html.count("<img ")
     assert 'data-broken="0"' in dom
     assert 'data-errors="0"' in dom
+
+
+def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
+    import threading
+    import time
+
+    from hull.dataset import image_path, mask_path, probe_path
+    from tools.pipeline import follow_frames
+
+    ds = Dataset(tiny)
+    live = tmp_path / "live"
+    live.mkdir()
+    arrived = {}
+
+    def capture():  # a capture that writes one frame every 0.3 s, the manifest last
+        shutil.copy(tiny / "transforms.json", live / "transforms.json")
+        for f in range(ds.num_frames):
+            time.sleep(0.3)
+            rels = [image_path(f, c) for c in range(ds.num_cameras)]
+            rels += [mask_path(f, c) for c in range(ds.num_cameras)] + [probe_path(f)]
+            for rel in rels:
+                (live / rel).parent.mkdir(parents=True, exist_ok=True)
+                tmp = live / (rel + ".part")
+                shutil.copy(tiny / rel, tmp)
+                tmp.rename(live / rel)  # whole files only, as hull.dataset.atomic_write does
+            arrived[f] = time.monotonic()
+        shutil.copy(tiny / "dataset.json", live / "dataset.json")
+
+    probe = ProbeSource(ds.probe.camera, pattern=str(live / "probe" / "{:06d}.exr"))
+    done = list(Pipeline(ds.virtual_camera, probe.camera, "fast").run(dataset_frames(ds)))
+    # (that also compiled every kernel, so frames below take milliseconds, not seconds)
+    writer = threading.Thread(target=capture)
+    writer.start()
+    pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
+    seen, images = [], []
+    for result in pipe.run(follow_frames(live, probe, idle_timeout_s=60)):
+        seen.append((result.index, time.monotonic()))
+        images.append(result.image)
+    writer.join()
+    assert [i for i, _ in seen] == list(range(ds.num_frames))
+    # every frame was processed after it arrived, and the first before the capture ended
+    assert all(t >= arrived[i] for i, t in seen)
+    assert seen[0][1] < arrived[ds.num_frames - 1]
+    # the same pixels as relighting the finished data set
+    for a, b in zip(done, images, strict=True):
+        np.testing.assert_array_equal(a.image, b)
