@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,14 +90,12 @@ def preset(name: str) -> PipelineConfig:
 
 
 def _coerce(value, kind, key: str):
-    origin = typing.get_origin(kind)
-    args = typing.get_args(kind)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)) and args:
-        if value is None or (isinstance(value, str) and value.lower() == "none"):
-            if type(None) in args:
-                return None
-        kinds = [a for a in args if a is not type(None)]
-        kind = kinds[0] if len(kinds) == 1 else kinds[0]
+    """``value`` (a TOML value or a command-line string) as the field type ``kind``."""
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        args = typing.get_args(kind)
+        if type(None) in args and (value is None or str(value).lower() == "none"):
+            return None
+        kind = next(a for a in args if a is not type(None))  # X | None: coerce to X
     if kind is bool:
         if isinstance(value, bool):
             return value

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import resource
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hull.dataset import Dataset, atomic_write_bytes, dumps_json, linear_to_srgb8, read_png
+from hull.dataset import Dataset, atomic_write_bytes, dumps_json, linear_to_srgb8
 
 from .modes import ModeSchedule, PipelineConfig, apply_overrides, preset
 from .pipeline import STAGES, FrameResult, Pipeline, ProbeSource, dataset_frames
@@ -370,9 +369,4 @@ def _write_report(
     rep.save(path)
 
 
-def read_report_images(path) -> int:
-    """Number of embedded images in a report (a helper for checks)."""
-    return Path(path).read_text().count('src="data:image/png;base64,')
-
-
-__all__ = ["RunSummary", "run_dataset", "read_png", "json"]
+__all__ = ["RunSummary", "run_dataset"]
