@@ -167,6 +167,34 @@ def _row_classes(mask, thr, ii, j0, out):
         out[b] = mask[ii, j0 - 1 + b] >= thr
 
 
+def _marching_table() -> np.ndarray:
+    """(16, 2, 2, 2) int64: per cell case and triangle, the two crossed grid edges in winding
+    order, each as (grid edge code, 1 if the triangle is inside at the edge's start).
+
+    Cell corners (di, dj): case bit 0 (0, 0), bit 1 (0, 1), bit 2 (1, 0), bit 3 (1, 1).
+    Grid edge codes: 0 top, 1 bottom (horizontal), 2 left, 3 right (vertical), 4 the
+    diagonal (0, 0)-(1, 1). Triangle 0 is (0, 0), (0, 1), (1, 1) (edges top, right,
+    diagonal), triangle 1 is (0, 0), (1, 1), (1, 0) (edges diagonal, bottom, left), both in
+    positive winding order. Code -1: the triangle is not crossed.
+    """
+    bit = {(0, 0): 0, (0, 1): 1, (1, 0): 2, (1, 1): 3}
+    tris = (((0, 0), (0, 1), (1, 1)), ((0, 0), (1, 1), (1, 0)))
+    codes = ((0, 3, 4), (4, 1, 2))
+    table = np.full((16, 2, 2, 2), -1, np.int64)
+    for case in range(16):
+        for t in range(2):
+            ins = [bool(case >> bit[c] & 1) for c in tris[t]]
+            n = 0
+            for c in range(3):
+                if ins[c] != ins[(c + 1) % 3]:
+                    table[case, t, n] = (codes[t][c], int(ins[c]))
+                    n += 1
+    return table
+
+
+_MARCHING = _marching_table()
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def contour_linear(mask, thr):
     """Oriented isoline edges of the linearly interpolated silhouette (marching triangles).
@@ -188,6 +216,7 @@ def contour_linear(mask, thr):
     bbox = np.array([i0, i1, j0, j1], np.int64)
     if i0 > i1:
         return np.zeros((0, 2)), np.zeros((0, 2), np.int32), bbox
+    table = _MARCHING
     # grid nodes: rows i0 - 1 .. i1 + 1, columns j0 - 1 .. j1 + 1 (b = column - j0 + 1)
     gw = j1 - j0 + 3
     cap = 8 * (i1 - i0 + gw) + 16
@@ -201,59 +230,43 @@ def contour_linear(mask, thr):
     h_bot = np.full(gw, -1, np.int64)
     v_row = np.empty(gw, np.int64)  # vertical grid edges of this row of cells
     _row_classes(mask, thr, i0 - 1, j0, top)
-    # triangle corners as (di, dj) in positive winding order; for each winding edge the
-    # grid edge that carries it: 0 horizontal (top: di 0, bottom: di 1), 1 vertical
-    # (left: dj 0, right: dj 1), 2 the cell's diagonal
-    tri_c = np.array([[[0, 0], [0, 1], [1, 1]], [[0, 0], [1, 1], [1, 0]]])
-    tri_e = np.array([[[0, 0, 0], [1, 0, 1], [2, 0, 0]], [[2, 0, 0], [0, 1, 0], [1, 0, 0]]])
-    ins = np.empty(3, np.bool_)
     for ia in range(i0 - 1, i1 + 1):
         _row_classes(mask, thr, ia + 1, j0, bot)
         for b in range(gw):
             h_bot[b] = -1
             v_row[b] = -1
         for b in range(gw - 1):
-            n_in = top[b] + top[b + 1] + bot[b] + bot[b + 1]
-            if n_in == 0 or n_in == 4:
+            case = top[b] | (top[b + 1] << 1) | (bot[b] << 2) | (bot[b + 1] << 3)
+            if case == 0 or case == 15:
                 continue
             d_id = -1
             jb = j0 - 1 + b
             for t in range(2):
-                for c in range(3):
-                    di = tri_c[t, c, 0]
-                    dj = tri_c[t, c, 1]
-                    ins[c] = (top[b + dj] if di == 0 else bot[b + dj]) == 1
-                if ins[0] == ins[1] and ins[0] == ins[2]:
+                if table[case, t, 0, 0] < 0:
                     continue
                 p_exit = -1
                 p_entry = -1
-                for c in range(3):
-                    if ins[c] == ins[(c + 1) % 3]:
-                        continue
-                    kind = tri_e[t, c, 0]
-                    di = tri_e[t, c, 1]
-                    dj = tri_e[t, c, 2]
-                    if kind == 0:
-                        k = h_top[b] if di == 0 else h_bot[b]
-                    elif kind == 1:
-                        k = v_row[b + dj]
+                for n in range(2):
+                    code = table[case, t, n, 0]
+                    if code == 0:
+                        k = h_top[b]
+                    elif code == 1:
+                        k = h_bot[b]
+                    elif code == 2:
+                        k = v_row[b]
+                    elif code == 3:
+                        k = v_row[b + 1]
                     else:
                         k = d_id
                     if k < 0:
                         # along the grid edge's canonical direction: from node (gi, gj) to
                         # (gi, gj + 1), (gi + 1, gj) or (gi + 1, gj + 1)
-                        gi = ia + di
-                        gj = jb + dj
+                        gi = ia + (1 if code == 1 else 0)
+                        gj = jb + (1 if code == 3 else 0)
                         fa = _val(mask, gi, gj)
-                        if kind == 0:
-                            fb = _val(mask, gi, gj + 1)
-                            ddi, ddj = 0.0, 1.0
-                        elif kind == 1:
-                            fb = _val(mask, gi + 1, gj)
-                            ddi, ddj = 1.0, 0.0
-                        else:
-                            fb = _val(mask, gi + 1, gj + 1)
-                            ddi, ddj = 1.0, 1.0
+                        ddi = 0.0 if code <= 1 else 1.0
+                        ddj = 0.0 if (code == 2 or code == 3) else 1.0
+                        fb = _val(mask, gi + int(ddi), gj + int(ddj))
                         tt = (thr - fa) / (fb - fa)
                         if nv == verts.shape[0]:
                             verts = _grow2(verts)
@@ -261,16 +274,17 @@ def contour_linear(mask, thr):
                         verts[nv, 0] = gj + tt * ddj
                         verts[nv, 1] = gi + tt * ddi
                         nv += 1
-                        if kind == 0:
-                            if di == 0:
-                                h_top[b] = k
-                            else:
-                                h_bot[b] = k
-                        elif kind == 1:
-                            v_row[b + dj] = k
+                        if code == 0:
+                            h_top[b] = k
+                        elif code == 1:
+                            h_bot[b] = k
+                        elif code == 2:
+                            v_row[b] = k
+                        elif code == 3:
+                            v_row[b + 1] = k
                         else:
                             d_id = k
-                    if ins[c]:
+                    if table[case, t, n, 1] == 1:
                         p_exit = k
                     else:
                         p_entry = k
@@ -355,6 +369,64 @@ def chain_loops(verts, edges):
     return slots[:ns].copy(), is_edge[:ns].copy()
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def contour_loops(mask, thr, subpixel):
+    """A silhouette's contour as closed loops, ready for the epipolar bins.
+
+    :func:`contour_linear` (or :func:`contour_pixel`), :func:`chain_loops`, then per edge
+    its homogeneous line and the contour's extents, in one call that holds no GIL.
+
+    Parameters
+    ----------
+    mask : (H, W) float32, 0..1
+    thr : float, the silhouette's level
+    subpixel : bool, the interpolated isoline (True) or the pixel squares' outline
+
+    Returns
+    -------
+    slots : (S, 2) float64, loop vertices (x, y) relative to the image centre
+        ((W - 1) / 2, (H - 1) / 2); each loop repeats its first vertex at its end
+    is_edge : (S,) bool, True where slot j starts an edge (slot j to j + 1)
+    lines : (S, 3) float64, each edge's line ``[slot_j, 1] x [slot_j+1, 1]`` (zero at loop ends)
+    bbox : (4,) int64, (i0, i1, j0, j1) inclusive box of the pixels at or above ``thr``
+    extents : (4, 2) float64, [min, max] of x, y, x + y and x - y over the slots, in
+        uncentred image coordinates (+inf, -inf when the contour is empty)
+    """
+    if subpixel:
+        verts, edges, bbox = contour_linear(mask, thr)
+    else:
+        verts, edges, bbox = contour_pixel(mask, thr)
+    slots, is_edge = chain_loops(verts, edges)
+    H, W = mask.shape
+    cx = (W - 1) / 2.0
+    cy = (H - 1) / 2.0
+    ns = slots.shape[0]
+    extents = np.empty((4, 2))
+    for r in range(4):
+        extents[r, 0] = _INF
+        extents[r, 1] = -_INF
+    for k in range(ns):
+        x = slots[k, 0]
+        y = slots[k, 1]
+        for r in range(4):
+            p = x if r == 0 else (y if r == 1 else (x + y if r == 2 else x - y))
+            extents[r, 0] = min(extents[r, 0], p)
+            extents[r, 1] = max(extents[r, 1], p)
+        slots[k, 0] = x - cx
+        slots[k, 1] = y - cy
+    lines = np.zeros((ns, 3))
+    for k in range(ns):
+        if is_edge[k]:
+            x0 = slots[k, 0]
+            y0 = slots[k, 1]
+            x1 = slots[k + 1, 0]
+            y1 = slots[k + 1, 1]
+            lines[k, 0] = y0 - y1
+            lines[k, 1] = x1 - x0
+            lines[k, 2] = x0 * y1 - y0 * x1
+    return slots, is_edge, lines, bbox, extents
+
+
 # ------------------------------------------------------------------ epipolar binning
 @njit(cache=True, error_model="numpy", inline="always")
 def _pencil(gx, gy, rx, ry):
@@ -372,6 +444,171 @@ def _pencil(gx, gy, rx, ry):
     if den == 0.0:
         return 0.0
     return dy / den
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _bin_ranges(slots, is_edge, lines, e, ref_dir, nbins, rec_out, b_lo, b_hi):
+    """First half of :func:`build_bins`: edge records and each edge's bin range.
+
+    Writes ``rec_out`` (S, 10) and ``b_lo``, ``b_hi`` (S,) int64 (an edge covers bins
+    ``b_lo .. b_hi``, or ``b_lo .. nbins - 1`` and ``0 .. b_hi`` when ``b_lo > b_hi``;
+    nothing when it is no edge). Returns ``(p_min, scale, n_items)``.
+    """
+    ns = slots.shape[0]
+    ex, ey, ew = e[0], e[1], e[2]
+    rx, ry = ref_dir[0], ref_dir[1]
+    dxs = np.empty(ns)
+    pv = np.empty(ns)
+    for k in range(ns):
+        x = slots[k, 0]
+        y = slots[k, 1]
+        gx = x * ew - ex
+        gy = y * ew - ey
+        dxs[k] = gx * rx + gy * ry
+        pv[k] = _pencil(gx, gy, rx, ry)
+    for k in range(ns):
+        if is_edge[k]:
+            # g_v = [v, 1] x e for both end points, the edge's line and line . e
+            rec_out[k, 0] = slots[k, 1] * ew - ey
+            rec_out[k, 1] = ex - slots[k, 0] * ew
+            rec_out[k, 2] = slots[k, 0] * ey - slots[k, 1] * ex
+            rec_out[k, 3] = slots[k + 1, 1] * ew - ey
+            rec_out[k, 4] = ex - slots[k + 1, 0] * ew
+            rec_out[k, 5] = slots[k + 1, 0] * ey - slots[k + 1, 1] * ex
+            for c in range(3):
+                rec_out[k, 6 + c] = lines[k, c]
+            rec_out[k, 9] = lines[k, 0] * ex + lines[k, 1] * ey + lines[k, 2] * ew
+        else:
+            for c in range(10):
+                rec_out[k, c] = 0.0
+    wrap = np.zeros(ns, np.bool_)
+    lo = np.empty(ns)
+    hi = np.empty(ns)
+    p_min = 1.0
+    p_max = -1.0
+    any_edge = False
+    for k in range(ns):
+        b_lo[k] = 0
+        b_hi[k] = -1
+        if not is_edge[k]:
+            continue
+        any_edge = True
+        pa = pv[k]
+        pb = pv[k + 1]
+        lo[k] = min(pa, pb)
+        hi[k] = max(pa, pb)
+        if dxs[k] * dxs[k + 1] <= 0.0:
+            # the edge's sweep about e crosses the fold at +-pi/2: it covers [hi, 1] and
+            # [-1, lo]
+            wrap[k] = True
+            p_min = -1.0
+            p_max = 1.0
+        else:
+            if lo[k] < p_min:
+                p_min = lo[k]
+            if hi[k] > p_max:
+                p_max = hi[k]
+    if not any_edge:
+        return 0.0, 0.0, 0
+    span = p_max - p_min
+    scale = nbins / span if span > 0.0 else 0.0
+    # a line through an edge's end point has the end point's pseudo-angle up to rounding
+    # (~1e-16); EPS keeps such a line in the edge's bins
+    eps = 1e-9
+    n_items = 0
+    for k in range(ns):
+        if not is_edge[k]:
+            continue
+        if wrap[k]:
+            q1 = min(max(int(np.floor((hi[k] - eps - p_min) * scale)), 0), nbins - 1)
+            q2 = min(max(int(np.floor((lo[k] + eps - p_min) * scale)), 0), nbins - 1)
+            if q1 <= q2 + 1:
+                q1 = 0
+                q2 = nbins - 1
+            b_lo[k] = q1  # covers [q1, nbins) and [0, q2] when q1 > q2
+            b_hi[k] = q2
+        else:
+            b_lo[k] = min(max(int(np.floor((lo[k] - eps - p_min) * scale)), 0), nbins - 1)
+            b_hi[k] = min(max(int(np.floor((hi[k] + eps - p_min) * scale)), 0), nbins - 1)
+        if b_lo[k] <= b_hi[k]:
+            n_items += b_hi[k] - b_lo[k] + 1
+        else:
+            n_items += nbins - b_lo[k] + b_hi[k] + 1
+    return p_min, scale, n_items
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _bin_fill(
+    slots, ref_dir, nbins, p_min, scale, b_lo, b_hi, slot_base, counts, items, bin_dir, item_r
+):
+    """Second half of :func:`build_bins`: fill the bins from the edges' ranges.
+
+    Writes ``counts`` (nbins + 1,) int64 (bin q holds ``items[counts[q]:counts[q + 1]]``),
+    ``items`` (M,) int32, ``bin_dir`` (nbins, 2) and ``item_r`` (M, 2).
+    """
+    ns = slots.shape[0]
+    rx, ry = ref_dir[0], ref_dir[1]
+    for q in range(nbins + 1):
+        counts[q] = 0
+    for k in range(ns):
+        if b_lo[k] <= b_hi[k]:
+            for q in range(b_lo[k], b_hi[k] + 1):
+                counts[q + 1] += 1
+        elif b_hi[k] >= 0:
+            for q in range(b_lo[k], nbins):
+                counts[q + 1] += 1
+            for q in range(0, b_hi[k] + 1):
+                counts[q + 1] += 1
+    for q in range(nbins):
+        counts[q + 1] += counts[q]
+    fill = counts[:nbins].copy()
+    for k in range(ns):
+        if b_lo[k] <= b_hi[k]:
+            for q in range(b_lo[k], b_hi[k] + 1):
+                items[fill[q]] = k + slot_base
+                fill[q] += 1
+        elif b_hi[k] >= 0:
+            for q in range(b_lo[k], nbins):
+                items[fill[q]] = k + slot_base
+                fill[q] += 1
+            for q in range(0, b_hi[k] + 1):
+                items[fill[q]] = k + slot_base
+                fill[q] += 1
+    # each bin's central line direction, and each item's range of the coordinate along
+    # it (a crossing on the edge lies in that range); items sorted by its lower end
+    perp_x = -ry
+    perp_y = rx
+    for q in range(nbins):
+        pc = p_min + (q + 0.5) / scale if scale > 0.0 else p_min
+        pc = min(max(pc, -1.0), 1.0)
+        dx = (1.0 - abs(pc)) * rx + pc * perp_x
+        dy = (1.0 - abs(pc)) * ry + pc * perp_y
+        nn = np.sqrt(dx * dx + dy * dy)
+        bin_dir[q, 0] = dx / nn
+        bin_dir[q, 1] = dy / nn
+    for q in range(nbins):
+        dqx = bin_dir[q, 0]
+        dqy = bin_dir[q, 1]
+        for it in range(counts[q], counts[q + 1]):
+            k = items[it] - slot_base
+            ra = slots[k, 0] * dqx + slots[k, 1] * dqy
+            rb = slots[k + 1, 0] * dqx + slots[k + 1, 1] * dqy
+            item_r[it, 0] = min(ra, rb)
+            item_r[it, 1] = max(ra, rb)
+        # insertion sort of the bin by the range's lower end
+        for it in range(counts[q] + 1, counts[q + 1]):
+            r0 = item_r[it, 0]
+            r1 = item_r[it, 1]
+            kk = items[it]
+            u = it
+            while u > counts[q] and item_r[u - 1, 0] > r0:
+                item_r[u, 0] = item_r[u - 1, 0]
+                item_r[u, 1] = item_r[u - 1, 1]
+                items[u] = items[u - 1]
+                u -= 1
+            item_r[u, 0] = r0
+            item_r[u, 1] = r1
+            items[u] = kk
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -401,146 +638,115 @@ def build_bins(slots, is_edge, lines, e, ref_dir, nbins, slot_base, rec_out):
         items are sorted by the range's lower end
     """
     ns = slots.shape[0]
-    ex, ey, ew = e[0], e[1], e[2]
-    rx, ry = ref_dir[0], ref_dir[1]
-    dxs = np.empty(ns)
-    pv = np.empty(ns)
-    g = np.empty((ns, 3))
-    for k in range(ns):
-        x = slots[k, 0]
-        y = slots[k, 1]
-        g[k, 0] = y * ew - ey
-        g[k, 1] = ex - x * ew
-        g[k, 2] = x * ey - y * ex
-        gx = x * ew - ex
-        gy = y * ew - ey
-        dxs[k] = gx * rx + gy * ry
-        pv[k] = _pencil(gx, gy, rx, ry)
-    for k in range(ns):
-        if is_edge[k]:
-            for c in range(3):
-                rec_out[k, c] = g[k, c]
-                rec_out[k, 3 + c] = g[k + 1, c]
-                rec_out[k, 6 + c] = lines[k, c]
-            rec_out[k, 9] = lines[k, 0] * ex + lines[k, 1] * ey + lines[k, 2] * ew
-        else:
-            for c in range(10):
-                rec_out[k, c] = 0.0
-    wrap = np.zeros(ns, np.bool_)
-    lo = np.empty(ns)
-    hi = np.empty(ns)
-    p_min = 1.0
-    p_max = -1.0
-    any_edge = False
-    for k in range(ns):
-        if not is_edge[k]:
-            continue
-        any_edge = True
-        pa = pv[k]
-        pb = pv[k + 1]
-        lo[k] = min(pa, pb)
-        hi[k] = max(pa, pb)
-        if dxs[k] * dxs[k + 1] <= 0.0:
-            # the edge's sweep about e crosses the fold at +-pi/2: it covers [hi, 1] and
-            # [-1, lo]
-            wrap[k] = True
-            p_min = -1.0
-            p_max = 1.0
-        else:
-            if lo[k] < p_min:
-                p_min = lo[k]
-            if hi[k] > p_max:
-                p_max = hi[k]
-    if not any_edge:
-        bd = np.zeros((nbins, 2))
-        bd[:, 0] = 1.0
-        return 0.0, 0.0, np.zeros(nbins + 1, np.int64), np.zeros(0, np.int32), bd, np.zeros((0, 2))
-    span = p_max - p_min
-    scale = nbins / span if span > 0.0 else 0.0
-    # a line through an edge's end point has the end point's pseudo-angle up to rounding
-    # (~1e-16); EPS keeps such a line in the edge's bins
-    eps = 1e-9
     b_lo = np.empty(ns, np.int64)
     b_hi = np.empty(ns, np.int64)
+    p_min, scale, m = _bin_ranges(slots, is_edge, lines, e, ref_dir, nbins, rec_out, b_lo, b_hi)
     counts = np.zeros(nbins + 1, np.int64)
-    for k in range(ns):
-        if not is_edge[k]:
-            continue
-        if wrap[k]:
-            q1 = min(max(int(np.floor((hi[k] - eps - p_min) * scale)), 0), nbins - 1)
-            q2 = min(max(int(np.floor((lo[k] + eps - p_min) * scale)), 0), nbins - 1)
-            if q1 <= q2 + 1:
-                q1 = 0
-                q2 = nbins - 1
-            b_lo[k] = q1  # covers [q1, nbins) and [0, q2] when q1 > q2
-            b_hi[k] = q2
-        else:
-            b_lo[k] = min(max(int(np.floor((lo[k] - eps - p_min) * scale)), 0), nbins - 1)
-            b_hi[k] = min(max(int(np.floor((hi[k] + eps - p_min) * scale)), 0), nbins - 1)
-        if b_lo[k] <= b_hi[k]:
-            for q in range(b_lo[k], b_hi[k] + 1):
-                counts[q + 1] += 1
-        else:
-            for q in range(b_lo[k], nbins):
-                counts[q + 1] += 1
-            for q in range(0, b_hi[k] + 1):
-                counts[q + 1] += 1
-    for q in range(nbins):
-        counts[q + 1] += counts[q]
-    items = np.empty(counts[nbins], np.int32)
-    fill = counts[:nbins].copy()
-    for k in range(ns):
-        if not is_edge[k]:
-            continue
-        if b_lo[k] <= b_hi[k]:
-            for q in range(b_lo[k], b_hi[k] + 1):
-                items[fill[q]] = k + slot_base
-                fill[q] += 1
-        else:
-            for q in range(b_lo[k], nbins):
-                items[fill[q]] = k + slot_base
-                fill[q] += 1
-            for q in range(0, b_hi[k] + 1):
-                items[fill[q]] = k + slot_base
-                fill[q] += 1
-    # each bin's central line direction, and each item's range of the coordinate along
-    # it (a crossing on the edge lies in that range); items sorted by its lower end
+    items = np.empty(m, np.int32)
     bin_dir = np.empty((nbins, 2))
-    perp_x = -ry
-    perp_y = rx
-    for q in range(nbins):
-        pc = p_min + (q + 0.5) / scale if scale > 0.0 else p_min
-        pc = min(max(pc, -1.0), 1.0)
-        dx = (1.0 - abs(pc)) * rx + pc * perp_x
-        dy = (1.0 - abs(pc)) * ry + pc * perp_y
-        nn = np.sqrt(dx * dx + dy * dy)
-        bin_dir[q, 0] = dx / nn
-        bin_dir[q, 1] = dy / nn
-    item_r = np.empty((items.shape[0], 2))
-    for q in range(nbins):
-        dqx = bin_dir[q, 0]
-        dqy = bin_dir[q, 1]
-        for it in range(counts[q], counts[q + 1]):
-            k = items[it] - slot_base
-            ra = slots[k, 0] * dqx + slots[k, 1] * dqy
-            rb = slots[k + 1, 0] * dqx + slots[k + 1, 1] * dqy
-            item_r[it, 0] = min(ra, rb)
-            item_r[it, 1] = max(ra, rb)
-        # insertion sort of the bin by the range's lower end
-        for it in range(counts[q] + 1, counts[q + 1]):
-            r0 = item_r[it, 0]
-            r1 = item_r[it, 1]
-            kk = items[it]
-            u = it
-            while u > counts[q] and item_r[u - 1, 0] > r0:
-                item_r[u, 0] = item_r[u - 1, 0]
-                item_r[u, 1] = item_r[u - 1, 1]
-                items[u] = items[u - 1]
-                u -= 1
-            item_r[u, 0] = r0
-            item_r[u, 1] = r1
-            items[u] = kk
+    item_r = np.empty((m, 2))
+    if m == 0:
+        bin_dir[:, 0] = 1.0
+        bin_dir[:, 1] = 0.0
+        return p_min, scale, counts, items, bin_dir, item_r
+    _bin_fill(
+        slots, ref_dir, nbins, p_min, scale, b_lo, b_hi, slot_base, counts, items, bin_dir, item_r
+    )
     return p_min, scale, counts, items, bin_dir, item_r
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def build_all_bins(slots, is_edge, lines, slot_off, order, cam_e, cam_ref, cam_nbins, recs):
+    """:func:`build_bins` for several cameras at once, in parallel, into concatenated arrays.
+
+    Parameters
+    ----------
+    slots, is_edge, lines : (S, 2), (S,), (S, 3), every camera's contour, concatenated
+    slot_off : (C + 1,) int64, camera c's slots are ``slot_off[c]:slot_off[c + 1]``
+    order : (n,) int64, the cameras to bin, in processing order
+    cam_e, cam_ref : (n, 3), (n, 2) float64, epipole and reference direction per camera
+    cam_nbins : (n,) int64, bins per camera (>= 1)
+    recs : (S, 10) float32, written: the edge records of the cameras in ``order``; item
+        indices refer to rows of it
+
+    Returns
+    -------
+    cam_pmin, cam_scale : (n,) float64
+    bin_off : (n,) int64, camera k's bins are ``bin_off[k] : bin_off[k] + cam_nbins[k]``
+    bin_start : (sum nbins + 1,) int64, into the concatenated items
+    items : (M,) int32; bin_dir : (sum nbins, 2); item_r : (M, 2) (as :func:`build_bins`)
+    max_items : int, the largest bin (at least 1)
+    """
+    n = order.shape[0]
+    S = slots.shape[0]
+    b_lo = np.empty(S, np.int64)
+    b_hi = np.empty(S, np.int64)
+    cam_pmin = np.zeros(n)
+    cam_scale = np.zeros(n)
+    cam_items = np.zeros(n, np.int64)
+    for k in prange(n):
+        c = order[k]
+        a0 = slot_off[c]
+        a1 = slot_off[c + 1]
+        pm, sc, m = _bin_ranges(
+            slots[a0:a1],
+            is_edge[a0:a1],
+            lines[a0:a1],
+            cam_e[k],
+            cam_ref[k],
+            cam_nbins[k],
+            recs[a0:a1],
+            b_lo[a0:a1],
+            b_hi[a0:a1],
+        )
+        cam_pmin[k] = pm
+        cam_scale[k] = sc
+        cam_items[k] = m
+    bin_off = np.zeros(n, np.int64)
+    item_off = np.zeros(n + 1, np.int64)
+    nb_tot = 0
+    for k in range(n):
+        bin_off[k] = nb_tot
+        nb_tot += cam_nbins[k]
+        item_off[k + 1] = item_off[k] + cam_items[k]
+    counts = np.zeros(nb_tot + n, np.int64)  # per camera nbins + 1 entries
+    items = np.empty(item_off[n], np.int32)
+    bin_dir = np.empty((nb_tot, 2))
+    item_r = np.empty((item_off[n], 2))
+    for k in prange(n):
+        c = order[k]
+        a0 = slot_off[c]
+        a1 = slot_off[c + 1]
+        nb = cam_nbins[k]
+        b0 = bin_off[k]
+        if cam_items[k] == 0:
+            for q in range(nb):
+                bin_dir[b0 + q, 0] = 1.0
+                bin_dir[b0 + q, 1] = 0.0
+            continue
+        _bin_fill(
+            slots[a0:a1],
+            cam_ref[k],
+            nb,
+            cam_pmin[k],
+            cam_scale[k],
+            b_lo[a0:a1],
+            b_hi[a0:a1],
+            a0,
+            counts[b0 + k : b0 + k + nb + 1],
+            items[item_off[k] : item_off[k + 1]],
+            bin_dir[b0 : b0 + nb],
+            item_r[item_off[k] : item_off[k + 1]],
+        )
+    bin_start = np.empty(nb_tot + 1, np.int64)
+    max_items = 1
+    for k in range(n):
+        b0 = bin_off[k]
+        for q in range(cam_nbins[k]):
+            bin_start[b0 + q] = counts[b0 + k + q] + item_off[k]
+            max_items = max(max_items, counts[b0 + k + q + 1] - counts[b0 + k + q])
+    bin_start[nb_tot] = item_off[n]
+    return cam_pmin, cam_scale, bin_off, bin_start, items, bin_dir, item_r, max_items
 
 
 # ------------------------------------------------------------------------ interval lists
@@ -1003,9 +1209,13 @@ def _in_image(mx, my, mw, e, rect):
 
 
 # --------------------------------------------------------------- bounding polyhedron
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def clip_polyhedron(box, planes):
     """Vertices of ``box`` cut by half-spaces ``planes[k] . (x, y, z, 1) >= 0``.
+
+    The polyhedron is kept as a list of faces (convex polygons); each plane clips every face
+    (Sutherland-Hodgman) and closes the cut with a cap face, its points ordered by angle
+    about their centroid. Scalar arithmetic only: no array is made inside the loops.
 
     Parameters
     ----------
@@ -1023,87 +1233,101 @@ def clip_polyhedron(box, planes):
     fv = np.zeros((FM, VM, 3))
     fn = np.zeros(FM, np.int64)
     # the six faces of the box, each as a 4-gon
-    xs = (box[0], box[1])
-    ys = (box[2], box[3])
-    zs = (box[4], box[5])
-    corners = np.empty((8, 3))
-    for c in range(8):
-        corners[c, 0] = xs[c & 1]
-        corners[c, 1] = ys[(c >> 1) & 1]
-        corners[c, 2] = zs[(c >> 2) & 1]
-    quads = np.array(
-        [[0, 2, 6, 4], [1, 5, 7, 3], [0, 4, 5, 1], [2, 3, 7, 6], [0, 1, 3, 2], [4, 6, 7, 5]]
-    )
-    nf = 6
+    quads = ((0, 2, 6, 4), (1, 5, 7, 3), (0, 4, 5, 1), (2, 3, 7, 6), (0, 1, 3, 2), (4, 6, 7, 5))
     for f in range(6):
         for c in range(4):
-            fv[f, c] = corners[quads[f, c]]
+            corner = quads[f][c]
+            fv[f, c, 0] = box[corner & 1]
+            fv[f, c, 1] = box[2 + ((corner >> 1) & 1)]
+            fv[f, c, 2] = box[4 + ((corner >> 2) & 1)]
         fn[f] = 4
+    nf = 6
     size = max(box[1] - box[0], box[3] - box[2], box[5] - box[4])
     tol = 1e-12 * size
     tmp = np.empty((VM, 3))
     cap = np.empty((2 * FM, 3))
+    ang = np.empty(2 * FM)
     for k in range(P):
-        pl = planes[k]
-        nrm = np.sqrt(pl[0] ** 2 + pl[1] ** 2 + pl[2] ** 2)
+        nrm = np.sqrt(planes[k, 0] ** 2 + planes[k, 1] ** 2 + planes[k, 2] ** 2)
         if nrm == 0.0:
             continue
+        a = planes[k, 0] / nrm
+        b = planes[k, 1] / nrm
+        c3 = planes[k, 2] / nrm
+        d = planes[k, 3] / nrm
         ncap = 0
         nf2 = 0
         for f in range(nf):
             n = fn[f]
             nt = 0
+            d1 = a * fv[f, 0, 0] + b * fv[f, 0, 1] + c3 * fv[f, 0, 2] + d
             for c in range(n):
-                p0 = fv[f, c]
-                p1 = fv[f, (c + 1) % n]
-                d0 = (pl[0] * p0[0] + pl[1] * p0[1] + pl[2] * p0[2] + pl[3]) / nrm
-                d1 = (pl[0] * p1[0] + pl[1] * p1[1] + pl[2] * p1[2] + pl[3]) / nrm
-                if d0 >= 0.0:
-                    if nt < VM:
-                        tmp[nt] = p0
-                        nt += 1
+                c1 = c + 1 if c + 1 < n else 0
+                d0 = d1
+                d1 = a * fv[f, c1, 0] + b * fv[f, c1, 1] + c3 * fv[f, c1, 2] + d
+                if d0 >= 0.0 and nt < VM:
+                    for ax in range(3):
+                        tmp[nt, ax] = fv[f, c, ax]
+                    nt += 1
                 if (d0 >= 0.0) != (d1 >= 0.0):
                     t = d0 / (d0 - d1)
-                    q = p0 + t * (p1 - p0)
                     if nt < VM:
-                        tmp[nt] = q
+                        for ax in range(3):
+                            tmp[nt, ax] = fv[f, c, ax] + t * (fv[f, c1, ax] - fv[f, c, ax])
+                        if ncap < cap.shape[0]:
+                            for ax in range(3):
+                                cap[ncap, ax] = tmp[nt, ax]
+                            ncap += 1
                         nt += 1
-                    if ncap < cap.shape[0]:
-                        cap[ncap] = q
-                        ncap += 1
             if nt >= 3:
                 for c in range(nt):
-                    fv[nf2, c] = tmp[c]
+                    for ax in range(3):
+                        fv[nf2, c, ax] = tmp[c, ax]
                 fn[nf2] = nt
                 nf2 += 1
         nf = nf2
         if ncap >= 3 and nf < FM:
-            # order the cap's points by angle about their centroid in the plane
-            cen = np.zeros(3)
+            # order the cap's points by angle about their centroid, in the plane's (u, v)
+            cx = 0.0
+            cy = 0.0
+            cz = 0.0
             for c in range(ncap):
-                cen += cap[c]
-            cen /= ncap
-            nvec = np.array([pl[0], pl[1], pl[2]]) / nrm
-            u = np.array([1.0, 0.0, 0.0])
-            if abs(nvec[0]) > 0.9:
-                u = np.array([0.0, 1.0, 0.0])
-            u = u - np.dot(u, nvec) * nvec
-            u /= np.sqrt(np.dot(u, u))
-            v = np.cross(nvec, u)
-            ang = np.empty(ncap)
+                cx += cap[c, 0]
+                cy += cap[c, 1]
+                cz += cap[c, 2]
+            cx /= ncap
+            cy /= ncap
+            cz /= ncap
+            ux, uy, uz = (0.0, 1.0, 0.0) if abs(a) > 0.9 else (1.0, 0.0, 0.0)
+            dot = ux * a + uy * b + uz * c3
+            ux -= dot * a
+            uy -= dot * b
+            uz -= dot * c3
+            un = np.sqrt(ux * ux + uy * uy + uz * uz)
+            ux /= un
+            uy /= un
+            uz /= un
+            vx = b * uz - c3 * uy
+            vy = c3 * ux - a * uz
+            vz = a * uy - b * ux
             for c in range(ncap):
-                dd = cap[c] - cen
-                ang[c] = np.arctan2(np.dot(dd, v), np.dot(dd, u))
-            order = np.argsort(ang)
+                dx = cap[c, 0] - cx
+                dy = cap[c, 1] - cy
+                dz = cap[c, 2] - cz
+                ang[c] = np.arctan2(dx * vx + dy * vy + dz * vz, dx * ux + dy * uy + dz * uz)
+            order = np.argsort(ang[:ncap])
             m = 0
             for c in range(ncap):
-                q = cap[order[c]]
+                o = order[c]
                 if m > 0:
-                    dd = q - fv[nf, m - 1]
-                    if np.sqrt(np.dot(dd, dd)) <= tol:
+                    dx = cap[o, 0] - fv[nf, m - 1, 0]
+                    dy = cap[o, 1] - fv[nf, m - 1, 1]
+                    dz = cap[o, 2] - fv[nf, m - 1, 2]
+                    if np.sqrt(dx * dx + dy * dy + dz * dz) <= tol:
                         continue
                 if m < VM:
-                    fv[nf, m] = q
+                    for ax in range(3):
+                        fv[nf, m, ax] = cap[o, ax]
                     m += 1
             if m >= 3:
                 fn[nf] = m
@@ -1115,15 +1339,18 @@ def clip_polyhedron(box, planes):
     no = 0
     for f in range(nf):
         for c in range(fn[f]):
-            q = fv[f, c]
             dup = False
             for o in range(no):
-                dd = out[o] - q
-                if abs(dd[0]) <= tol and abs(dd[1]) <= tol and abs(dd[2]) <= tol:
+                if (
+                    abs(out[o, 0] - fv[f, c, 0]) <= tol
+                    and abs(out[o, 1] - fv[f, c, 1]) <= tol
+                    and abs(out[o, 2] - fv[f, c, 2]) <= tol
+                ):
                     dup = True
                     break
             if not dup:
-                out[no] = q
+                for ax in range(3):
+                    out[no, ax] = fv[f, c, ax]
                 no += 1
     return out[:no].copy()
 
@@ -1146,6 +1373,99 @@ def _bilinear_rgb(img, off, h, w, u, v, out):
         out[c] = a * (1 - fy) + b * fy
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def pool_visibility(depth, off, hw, out, out_off):
+    """Pool depth maps for the texture's visibility test: one read instead of four.
+
+    ``out`` of map i is (h + 1, w + 1): entry (a, b) is the largest finite depth among the
+    taps at rows ``clamp(a - 1), clamp(a)`` and columns ``clamp(b - 1), clamp(b)`` (indices
+    clamped to the map), or -1 where all four are NaN. So the 2x2 taps around a point whose
+    floored map coordinates are (i0, j0) are ``out[clamp(i0, -1, h - 1) + 1,
+    clamp(j0, -1, w - 1) + 1]``.
+
+    Parameters
+    ----------
+    depth : (sum h_i w_i,) float32, the maps row by row (NaN where empty)
+    off : (N,) int64; hw : (N, 2) int64
+    out : (sum (h_i + 1) (w_i + 1),) float32, written
+    out_off : (N,) int64, where map i starts in ``out``
+    """
+    for i in range(off.shape[0]):
+        h = hw[i, 0]
+        w = hw[i, 1]
+        row = np.empty(w + 1, np.float32)  # the pair maxima of one input row
+        prev = np.empty(w + 1, np.float32)
+        for a in range(h + 1):
+            r = min(a, h - 1)
+            base = off[i] + r * w
+            if a <= h - 1:
+                # m = x if x > m else m: NaN never wins, so empty taps are skipped
+                for b in range(w + 1):
+                    m = np.float32(-1.0)
+                    x0 = depth[base + min(max(b - 1, 0), w - 1)]
+                    x1 = depth[base + min(b, w - 1)]
+                    m = x0 if x0 > m else m
+                    m = x1 if x1 > m else m
+                    row[b] = m
+            o = out_off[i] + a * (w + 1)
+            if a == 0 or a == h:
+                for b in range(w + 1):  # rows clamp(a - 1) and clamp(a) are the same
+                    out[o + b] = row[b] if a == 0 else prev[b]
+            else:
+                for b in range(w + 1):
+                    out[o + b] = max(row[b], prev[b])
+            if a <= h - 1:
+                for b in range(w + 1):
+                    prev[b] = row[b]
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def zbuffer_view(depth, normals, origin, dmat, rot, eyes, projs, hw, off, out):
+    """Z-buffers of a view's hull points in several cameras (the texture's "points" test).
+
+    Each valid pixel of the view becomes the point ``origin + depth * dmat @ (x, y, 1)``
+    with the world normal ``rot.T @ normal``; camera c draws the points whose normal faces
+    it, as :func:`zbuffer_points` does.
+
+    Parameters
+    ----------
+    depth : (H, W) float32, the view's depth (NaN off the hull)
+    normals : (H, W, 3) float32, unit normals in the view's camera space
+    origin : (3,) float64; dmat : (3, 3) float64, the view's rays
+    rot : (3, 3) float64, the view's world-to-camera rotation
+    eyes : (N, 3) float64, camera centres; projs : (N, 3, 4) float64, projections
+    hw : (N, 2) int64; off : (N,) int64, where z-buffer c starts in ``out``
+    out : (sum h_c w_c,) float32, written: nearest depth per pixel, NaN where none
+    """
+    H, W = depth.shape
+    n = 0
+    for y in range(H):
+        for x in range(W):
+            n += depth[y, x] == depth[y, x]
+    pts = np.empty((n, 3))
+    nrm = np.empty((n, 3))
+    m = 0
+    for y in range(H):
+        for x in range(W):
+            d = np.float64(depth[y, x])
+            if not d == d:
+                continue
+            for ax in range(3):
+                pts[m, ax] = origin[ax] + d * (dmat[ax, 0] * x + dmat[ax, 1] * y + dmat[ax, 2])
+                nrm[m, ax] = (
+                    rot[0, ax] * normals[y, x, 0]
+                    + rot[1, ax] * normals[y, x, 1]
+                    + rot[2, ax] * normals[y, x, 2]
+                )
+            m += 1
+    for c in prange(eyes.shape[0]):
+        h = hw[c, 0]
+        w = hw[c, 1]
+        zb = out[off[c] : off[c] + h * w].reshape((h, w))
+        zb[:] = np.nan
+        zbuffer_points(pts, nrm, eyes[c], projs[c], zb)
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def blend_texture(
     depth,
@@ -1162,6 +1482,7 @@ def blend_texture(
     vis_hw,
     k_blend,
     tol,
+    row_order,
     color_out,
     seen_out,
 ):
@@ -1176,10 +1497,13 @@ def blend_texture(
     img : (sum H_i W_i, 3) float32, the reference images' pixels, row by row
     img_off : (N,) int64, first row of image i in ``img``; img_hw : (N, 2) int64
     vis_p : (N, 3, 4) float64, projection matrices of the visibility depth maps
-    vis_depth : (sum h_i w_i,) float32, each reference camera's own hull depth (NaN off it)
-    vis_off : (N,) int64; vis_hw : (N, 2) int64
+    vis_depth : (sum (h_i + 1) (w_i + 1),) float32, each reference camera's own hull depth
+        pooled by :func:`pool_visibility` (the largest of each 2x2 block of taps, -1 where
+        there is none); vis_off : (N,) int64 into it; vis_hw : (N, 2) int64, the (h_i, w_i)
+        of the unpooled maps
     k_blend : int, how many of the nearest (by ray angle) cameras that see a point are blended
     tol : float, relative depth tolerance of the visibility test
+    row_order : (H,) int64, the order rows are handed to threads (load balance)
     color_out : (H, W, 3) float32, written; black where no camera's image holds the point
     seen_out : (H, W) uint64, written: bit i set where camera i sees the point
 
@@ -1193,7 +1517,8 @@ def blend_texture(
     """
     H, W = depth.shape
     N = cam_p.shape[0]
-    for y in prange(H):
+    for yi in prange(H):
+        y = row_order[yi]
         pen = np.empty(N)
         idx = np.empty(N, np.int64)
         us = np.empty(N)
@@ -1249,16 +1574,10 @@ def blend_texture(
                 ) * iqz
                 vh = vis_hw[i, 0]
                 vw = vis_hw[i, 1]
-                j0 = int(np.floor(qu))
-                i0 = int(np.floor(qv))
-                dmax = -1.0
-                for di in range(2):
-                    for dj in range(2):
-                        ii = min(max(i0 + di, 0), vh - 1)
-                        jj = min(max(j0 + dj, 0), vw - 1)
-                        dv = vis_depth[vis_off[i] + ii * vw + jj]
-                        if dv == dv and dv > dmax:
-                            dmax = dv
+                # the largest of the 2x2 taps around (qu, qv), read from the pooled map
+                a = min(max(int(np.floor(qv)), -1), vh - 1) + 1
+                b = min(max(int(np.floor(qu)), -1), vw - 1) + 1
+                dmax = vis_depth[vis_off[i] + a * (vw + 1) + b]
                 cx = X0 - cam_c[i, 0]
                 cy = X1 - cam_c[i, 1]
                 cz = X2 - cam_c[i, 2]
@@ -1512,6 +1831,55 @@ def march_grid(H, W, origin, dmat, lo, step, occ, depth_out):
                         break
                 if t > t1:
                     break
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def convex_hull_2d(pts):
+    """Convex hull of points (Andrew's monotone chain), counter-clockwise, no repeats.
+
+    Parameters
+    ----------
+    pts : (n, 2) float64
+
+    Returns
+    -------
+    (m, 2) float64, the hull's corners in order (collinear points dropped); the unique
+    points themselves when there are at most two.
+    """
+    n = pts.shape[0]
+    o1 = np.argsort(pts[:, 1], kind="mergesort")
+    o2 = np.argsort(pts[o1, 0], kind="mergesort")
+    order = o1[o2]  # by x, then y
+    p = np.empty((n, 2))
+    m = 0
+    for k in range(n):
+        q = order[k]
+        if m > 0 and pts[q, 0] == p[m - 1, 0] and pts[q, 1] == p[m - 1, 1]:
+            continue
+        p[m, 0] = pts[q, 0]
+        p[m, 1] = pts[q, 1]
+        m += 1
+    if m <= 2:
+        return p[:m].copy()
+    out = np.empty((2 * m, 2))
+    h = 0
+    for sweep in range(2):
+        base = h
+        for k in range(m):
+            q = k if sweep == 0 else m - 1 - k
+            while h - base >= 2:
+                ax = out[h - 1, 0] - out[h - 2, 0]
+                ay = out[h - 1, 1] - out[h - 2, 1]
+                bx = p[q, 0] - out[h - 2, 0]
+                by = p[q, 1] - out[h - 2, 1]
+                if ax * by - ay * bx > 0.0:
+                    break
+                h -= 1
+            out[h, 0] = p[q, 0]
+            out[h, 1] = p[q, 1]
+            h += 1
+        h -= 1  # each chain's last point starts the other
+    return out[:h].copy()
 
 
 @njit(cache=True, error_model="numpy")

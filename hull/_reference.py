@@ -396,3 +396,42 @@ def zbuffer_points_reference(points, normals, eye, P, shape: tuple[int, int]) ->
     np.minimum.at(zb, (i[ok] * w + j[ok]).astype(np.int64), d[ok])
     zb[np.isinf(zb)] = np.nan
     return zb.reshape(h, w).astype(np.float32)
+
+
+def convex_hull_2d_reference(pts: np.ndarray) -> np.ndarray:
+    """Convex hull of (n, 2) points: Andrew's monotone chain over Python lists.
+
+    Counter-clockwise (in x right, y up terms; clockwise on screen with y down), collinear
+    points dropped, the unique points themselves when there are at most two.
+    """
+    p = np.unique(np.asarray(pts, np.float64), axis=0)
+    if len(p) <= 2:
+        return p
+    p = p[np.lexsort((p[:, 1], p[:, 0]))]
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    chains = []
+    for seq in (p, p[::-1]):
+        chain: list = []
+        for q in seq:
+            while len(chain) >= 2 and cross(chain[-2], chain[-1], q) <= 0:
+                chain.pop()
+            chain.append(q)
+        chains.append(chain[:-1])
+    return np.array(chains[0] + chains[1])
+
+
+def pool_visibility_reference(depth: np.ndarray) -> np.ndarray:
+    """(h + 1, w + 1) float32: the largest finite depth among the 2x2 taps, clamped to the
+    map, whose floored coordinates are (a - 1, b - 1); -1 where all four are NaN."""
+    h, w = depth.shape
+    out = np.empty((h + 1, w + 1), np.float32)
+    for a in range(h + 1):
+        for b in range(w + 1):
+            rows = {min(max(a - 1, 0), h - 1), min(a, h - 1)}
+            cols = {min(max(b - 1, 0), w - 1), min(b, w - 1)}
+            taps = [depth[r, c] for r in rows for c in cols if np.isfinite(depth[r, c])]
+            out[a, b] = max(taps) if taps else -1.0
+    return out

@@ -17,7 +17,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from .visual_hull import HullDepth, HullFrame, _centre, _check_camera, _projection, hull_depth
+from .visual_hull import (
+    HullDepth,
+    HullFrame,
+    _centre,
+    _check_camera,
+    _projection,
+    _row_order,
+    hull_depth,
+)
 
 
 @dataclass(frozen=True)
@@ -155,14 +163,21 @@ def reference_depths(frame: HullFrame, scale: float = 0.5) -> tuple[HullDepth, .
 
 
 def _visibility_arrays(refs) -> tuple:
-    """The reference depth maps packed for the blending kernel: projections, depths, offsets, sizes."""
+    """The reference depth maps packed for the blending kernel: projections, pooled depths
+    (:func:`hull._kernels.pool_visibility`), their offsets, and the maps' sizes."""
     vis_hw = np.array([r.depth.shape for r in refs], np.int64)
-    return (
-        np.array([_projection(r.camera) for r in refs]),
-        np.concatenate([r.depth.ravel() for r in refs]).astype(np.float32),
-        np.concatenate([[0], np.cumsum(vis_hw[:, 0] * vis_hw[:, 1])[:-1]]).astype(np.int64),
-        vis_hw,
-    )
+    off = np.concatenate([[0], np.cumsum(vis_hw[:, 0] * vis_hw[:, 1])[:-1]]).astype(np.int64)
+    depth = np.concatenate([r.depth.ravel() for r in refs]).astype(np.float32, copy=False)
+    return (*_pooled(depth, off, vis_hw, [r.camera for r in refs]), vis_hw)
+
+
+def _pooled(depth: np.ndarray, off: np.ndarray, hw: np.ndarray, cams) -> tuple:
+    """Projections, pooled maps and their offsets for flat depth maps seen by ``cams``."""
+    sizes = (hw[:, 0] + 1) * (hw[:, 1] + 1)
+    pooled_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    pooled = np.empty(int(sizes.sum()), np.float32)
+    K.pool_visibility(depth, off, hw, pooled, pooled_off)
+    return np.array([_projection(c) for c in cams]), pooled, pooled_off
 
 
 def point_reference_depths(
@@ -187,27 +202,44 @@ def point_reference_depths(
     tuple of N HullDepth
         Depth (float32 metres, NaN where no point landed) in each scaled reference camera.
     """
-    cam = hull.camera
-    Kinv = np.linalg.inv(np.asarray(cam.K, np.float64))
-    R = np.asarray(cam.R, np.float64)
-    t = np.asarray(cam.t, np.float64).reshape(3)
-    v, u = np.nonzero(hull.mask)
-    z = hull.depth[v, u].astype(np.float64)
-    p_cam = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ Kinv.T * z[:, None]
-    points = np.ascontiguousarray((p_cam - t) @ R)  # R^T (p - t) for row vectors
+    cams = [
+        ref.scaled(scale) if scale != 1.0 and hasattr(ref, "scaled") else ref
+        for ref in frame.cameras
+    ]
+    zb, off, hw = _point_zbuffers(hull, normals, cams)
+    maps = []
+    for c, o, (h, w) in zip(cams, off, hw, strict=True):
+        z = zb[o : o + h * w].reshape(h, w)
+        maps.append(HullDepth(z, np.isfinite(z), c, np.zeros(z.shape, bool)))
+    return tuple(maps)
+
+
+def _point_zbuffers(hull: HullDepth, normals: np.ndarray, cams) -> tuple:
+    """Z-buffers of the view's hull points in ``cams``: flat float32 maps, offsets, sizes."""
     n = np.asarray(normals)
     if n.shape != hull.depth.shape + (3,):
         raise ValueError(
             f"normals: expected shape {hull.depth.shape + (3,)} to match the hull depth, got {n.shape}"
         )
-    n_world = np.ascontiguousarray(n[v, u].astype(np.float64) @ R)
-    maps = []
-    for ref in frame.cameras:
-        c = ref.scaled(scale) if scale != 1.0 and hasattr(ref, "scaled") else ref
-        zb = np.full((int(c.height), int(c.width)), np.nan, np.float32)
-        K.zbuffer_points(points, n_world, _centre(c), _projection(c), zb)
-        maps.append(HullDepth(zb, np.isfinite(zb), c, np.zeros(zb.shape, bool)))
-    return tuple(maps)
+    cam = hull.camera
+    Kv = np.asarray(cam.K, np.float64)
+    Rv = np.asarray(cam.R, np.float64)
+    hw = np.array([(int(c.height), int(c.width)) for c in cams], np.int64)
+    off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
+    zb = np.empty(int((hw[:, 0] * hw[:, 1]).sum()), np.float32)
+    K.zbuffer_view(
+        np.ascontiguousarray(hull.depth, dtype=np.float32),
+        np.ascontiguousarray(n, dtype=np.float32),
+        _centre(cam),
+        Rv.T @ np.linalg.inv(Kv),
+        Rv,
+        np.array([_centre(c) for c in cams]),
+        np.array([_projection(c) for c in cams]),
+        hw,
+        off,
+        zb,
+    )
+    return zb, off, hw
 
 
 def texture(
@@ -262,9 +294,10 @@ def texture(
     if cfg.visibility == "points":
         if normals is None:
             raise ValueError("normals: visibility='points' needs the virtual view's normals")
-        vis_p, vis_depth, vis_off, vis_hw = _visibility_arrays(
-            point_reference_depths(frame, hull, normals, cfg.visibility_scale)
-        )
+        s = cfg.visibility_scale
+        cams = [c.scaled(s) if s != 1.0 and hasattr(c, "scaled") else c for c in frame.cameras]
+        zb, zb_off, vis_hw = _point_zbuffers(hull, normals, cams)
+        vis_p, vis_depth, vis_off = _pooled(zb, zb_off, vis_hw, cams)
     else:
         key = ("visibility_arrays", float(cfg.visibility_scale))
         if key not in frame._cache:
@@ -288,6 +321,7 @@ def texture(
         vis_hw,
         int(min(cfg.blend_cameras, N)),
         float(cfg.visibility_tolerance),
+        _row_order(H),
         color,
         seen,
     )

@@ -213,7 +213,7 @@ def _centre(cam) -> np.ndarray:
     return -R.T @ np.asarray(cam.t, dtype=np.float64).reshape(3)
 
 
-def _as_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
+def _checked_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
     arr = np.asarray(m)
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[:, :, 0]
@@ -223,24 +223,33 @@ def _as_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
         raise ValueError(
             f"{where}: expected shape {shape} (height, width) to match its camera, got {arr.shape}"
         )
-    if arr.dtype == np.bool_:
-        out = arr.astype(np.float32)
-    elif arr.dtype == np.uint8:
-        out = arr.astype(np.float32) / 255.0
-    elif arr.dtype == np.uint16:
-        out = arr.astype(np.float32) / 65535.0
-    elif np.issubdtype(arr.dtype, np.floating):
-        out = arr.astype(np.float32, copy=False)
-        if not np.all(np.isfinite(out)):
-            raise ValueError(f"{where}: expected finite mask values, got NaN or Inf")
-    elif np.issubdtype(arr.dtype, np.integer):
-        out = arr.astype(np.float32)
-    else:
+    if not (
+        arr.dtype == np.bool_
+        or np.issubdtype(arr.dtype, np.integer)
+        or np.issubdtype(arr.dtype, np.floating)
+    ):
         raise TypeError(f"{where}: expected a bool, integer or float mask, got dtype {arr.dtype}")
-    return np.ascontiguousarray(out)
+    return arr
+
+
+def _mask_into(arr: np.ndarray, out: np.ndarray) -> None:
+    """Write a mask as 0..1 float32 values: bool as 0/1, uint8 / 255, uint16 / 65535, other
+    integers and floats as given."""
+    if arr.dtype == np.uint8:
+        np.multiply(arr, np.float32(1.0 / 255.0), out=out)
+    elif arr.dtype == np.uint16:
+        np.multiply(arr, np.float32(1.0 / 65535.0), out=out)
+    else:
+        np.copyto(out, arr, casting="unsafe")
 
 
 def _check_inputs(cameras, masks):
+    """Checked cameras and masks, and room for the masks as 0..1 float32 in one flat array.
+
+    Returns ``cameras`` (tuple), the checked mask arrays (list), their (H_i, W_i) float32
+    views into the flat array (not yet written: see :func:`_mask_into`) and the flat
+    array's ``(flat, offsets, sizes)``: mask i is ``flat[offsets[i]:][: H_i * W_i]``.
+    """
     if isinstance(cameras, np.ndarray) or not isinstance(cameras, Sequence):
         cameras = list(cameras)
     cameras = tuple(cameras)
@@ -255,11 +264,19 @@ def _check_inputs(cameras, masks):
         )
     for i, cam in enumerate(cameras):
         _check_camera(cam, f"cameras[{i}]")
-    out = tuple(
-        _as_mask(m, f"masks[{i}]", (int(c.height), int(c.width)))
+    arrs = [
+        _checked_mask(m, f"masks[{i}]", (int(c.height), int(c.width)))
         for i, (m, c) in enumerate(zip(masks, cameras, strict=True))
+    ]
+    hw = np.array([a.shape for a in arrs], np.int64)
+    sizes = hw[:, 0] * hw[:, 1]
+    off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    flat = np.empty(int(sizes.sum()), np.float32)
+    views = tuple(
+        flat[o : o + s].reshape(int(shape[0]), int(shape[1]))
+        for o, s, shape in zip(off, sizes, hw, strict=True)
     )
-    return cameras, out
+    return cameras, arrs, views, (flat, off, hw)
 
 
 # --------------------------------------------------------------------- frame preparation
@@ -285,16 +302,22 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
     ValueError, TypeError
         Counts that do not match, a mask of the wrong size, a camera with NaN.
     """
-    cameras, fmasks = _check_inputs(cameras, masks)
+    cameras, arrs, fmasks, flat_masks = _check_inputs(cameras, masks)
     thr = float(cfg.threshold)
-    slots, is_edge, lines, fully, nonempty = [], [], [], [], []
-    for sl, ie, ln, bbox, shape in _map_cameras(
-        lambda m: _contour_loops(m, thr, cfg.subpixel), fmasks
-    ):
+
+    def contour(i):
+        _mask_into(arrs[i], fmasks[i])
+        if np.issubdtype(arrs[i].dtype, np.floating) and not np.isfinite(fmasks[i]).all():
+            raise ValueError(f"masks[{i}]: expected finite mask values, got NaN or Inf")
+        return _contour_loops(fmasks[i], thr, cfg.subpixel)
+
+    slots, is_edge, lines, extents, fully, nonempty = [], [], [], [], [], []
+    for sl, ie, ln, bbox, ext, shape in _map_cameras(contour, range(len(cameras))):
         i0, i1, j0, j1 = bbox
         slots.append(sl)
         is_edge.append(ie)
         lines.append(ln)
+        extents.append(ext)
         ok = bool(i0 <= i1)
         nonempty.append(ok)
         H, W = shape
@@ -323,7 +346,7 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
         carve = np.zeros(len(cameras), bool)
     poly, box = (None, None)
     if not empty:
-        poly, box = _bounding_polyhedron(cameras, fmasks, slots, carve & nonempty, cfg)
+        poly, box = _bounding_polyhedron(cameras, extents, carve & nonempty, cfg)
         if poly is not None and len(poly) == 0:
             warnings.warn(
                 "masks: the silhouette cones have no common region; the hull is empty",
@@ -332,7 +355,7 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
             )
             empty = True
             poly, box = None, None
-    return HullFrame(
+    frame = HullFrame(
         cameras=cameras,
         masks=fmasks,
         cfg=cfg,
@@ -345,6 +368,8 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
         box=box,
         empty=empty,
     )
+    frame._cache["flat_masks"] = flat_masks
+    return frame
 
 
 def _map_cameras(fn, items):
@@ -365,18 +390,10 @@ _POOL = None
 
 def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool):
     """A silhouette's contour as closed loops in centred image coordinates, with each edge's
-    homogeneous line, the silhouette's pixel bounding box and the mask's shape."""
-    contour = K.contour_linear if subpixel else K.contour_pixel
-    v, e, bbox = contour(mask, thr)
-    sl, ie = K.chain_loops(v, e)
-    sl -= _image_centre(mask.shape)
-    nxt = np.roll(sl, -1, axis=0)
-    ln = np.empty((len(sl), 3))
-    ln[:, 0] = sl[:, 1] - nxt[:, 1]
-    ln[:, 1] = nxt[:, 0] - sl[:, 0]
-    ln[:, 2] = sl[:, 0] * nxt[:, 1] - sl[:, 1] * nxt[:, 0]
-    ln[~ie] = 0.0
-    return sl, ie, ln, tuple(int(b) for b in bbox), mask.shape
+    homogeneous line, the silhouette's pixel bounding box, the contour's extents (for the
+    bounding octagon) and the mask's shape."""
+    sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel)
+    return sl, ie, ln, tuple(int(b) for b in bbox), ext, mask.shape
 
 
 def _image_centre(shape) -> np.ndarray:
@@ -392,23 +409,21 @@ def _centred_projection(cam) -> np.ndarray:
     return P - np.outer(np.array([c[0], c[1], 0.0]), P[2])
 
 
-def _octagon_lines(slots: np.ndarray, shape, margin: float) -> list[np.ndarray]:
-    """Image lines l (l . (u, v, 1) >= 0 inside) of a bounding octagon of a contour.
+def _octagon_lines(extents: np.ndarray, margin: float) -> np.ndarray:
+    """(8, 3) image lines l (l . (u, v, 1) >= 0 inside) of a contour's bounding octagon.
 
-    ``slots`` are the contour's vertices in centred coordinates: the silhouette lies within
-    their extents along x, y, x + y and x - y.
+    ``extents`` (4, 2) are the contour's [min, max] along x, y, x + y and x - y in image
+    coordinates (from :func:`hull._kernels.contour_loops`), widened by ``margin`` pixels.
     """
-    pts = slots + _image_centre(shape)
-    lines = []
-    for a, b in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (1.0, -1.0)):
-        proj = a * pts[:, 0] + b * pts[:, 1]
+    lines = np.empty((8, 3))
+    for r, (a, b) in enumerate(((1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (1.0, -1.0))):
         pad = margin * (abs(a) + abs(b))
-        lines.append(np.array([a, b, -(proj.min() - pad)]))  # a u + b v - lo >= 0
-        lines.append(np.array([-a, -b, proj.max() + pad]))  # hi - a u - b v >= 0
+        lines[2 * r] = (a, b, -(extents[r, 0] - pad))  # a u + b v - lo >= 0
+        lines[2 * r + 1] = (-a, -b, extents[r, 1] + pad)  # hi - a u - b v >= 0
     return lines
 
 
-def _bounding_polyhedron(cameras, masks, slots, use, cfg: HullConfig):
+def _bounding_polyhedron(cameras, extents, use, cfg: HullConfig):
     """Vertices and bounding box of a convex polyhedron holding the hull, or (None, None).
 
     Cut from the cones of the bounding octagons of the silhouettes of the cameras in ``use``
@@ -417,8 +432,7 @@ def _bounding_polyhedron(cameras, masks, slots, use, cfg: HullConfig):
     planes = []
     for i in np.flatnonzero(use):
         P = _projection(cameras[i])
-        for line in _octagon_lines(slots[i], masks[i].shape, cfg.bounds_margin_px):
-            planes.append(line @ P)
+        planes.extend(_octagon_lines(extents[i], cfg.bounds_margin_px) @ P)
         planes.append(P[2].copy())  # in front of the camera
     centres = np.array([_centre(c) for c in cameras])
     if cfg.bounds is not None:
@@ -502,32 +516,8 @@ def _spans(poly: np.ndarray | None, virtual, H: int, W: int) -> np.ndarray:
     u = uv[:, 0] / uv[:, 2]
     v = uv[:, 1] / uv[:, 2]
     pts = np.stack([u, v], axis=1)
-    hull = _convex_hull_2d(pts)
-    K.polygon_spans(np.ascontiguousarray(hull, dtype=np.float64).reshape(-1, 2), H, W, spans)
+    K.polygon_spans(K.convex_hull_2d(np.ascontiguousarray(pts, dtype=np.float64)), H, W, spans)
     return spans
-
-
-def _convex_hull_2d(pts: np.ndarray) -> np.ndarray:
-    """Convex hull (Andrew's monotone chain), counter-clockwise, without repeated points."""
-    p = np.unique(pts, axis=0)
-    if len(p) <= 2:
-        return p
-    p = p[np.lexsort((p[:, 1], p[:, 0]))]
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list = []
-    for q in p:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
-            lower.pop()
-        lower.append(q)
-    upper: list = []
-    for q in p[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
-            upper.pop()
-        upper.append(q)
-    return np.array(lower[:-1] + upper[:-1])
 
 
 def _flat_masks(frame: HullFrame):
@@ -538,6 +528,21 @@ def _flat_masks(frame: HullFrame):
         flat = np.concatenate([m.ravel() for m in frame.masks]).astype(np.float32, copy=False)
         frame._cache["flat_masks"] = (flat, off, hw)
     return frame._cache["flat_masks"]
+
+
+def _flat_contours(frame: HullFrame):
+    """The frame's contours concatenated (cached): slots (S, 2), is_edge (S,), lines (S, 3),
+    slot offsets (N + 1,) int64, each contour's mean slot (N, 2) and edge count (N,)."""
+    if "flat_contours" not in frame._cache:
+        counts = [len(s) for s in frame.slots]
+        off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        slots = np.ascontiguousarray(np.concatenate(frame.slots).reshape(-1, 2))
+        is_edge = np.ascontiguousarray(np.concatenate(frame.is_edge).astype(bool))
+        lines = np.ascontiguousarray(np.concatenate(frame.lines).reshape(-1, 3))
+        means = np.array([s.mean(axis=0) if len(s) else (0.0, 0.0) for s in frame.slots])
+        edges = np.array([int(ie.sum()) for ie in frame.is_edge], np.int64)
+        frame._cache["flat_contours"] = (slots, is_edge, lines, off, means, edges)
+    return frame._cache["flat_contours"]
 
 
 def _view_setup(frame: HullFrame, virtual):
@@ -573,16 +578,22 @@ def _view_setup(frame: HullFrame, virtual):
     return H, W, origin, dmat, near, far, keep, coincident
 
 
-def _box_in_view(box: np.ndarray, cam) -> bool:
+def _boxes_in_view(box: np.ndarray | None, cams) -> np.ndarray:
+    """(n,) bool: the box lies in front of each camera and inside its image."""
+    out = np.zeros(len(cams), bool)
+    if box is None:
+        return out
     corners = np.array(np.meshgrid(box[0:2], box[2:4], box[4:6], indexing="ij")).reshape(3, -1).T
-    P = _projection(cam)
-    h = corners @ P[:, :3].T + P[:, 3]
-    if not np.all(h[:, 2] > 0):
-        return False
-    u = h[:, 0] / h[:, 2]
-    v = h[:, 1] / h[:, 2]
-    Wc, Hc = int(cam.width), int(cam.height)
-    return bool(np.all((u > -0.5) & (u < Wc - 0.5) & (v > -0.5) & (v < Hc - 0.5)))
+    for k, cam in enumerate(cams):
+        P = _projection(cam)
+        h = corners @ P[:, :3].T + P[:, 3]
+        if not np.all(h[:, 2] > 0):
+            continue
+        u = h[:, 0] / h[:, 2]
+        v = h[:, 1] / h[:, 2]
+        Wc, Hc = int(cam.width), int(cam.height)
+        out[k] = bool(np.all((u > -0.5) & (u < Wc - 0.5) & (v > -0.5) & (v < Hc - 0.5)))
+    return out
 
 
 def hull_depth(frame: HullFrame, virtual) -> HullDepth:
@@ -668,89 +679,48 @@ def _run_kernel(frame: HullFrame, virtual):
                 extra,
             )
     n = len(keep)
+    slots, is_edge, lines, slot_off, slot_means, edge_counts = _flat_contours(frame)
     cam_h = np.empty((n, 3, 3))
     cam_e = np.empty((n, 3))
     cam_ref = np.empty((n, 2))
     cam_rect = np.empty((n, 4))
     cam_full = np.zeros(n, bool)
-    cam_pmin = np.empty(n)
-    cam_scale = np.empty(n)
     cam_nbins = np.empty(n, np.int64)
-    bin_off = np.zeros(n, np.int64)
-    slot_off = np.zeros(n + 1, np.int64)
     for k, i in enumerate(keep):
-        slot_off[k + 1] = slot_off[k] + len(frame.slots[i])
-    S = int(slot_off[n])
-    recs = np.empty((S, 10), np.float32)
-    bin_starts, bin_lists, bin_dirs, item_rs = [], [], [], []
-    nb_tot = 0
-    ni_tot = 0
-    max_items = 1
-
-    def bins_of(k):
-        i = keep[k]
         cam = frame.cameras[i]
         P = _centred_projection(cam)
         e = P @ np.append(origin, 1.0)
         h = P[:, :3] @ dmat
         # a common positive scale keeps the numbers near 1 (the signs carry the meaning)
         sc = 1.0 / max(np.abs(e).max(), np.abs(h).max())
-        e *= sc
-        h *= sc
-        sl = frame.slots[i]
-        ie = frame.is_edge[i]
-        if len(sl):
-            c = sl.mean(axis=0)
-            g = c * e[2] - e[:2]
-            gn = np.linalg.norm(g)
-            ref = g / gn if gn > 1e-300 else np.array([1.0, 0.0])
-        else:
-            ref = np.array([1.0, 0.0])
-        nbins = max(16, int(cfg.bins_per_edge * int(ie.sum())))
-        a0, a1 = slot_off[k], slot_off[k + 1]
-        out = K.build_bins(sl, ie, frame.lines[i], e, ref, nbins, int(a0), recs[a0:a1])
-        return e, h, ref, nbins, out
-
-    for k, (e, h, ref, nbins, (pmin, scale, bstart, items, bdir, ir)) in enumerate(
-        _map_cameras(bins_of, range(n))
-    ):
-        i = keep[k]
-        cam = frame.cameras[i]
-        bin_dirs.append(bdir)
-        item_rs.append(ir)
-        if nbins:
-            max_items = max(max_items, int(np.diff(bstart).max()))
-        cam_h[k] = h
-        cam_e[k] = e
-        cam_ref[k] = ref
+        cam_e[k] = e * sc
+        cam_h[k] = h * sc
+        # the pencil's reference direction: from the epipole toward the contour's centre
+        g = slot_means[i] * cam_e[k, 2] - cam_e[k, :2]
+        gn = np.linalg.norm(g)
+        cam_ref[k] = g / gn if gn > 1e-300 else (1.0, 0.0)
+        cam_nbins[k] = max(16, int(cfg.bins_per_edge * edge_counts[i]))
         Hc, Wc = frame.masks[i].shape
         cx, cy = _image_centre((Hc, Wc))
         cam_rect[k] = (-0.5 - cx, Wc - 0.5 - cx, -0.5 - cy, Hc - 0.5 - cy)
-        cam_full[k] = frame.box is not None and _box_in_view(frame.box, cam)
-        cam_pmin[k] = pmin
-        cam_scale[k] = scale
-        cam_nbins[k] = nbins
-        bin_off[k] = nb_tot
-        bin_starts.append((bstart[:-1] if k < n - 1 else bstart) + ni_tot)
-        bin_lists.append(items)
-        nb_tot += nbins
-        ni_tot += len(items)
-    if n:
-        bin_start = np.concatenate(bin_starts)
-        bin_items = np.concatenate(bin_lists)
-        bin_dir = np.concatenate(bin_dirs)
-        item_r = np.concatenate(item_rs)
-        masks, all_off, all_hw = _flat_masks(frame)
-        mask_hw = all_hw[keep]
-        mask_off = all_off[keep]
-    else:
-        bin_start = np.zeros(1, np.int64)
-        bin_items = np.zeros(0, np.int32)
-        bin_dir = np.zeros((0, 2))
-        item_r = np.zeros((0, 2))
-        masks = np.zeros(0, np.float32)
-        mask_hw = np.zeros((0, 2), np.int64)
-        mask_off = np.zeros(0, np.int64)
+    cam_full[:] = _boxes_in_view(frame.box, [frame.cameras[i] for i in keep])
+    recs = np.zeros((len(slots), 10), np.float32)
+    cam_pmin, cam_scale, bin_off, bin_start, bin_items, bin_dir, item_r, max_items = (
+        K.build_all_bins(
+            slots,
+            is_edge,
+            lines,
+            slot_off,
+            np.asarray(keep, np.int64),
+            cam_e,
+            cam_ref,
+            cam_nbins,
+            recs,
+        )
+    )
+    masks, all_off, all_hw = _flat_masks(frame)
+    mask_hw = np.ascontiguousarray(all_hw[keep]) if n else np.zeros((0, 2), np.int64)
+    mask_off = np.ascontiguousarray(all_off[keep]) if n else np.zeros(0, np.int64)
     spans = _spans(frame.polyhedron, virtual, H, W)
     box = frame.box if frame.box is not None else np.zeros(6)
     depth = np.empty((H, W), np.float32)
@@ -783,7 +753,7 @@ def _run_kernel(frame: HullFrame, virtual):
         recs,
         max_items,
         masks,
-        mask_off.astype(np.int64),
+        mask_off,
         mask_hw,
         K.MODEL_LINEAR if cfg.subpixel else K.MODEL_PIXEL,
         thr,
@@ -865,9 +835,7 @@ def carve_voxels(frame: HullFrame, voxel_size: float, *, smooth: bool = False) -
         )
     step = size / (shape - 1)
     cam_p = np.array([_projection(c) for c in frame.cameras])
-    masks = np.concatenate([m.ravel() for m in frame.masks]).astype(np.float32)
-    hw = np.array([m.shape for m in frame.masks], np.int64)
-    off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
+    masks, off, hw = _flat_masks(frame)
     out = np.empty(tuple(int(s) for s in shape), np.float32)
     cfg = frame.cfg
     K.carve_grid(

@@ -7,7 +7,7 @@ import pytest
 
 from hull import _reference as ref
 from hull.camera import Camera
-from hull.texture import TextureConfig, reference_depths, texture
+from hull.texture import TextureConfig, point_reference_depths, reference_depths, texture
 from hull.viewmaps import ViewMaps, compute_view_maps
 from hull.visual_hull import HullConfig, hull_depth, prepare_frame
 
@@ -184,3 +184,49 @@ def test_point_visibility_agrees_with_hull_visibility_on_a_sphere():
         TextureConfig(visibility="rays")
     with pytest.raises(ValueError, match="normals: visibility='points' needs"):
         texture(frame, images, hd, cfg)
+
+
+def test_pooled_visibility_maps_match_the_reference():
+    from hull import _kernels as K
+
+    rng = np.random.default_rng(3)
+    maps = [rng.uniform(1.0, 3.0, (h, w)).astype(np.float32) for h, w in ((5, 7), (1, 4), (6, 1))]
+    for m in maps:
+        m[rng.random(m.shape) < 0.4] = np.nan  # holes: the pooled map must skip NaN taps
+    hw = np.array([m.shape for m in maps], np.int64)
+    off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
+    sizes = (hw[:, 0] + 1) * (hw[:, 1] + 1)
+    out_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    out = np.empty(int(sizes.sum()), np.float32)
+    K.pool_visibility(np.concatenate([m.ravel() for m in maps]), off, hw, out, out_off)
+    for m, o, (h, w) in zip(maps, out_off, hw, strict=True):
+        got = out[o : o + (h + 1) * (w + 1)].reshape(h + 1, w + 1)
+        np.testing.assert_array_equal(got, ref.pool_visibility_reference(m))
+
+
+def test_point_reference_depths_match_the_point_zbuffer_reference():
+    cams, masks, images = scene(8, 64)
+    frame = prepare_frame(cams, masks)
+    virtual = Camera.look_at([1.5, 1.0, 2.0], [0, 0, 0], width=64, height=64, fov_y_deg=40)
+    hd = hull_depth(frame, virtual)
+    rng = np.random.default_rng(5)
+    normals = rng.normal(size=(64, 64, 3)).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    maps = point_reference_depths(frame, hd, normals, scale=0.5)
+    # the same points and world normals, back-projected in numpy
+    v, u = np.nonzero(hd.mask)
+    p_cam = virtual.camera_rays()[v, u] * hd.depth[v, u, None].astype(np.float64)
+    points = (p_cam - np.asarray(virtual.t).reshape(3)) @ np.asarray(virtual.R)
+    n_world = normals[v, u].astype(np.float64) @ np.asarray(virtual.R)
+    agree = []
+    for m in maps:
+        c = m.camera
+        expected = ref.zbuffer_points_reference(points, n_world, c.center, c.P, m.depth.shape)
+        both = np.isfinite(expected) & np.isfinite(m.depth)
+        # the kernel back-projects in its own order of float64 operations: a point right on
+        # a pixel boundary may round to the neighbour, so a few pixels may differ; where both
+        # hold a depth it is the same to float32 precision
+        agree.append((np.isfinite(expected) == np.isfinite(m.depth)).mean())
+        np.testing.assert_allclose(m.depth[both], expected[both], rtol=1e-5)
+    assert np.isfinite(maps[0].depth).sum() > 50
+    assert min(agree) > 0.99

@@ -42,13 +42,11 @@ def box_corners(half=(0.35, 0.25, 0.3)):
 
 def box_masks(cams, corners):
     """Exact binary masks of a box: pixel centres inside its projected convex outline."""
-    from hull.visual_hull import _convex_hull_2d
-
     out = []
     for c in cams:
         uv, _, valid = c.project(corners)
         assert valid.all()
-        poly = _convex_hull_2d(uv)
+        poly = K.convex_hull_2d(np.ascontiguousarray(uv, dtype=np.float64))
         ys, xs = np.mgrid[0 : c.height, 0 : c.width].astype(np.float64)
         inside = np.ones(xs.shape, bool)
         for k in range(len(poly)):
@@ -202,6 +200,16 @@ def test_bounding_polyhedron_of_a_cube_cut_by_a_plane():
     assert K.clip_polyhedron(box, np.array([[1.0, 0.0, 0.0, -2.0]])).shape == (0, 3)
 
 
+@pytest.mark.parametrize("grid", [True, False])
+def test_convex_hull_kernel_matches_the_reference(grid):
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(1, 40))
+        # integer grids give repeats and collinear points, the cases a hull gets wrong
+        pts = rng.integers(0, 6, (n, 2)).astype(float) if grid else rng.normal(size=(n, 2))
+        np.testing.assert_array_equal(K.convex_hull_2d(pts), ref.convex_hull_2d_reference(pts))
+
+
 # --------------------------------------------------------------------- outside the image
 def test_a_camera_that_sees_part_of_the_object_does_not_carve_the_rest():
     cams = ring(8)
@@ -232,6 +240,15 @@ def test_mask_of_the_wrong_size():
     masks = sphere_masks(cams)
     masks[2] = np.zeros((SIZE, SIZE + 1), np.float32)
     with pytest.raises(ValueError, match=r"masks\[2\]: expected shape \(96, 96\)"):
+        prepare_frame(cams, masks)
+
+
+def test_mask_with_nan_names_the_mask():
+    cams = ring(4)
+    masks = sphere_masks(cams)
+    masks[3] = masks[3].copy()
+    masks[3][5, 7] = np.nan
+    with pytest.raises(ValueError, match=r"masks\[3\]: expected finite mask values"):
         prepare_frame(cams, masks)
 
 
