@@ -81,34 +81,82 @@ def _cmd_bench(args) -> int:
     return 0
 
 
-def _probe_source(args):
-    """The mirror-ball video named by --probe (a data set, or a folder of frames + --probe-camera)."""
-    if not args.probe:
-        return None
-    from hull.camera import Camera
-    from hull.dataset import MANIFEST, Dataset
-
-    from .pipeline import ProbeSource
-
-    probe = Path(args.probe)
-    if (probe / MANIFEST).is_file():
-        return ProbeSource.from_dataset(Dataset(probe))
-    if not probe.is_dir():
-        raise ValueError(f"--probe: {probe} is neither a data set nor a folder of probe frames")
-    if not args.probe_camera:
-        raise ValueError(
-            "--probe-camera: a folder of probe frames needs its camera (a JSON file with K, R, t, width, height)"
-        )
+def _read_camera(path: str, option: str, manifest_key: str):
+    """A camera from a JSON file: ``Camera.to_dict``'s K, R, t, width, height, or a data set's
+    ``dataset.json`` (its ``virtual_camera`` / ``probe.camera``, as ``manifest_key`` says)."""
     import json
 
-    cam_path = Path(args.probe_camera)
+    from hull.camera import Camera
+
+    cam_path = Path(path)
     try:
-        camera = Camera.from_dict(json.loads(cam_path.read_text()), str(cam_path))
+        body = json.loads(cam_path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"--probe-camera: {cam_path}: file not found") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--probe-camera: {cam_path}: not valid JSON ({e})") from None
-    return ProbeSource.from_folder(probe, camera)
+        raise ValueError(f"{option}: {cam_path}: file not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{option}: {cam_path}: expected a JSON file, got a folder") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{option}: {cam_path}: not valid JSON ({e})") from None
+    where = f"{option}: {cam_path}"
+    if isinstance(body, dict) and "K" not in body:
+        if manifest_key == "probe" and isinstance(body.get("probe"), dict):
+            body, where = body["probe"].get("camera"), f"{where}: probe.camera"
+        elif manifest_key == "probe" and isinstance(body.get("camera"), dict):
+            body, where = body["camera"], f"{where}: camera"
+        elif manifest_key in body:
+            body, where = body[manifest_key], f"{where}: {manifest_key}"
+    if not isinstance(body, dict):
+        raise ValueError(
+            f"{where}: expected a camera object (K, R, t, width, height), got {type(body).__name__}"
+        )
+    return Camera.from_dict(body, where)
+
+
+def _probe_source(args, follow_root: Path | None = None):
+    """The mirror-ball video named by --probe: a data set, a folder of frames or a video file
+    (those two need --probe-camera). Without --probe: the data set's own (None: run_dataset's
+    default; with --probe-camera, its frames filmed by that camera), or for --follow the
+    followed folder's ``probe/NNNNNN.exr`` frames."""
+    from hull.dataset import MANIFEST, Dataset
+
+    from .pipeline import ProbeSource, open_probe
+
+    camera = None
+    if args.probe_camera:
+        camera = _read_camera(args.probe_camera, "--probe-camera", "probe")
+    if args.probe:
+        return open_probe(args.probe, camera)
+    if follow_root is None:
+        return None if camera is None else open_probe(args.dataset, camera)
+    if camera is None and (follow_root / MANIFEST).is_file():
+        probe = Dataset(follow_root).probe
+        camera = None if probe is None else probe.camera
+    if camera is None:
+        raise ValueError(
+            f"--probe-camera: {follow_root} has no {MANIFEST} yet to take the probe camera "
+            "from; give its JSON file (K, R, t, width, height)"
+        )
+    return ProbeSource(camera, pattern=str(follow_root / "probe" / "{:06d}.exr"))
+
+
+def _virtual_camera(args, follow_root: Path | None = None):
+    """--virtual-camera, or (None) the data set's own; a followed folder without a manifest
+    yet needs the option."""
+    from hull.dataset import MANIFEST, Dataset
+
+    if args.virtual_camera:
+        return _read_camera(args.virtual_camera, "--virtual-camera", "virtual_camera")
+    if follow_root is None:
+        return None
+    camera = None
+    if (follow_root / MANIFEST).is_file():
+        camera = Dataset(follow_root).virtual_camera
+    if camera is None:
+        raise ValueError(
+            f"--virtual-camera: {follow_root} has no {MANIFEST} yet to take the virtual camera "
+            "from; give its JSON file (K, R, t, width, height, as hull.camera.Camera.to_dict writes)"
+        )
+    return camera
 
 
 def _print_summary(summary) -> None:
@@ -124,19 +172,43 @@ def _print_summary(summary) -> None:
 
 
 def _cmd_run(args) -> int:
-    from .relight import run_dataset
+    from .relight import follow_dataset, run_dataset
 
-    summary = run_dataset(
-        args.dataset,
-        args.out,
+    common = dict(
         schedule=args.mode_schedule or args.mode,
         settings=args.set,
         settings_file=args.config,
-        probe=_probe_source(args),
         frames=args.frames,
         exr=args.exr,
+        fps=args.fps,
         progress=not args.quiet,
     )
+    if args.follow:
+        root = Path(args.dataset)
+        if not root.is_dir():
+            raise ValueError(
+                f"{root}: no such folder to follow (create it before the capture starts)"
+            )
+        summary = follow_dataset(
+            root,
+            args.out,
+            virtual=_virtual_camera(args, root),
+            probe=_probe_source(args, root),
+            idle_timeout_s=10.0 if args.idle_timeout is None else args.idle_timeout,
+            **common,
+        )
+    else:
+        if args.idle_timeout is not None:
+            raise ValueError(
+                "--idle-timeout: only with --follow (a finished data set does not grow)"
+            )
+        summary = run_dataset(
+            args.dataset,
+            args.out,
+            probe=_probe_source(args),
+            virtual=_virtual_camera(args),
+            **common,
+        )
     _print_summary(summary)
     return 0
 
@@ -213,12 +285,39 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a setting, e.g. lights=16 or normals.method=angle; repeatable",
     )
     r.add_argument("--config", help="a TOML file of settings (tables mirror the config)")
-    r.add_argument("--probe", help="mirror-ball video: another data set, or a folder of frames")
     r.add_argument(
-        "--probe-camera", help="JSON camera (K, R, t, width, height) of a folder of probe frames"
+        "--probe",
+        help="mirror-ball video: another data set, a folder of frames, or a video file (MP4 ...)",
+    )
+    r.add_argument(
+        "--probe-camera",
+        metavar="FILE",
+        help="JSON camera (K, R, t, width, height) of a folder of probe frames or a probe video "
+        "(or a dataset.json: its probe camera)",
+    )
+    r.add_argument(
+        "--virtual-camera",
+        metavar="FILE",
+        help="JSON camera (K, R, t, width, height) of the view to render (or a dataset.json: its "
+        "virtual camera); default: the data set's",
     )
     r.add_argument("--frames", type=int, help="relight only the first N frames")
     r.add_argument("--exr", action="store_true", help="also write every relit frame as EXR")
+    r.add_argument(
+        "--fps", type=int, help="video frame rate (default: the data set's; 24 with --follow)"
+    )
+    r.add_argument(
+        "--follow",
+        action="store_true",
+        help="DATASET is a folder still being filled: relight each frame as soon as it is "
+        "complete (needs --virtual-camera and --probe-camera until dataset.json exists)",
+    )
+    r.add_argument(
+        "--idle-timeout",
+        type=float,
+        metavar="SECONDS",
+        help="with --follow: stop when no new frame has come for this long (default 10)",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
 

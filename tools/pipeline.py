@@ -231,6 +231,9 @@ class ProbeSource:
     pattern : str, optional
         Instead of ``paths``: a path with one ``{}`` field for the frame number (for
         example ``".../probe/{:06d}.exr"``), for frames that are still being written.
+
+    A video file of the ball is read by :class:`VideoProbeSource` (same interface);
+    :func:`open_probe` picks the source for a path.
     """
 
     camera: object
@@ -280,6 +283,182 @@ class ProbeSource:
             raise ValueError(f"{path}: not a readable image")
         linear, _ = frame_to_linear(np.ascontiguousarray(bgr[..., ::-1]), name=str(path))
         return linear
+
+
+_IMAGE_SUFFIXES = {".exr", ".hdr", ".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp"}
+
+
+class VideoProbeSource:
+    """Mirror-ball frames decoded from a video file (PyAV), with the camera that filmed them.
+
+    The same interface as :class:`ProbeSource` (``camera``, ``path(index)``,
+    ``frame(index)``). The file stays open between calls and frames are decoded in order:
+    asking for frame ``i + 1`` after frame ``i`` decodes one more frame, asking again for
+    ``i`` returns it from memory, and only a step backwards re-opens the file and decodes
+    from the start. Frame ``i`` is the ``i``-th frame the decoder outputs (presentation
+    order), whatever the container's time stamps.
+
+    Parameters
+    ----------
+    video : path
+        A video file (MP4, MKV, MOV ...) of the mirror ball, 8-bit sRGB (as cameras record).
+    camera : camera-like
+        The probe camera; its ``width`` x ``height`` must be the video's frame size, give
+        or take one pixel of padding at the right / bottom edge (H.264 in yuv420p has even
+        sizes only, so :class:`tools.video.VideoWriter` pads odd ones by a pixel), which is
+        cropped off.
+
+    Attributes
+    ----------
+    camera : camera-like
+    video : Path
+    num_frames : int or None
+        The frame count the container declares (None where it does not say, e.g. MKV).
+    opens : int
+        How many times the file has been opened (1 for any run that only moves forward).
+    """
+
+    def __init__(self, video: str | Path, camera):
+        self.video = Path(video)
+        self.camera = camera
+        if not self.video.is_file():
+            raise ValueError(f"{self.video}: probe video not found")
+        self._container = None
+        self._decoded = None  # iterator over decoded av.VideoFrame
+        self._next = 0  # index of the frame the iterator yields next
+        self._last: tuple[int, np.ndarray] | None = None
+        self.opens = 0  # how many times the file was opened (decoding from the start)
+        self._open()
+        frames = int(self._container.streams.video[0].frames or 0)
+        self.num_frames = frames if frames > 0 else None
+
+    def _open(self) -> None:
+        import av
+
+        self.close()
+        try:
+            container = av.open(str(self.video), mode="r")
+        except av.error.FFmpegError as e:
+            raise ValueError(f"{self.video}: not a readable video file ({e})") from None
+        if not container.streams.video:
+            container.close()
+            raise ValueError(f"{self.video}: expected a video stream, got none")
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        self._container = container
+        self._decoded = container.decode(stream)
+        self._next = 0
+        self.opens += 1
+
+    def close(self) -> None:
+        """Close the file (a later :meth:`frame` re-opens it)."""
+        if self._container is not None:
+            self._container.close()
+        self._container = None
+        self._decoded = None
+
+    def __enter__(self) -> VideoProbeSource:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def path(self, index: int) -> Path:
+        """The file that holds probe frame ``index`` (the video itself)."""
+        return self.video
+
+    def frame(self, index: int) -> np.ndarray:
+        """(h, w, 3) float32 linear RGB of probe frame ``index`` (0-based).
+
+        Raises ValueError naming the file when ``index`` is past the end of the video or the
+        video cannot be decoded.
+        """
+        import av
+
+        from lighting.mirrorball import frame_to_linear
+
+        index = int(index)
+        if index < 0:
+            raise ValueError(f"index: expected a frame number >= 0, got {index}")
+        if self._last is not None and self._last[0] == index:
+            return self._last[1]
+        if self._decoded is None or index < self._next:
+            self._open()
+        decoded = None
+        try:
+            while self._next <= index:
+                decoded = next(self._decoded, None)
+                if decoded is None:
+                    count = self._next
+                    self.close()
+                    raise ValueError(
+                        f"{self.video}: expected probe frame {index}, got a video of "
+                        f"{count} frames (0..{count - 1})"
+                    )
+                self._next += 1
+        except av.error.FFmpegError as e:
+            self.close()
+            raise ValueError(
+                f"{self.video}: cannot decode probe frame {self._next} (corrupt video? {e})"
+            ) from None
+        rgb = decoded.to_ndarray(format="rgb24")
+        rgb = self._fit(rgb, index)
+        linear, _ = frame_to_linear(rgb, name=f"{self.video} frame {index}")
+        self._last = (index, linear)
+        return linear
+
+    def _fit(self, rgb: np.ndarray, index: int) -> np.ndarray:
+        """Crop a one-pixel padding; refuse any other mismatch with the probe camera."""
+        w, h = getattr(self.camera, "width", None), getattr(self.camera, "height", None)
+        if w is None or h is None:
+            return rgb
+        got_h, got_w = rgb.shape[:2]
+        if (got_h, got_w) == (h, w):
+            return rgb
+        if 0 <= got_h - h <= 1 and 0 <= got_w - w <= 1:
+            return np.ascontiguousarray(rgb[:h, :w])
+        raise ValueError(
+            f"{self.video}: frame {index}: expected {w}x{h} to match the probe camera, "
+            f"got {got_w}x{got_h}"
+        )
+
+
+def open_probe(path: str | Path, camera=None) -> ProbeSource | VideoProbeSource:
+    """The mirror-ball video at ``path``: a data set, a folder of frames, or a video file.
+
+    Parameters
+    ----------
+    path : path
+        A finished data set (its probe frames and probe camera), a folder of probe images
+        (.exr / .hdr / 8-bit), or a video file.
+    camera : camera-like, optional
+        The probe camera. Needed for a folder or a video; for a data set it replaces the
+        data set's own.
+    """
+    from dataclasses import replace
+
+    from hull.dataset import MANIFEST
+
+    path = Path(path)
+    if (path / MANIFEST).is_file():
+        source = ProbeSource.from_dataset(Dataset(path))
+        return source if camera is None else replace(source, camera=camera)
+    if not path.exists():
+        raise ValueError(f"{path}: no such data set, folder of probe frames or video file")
+    kind = "folder of probe frames" if path.is_dir() else "probe video"
+    if path.is_file() and path.suffix.lower() in _IMAGE_SUFFIXES:
+        raise ValueError(
+            f"{path}: expected a data set, a folder of probe frames or a video file, got an image "
+            "(put the frames in a folder)"
+        )
+    if camera is None:
+        raise ValueError(
+            f"--probe-camera: a {kind} ({path}) needs its camera "
+            "(a JSON file with K, R, t, width, height)"
+        )
+    if path.is_dir():
+        return ProbeSource.from_folder(path, camera)
+    return VideoProbeSource(path, camera)
 
 
 def follow_frames(
@@ -379,6 +558,8 @@ __all__ = [
     "Pipeline",
     "ProbeSource",
     "Probe",
+    "VideoProbeSource",
+    "open_probe",
     "dataset_frames",
     "follow_frames",
     "relight_frame",

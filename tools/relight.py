@@ -1,4 +1,5 @@
-"""``hullsplat run`` and ``hullsplat demo``: relight a data set, write the video, the frames and the report."""
+"""``hullsplat run`` and ``hullsplat demo``: relight a data set (finished, or still being
+filled), write the video, the frames and the report."""
 
 from __future__ import annotations
 
@@ -8,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hull.dataset import Dataset, atomic_write_bytes, dumps_json, linear_to_srgb8
+from hull.camera import Camera
+from hull.dataset import Dataset, atomic_write_bytes, dumps_json, image_path, linear_to_srgb8
 
 from .modes import ModeSchedule, PipelineConfig, apply_overrides, preset
-from .pipeline import STAGES, FrameResult, Pipeline, ProbeSource, dataset_frames
+from .pipeline import STAGES, FrameResult, Pipeline, ProbeSource, VideoProbeSource, dataset_frames
 
 
 @dataclass(frozen=True)
@@ -100,11 +102,12 @@ def run_dataset(
     schedule: ModeSchedule | str = "fast",
     settings: list[str] = (),
     settings_file: str | None = None,
-    probe: ProbeSource | None = None,
+    probe: ProbeSource | VideoProbeSource | None = None,
     frames: int | None = None,
     exr: bool = False,
     fps: int | None = None,
     progress: bool = True,
+    virtual: Camera | None = None,
 ) -> RunSummary:
     """Relight every frame of a data set and write ``relit.mp4``, ``report.html``, ``timings.json``.
 
@@ -120,51 +123,269 @@ def run_dataset(
         Overrides applied to every mode (after ``settings_file``).
     settings_file : path, optional
         A TOML file of overrides.
-    probe : ProbeSource, optional
+    probe : ProbeSource or VideoProbeSource, optional
         The mirror-ball video (default: the data set's own).
     frames : int, optional
         Relight only the first ``frames`` frames.
     exr : bool
-        Also write each relit frame as ``frames/NNNNNN.exr``.
+        Also write each relit frame as ``frames/NNNNNN.exr`` (float32 RGB).
     fps : int, optional
         Video frame rate (default: the data set's, else 24).
     progress : bool
         Show a progress bar.
+    virtual : Camera, optional
+        The view to render (default: the data set's virtual camera). Another view has no
+        ground truth, so PSNR / SSIM are then left out.
+    """
+    if isinstance(schedule, str):
+        schedule = ModeSchedule.parse(schedule)
+    ds = Dataset(dataset_root)
+    view = virtual or ds.virtual_camera
+    if view is None:
+        raise ValueError(
+            f"{ds.root}: the data set has no virtual camera to relight; give one with --virtual-camera"
+        )
+    probe = probe or ProbeSource.from_dataset(ds)
+    configs = _configs(schedule, settings, settings_file)
+    n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
+    if n <= 0:
+        raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
+    available = getattr(probe, "num_frames", None)
+    if available is not None and available < n:
+        raise ValueError(
+            f"{probe.path(0)}: expected at least {n} probe frames to light {n} frames, "
+            f"got {available}"
+        )
+    reference = None
+    if ds.has("gt/000000/depth.exr") and ds.has("env/000000.exr") and view == ds.virtual_camera:
+        from datasets_synth.evaluate import reference_relit
+
+        def reference(index, material):
+            return reference_relit(ds, index, material)
+
+    return _relight(
+        dataset_frames(ds, probe, range(n)),
+        out,
+        name=ds.root.name,
+        virtual=view,
+        probe_camera=probe.camera,
+        schedule=schedule,
+        configs=configs,
+        total=n,
+        exr=exr,
+        fps=fps or int(ds.manifest.get("fps", 24) or 24),
+        progress=progress,
+        reference=reference,
+        env=lambda: frame_zero_env(ds),
+    )
+
+
+def follow_dataset(
+    root,
+    out,
+    *,
+    virtual: Camera,
+    probe: ProbeSource | VideoProbeSource,
+    schedule: ModeSchedule | str = "fast",
+    settings: list[str] = (),
+    settings_file: str | None = None,
+    frames: int | None = None,
+    idle_timeout_s: float = 10.0,
+    poll_s: float = 0.05,
+    exr: bool = False,
+    fps: int | None = None,
+    progress: bool = True,
+) -> RunSummary:
+    """Relight a data-set folder while it is being filled; the same outputs as :func:`run_dataset`.
+
+    Frames are relit as they become complete (:func:`tools.pipeline.follow_frames`). The run
+    ends when the folder's ``dataset.json`` has appeared and all its frames are relit, after
+    ``frames`` frames, or when no new frame has come for ``idle_timeout_s`` seconds.
+
+    Parameters
+    ----------
+    root : path
+        The folder being filled (it must exist; ``transforms.json``, the rig, comes first).
+    out : path
+        Output folder (created when the first frame is relit).
+    virtual : Camera
+        The view to render (a growing folder has no manifest to take it from).
+    probe : ProbeSource or VideoProbeSource
+        The mirror-ball frames, e.g. ``ProbeSource(camera, pattern=".../probe/{:06d}.exr")``
+        for the folder's own.
+    schedule, settings, settings_file, exr, progress
+        As for :func:`run_dataset`.
+    frames : int, optional
+        Stop after this many frames.
+    idle_timeout_s : float
+        Seconds to wait for the rig, and then for each next frame, before ending.
+    poll_s : float
+        Seconds between looks at the folder.
+    fps : int, optional
+        Video frame rate (default 24: the folder has no manifest to say).
+
+    Raises
+    ------
+    ValueError
+        The folder is missing, the rig does not come, or no frame comes within the timeout.
+    """
+    from itertools import islice
+
+    from .pipeline import follow_frames
+
+    if isinstance(schedule, str):
+        schedule = ModeSchedule.parse(schedule)
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"{root}: no such folder to follow (create it before the capture starts)")
+    if frames is not None and int(frames) <= 0:
+        raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
+    if not idle_timeout_s > 0:
+        raise ValueError(
+            f"--idle-timeout: expected a positive number of seconds, got {idle_timeout_s}"
+        )
+    configs = _configs(schedule, settings, settings_file)
+    stream = follow_frames(root, probe, poll_s=poll_s, idle_timeout_s=idle_timeout_s)
+    if frames is not None:
+        stream = islice(stream, int(frames))
+
+    def env():
+        from hull.dataset import env_path
+
+        path = root / env_path(0)
+        if not path.is_file():
+            return None
+        from lighting.envmap import EnvironmentMap
+        from lighting.hdr_io import read_exr
+
+        return EnvironmentMap(read_exr(path))
+
+    return _relight(
+        stream,
+        out,
+        name=root.name,
+        virtual=virtual,
+        probe_camera=probe.camera,
+        schedule=schedule,
+        configs=configs,
+        total=None if frames is None else int(frames),
+        exr=exr,
+        fps=fps or 24,
+        progress=progress,
+        reference=None,
+        env=env,
+        nothing_came=(
+            f"{root}: no complete frame came within {idle_timeout_s} s (expected "
+            f"{root / image_path(0, 0)} ..., the masks and probe frame 0 at {probe.path(0)})"
+        ),
+    )
+
+
+def _configs(schedule: ModeSchedule, settings, settings_file) -> dict[str, PipelineConfig]:
+    return {
+        name: apply_overrides(preset(name), list(settings), settings_file)
+        for name in set(schedule.modes)
+    }
+
+
+class _Samples:
+    """The frames the report shows side by side: the first, one in the middle, the last.
+
+    With the frame count known, those three are kept as they pass. Without it (a folder
+    still being filled) frame 0 and every power-of-two frame are kept (copied), plus the
+    latest frame (referenced, replaced by each next one), and the middle is picked at the
+    end: O(log n) frames held, no per-frame copying.
+    """
+
+    def __init__(self, total: int | None):
+        self.total = total
+        self.want = (
+            None
+            if total is None
+            else set(np.linspace(0, total - 1, min(3, total)).round().astype(int).tolist())
+        )
+        self.kept: dict[int, dict] = {}
+        self.latest: dict | None = None
+
+    def offer(self, index: int, raw: dict) -> None:
+        """``raw``: the frame's arrays (capture8, relit8, depth, normals, image, reference)."""
+        if self.want is not None and index not in self.want:
+            return
+        if self.want is not None or index & (index - 1) == 0:  # 0, 1, 2, 4, 8 ...
+            # copies: the pipeline may reuse its buffers for later frames
+            self.kept[index] = {
+                k: np.array(v) if isinstance(v, np.ndarray) else v for k, v in raw.items()
+            }
+        else:
+            # no copy: nothing overwrites the latest frame's buffers before the next offer
+            self.latest = raw
+
+    def pick(self, last: int) -> list[dict]:
+        if self.want is None:
+            if self.latest is not None and self.latest["frame"] == last:
+                self.kept[last] = self.latest
+            powers = [i for i in self.kept if 0 < i < last]
+            chosen = {0, last}
+            if powers:
+                chosen.add(min(powers, key=lambda i: abs(i - last / 2)))
+            return [self.kept[i] for i in sorted(chosen) if i in self.kept]
+        return [self.kept[i] for i in sorted(self.kept)]
+
+
+def _sample_images(raw: dict) -> dict:
+    reference = raw["reference"]
+    return {
+        "frame": raw["frame"],
+        "capture": raw["capture"],
+        "depth": _depth_image(raw["depth"]),
+        "normals": _normal_image(raw["normals"]),
+        "relit": raw["relit"],
+        "reference": None if reference is None else linear_to_srgb8(reference * raw["exposure"]),
+        "error": None if reference is None else _error_image(raw["image"], reference),
+    }
+
+
+def _relight(
+    stream,
+    out,
+    *,
+    name: str,
+    virtual: Camera,
+    probe_camera,
+    schedule: ModeSchedule,
+    configs: dict[str, PipelineConfig],
+    total: int | None,
+    exr: bool,
+    fps: int,
+    progress: bool,
+    reference,
+    env,
+    nothing_came: str = "no frames to relight",
+) -> RunSummary:
+    """Relight the frames of ``stream`` and write the video, EXR frames, report and timings.
+
+    ``reference(index, material)`` gives the exact relit image where there is ground truth
+    (else None); ``env()`` frame 0's environment map for the sampler table (or None).
     """
     from tqdm import tqdm
 
+    from hull.dataset import atomic_write
     from lighting.hdr_io import write_exr
 
     from .video import VideoWriter
 
-    if isinstance(schedule, str):
-        schedule = ModeSchedule.parse(schedule)
-    ds = Dataset(dataset_root)
-    if ds.virtual_camera is None:
-        raise ValueError(f"{ds.root}: the data set has no virtual camera to relight")
-    probe = probe or ProbeSource.from_dataset(ds)
-    configs: dict[str, PipelineConfig] = {
-        name: apply_overrides(preset(name), list(settings), settings_file)
-        for name in set(schedule.modes)
-    }
-    n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
-    if n <= 0:
-        raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    has_gt = ds.has("gt/000000/depth.exr") and ds.has("env/000000.exr")
-    pipe = Pipeline(ds.virtual_camera, probe.camera, configs[schedule.mode_at(0)])
-
+    pipe = Pipeline(virtual, probe_camera, configs[schedule.mode_at(0)])
     results: list[dict] = []
     psnrs: list[float] = []
     ssims: list[float] = []
-    samples: list[dict] = []
-    sample_at = set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist())
+    samples = _Samples(total)
     exposure = None
-    video_fps = fps or int(ds.manifest.get("fps", 24) or 24)
-    with VideoWriter(out / "relit.mp4", fps=video_fps) as video:
-        bar = tqdm(total=n, desc="relighting", unit="frame", disable=not progress)
-        for frame in dataset_frames(ds, probe, range(n)):
+    num_cameras = 0
+    with VideoWriter(out / "relit.mp4", fps=fps) as video:
+        bar = tqdm(total=total, desc="relighting", unit="frame", disable=not progress)
+        for frame in stream:
+            num_cameras = len(frame.cameras)
             mode = schedule.mode_at(frame.index)
             result = pipe.process(frame, configs[mode])
             if exposure is None:
@@ -173,8 +394,6 @@ def run_dataset(
             capture8 = linear_to_srgb8(frame.images[0])
             video.write(_side_by_side(capture8, relit8, _probe_preview(frame.probe)))
             if exr:
-                from hull.dataset import atomic_write
-
                 atomic_write(
                     out / "frames" / f"{frame.index:06d}.exr",
                     lambda p, r=result: write_exr(p, r.image),
@@ -185,39 +404,39 @@ def run_dataset(
                 "timings_ms": result.timings,
                 **result.stats,
             }
-            reference = None
-            if has_gt:
-                from datasets_synth.evaluate import psnr, reference_relit, ssim
+            truth = None
+            if reference is not None:
+                from datasets_synth.evaluate import psnr, ssim
 
-                reference = reference_relit(ds, frame.index, configs[mode].material)
-                entry["psnr_db"] = psnr(result.image * exposure, reference * exposure)
-                entry["ssim"] = ssim(result.image * exposure, reference * exposure)
+                truth = reference(frame.index, configs[mode].material)
+                entry["psnr_db"] = psnr(result.image * exposure, truth * exposure)
+                entry["ssim"] = ssim(result.image * exposure, truth * exposure)
                 psnrs.append(entry["psnr_db"])
                 ssims.append(entry["ssim"])
             results.append(entry)
-            if frame.index in sample_at:
-                samples.append(
-                    {
-                        "frame": frame.index,
-                        "capture": capture8,
-                        "depth": _depth_image(result.depth),
-                        "normals": _normal_image(result.normals),
-                        "relit": relit8,
-                        "reference": None
-                        if reference is None
-                        else linear_to_srgb8(reference * exposure),
-                        "error": None
-                        if reference is None
-                        else _error_image(result.image, reference),
-                    }
-                )
+            samples.offer(
+                frame.index,
+                {
+                    "frame": frame.index,
+                    "capture": capture8,
+                    "relit": relit8,
+                    "depth": result.depth,
+                    "normals": result.normals,
+                    "image": result.image,
+                    "reference": truth,
+                    "exposure": exposure,
+                },
+            )
             bar.update(1)
             postfix = {"ms": f"{result.timings['total']:.0f}", "mode": result.mode}
             if psnrs:
                 postfix["psnr"] = f"{psnrs[-1]:.1f}"
             bar.set_postfix(postfix)
         bar.close()
+    if not results:
+        raise ValueError(nothing_came)
 
+    n = len(results)
     steady = results[1:] or results
     median_ms = {
         stage: float(np.median([r["timings_ms"].get(stage, 0.0) for r in steady]))
@@ -225,14 +444,17 @@ def run_dataset(
         if any(stage in r["timings_ms"] for r in steady)
     }
     summary = RunSummary(out, n, median_ms, psnrs, ssims, 0.0)
-    _write_report(out / "report.html", ds, results, summary, samples, configs, frame_zero_env(ds))
+    shown = [_sample_images(raw) for raw in samples.pick(results[-1]["frame"])]
+    _write_report(
+        out / "report.html", name, virtual, num_cameras, results, summary, shown, configs, env()
+    )
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb)
     atomic_write_bytes(
         out / "timings.json",
         dumps_json(
             {
-                "dataset": ds.root.name,
+                "dataset": name,
                 "frames": results,
                 "median_ms": median_ms,
                 "fps_median": 1000.0 / median_ms["total"] if median_ms.get("total") else None,
@@ -285,16 +507,24 @@ def _sampler_table(env) -> tuple[list[str], list[list]]:
 
 
 def _write_report(
-    path: Path, ds: Dataset, results, summary: RunSummary, samples, configs, env
+    path: Path,
+    name: str,
+    virtual,
+    num_cameras: int,
+    results,
+    summary: RunSummary,
+    samples,
+    configs,
+    env,
 ) -> None:
     from .report import Report, new_figure
 
-    rep = Report(f"hullsplat — relighting of {ds.root.name}")
+    rep = Report(f"hullsplat — relighting of {name}")
     total = summary.median_ms.get("total")
     fps = 1000.0 / total if total else float("nan")
     rep.paragraph(
-        f"{summary.frames} frames, virtual view {ds.virtual_camera.width}x{ds.virtual_camera.height}, "
-        f"{ds.num_cameras} cameras; median {total:.1f} ms per frame ({fps:.1f} frames/s) after the "
+        f"{summary.frames} frames, virtual view {virtual.width}x{virtual.height}, "
+        f"{num_cameras} cameras; median {total:.1f} ms per frame ({fps:.1f} frames/s) after the "
         f"first; peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MB."
     )
     if summary.psnr:
@@ -369,4 +599,4 @@ def _write_report(
     rep.save(path)
 
 
-__all__ = ["RunSummary", "run_dataset"]
+__all__ = ["RunSummary", "follow_dataset", "run_dataset"]

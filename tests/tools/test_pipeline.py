@@ -3,24 +3,16 @@
 import json
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from datasets_synth.generate import generate
-from datasets_synth.recipe import load_recipe
 from hull.dataset import Dataset
 from tools.cli import main
 from tools.modes import ModeSchedule, apply_overrides, preset
 from tools.pipeline import Pipeline, ProbeSource, dataset_frames
 
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("tiny") / "ds"
-    generate(load_recipe("tiny"), root, progress=False)
-    return root
+# The `tiny` fixture (the tiny recipe's data set) is in conftest.py.
 
 
 def test_schedule_parsing():
