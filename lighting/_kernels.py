@@ -11,6 +11,11 @@ exponent is a branch-free square-and-multiply ladder; other exponents use ``exp2
 with polynomial ``exp2``/``log2`` that vectorise (the process has no vector math library).
 Denormals are flushed to zero inside the kernel (x86 MXCSR, restored per chunk), because a
 ladder that squares small numbers would otherwise run into microcode assists.
+
+The optional glossy residual (``lighting.lights.GlossyResidual``) is one bilinear lookup per
+point in an octahedral map at the mirrored view vector (bent toward the normal), times the
+horizon fraction, both read from tables by ``n . v``; it costs nothing when absent
+(``use_glossy`` False).
 """
 
 from __future__ import annotations
@@ -192,6 +197,156 @@ def _spec_pow(s, smin, e_int, e_flt, nlev):
 
 
 # ---------------------------------------------------------------------------------------------
+# Octahedral maps (the glossy residual).
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _unit_index(t, n):
+    """(i, f) with i = floor(t) in [0, n - 1] and f = t - i, for t in [0, n]; NaN and
+    values outside are clamped first, so the index is always in bounds."""
+    if not (t >= np.float32(0.0)):
+        t = np.float32(0.0)
+    if t > np.float32(n):
+        t = np.float32(n)
+    i = min(np.int64(t), n - 1)
+    return i, t - np.float32(i)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _glossy_at(glossy, tables, nx, ny, nz, mx, my, mz):
+    """H(c) G(m + beta(c) n), c = n . m, of a glossy residual at the unit mirror direction m
+    (RGB, float32).
+
+    ``glossy`` : (S + 1, S + 1, 3) vertex values of the octahedral map; ``tables`` : (2, M)
+    H (row 0) and beta (row 1) over c = n . m = n . v in [-1, 1].
+    """
+    one = np.float32(1.0)
+    half = np.float32(0.5)
+    size = glossy.shape[0] - 1
+    m_tab = tables.shape[1] - 1
+    c = nx * mx + ny * my + nz * mz
+    k, fh = _unit_index((c + one) * half * np.float32(m_tab), m_tab)
+    h = tables[0, k] * (one - fh) + tables[0, k + 1] * fh
+    beta = tables[1, k] * (one - fh) + tables[1, k + 1] * fh
+    # The octahedral projection divides by the L1 norm: m + beta n needs no normalising.
+    mx = mx + beta * nx
+    my = my + beta * ny
+    mz = mz + beta * nz
+    inv = one / (abs(mx) + abs(my) + abs(mz))
+    px = mx * inv
+    py = my * inv
+    if mz < np.float32(0.0):
+        sx = one if px >= np.float32(0.0) else -one
+        sy = one if py >= np.float32(0.0) else -one
+        qx = (one - abs(py)) * sx
+        qy = (one - abs(px)) * sy
+        px = qx
+        py = qy
+    i, fu = _unit_index((px + one) * half * np.float32(size), size)
+    j, fv = _unit_index((py + one) * half * np.float32(size), size)
+    w00 = (one - fu) * (one - fv)
+    w01 = fu * (one - fv)
+    w10 = (one - fu) * fv
+    w11 = fu * fv
+    gr = (
+        glossy[j, i, 0] * w00
+        + glossy[j, i + 1, 0] * w01
+        + glossy[j + 1, i, 0] * w10
+        + glossy[j + 1, i + 1, 0] * w11
+    )
+    gg = (
+        glossy[j, i, 1] * w00
+        + glossy[j, i + 1, 1] * w01
+        + glossy[j + 1, i, 1] * w10
+        + glossy[j + 1, i + 1, 1] * w11
+    )
+    gb = (
+        glossy[j, i, 2] * w00
+        + glossy[j, i + 1, 2] * w01
+        + glossy[j + 1, i, 2] * w10
+        + glossy[j + 1, i + 1, 2] * w11
+    )
+    return h * gr, h * gg, h * gb
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, nlev):
+    """sum_t max(0, d . l_t)^n C_t over the texels (rows x, y, z, r, g, b of ``tex``)."""
+    zero = np.float32(0.0)
+    ar = zero
+    ag = zero
+    ab = zero
+    tx, ty, tz, tr, tg, tb = tex[0], tex[1], tex[2], tex[3], tex[4], tex[5]
+    for t in range(n_tex):
+        s = x * tx[t] + y * ty[t] + z * tz[t]
+        p = _spec_pow(s, smin, e_int, e_flt, nlev)
+        p = p if s > smin else zero
+        ar += p * tr[t]
+        ag += p * tg[t]
+        ab += p * tb[t]
+    return ar, ag, ab
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _prefilter_range(dirs, tex, ns, out, p0, p1):
+    """Rows p0..p1-1 of :func:`glossy_prefilter` (denormals flushed meanwhile)."""
+    n_tex = tex.shape[1]
+    norm = np.float32((ns + 2.0) / (2.0 * np.pi))
+    e_flt = np.float32(ns)
+    is_int = ns == np.floor(ns) and ns <= LADDER_MAX
+    e_int = np.int64(ns) if is_int else np.int64(0)
+    smin = np.float32(2.0 ** (-100.0 / ns))
+    csr = _get_fpcsr()
+    _set_fpcsr(csr | _FTZ_DAZ)
+    for p in range(p0, p1):
+        x, y, z = dirs[p, 0], dirs[p, 1], dirs[p, 2]
+        if is_int:
+            ar, ag, ab = _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, 8)
+        else:
+            ar, ag, ab = _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, 0)
+        out[p, 0] = norm * ar
+        out[p, 1] = norm * ag
+        out[p, 2] = norm * ab
+    _set_fpcsr(csr)
+
+
+_PREFILTER_BLOCK = 64
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def glossy_prefilter(dirs, tex, ns, out):
+    """The normalised Phong lobe applied to a set of texels, at P directions.
+
+    ``out[p] = (ns + 2) / (2 pi) * sum_t max(0, dirs[p] . l_t)^ns C_t``; terms with
+    ``max(0, d . l)^ns`` below 2^-100 are dropped (as in :func:`shade_points`). Blocks of
+    directions run in parallel; :func:`glossy_prefilter_serial` is the same on one core
+    (for small calls, where starting the threads would cost more than the work).
+
+    Parameters
+    ----------
+    dirs : (P, 3) float32, C-contiguous
+        Unit directions where the lobe sum is wanted.
+    tex : (6, T) float32, C-contiguous
+        Rows 0-2: unit texel directions l_t; rows 3-5: RGB radiance x solid angle C_t.
+    ns : float
+        Phong exponent, > 0.
+    out : (P, 3) float32
+        Written with the sums (linear RGB radiance).
+    """
+    n_dirs = dirs.shape[0]
+    n_blocks = (n_dirs + _PREFILTER_BLOCK - 1) // _PREFILTER_BLOCK
+    for b in prange(n_blocks):
+        p0 = b * _PREFILTER_BLOCK
+        _prefilter_range(dirs, tex, ns, out, p0, min(n_dirs, p0 + _PREFILTER_BLOCK))
+
+
+@nb.njit(fastmath=_FM, cache=True)
+def glossy_prefilter_serial(dirs, tex, ns, out):
+    """:func:`glossy_prefilter` on one core."""
+    _prefilter_range(dirs, tex, ns, out, 0, dirs.shape[0])
+
+
+# ---------------------------------------------------------------------------------------------
 # Shading.
 
 
@@ -287,7 +442,22 @@ def pad_lights(light_dirs, light_colors):
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
 def shade_points(
-    normals, view_dirs, albedo, light_dirs, light_colors, sh, use_sh, ambient, ka, kd, ks, ns, out
+    normals,
+    view_dirs,
+    albedo,
+    light_dirs,
+    light_colors,
+    sh,
+    use_sh,
+    glossy,
+    glossy_tables,
+    use_glossy,
+    ambient,
+    ka,
+    kd,
+    ks,
+    ns,
+    out,
 ):
     """The paper's eq. 3 for N points and K lights, written into ``out``.
 
@@ -301,6 +471,14 @@ def shade_points(
     sh : (9, 3) float32
         Irradiance SH coefficients (used when ``use_sh``).
     use_sh : bool
+    glossy : (S + 1, S + 1, 3) float32
+        Octahedral vertex values of the prefiltered glossy residual (used when
+        ``use_glossy``; ``ks * H(n . v) * G(r + beta(n . v) n)`` is added, see
+        ``GlossyResidual``).
+    glossy_tables : (2, M) float32
+        The horizon fraction H (row 0) and the bend beta (row 1) over n . v in [-1, 1],
+        M >= 2.
+    use_glossy : bool
     ambient : (3,) float32
         Ambient radiance I_a.
     ka, kd, ks, ns : float
@@ -313,6 +491,7 @@ def shade_points(
     inv_pi = np.float32(1.0 / np.pi)
     kd_pi = np.float32(kd) * inv_pi
     ks_n = np.float32(ks * (ns + 2.0) / (2.0 * np.pi))
+    ks_g = np.float32(ks)
     ar = np.float32(ka) * ambient[0]
     ag = np.float32(ka) * ambient[1]
     ab = np.float32(ka) * ambient[2]
@@ -384,7 +563,21 @@ def shade_points(
             out[i, 0] = albedo[i, 0] * (ar + kd_pi * er) + ks_n * buf[9, j]
             out[i, 1] = albedo[i, 1] * (ag + kd_pi * eg) + ks_n * buf[10, j]
             out[i, 2] = albedo[i, 2] * (ab + kd_pi * eb) + ks_n * buf[11, j]
+        if use_glossy:
+            _add_glossy(glossy, glossy_tables, ks_g, buf, i0, m, out)
         _set_fpcsr(csr)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _add_glossy(glossy, tables, ks_g, buf, i0, m, out):
+    """out[i0 + j] += ks H G(r) for the chunk's points (normals and mirrors in ``buf``)."""
+    for j in range(m):
+        gr, gg, gb = _glossy_at(
+            glossy, tables, buf[0, j], buf[1, j], buf[2, j], buf[3, j], buf[4, j], buf[5, j]
+        )
+        out[i0 + j, 0] += ks_g * gr
+        out[i0 + j, 1] += ks_g * gg
+        out[i0 + j, 2] += ks_g * gb
 
 
 # ---------------------------------------------------------------------------------------------
@@ -602,6 +795,9 @@ def shade_points_visible(
     visible,
     sh,
     use_sh,
+    glossy,
+    glossy_tables,
+    use_glossy,
     ambient,
     ka,
     kd,
@@ -611,14 +807,15 @@ def shade_points_visible(
 ):
     """:func:`shade_points` with a per point and light visibility (shadows).
 
-    ``visible`` : (K, N) uint8 — 1 where light k reaches point i. The SH term and the
-    ambient term are not shadowed. One light at a time (the quality mode's kernel).
+    ``visible`` : (K, N) uint8 — 1 where light k reaches point i. The SH, glossy and
+    ambient terms are not shadowed. One light at a time (the quality mode's kernel).
     """
     n = normals.shape[0]
     n_lights = light_dirs.shape[0]
     inv_pi = np.float32(1.0 / np.pi)
     kd_pi = np.float32(kd) * inv_pi
     ks_n = np.float32(ks * (ns + 2.0) / (2.0 * np.pi))
+    ks_g = np.float32(ks)
     e_flt = np.float32(ns)
     is_int = ns == np.floor(ns) and ns <= LADDER_MAX
     e_int = np.int64(ns) if is_int else np.int64(0)
@@ -698,4 +895,6 @@ def shade_points_visible(
             out[i, 0] = albedo[i, 0] * (ar + kd_pi * er) + ks_n * buf[9, j]
             out[i, 1] = albedo[i, 1] * (ag + kd_pi * eg) + ks_n * buf[10, j]
             out[i, 2] = albedo[i, 2] * (ab + kd_pi * eb) + ks_n * buf[11, j]
+        if use_glossy:
+            _add_glossy(glossy, glossy_tables, ks_g, buf, i0, m, out)
         _set_fpcsr(csr)

@@ -25,7 +25,7 @@ def sh_basis_reference(n: np.ndarray) -> np.ndarray:
 
 
 def shade_reference(
-    normals, view_dirs, albedo, light_dirs, light_colors, sh, ambient, material
+    normals, view_dirs, albedo, light_dirs, light_colors, sh, ambient, material, glossy=None
 ) -> np.ndarray:
     """The paper's eq. 3, one point at a time (see ``lighting.shading.shade`` for the model).
 
@@ -40,6 +40,8 @@ def shade_reference(
     ambient : (3,) float
         Ambient radiance I_a.
     material : Material
+    glossy : GlossyResidual, optional
+        Adds ``k_s H(n . v) G(r + beta(n . v) n)`` (:func:`glossy_lookup_reference`).
 
     Returns
     -------
@@ -70,7 +72,60 @@ def shade_reference(
             + material.diffuse * albedo[i] / np.pi * irr
             + material.specular * spec_norm * spec
         )
+        if glossy is not None:
+            r = 2 * (n @ v) * n - v
+            out[i] += material.specular * glossy_lookup_reference(glossy, n, r)
     return out
+
+
+def octahedral_point_reference(d) -> tuple[float, float]:
+    """(x, y) in [-1, 1]^2 of a unit direction on the octahedral map (lower half folded
+    out to the corners), one direction."""
+    d = np.asarray(d, np.float64)
+    p = d / np.abs(d).sum()
+    if p[2] >= 0:
+        return float(p[0]), float(p[1])
+    sx = 1.0 if p[0] >= 0 else -1.0
+    sy = 1.0 if p[1] >= 0 else -1.0
+    return (1 - abs(p[1])) * sx, (1 - abs(p[0])) * sy
+
+
+def glossy_lookup_reference(glossy, normal, mirror) -> np.ndarray:
+    """(3,) float64 ``H(c) G(r + beta(c) n)``, c = n . r, of a ``GlossyResidual`` at one unit
+    mirror direction r (twin of the lookup in ``lighting._kernels``): H and beta linear in
+    their tables, G bilinear between the four octahedral vertices around the bent r."""
+    g = np.asarray(glossy.radiance, np.float64)
+    size = g.shape[0] - 1
+    n = np.asarray(normal, np.float64)
+    r = np.asarray(mirror, np.float64)
+    c = float(np.clip(n @ r, -1, 1))
+    grid = np.linspace(-1, 1, len(glossy.horizon))
+    h = np.interp(c, grid, np.asarray(glossy.horizon, np.float64))
+    beta = np.interp(c, grid, np.asarray(glossy.bend, np.float64))
+    bent = r + beta * n
+    x, y = octahedral_point_reference(bent / np.linalg.norm(bent))
+    u = np.clip((x + 1) / 2 * size, 0, size)
+    v = np.clip((y + 1) / 2 * size, 0, size)
+    i, j = min(int(np.floor(u)), size - 1), min(int(np.floor(v)), size - 1)
+    fu, fv = u - i, v - j
+    val = (
+        g[j, i] * (1 - fu) * (1 - fv)
+        + g[j, i + 1] * fu * (1 - fv)
+        + g[j + 1, i] * (1 - fu) * fv
+        + g[j + 1, i + 1] * fu * fv
+    )
+    return h * val
+
+
+def glossy_prefilter_reference(dirs, texel_dirs, texel_colors, shininess) -> np.ndarray:
+    """Twin of ``lighting._kernels.glossy_prefilter``: (P, 3) float64
+    ``(n + 2) / (2 pi) sum_t max(0, d . l_t)^n C_t``, one direction at a time."""
+    ld = np.asarray(texel_dirs, np.float64).reshape(-1, 3)
+    lc = np.asarray(texel_colors, np.float64).reshape(-1, 3)
+    out = []
+    for d in np.asarray(dirs, np.float64).reshape(-1, 3):
+        out.append(np.maximum(ld @ d, 0) ** shininess @ lc)
+    return (shininess + 2) / (2 * np.pi) * np.array(out).reshape(-1, 3)
 
 
 def median_cut_regions_reference(energy, k, row_sin, by_extent):
@@ -143,12 +198,30 @@ def irradiance_reference(normals, directions, radiance_times_solid_angle):
 
 
 def shade_visible_reference(
-    normals, view_dirs, albedo, light_dirs, light_colors, visible, sh, ambient, material
+    normals,
+    view_dirs,
+    albedo,
+    light_dirs,
+    light_colors,
+    visible,
+    sh,
+    ambient,
+    material,
+    glossy=None,
 ) -> np.ndarray:
-    """``shade_reference`` with light k's terms dropped where ``visible[i, k]`` is False."""
+    """``shade_reference`` with light k's terms dropped where ``visible[i, k]`` is False
+    (the SH, glossy and ambient terms are not shadowed)."""
     out = np.zeros((len(normals), 3))
     base = shade_reference(
-        normals, view_dirs, albedo, np.zeros((0, 3)), np.zeros((0, 3)), sh, ambient, material
+        normals,
+        view_dirs,
+        albedo,
+        np.zeros((0, 3)),
+        np.zeros((0, 3)),
+        sh,
+        ambient,
+        material,
+        glossy,
     )
     for i in range(len(normals)):
         on = np.asarray(visible[i], bool)

@@ -13,7 +13,10 @@ Samplers (``method``):
 - ``"hybrid"`` — K lights for the bright sources plus SH for the rest: every texel's
   radiance above a threshold goes to median-cut lights, the remainder (a map clipped at the
   threshold, smooth enough for 9 coefficients) to SH. The threshold is chosen per map from a
-  few candidates by the irradiance error they give (see :class:`SamplerConfig`).
+  few candidates by the irradiance error they give (see :class:`SamplerConfig`). With
+  ``SamplerConfig.glossy_shininess`` set, the remainder also gets a glossy residual (its
+  specular part, prefiltered for that Phong exponent: :mod:`lighting.glossy`) and the
+  threshold is chosen by the irradiance and specular errors together.
 
 Colours follow the LightSet convention (radiance already multiplied by solid angle), so
 ``E(n) = sum_k max(0, n . l_k) L_k + E_sh(n)``.
@@ -61,6 +64,16 @@ class SamplerConfig:
         luminance distribution (1.0 = no lights, SH only).
     hybrid_eval_height : int
         Map height at which the hybrid scores its candidates against the exact irradiance.
+    glossy_shininess : float or None
+        The material's Phong exponent n_s (> 0): the hybrid then adds a glossy residual
+        prefiltered for it (``LightSet.glossy``), so that the specular term of the part of
+        the map that the lights leave out is kept too, and scores each candidate by
+        ``sqrt(e_irr^2 + e_spec^2)``: the relative RMS errors of its irradiance and of its
+        unclipped specular lobe sum ``G(m)`` over the same spread of directions. None (the
+        default): no glossy term, the irradiance error alone. Other methods ignore it.
+    glossy_size : int
+        Octahedral cells per side of the glossy residual (0: ``8 sqrt(n_s)`` rounded up
+        to a multiple of 8, :func:`lighting.glossy.default_size`).
     """
 
     work_height: int = 64
@@ -69,10 +82,19 @@ class SamplerConfig:
     first_moment: bool = True
     hybrid_quantiles: tuple = (0.5, 0.75, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
     hybrid_eval_height: int = 16
+    glossy_shininess: float | None = None
+    glossy_size: int = 0
 
     def __post_init__(self):
         if self.work_height < 0:
             raise ValueError(f"SamplerConfig.work_height: expected >= 0, got {self.work_height}")
+        ns = self.glossy_shininess
+        if ns is not None and not (np.isfinite(ns) and ns > 0):
+            raise ValueError(
+                f"SamplerConfig.glossy_shininess: expected None or a finite exponent > 0, got {ns}"
+            )
+        if self.glossy_size < 0:
+            raise ValueError(f"SamplerConfig.glossy_size: expected >= 0, got {self.glossy_size}")
         if not all(0 < q <= 1 for q in self.hybrid_quantiles) or not self.hybrid_quantiles:
             raise ValueError("SamplerConfig.hybrid_quantiles: expected values in (0, 1]")
 
@@ -390,6 +412,19 @@ def fit_lights_and_sh(
     return colors, sh, relative_rms(est, target)
 
 
+def fit_sh_to(lights: LightSet, normals: np.ndarray, target: np.ndarray) -> LightSet:
+    """``lights`` with its SH term replaced by the least-squares fit of 9 coefficients to
+    ``target - (the point lights' irradiance)`` at ``normals`` ((N, 3) unit; target (N, 3)
+    irradiance, N well above 9). Directions, colours and any glossy term are kept."""
+    from dataclasses import replace
+
+    normals = np.asarray(normals, np.float64)
+    point = np.maximum(normals @ lights.directions.T.astype(np.float64), 0)
+    rest = np.asarray(target, np.float64) - point @ lights.colors.astype(np.float64)
+    sh, *_ = np.linalg.lstsq(sh_basis(normals), rest, rcond=None)
+    return replace(lights, sh=sh.astype(np.float32))
+
+
 def hybrid_thresholds(env: EnvironmentMap, quantiles) -> np.ndarray:
     """Luminance thresholds at the given quantiles of the solid-angle-weighted luminance."""
     lum = _luminance(env.data).reshape(-1)
@@ -401,8 +436,55 @@ def hybrid_thresholds(env: EnvironmentMap, quantiles) -> np.ndarray:
     return lum[order][np.minimum(idx, len(lum) - 1)]
 
 
+class GlossyScore:
+    """The specular half of the hybrid's score when a glossy residual is wanted.
+
+    The unclipped lobe sum ``G(m) = (n_s + 2) / (2 pi) sum_t max(0, m . l_t)^n_s L_t
+    Omega_t`` of the whole map is computed once at ``directions``; a candidate (lights for
+    the excess above a threshold, glossy residual for the rest) reproduces it exactly but
+    for the difference between its lights' lobe sum and the excess's, so its specular error
+    is ``rms(G_lights - G_excess) / rms(G_map)``.
+
+    Parameters
+    ----------
+    env : EnvironmentMap
+        The working map.
+    shininess : float
+        n_s > 0.
+    directions : (P, 3) float
+        Unit mirror directions to score at.
+    """
+
+    def __init__(self, env: EnvironmentMap, shininess: float, directions: np.ndarray):
+        from .glossy import prefilter_lobe
+
+        self._prefilter = prefilter_lobe
+        self.shininess = float(shininess)
+        self.directions = np.asarray(directions, np.float64).reshape(-1, 3)
+        self._dirs = env.directions().reshape(-1, 3)
+        self.full = prefilter_lobe(self.directions, self._dirs, _texel_power(env), shininess)
+        self._den = float(np.sqrt(np.mean(self.full.astype(np.float64) ** 2)))
+
+    def excess_sum(self, excess: EnvironmentMap) -> np.ndarray:
+        """(P, 3) float32 lobe sum of an excess map (same grid as the working map)."""
+        return self._prefilter(self.directions, self._dirs, _texel_power(excess), self.shininess)
+
+    def error(self, lights: LightSet, excess_sum: np.ndarray) -> float:
+        """Relative RMS specular error of ``lights`` standing for an excess map."""
+        if self._den <= 0:
+            return 0.0
+        g = self._prefilter(self.directions, lights.directions, lights.colors, self.shininess)
+        diff = g.astype(np.float64) - excess_sum
+        return float(np.sqrt(np.mean(diff**2)) / self._den)
+
+
+def _texel_power(env: EnvironmentMap) -> np.ndarray:
+    """(H W, 3) float64 radiance x solid angle of every texel."""
+    return env.data.reshape(-1, 3).astype(np.float64) * env.solid_angles().reshape(-1, 1)
+
+
 def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> LightSet:
-    """K lights for the bright part of ``env`` plus SH for the rest.
+    """K lights for the bright part of ``env`` plus SH (and optionally glossy) for the rest.
 
     For each candidate threshold (``cfg.hybrid_quantiles`` of the solid-angle-weighted
     luminance) the map splits into an excess above the threshold and a clipped residual;
@@ -412,6 +494,15 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
     exact irradiance of a coarse copy of the map (``cfg.hybrid_eval_height``) over that copy's
     texel normals (:func:`fit_lights_and_sh`). The candidate with the smallest irradiance
     error on a second, held-out set of normals wins.
+
+    With ``cfg.glossy_shininess`` set, each candidate's score also counts its specular error
+    (:class:`GlossyScore`, over the same held-out directions taken as mirror directions),
+    ``sqrt(e_irr^2 + e_spec^2)``, and the winner carries the glossy residual of its clipped
+    residual map (:func:`lighting.glossy.glossy_residual`). Fitted colours (b) move energy
+    between lights and SH to fit the irradiance, which the specular term does not follow,
+    so a third colouring is tried: (c) the first-moment colours of (a) with the 9 SH
+    coefficients fitted to the rest of the irradiance (:func:`fit_sh_to`; the SH term has
+    no specular part, so this corrects the diffuse alone).
     """
     cfg = cfg or SamplerConfig()
     k = _check_k(k, env.height * env.width, "hybrid")
@@ -424,7 +515,10 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
     check_normals = fibonacci_sphere(max(1000, 4 * (k + 9)))
     check_target = exact_irradiance(coarse, check_normals)
     thresholds = np.unique(hybrid_thresholds(env, cfg.hybrid_quantiles))
-    best, best_err = None, np.inf
+    spec = None
+    if cfg.glossy_shininess is not None:
+        spec = GlossyScore(env, cfg.glossy_shininess, check_normals)
+    best, best_err, best_residual = None, np.inf, None
     for t in thresholds:
         residual, excess = split_at_threshold(env, float(t))
         sh_res = sh_irradiance_coeffs(residual)
@@ -441,10 +535,23 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
             colors, sh, _ = fit_lights_and_sh(dirs, fit_normals, fit_target)
             on = colors.max(axis=1) > 0
             cands.append(LightSet(dirs[on], colors[on], sh=sh))
+        if spec is not None:
+            # (c) first-moment colours, SH fitted to the rest of the irradiance.
+            cands.append(fit_sh_to(cands[0], fit_normals, fit_target))
+        excess_spec = None if spec is None else spec.excess_sum(excess)
         for ls in cands:
             err = relative_rms(light_irradiance(ls, check_normals), check_target)
+            if spec is not None:
+                err = float(np.hypot(err, spec.error(ls, excess_spec)))
             if err < best_err:
-                best, best_err = ls, err
+                best, best_err, best_residual = ls, err, residual
+    if spec is not None:
+        from dataclasses import replace
+
+        from .glossy import glossy_residual
+
+        g = glossy_residual(best_residual, cfg.glossy_shininess, size=cfg.glossy_size)
+        best = replace(best, glossy=g)
     return best
 
 
@@ -528,6 +635,8 @@ __all__ = [
     "median_cut",
     "median_cut_regions",
     "hybrid",
+    "fit_sh_to",
+    "GlossyScore",
     "sh_basis",
     "sh_project",
     "sh_irradiance_coeffs",

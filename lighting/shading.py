@@ -8,6 +8,8 @@ from . import _kernels
 from .lights import LightSet, Material
 
 _NO_SH = np.zeros((9, 3), np.float32)
+_NO_GLOSSY = np.zeros((2, 2, 3), np.float32)
+_NO_TABLES = np.zeros((2, 2), np.float32)
 
 
 def _writable(a: np.ndarray) -> np.ndarray:
@@ -43,7 +45,13 @@ def shade(
     colour, specular the light's (dichromatic). The 1/pi makes a white Lambertian surface
     under a uniform environment of radiance L return L; the (n_s + 2) / (2 pi) makes the
     Phong lobe's cosine-weighted integral one (energy-normalised). The SH term, when
-    ``lights.sh`` is set, adds ``max(0, sum_i sh_i Y_i(n))`` to ``E(n)``.
+    ``lights.sh`` is set, adds ``max(0, sum_i sh_i Y_i(n))`` to ``E(n)``. The glossy term,
+    when ``lights.glossy`` is set, adds ``k_s H(n . v) G(r + beta(n . v) n)`` with
+    ``r = 2 (n . v) n - v``: the residual environment already convolved with the same
+    normalised lobe, read from an octahedral map, times the share H of the lobe above the
+    surface, looked up where that share points (:class:`lighting.lights.GlossyResidual`);
+    its exponent must be the material's.
+    LightSets without SH or glossy terms shade exactly as before these terms existed.
 
     Runs the parallel float32 kernel ``lighting._kernels.shade_points`` (numpy twin:
     ``lighting._reference.shade_reference``). Non-finite inputs propagate to the output.
@@ -65,8 +73,8 @@ def shade(
         shade every frame into the same array).
     visibility : (N, K) bool, optional
         Shadows: False where light k does not reach point i (from
-        :meth:`lighting.shadows.ShadowScene.light_visibility`). The SH and ambient terms
-        are not shadowed.
+        :meth:`lighting.shadows.ShadowScene.light_visibility`). The SH, glossy and
+        ambient terms are not shadowed.
 
     Returns
     -------
@@ -100,6 +108,16 @@ def shade(
         raise ValueError(
             f"out: expected a writeable C-contiguous float32 array ({n}, 3), got {got}"
         )
+    glossy, tables = _NO_GLOSSY, _NO_TABLES
+    if lights.glossy is not None:
+        if lights.glossy.shininess != float(material.shininess):
+            raise ValueError(
+                f"lights.glossy: prefiltered for shininess {lights.glossy.shininess}, but "
+                f"material.shininess is {material.shininess} (sample with "
+                "SamplerConfig(glossy_shininess=material.shininess))"
+            )
+        glossy = lights.glossy.radiance.copy()
+        tables = np.stack([lights.glossy.horizon, lights.glossy.bend])
     if n == 0:
         return out
     sh = None if lights.sh is None else lights.sh.copy()
@@ -118,6 +136,9 @@ def shade(
             np.ascontiguousarray(vis.T, dtype=np.uint8),
             _NO_SH if sh is None else sh,
             sh is not None,
+            glossy,
+            tables,
+            lights.glossy is not None,
             amb,
             float(material.ambient),
             float(material.diffuse),
@@ -135,6 +156,9 @@ def shade(
         light_colors,
         _NO_SH if sh is None else sh,
         sh is not None,
+        glossy,
+        tables,
+        lights.glossy is not None,
         amb,
         float(material.ambient),
         float(material.diffuse),

@@ -8,7 +8,11 @@ partition is renewed when it has gone stale (the energy balance between regions 
 or after ``refresh_frames``, and the change is cross-faded over ``fade_frames`` frames
 (old and new lights together, weights summing to one), so nothing jumps. The hybrid keeps
 its threshold quantile and the partition of the excess; its colours and SH are refitted
-every frame (a strictly convex fit, continuous in the map).
+every frame (a strictly convex fit, continuous in the map). With a glossy residual
+(``SamplerConfig.glossy_shininess``) the hybrid's lights take the first-moment colours of
+the excess over the kept regions instead (sums over fixed regions), the SH is fitted to the
+rest of the irradiance (linear least squares) and the glossy term is that of the clipped
+residual: all continuous in the map as well.
 
 :func:`flicker_ratio` measures what the issue asks: the frame-to-frame change of a relit
 static sphere under the sampled lights, against the change of the exact result.
@@ -22,15 +26,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from .envmap import EnvironmentMap, texel_directions
+from .glossy import glossy_residual
 from .lights import LightSet, Material
 from .sampling import (
     METHODS,
+    GlossyScore,
     SamplerConfig,
     _regions_to_lights,
     _work_map,
     exact_irradiance,
     fibonacci_sphere,
     fit_lights_and_sh,
+    fit_sh_to,
     hybrid_thresholds,
     light_irradiance,
     median_cut_regions,
@@ -67,15 +74,26 @@ class TemporalConfig:
 
 
 def _scaled(ls: LightSet, w: float) -> LightSet:
-    return LightSet(ls.directions, ls.colors * w, None if ls.sh is None else ls.sh * w)
+    return LightSet(
+        ls.directions,
+        ls.colors * w,
+        None if ls.sh is None else ls.sh * w,
+        None if ls.glossy is None else ls.glossy.scaled(w),
+    )
 
 
 def _union(a: LightSet, b: LightSet) -> LightSet:
     sh = None
     if a.sh is not None or b.sh is not None:
         sh = (0 if a.sh is None else a.sh) + (0 if b.sh is None else b.sh)
+    glossy = a.glossy if b.glossy is None else b.glossy
+    if a.glossy is not None and b.glossy is not None:
+        glossy = a.glossy.plus(b.glossy)
     return LightSet(
-        np.concatenate([a.directions, b.directions]), np.concatenate([a.colors, b.colors]), sh
+        np.concatenate([a.directions, b.directions]),
+        np.concatenate([a.colors, b.colors]),
+        sh,
+        glossy,
     )
 
 
@@ -113,21 +131,29 @@ class TemporalSampler:
         self._fade = self._age = 0
 
     # -- the per-region light sets -------------------------------------------------------
-    def _lights(self, env: EnvironmentMap, regions) -> LightSet:
+    def _lights(self, env: EnvironmentMap, regions, *, glossy: bool = True) -> LightSet:
+        """The light set of ``regions`` over ``env``; ``glossy=False`` leaves the glossy
+        residual out (scoring needs only the lights and SH)."""
         if self.method == "median_cut":
             return _regions_to_lights(
                 env.data, env.solid_angles(), env.directions(), regions, self.cfg.first_moment
             )
         residual, excess = split_at_threshold(env, self._threshold(env))
         if excess.data.max() <= 0 or len(regions) == 0:
-            dirs = np.zeros((0, 3))
+            moment = LightSet(np.zeros((0, 3)), np.zeros((0, 3)))
         else:
-            dirs = _regions_to_lights(
+            moment = _regions_to_lights(
                 excess.data, excess.solid_angles(), excess.directions(), regions, True
-            ).directions
+            )
+        if self.cfg.glossy_shininess is not None:
+            g = None
+            if glossy:
+                g = glossy_residual(residual, self.cfg.glossy_shininess, size=self.cfg.glossy_size)
+            normals, target = self._fit_target(env)
+            return fit_sh_to(LightSet(moment.directions, moment.colors, glossy=g), normals, target)
         normals, target = self._fit_target(env)
-        colors, sh, _ = fit_lights_and_sh(dirs, normals, target)
-        return LightSet(dirs, colors, sh=sh.astype(np.float32))
+        colors, sh, _ = fit_lights_and_sh(moment.directions, normals, target)
+        return LightSet(moment.directions, colors, sh=sh.astype(np.float32))
 
     def _threshold(self, env) -> float:
         return float(hybrid_thresholds(env, [self._quantile])[0])
@@ -150,9 +176,14 @@ class TemporalSampler:
         return median_cut_regions(excess, self.k, by_extent=self.cfg.median_cut_by_extent)
 
     def _choose_quantile(self, env) -> float:
-        """The hybrid's quantile with the smallest irradiance error on this map."""
+        """The hybrid's quantile with the smallest irradiance error on this map (with a
+        glossy residual: the smallest ``sqrt(e_irr^2 + e_spec^2)``, as in
+        :func:`lighting.sampling.hybrid`)."""
         normals = fibonacci_sphere(max(1000, 4 * (self.k + 9)))
         exact = exact_irradiance(env, normals)
+        spec = None
+        if self.cfg.glossy_shininess is not None:
+            spec = GlossyScore(env, self.cfg.glossy_shininess, normals)
         best, best_err = self.cfg.hybrid_quantiles[0], np.inf
         for q in self.cfg.hybrid_quantiles:
             self._quantile = q
@@ -162,7 +193,10 @@ class TemporalSampler:
                 if excess.data.max() > 0
                 else np.zeros((0, 4), np.int64)
             )
-            err = relative_rms(light_irradiance(self._lights(env, regions), normals), exact)
+            ls = self._lights(env, regions, glossy=False)
+            err = relative_rms(light_irradiance(ls, normals), exact)
+            if spec is not None:
+                err = float(np.hypot(err, spec.error(ls, spec.excess_sum(excess))))
             if err < best_err:
                 best, best_err = q, err
         return best

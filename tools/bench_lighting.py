@@ -3,11 +3,15 @@
 Timings (medians after warm-up, numba compiled, 2 cores):
 
 - ``lighting/shade_512_64``: eq. 3 for 512x512 points x 64 lights (Phong exponent 32),
-  written into a preallocated buffer.
+  written into a preallocated buffer. ``lighting/shade_512_64_glossy``: the same lights
+  with an SH term and a glossy residual (one octahedral lookup per point more).
+- ``lighting/glossy_prefilter``: the glossy residual of a 64x128 map for exponent 32
+  (averaged down to 36x72, 49x49 octahedral vertices).
 - ``lighting/ball_to_64_lights``: a 640x480 8-bit mirror-ball frame -> 64 lights with the
   ball already tracked (the paper's LL; ``..._ca`` for CA): one weighted pass over the ball's
   pixels with the cells precomputed. ``lighting/ball_to_64_lights_{median_cut,hybrid}``:
-  the same through an unwrapped 64x128 map.
+  the same through an unwrapped 64x128 map; ``..._hybrid_glossy`` with a glossy residual
+  for exponent 32.
 - ``lighting/ball_track``: tracking the ball in the next frame (it moves by a pixel).
 - ``lighting/shadows_512_64``: occlusion rays for 512x512 ground-plane points x 64 lights
   under an 80k-triangle sphere, both cores; metric ``lighting/shadow_mrays_per_s`` (and
@@ -22,7 +26,12 @@ Accuracy metrics (real probes from ../shared/data/real/probes; skipped when abse
 - ``lighting/relit_psnr_64/<probe>/<method>``: a 128x128 sphere (diffuse 0.7 + normalised
   Phong 0.3, exponent 32) lit by 64 sampled lights against every texel of a 64x128 copy of
   the map as a light (brute force), PSNR in dB over the sphere's pixels, peak = the
-  reference's maximum.
+  reference's maximum. ``<method>`` is every sampler with its defaults, plus
+  ``hybrid_glossy``: the hybrid with a glossy residual for the material's exponent
+  (``SamplerConfig(glossy_shininess=32)``). ``lighting/relit_psnr_64_worst``: the worst
+  probe of the best method (``..._method`` in the printout);
+  ``lighting/light_power_share_64/<probe>/<method>``: the share of the map's power (luminance)
+  carried by the point lights of the hybrids (the rest is in their SH / glossy terms).
 - ``lighting/flicker/<method>/<per_frame|temporal>``: the flicker ratio over 30 frames of
   Grace turning 0.5 deg per frame, 16 lights, diffuse sphere (1 = changes as much as the
   exact result).
@@ -97,6 +106,28 @@ def _bench_shade(bench, quick: bool) -> None:
         repeats=50,
         warmup=3,
     )
+    from lighting.glossy import glossy_residual
+    from lighting.sampling import sh_irradiance_coeffs
+
+    env = _synthetic_env(64)
+    bench.measure(
+        "lighting/glossy_prefilter",
+        lambda: glossy_residual(env, 32.0),
+        repeats=5 if quick else 20,
+        warmup=1,
+    )
+    glossy = LightSet(
+        lights.directions,
+        lights.colors,
+        sh=sh_irradiance_coeffs(env),
+        glossy=glossy_residual(env, 32.0),
+    )
+    bench.measure(
+        "lighting/shade_512_64_glossy",
+        lambda: shade(normals, view, albedo, glossy, mat, out=out),
+        repeats=50,
+        warmup=3,
+    )
 
 
 def _ball_scene(env):
@@ -118,7 +149,7 @@ def _ball_scene(env):
 
 def _bench_ball(bench, quick: bool, env) -> None:
     from lighting.mirrorball import BallCircle, BallTracker, find_ball
-    from lighting.sampling import BallLightSampler
+    from lighting.sampling import BallLightSampler, SamplerConfig
 
     cam, geom, img = _ball_scene(env.downsampled(min(env.height, 128)))
     # 8-bit frame, exposed so that the brightest 1% of the ball clips.
@@ -133,10 +164,14 @@ def _bench_ball(bench, quick: bool, env) -> None:
             warmup=5,
         )
     bench.metric("lighting/ball_pixels_sampled", BallLightSampler(geom, 64, "ll").n_pixels, "px")
-    for method in ("median_cut", "hybrid"):
-        sampler = BallLightSampler(geom, 64, method)
+    for method, cfg, suffix in (
+        ("median_cut", None, ""),
+        ("hybrid", None, ""),
+        ("hybrid", SamplerConfig(glossy_shininess=32.0), "_glossy"),
+    ):
+        sampler = BallLightSampler(geom, 64, method, cfg)
         bench.measure(
-            f"lighting/ball_to_64_lights_{method}",
+            f"lighting/ball_to_64_lights_{method}{suffix}",
             lambda s=sampler: s(frame),
             repeats=5 if method == "hybrid" else 20,
             warmup=1,
@@ -198,6 +233,7 @@ def _accuracy(bench, quick: bool, probes: dict) -> None:
     from lighting.lights import Material
     from lighting.sampling import (
         METHODS,
+        SamplerConfig,
         brute_force_lights,
         exact_irradiance,
         fibonacci_sphere,
@@ -232,13 +268,31 @@ def _accuracy(bench, quick: bool, probes: dict) -> None:
     bench.metric("lighting/irradiance_rel_rms_16_worst", worst[best])
     bench.echo(f"  best method at 16 lights: {best} (worst probe {100 * worst[best]:.2f}%)")
     mat = Material(ambient=0.0, diffuse=0.7, specular=0.3, shininess=32)
+    variants = {m: (m, SamplerConfig()) for m in METHODS}
+    variants["hybrid_glossy"] = ("hybrid", SamplerConfig(glossy_shininess=mat.shininess))
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    psnrs = {}
     for name, env in probes.items():
         ref = relit_sphere(brute_force_lights(env, 64), mat, size=128)
         peak = float(ref.max())
-        for method in METHODS:
-            img = relit_sphere(sample_lights(env, 64, method), mat, size=128)
+        power = float(env.total_power() @ luma)
+        for label, (method, cfg) in variants.items():
+            ls = sample_lights(env, 64, method, cfg)
+            img = relit_sphere(ls, mat, size=128)
             psnr = 10 * np.log10(peak**2 / np.mean((img - ref) ** 2))
-            bench.metric(f"lighting/relit_psnr_64/{name}/{method}", psnr, "dB")
+            psnrs[name, label] = psnr
+            bench.metric(f"lighting/relit_psnr_64/{name}/{label}", psnr, "dB")
+            if method == "hybrid":
+                share = float(ls.colors.astype(np.float64).sum(axis=0) @ luma) / power
+                bench.metric(f"lighting/light_power_share_64/{name}/{label}", share)
+    bench.echo("relit sphere PSNR (dB) at 64 lights, rows: method, columns: " + " ".join(probes))
+    for label in variants:
+        row = " ".join(f"{psnrs[p, label]:7.2f}" for p in probes)
+        bench.echo(f"  {label:14s} {row}")
+    worst = {m: min(psnrs[p, m] for p in probes) for m in variants}
+    best = max(worst, key=worst.get)
+    bench.metric("lighting/relit_psnr_64_worst", worst[best], "dB")
+    bench.echo(f"  best method at 64 lights: {best} (worst probe {worst[best]:.2f} dB)")
 
 
 def _flicker(bench, quick: bool, env) -> None:
