@@ -1393,30 +1393,49 @@ def pool_visibility(depth, off, hw, out, out_off):
     for i in range(off.shape[0]):
         h = hw[i, 0]
         w = hw[i, 1]
-        row = np.empty(w + 1, np.float32)  # the pair maxima of one input row
-        prev = np.empty(w + 1, np.float32)
-        for a in range(h + 1):
-            r = min(a, h - 1)
+        # the box of rows and columns that hold a depth: outside it every entry is -1, so
+        # a sparse map (a z-buffer of a few points) is pooled only where it has any
+        r_lo, r_hi, c_lo, c_hi = h, -1, w, -1
+        for r in range(h):
             base = off[i] + r * w
-            if a <= h - 1:
+            n = 0
+            for c in range(w):
+                n += depth[base + c] == depth[base + c]
+            if n == 0:
+                continue
+            r_lo = min(r_lo, r)
+            r_hi = r
+            c = 0
+            while not depth[base + c] == depth[base + c]:
+                c += 1
+            c_lo = min(c_lo, c)
+            c = w - 1
+            while not depth[base + c] == depth[base + c]:
+                c -= 1
+            c_hi = max(c_hi, c)
+        o0 = out_off[i]
+        for k in range((h + 1) * (w + 1)):
+            out[o0 + k] = -1.0
+        # entry (a, b) reads rows clamp(a - 1), clamp(a): only a in [r_lo, r_hi + 1] (and
+        # likewise b) can read a depth
+        for a in range(r_lo, r_hi + 2):
+            ra = off[i] + min(max(a - 1, 0), h - 1) * w
+            rb = off[i] + min(a, h - 1) * w
+            o = o0 + a * (w + 1)
+            for b in range(c_lo, c_hi + 2):
+                ca = min(max(b - 1, 0), w - 1)
+                cb = min(b, w - 1)
                 # m = x if x > m else m: NaN never wins, so empty taps are skipped
-                for b in range(w + 1):
-                    m = np.float32(-1.0)
-                    x0 = depth[base + min(max(b - 1, 0), w - 1)]
-                    x1 = depth[base + min(b, w - 1)]
-                    m = x0 if x0 > m else m
-                    m = x1 if x1 > m else m
-                    row[b] = m
-            o = out_off[i] + a * (w + 1)
-            if a == 0 or a == h:
-                for b in range(w + 1):  # rows clamp(a - 1) and clamp(a) are the same
-                    out[o + b] = row[b] if a == 0 else prev[b]
-            else:
-                for b in range(w + 1):
-                    out[o + b] = max(row[b], prev[b])
-            if a <= h - 1:
-                for b in range(w + 1):
-                    prev[b] = row[b]
+                m = np.float32(-1.0)
+                x = depth[ra + ca]
+                m = x if x > m else m
+                x = depth[ra + cb]
+                m = x if x > m else m
+                x = depth[rb + ca]
+                m = x if x > m else m
+                x = depth[rb + cb]
+                m = x if x > m else m
+                out[o + b] = m
 
 
 @njit(cache=True, parallel=True, error_model="numpy")

@@ -193,6 +193,12 @@ def test_pooled_visibility_maps_match_the_reference():
     maps = [rng.uniform(1.0, 3.0, (h, w)).astype(np.float32) for h, w in ((5, 7), (1, 4), (6, 1))]
     for m in maps:
         m[rng.random(m.shape) < 0.4] = np.nan  # holes: the pooled map must skip NaN taps
+    # sparse maps (a z-buffer of few points) are pooled only around their finite entries
+    sparse = np.full((9, 8), np.nan, np.float32)
+    sparse[3, 2], sparse[5, 6] = 1.5, 2.5
+    corner = np.full((4, 5), np.nan, np.float32)
+    corner[3, 4] = 1.0
+    maps += [sparse, corner, np.full((3, 3), np.nan, np.float32)]
     hw = np.array([m.shape for m in maps], np.int64)
     off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
     sizes = (hw[:, 0] + 1) * (hw[:, 1] + 1)
