@@ -326,28 +326,187 @@ def normals_grid(
 
 
 # ------------------------------------------------------------------------------------ surfels
+# A neighbour whose chord is longer than this many times the other side's lies across a depth
+# edge (consecutive chords of a smooth surface toward its own silhouette grow by at most
+# 1 / (sqrt(2) - 1) = 2.41: a sphere's last two pixels before its limb).
+_EDGE_RATIO = 3.0
+_EDGE_RATIO2 = _EDGE_RATIO * _EDGE_RATIO
+# At a boundary the tangent-plane step outward is bounded by this many chords inward (the step
+# grows as 1 / cos without bound toward a silhouette; the surface there does not).
+_STEP_BOUND = 2.0
+_STEP_BOUND2 = _STEP_BOUND * _STEP_BOUND
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _any_tangent(nx, ny, nz):
+    """A unit vector perpendicular to the unit vector n: ``e_x x n``, or ``e_y x n`` where n
+    is near the x axis."""
+    if abs(nx) < 0.9:
+        ux, uy, uz = 0.0, -nz, ny
+    else:
+        ux, uy, uz = nz, 0.0, -nx
+    il = 1.0 / math.sqrt(ux * ux + uy * uy + uz * uz)
+    return ux * il, uy * il, uz * il
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _axis_out(m2, cmz, okm, inm, p2, cpz, okp, inp):
+    """Which sides of one image axis face outward from a contour pixel: +1 the side after,
+    -1 the side before, 0 neither (or both). A side faces outward where its neighbour lies
+    in the image and is not valid, or is valid but across a depth edge (its squared chord
+    ``m2`` / ``p2`` more than ``_EDGE_RATIO^2`` times the other's) and deeper (chord z
+    components: ``cmz = z - z_before``, ``cpz = z_after - z``). The image border is none."""
+    if okm and okp:
+        if p2 > np.float32(_EDGE_RATIO2) * m2 and cpz > 0:
+            return 1
+        if m2 > np.float32(_EDGE_RATIO2) * p2 and cmz < 0:
+            return -1
+        return 0
+    return int(inp and not okp) - int(inm and not okm)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _tangent_step(z, rx, ry, nx, ny, nz, e0, e1, lim2):
+    """The move of the point where the ray meets the tangent plane as the ray moves by
+    ``(e0, e1, 0)`` (one column: ``(k00, 0)``, one row: ``(k01, k11)``):
+    ``z (dr - (n . dr) / (n . r) r)``, with ``(n . r)^2`` clamped below at ``lim2``."""
+    nr = nx * rx + ny * ry + nz
+    if nr * nr < lim2:
+        lim = math.sqrt(lim2)
+        nr = -lim if nr <= 0 else lim
+    c = (nx * e0 + ny * e1) / nr
+    return z * (e0 - c * rx), z * (e1 - c * ry), -z * c
+
+
 @nb.njit(inline="always", fastmath=_FM, cache=True)
 def _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos):
     """Radius of the disc, centred at the pixel's surface point in the tangent plane, that
     covers the pixel's footprint (a parallelogram with edges dP/du, dP/dv): half the
     longer diagonal. ``|cos|`` between normal and ray is clamped below at ``min_cos``."""
-    rn = math.sqrt(rx * rx + ry * ry + 1.0)
-    nr = nx * rx + ny * ry + nz
-    lim = min_cos * rn
-    if nr > -lim and nr < lim:
-        nr = -lim if nr <= 0 else lim
-    # d ray / du = (k00, 0, 0), d ray / dv = (k01, k11, 0)
-    fu = (nx * k00) / nr
-    fv = (nx * k01 + ny * k11) / nr
-    ax = z * (k00 - fu * rx)
-    ay = z * (-fu * ry)
-    az = z * (-fu)
-    bx = z * (k01 - fv * rx)
-    by = z * (k11 - fv * ry)
-    bz = z * (-fv)
+    lim2 = min_cos * min_cos * (rx * rx + ry * ry + 1.0)
+    ax, ay, az = _tangent_step(z, rx, ry, nx, ny, nz, k00, 0.0, lim2)
+    bx, by, bz = _tangent_step(z, rx, ry, nx, ny, nz, k01, k11, lim2)
     d1 = (ax + bx) ** 2 + (ay + by) ** 2 + (az + bz) ** 2
     d2 = (ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2
     return 0.5 * math.sqrt(max(d1, d2))
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _axis_vector(
+    cmx, cmy, cmz, okm, cpx, cpy, cpz, okp, z, rx, ry, nx, ny, nz, e0, e1, rn2, mc2, reach
+):
+    """The ellipse's generating vector along one image axis (float32).
+
+    ``cm``, ``cp``: chords to the neighbour before / after (``okm``, ``okp``: it is valid);
+    ``z``, ``r``, ``n``: the pixel's depth, ray and unit normal; ``(e0, e1)``: the ray's
+    move along the axis (:func:`_tangent_step`); ``rn2 = |r|^2``; ``mc2 = min_cos^2``;
+    ``reach = edge_reach``. The ellipse reaches ``|v| / sqrt(2)`` along the vector ``v``
+    (the parallelogram convention of :func:`_pixel_ellipse`).
+
+    - Between two neighbours of one surface: the longer chord, projected onto the tangent
+      plane (a chord leaves it by half the angle the normal turns over it).
+    - Facing a boundary (one neighbour, or two with the longer chord more than
+      ``_EDGE_RATIO`` times the other: across a depth edge): along the tangent-plane step,
+      reaching ``edge_reach`` steps (so that the ellipse stops short of the next pixel's ray
+      in the depth camera's view), the step bounded by ``_STEP_BOUND`` inner chords.
+    - No neighbour on either side: ``max(sqrt(2) edge_reach, 1)`` tangent-plane steps,
+      ``|cos|`` clamped below at ``min_cos``.
+
+    Returns the vector and the squared chords (0 where there is no neighbour).
+    """
+    m2 = cmx * cmx + cmy * cmy + cmz * cmz
+    p2 = cpx * cpx + cpy * cpy + cpz * cpz
+    if okm and okp:
+        hi = max(m2, p2)
+        lo = min(m2, p2)
+        if hi <= np.float32(_EDGE_RATIO2) * lo:
+            first = m2 >= p2
+            cx = cmx if first else cpx
+            cy = cmy if first else cpy
+            cz = cmz if first else cpz
+            cn = cx * nx + cy * ny + cz * nz
+            return cx - cn * nx, cy - cn * ny, cz - cn * nz, m2, p2
+        c2 = lo
+    elif okm:
+        c2 = m2
+    elif okp:
+        c2 = p2
+    else:
+        sx, sy, sz = _tangent_step(z, rx, ry, nx, ny, nz, e0, e1, mc2 * rn2)
+        f = max(np.float32(1.41421356) * reach, np.float32(1.0))
+        return f * sx, f * sy, f * sz, m2, p2
+    sx, sy, sz = _tangent_step(z, rx, ry, nx, ny, nz, e0, e1, np.float32(1e-12) * rn2)
+    s2 = sx * sx + sy * sy + sz * sz
+    f = np.float32(1.41421356) * reach
+    if s2 > np.float32(_STEP_BOUND2) * c2:
+        f *= math.sqrt(np.float32(_STEP_BOUND2) * c2 / s2)
+    return f * sx, f * sy, f * sz, m2, p2
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _pixel_ellipse(depth, mask, i, j, z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos, reach):
+    """The surfel ellipse of pixel (i, j) on its tangent plane, float32 in and out.
+
+    The ellipse through the corners of the parallelogram spanned by ``a`` and ``b`` is
+    ``{P + s a + t b : s^2 + t^2 <= 1/2}``; ``a``, ``b`` are the generating vectors of
+    :func:`_axis_vector` along the image's columns and rows (for a pixel between neighbours
+    of one surface, the chords to them: the ellipse reaches past their midpoints).
+
+    Returns
+    -------
+    ax, ay, az, bx, by, bz : float
+        The semi-axis vectors ``a / sqrt(2)``, ``b / sqrt(2)`` (camera space): the ellipse
+        is ``{P + s A + t B : s^2 + t^2 <= 1}``.
+    major : float
+        Its major semi-axis (metres): the largest singular value of ``[A B]``.
+    du, dv : int
+        The outward image direction of a contour pixel (:func:`_axis_out` of each axis;
+        (0, 0) for none).
+    """
+    h, w = depth.shape
+    zero = np.float32(0.0)
+    rn2 = rx * rx + ry * ry + np.float32(1.0)
+    mc2 = min_cos * min_cos
+    okl = j > 0 and mask[i, j - 1]
+    okr = j < w - 1 and mask[i, j + 1]
+    oku = i > 0 and mask[i - 1, j]
+    okd = i < h - 1 and mask[i + 1, j]
+    # chords P - P_left, P_right - P, P - P_up, P_down - P (rays r -+ (k00, 0, 0),
+    # r -+ (k01, k11, 0)): with zz the neighbour's depth, e = zz - z
+    lx = ly = lz = rx_ = ry_ = rz_ = ux = uy = uz = dx = dy = dz_ = zero
+    if okl:
+        zz = depth[i, j - 1]
+        e = zz - z
+        lx, ly, lz = zz * k00 - e * rx, -e * ry, -e
+    if okr:
+        zz = depth[i, j + 1]
+        e = zz - z
+        rx_, ry_, rz_ = e * rx + zz * k00, e * ry, e
+    if oku:
+        zz = depth[i - 1, j]
+        e = zz - z
+        ux, uy, uz = zz * k01 - e * rx, zz * k11 - e * ry, -e
+    if okd:
+        zz = depth[i + 1, j]
+        e = zz - z
+        dx, dy, dz_ = e * rx + zz * k01, e * ry + zz * k11, e
+    ax, ay, az, l2, r2 = _axis_vector(
+        lx, ly, lz, okl, rx_, ry_, rz_, okr, z, rx, ry, nx, ny, nz, k00, zero, rn2, mc2, reach
+    )
+    bx, by, bz, u2, d2 = _axis_vector(
+        ux, uy, uz, oku, dx, dy, dz_, okd, z, rx, ry, nx, ny, nz, k01, k11, rn2, mc2, reach
+    )
+    du = _axis_out(l2, lz, okl, j > 0, r2, rz_, okr, j < w - 1)
+    dv = _axis_out(u2, uz, oku, i > 0, d2, dz_, okd, i < h - 1)
+    h2 = np.float32(0.70710678)
+    ax, ay, az, bx, by, bz = h2 * ax, h2 * ay, h2 * az, h2 * bx, h2 * by, h2 * bz
+    # largest eigenvalue of the Gram matrix [[A.A, A.B], [A.B, B.B]]
+    p = ax * ax + ay * ay + az * az
+    q = bx * bx + by * by + bz * bz
+    g = ax * bx + ay * by + az * bz
+    hd = np.float32(0.5) * (p - q)
+    major = math.sqrt(np.float32(0.5) * (p + q) + math.sqrt(hd * hd + g * g))
+    return ax, ay, az, bx, by, bz, major, du, dv
 
 
 @nb.njit(cache=True)
@@ -382,13 +541,18 @@ def surfels_grid(
     center,
     radius_scale,
     min_cos,
+    edge_reach,
+    contours,
     offsets,
+    code,
     pos,
     nrm,
     rad,
     alb,
+    axes,
 ):
-    """One surfel per valid pixel, row-major order, world space.
+    """One surfel per valid pixel, row-major order, world space; then, if ``contours``, one
+    contour surfel (:func:`_contour_surfel`) per contour pixel, row-major.
 
     Parameters
     ----------
@@ -399,24 +563,42 @@ def surfels_grid(
     kinv : (3, 3) float64
     c2w : (3, 3) float64
         Camera-to-world rotation ``R^T``; ``center`` (3,) float64 the camera centre.
-    radius_scale, min_cos : float
+    radius_scale, min_cos, edge_reach : float; contours : bool
+        See ``SurfelConfig``.
     offsets : (H + 1,) int64
-        From :func:`row_offsets`.
-    pos, nrm, alb : (N, 3) float32 and rad : (N,) float32, written.
+        From :func:`row_offsets`; N = offsets[-1] valid pixels.
+    code : (H, W) int8
+        Scratch: written at the valid pixels (contours only), ``4 (dv + 1) + (du + 1) + 1``
+        for a contour pixel of outward direction (du, dv) (:func:`_outward`), else 0.
+    pos, nrm, alb : (C, 3), rad : (C,), axes : (C, 2, 3), all float32, C >= N + M (2 N holds
+        any M), written: position, normal, albedo, major semi-axis and semi-axis vectors
+        (both scaled by ``radius_scale``) of the N pixels' ellipses (:func:`_pixel_ellipse`)
+        and, in rows N .. N + M - 1, of the M contour surfels; rows beyond are not touched.
 
     Returns
     -------
     n_bad_normal, n_bad_albedo : int
         Valid pixels whose normal is not finite and of unit length (within 1e-3), and whose
         albedo is not finite (their surfels are written all the same).
+    n_contour : int
+        M.
     """
     h, w = depth.shape
-    k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
-    k11, k12 = kinv[1, 1], kinv[1, 2]
+    k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
+    k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
+    reach = np.float32(edge_reach)
+    mc = np.float32(min_cos)
+    rs = np.float32(radius_scale)
+    c2w = c2w.astype(np.float32)  # float32 arithmetic throughout: outputs are float32
+    center = center.astype(np.float32)
+    n = offsets[h]
+    c_off = np.zeros(h + 1, np.int64)
     n_bad_n = 0
     n_bad_a = 0
     for i in prange(h):
         s = offsets[i]
+        fi = np.float32(i)
+        nc = 0
         for j in range(w):
             if not mask[i, j]:
                 continue
@@ -430,17 +612,263 @@ def surfels_grid(
             ):
                 n_bad_a += 1
             z = depth[i, j]
-            rx = k00 * j + k01 * i + k02
-            ry = k11 * i + k12
-            px, py, pz = z * rx, z * ry, z
+            rx = k00 * np.float32(j) + k01 * fi + k02
+            ry = k11 * fi + k12
             nx, ny, nz = normals[i, j, 0], normals[i, j, 1], normals[i, j, 2]
-            for c in range(3):
-                pos[s, c] = c2w[c, 0] * px + c2w[c, 1] * py + c2w[c, 2] * pz + center[c]
-                nrm[s, c] = c2w[c, 0] * nx + c2w[c, 1] * ny + c2w[c, 2] * nz
-                alb[s, c] = albedo[i, j, c]
-            rad[s] = radius_scale * _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos)
+            ax, ay, az, bx, by, bz, major, du, dv = _pixel_ellipse(
+                depth, mask, i, j, z, rx, ry, nx, ny, nz, k00, k01, k11, mc, reach
+            )
+            _write_surfel(
+                s, z * rx, z * ry, z, nx, ny, nz, ax, ay, az, bx, by, bz, major, rs, c2w,
+                center, albedo[i, j, 0], albedo[i, j, 1], albedo[i, j, 2], pos, nrm, rad, alb,
+                axes,
+            )  # fmt: skip
             s += 1
-    return n_bad_n, n_bad_a
+            if contours:
+                out = du != 0 or dv != 0
+                code[i, j] = 4 * (dv + 1) + (du + 1) + 1 if out else 0
+                nc += out
+        c_off[i + 1] = nc
+    if not contours:
+        return n_bad_n, n_bad_a, 0
+    for i in range(h):
+        c_off[i + 1] += c_off[i]
+    for i in prange(h):
+        if c_off[i + 1] == c_off[i]:
+            continue
+        sc = n + c_off[i]
+        fi = np.float32(i)
+        for j in range(w):
+            if not mask[i, j] or code[i, j] == 0:
+                continue
+            cd = code[i, j]
+            du = (cd - 1) % 4 - 1
+            dv = (cd - 1) // 4 - 1
+            z = depth[i, j]
+            rx = k00 * np.float32(j) + k01 * fi + k02
+            ry = k11 * fi + k12
+            cx, cy, cz, nx, ny, nz, ax, ay, az, bx, by, bz, major = _contour_surfel(
+                depth, mask, i, j, du, dv, z, rx, ry, k00, k01, k11
+            )
+            _write_surfel(
+                sc, cx, cy, cz, nx, ny, nz, ax, ay, az, bx, by, bz, major, rs, c2w, center,
+                albedo[i, j, 0], albedo[i, j, 1], albedo[i, j, 2], pos, nrm, rad, alb, axes,
+            )  # fmt: skip
+            sc += 1
+    return n_bad_n, n_bad_a, c_off[h]
+
+
+@nb.njit(inline="always", cache=True)
+def _write_surfel(
+    s, px, py, pz, nx, ny, nz, ax, ay, az, bx, by, bz, major, rs, c2w, center, ar, ag, ab,
+    pos, nrm, rad, alb, axes,
+):  # fmt: skip
+    """Write row ``s``: camera-space centre, normal and semi-axes moved to the world (axes
+    and ``major`` scaled by ``rs``), and the albedo."""
+    for c in range(3):
+        pos[s, c] = c2w[c, 0] * px + c2w[c, 1] * py + c2w[c, 2] * pz + center[c]
+        nrm[s, c] = c2w[c, 0] * nx + c2w[c, 1] * ny + c2w[c, 2] * nz
+        axes[s, 0, c] = rs * (c2w[c, 0] * ax + c2w[c, 1] * ay + c2w[c, 2] * az)
+        axes[s, 1, c] = rs * (c2w[c, 0] * bx + c2w[c, 1] * by + c2w[c, 2] * bz)
+    alb[s, 0] = ar
+    alb[s, 1] = ag
+    alb[s, 2] = ab
+    rad[s] = rs * major
+
+
+# ------------------------------------------------------------------------------ contour surfels
+_CONTOUR_STEPS = 2.5  # at most this many inner depth steps from a contour pixel to its limb
+_CONTOUR_MARGIN = 4.0  # footprints of depth added beyond the limb (at most the depth itself)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _outward(depth, mask, i, j, z, rx, ry, k00, k01, k11):
+    """Outward image direction (du, dv) of pixel (i, j) (:func:`_axis_out` of each axis,
+    from the chords of :func:`_pixel_ellipse`); (0, 0): not a contour pixel. Float32."""
+    h, w = depth.shape
+    zero = np.float32(0.0)
+    okl = j > 0 and mask[i, j - 1]
+    okr = j < w - 1 and mask[i, j + 1]
+    oku = i > 0 and mask[i - 1, j]
+    okd = i < h - 1 and mask[i + 1, j]
+    l2 = r2 = u2 = d2 = lz = rz = uz = dz = zero
+    if okl:
+        zz = depth[i, j - 1]
+        e = zz - z
+        l2 = (zz * k00 - e * rx) ** 2 + (e * ry) ** 2 + e * e
+        lz = -e
+    if okr:
+        zz = depth[i, j + 1]
+        e = zz - z
+        r2 = (e * rx + zz * k00) ** 2 + (e * ry) ** 2 + e * e
+        rz = e
+    if oku:
+        zz = depth[i - 1, j]
+        e = zz - z
+        u2 = (zz * k01 - e * rx) ** 2 + (zz * k11 - e * ry) ** 2 + e * e
+        uz = -e
+    if okd:
+        zz = depth[i + 1, j]
+        e = zz - z
+        d2 = (e * rx + zz * k01) ** 2 + (e * ry + zz * k11) ** 2 + e * e
+        dz = e
+    du = _axis_out(l2, lz, okl, j > 0, r2, rz, okr, j < w - 1)
+    dv = _axis_out(u2, uz, oku, i > 0, d2, dz, okd, i < h - 1)
+    return du, dv
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _limb_depth(depth, mask, z, i1, j1, i2, j2):
+    """Depth from a contour pixel (depth ``z``) back to its limb along its ray, extrapolated
+    from the pixels one and two steps inward, (i1, j1) and (i2, j2): the lateral position ``x``
+    (pixels, 0 at the contour pixel, -1 and -2 inward) as a parabola in the depth ``s`` behind
+    the contour pixel; the limb is where ``x`` reaches its vertex (the ray grazes the surface)
+    or the next pixel's centre (``x = 1``: that ray missed it), whichever comes first; at most
+    ``_CONTOUR_STEPS`` inner depth steps. One step where the second pixel is not valid (a
+    plane's edge lies within one step), 0 where the first is not."""
+    h, w = depth.shape
+    if not (i1 >= 0 and i1 < h and j1 >= 0 and j1 < w and mask[i1, j1]):
+        return 0.0
+    e1 = depth[i1, j1] - z
+    if not (i2 >= 0 and i2 < h and j2 >= 0 and j2 < w and mask[i2, j2]):
+        return abs(e1)
+    e2 = depth[i2, j2] - z
+    det = e1 * e2 * (e2 - e1)
+    cap = _CONTOUR_STEPS * abs(e1)
+    if abs(det) <= 1e-30:
+        return abs(e1)
+    b = (2.0 * e1 * e1 - e2 * e2) / det
+    c = (e2 - 2.0 * e1) / det
+    if b <= 0.0:
+        return 0.0  # the surface comes toward the camera at its edge: nothing behind
+    disc = b * b + 4.0 * c
+    if disc >= 0.0:
+        s = 2.0 / (b + math.sqrt(disc))  # the first s > 0 with x(s) = 1
+    else:
+        s = -b / (2.0 * c)  # c < 0: the vertex, before x reaches 1
+    return min(s, cap)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _contour_surfel(depth, mask, i, j, du, dv, z, rx, ry, k00, k01, k11):
+    """The contour surfel of a contour pixel with outward direction (du, dv), camera space.
+
+    The depth camera saw the surface up to its silhouette, which lies between this pixel's
+    centre and the next one outward; there the surface turns away until its normal is
+    perpendicular to the ray (the limb). The contour surfel stands in for that strip: an
+    ellipse in the plane through the pixel's ray and along the silhouette (its normal points
+    outward, perpendicular to the ray, tilted 1e-3 away from the camera so that the depth
+    camera never draws it), from the pixel's point back along the ray to the limb
+    (:func:`_limb_depth`, plus up to ``_CONTOUR_MARGIN`` footprints), a footprint wide.
+
+    Returns
+    -------
+    cx, cy, cz, nx, ny, nz : float — centre and unit normal
+    ax, ay, az, bx, by, bz : float — semi-axis vectors (along the ray, along the silhouette)
+    major : float — the longer semi-axis
+    """
+    d_u = _limb_depth(depth, mask, z, i, j - du, i, j - 2 * du) if du != 0 else 0.0
+    d_v = _limb_depth(depth, mask, z, i - dv, j, i - 2 * dv, j) if dv != 0 else 0.0
+    foot = z * max(k00, k11)
+    d = max(d_u, d_v)
+    d += min(_CONTOUR_MARGIN * foot, d)
+    rn = math.sqrt(rx * rx + ry * ry + 1.0)
+    hx, hy, hz = rx / rn, ry / rn, 1.0 / rn
+    lx = du * k00 + dv * k01
+    ly = dv * k11
+    lr = lx * hx + ly * hy
+    nx = lx - lr * hx
+    ny = ly - lr * hy
+    nz = -lr * hz
+    il = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx * il + 1e-3 * hx, ny * il + 1e-3 * hy, nz * il + 1e-3 * hz
+    il = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx * il, ny * il, nz * il
+    hn = hx * nx + hy * ny + hz * nz
+    tx, ty, tz = hx - hn * nx, hy - hn * ny, hz - hn * nz
+    it = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz)
+    tx, ty, tz = tx * it, ty * it, tz * it
+    a_long = 0.5 * d * rn + foot
+    sx, sy, sz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+    return (
+        z * rx + 0.5 * d * rx,
+        z * ry + 0.5 * d * ry,
+        z + 0.5 * d,
+        nx,
+        ny,
+        nz,
+        a_long * tx,
+        a_long * ty,
+        a_long * tz,
+        foot * sx,
+        foot * sy,
+        foot * sz,
+        a_long,
+    )
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def contour_codes(depth, mask, kinv, code):
+    """Mark the contour pixels (:func:`_outward`) of a depth map.
+
+    ``code`` (H, W) int8 is written: ``4 (dv + 1) + (du + 1) + 1`` at contour pixels, 0
+    elsewhere. Returns (H + 1,) int64: the start of each row's contour pixels, row-major.
+    """
+    h, w = depth.shape
+    k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
+    k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
+    counts = np.zeros(h + 1, np.int64)
+    for i in prange(h):
+        c = 0
+        fi = np.float32(i)
+        for j in range(w):
+            code[i, j] = 0
+            if not mask[i, j]:
+                continue
+            rx = k00 * np.float32(j) + k01 * fi + k02
+            ry = k11 * fi + k12
+            du, dv = _outward(depth, mask, i, j, depth[i, j], rx, ry, k00, k01, k11)
+            if du != 0 or dv != 0:
+                code[i, j] = 4 * (dv + 1) + (du + 1) + 1
+                c += 1
+        counts[i + 1] = c
+    for i in range(h):
+        counts[i + 1] += counts[i]
+    return counts
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def contour_grid(
+    depth, mask, albedo, code, kinv, c2w, center, radius_scale, offsets, pos, nrm, rad, alb, axes
+):
+    """The contour surfels (:func:`_contour_surfel`) of the pixels ``code`` marks, row-major,
+    world space, written from row ``offsets[i]`` of the output arrays (as in
+    :func:`surfels_grid`; ``offsets`` from :func:`contour_codes`, shifted by the rows before)."""
+    h, w = depth.shape
+    k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
+    k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
+    for i in prange(h):
+        s = offsets[i]
+        fi = np.float32(i)
+        for j in range(w):
+            cd = code[i, j]
+            if cd == 0:
+                continue
+            du = (cd - 1) % 4 - 1
+            dv = (cd - 1) // 4 - 1
+            rx = k00 * np.float32(j) + k01 * fi + k02
+            ry = k11 * fi + k12
+            cx, cy, cz, nx, ny, nz, ax, ay, az, bx, by, bz, major = _contour_surfel(
+                depth, mask, i, j, du, dv, depth[i, j], rx, ry, k00, k01, k11
+            )
+            for c in range(3):
+                pos[s, c] = c2w[c, 0] * cx + c2w[c, 1] * cy + c2w[c, 2] * cz + center[c]
+                nrm[s, c] = c2w[c, 0] * nx + c2w[c, 1] * ny + c2w[c, 2] * nz
+                axes[s, 0, c] = radius_scale * (c2w[c, 0] * ax + c2w[c, 1] * ay + c2w[c, 2] * az)
+                axes[s, 1, c] = radius_scale * (c2w[c, 0] * bx + c2w[c, 1] * by + c2w[c, 2] * bz)
+                alb[s, c] = albedo[i, j, c]
+            rad[s] = radius_scale * major
+            s += 1
 
 
 # --------------------------------------------------------------------------------- simplify
@@ -689,16 +1117,18 @@ def _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, emit, h, w):
 
 
 @nb.njit(cache=True)
-def compact_segments(starts, counts, pos, nrm, rad, alb, lvl):
-    """Gather the rows ``starts[k] .. starts[k] + counts[k] - 1`` of the five arrays, in order.
+def compact_segments(starts, counts, pos, nrm, rad, alb, axes, lvl, extra):
+    """Gather the rows ``starts[k] .. starts[k] + counts[k] - 1`` of the six arrays, in order.
 
-    Returns new (M, 3), (M, 3), (M,), (M, 3), (M,) arrays, M = counts.sum().
+    Returns new (M, 3), (M, 3), (M,), (M, 3), (M, 2, 3), (M,) arrays, M = counts.sum() +
+    ``extra``: the last ``extra`` rows are left for the caller to fill.
     """
-    m = counts.sum()
+    m = counts.sum() + extra
     p2 = np.empty((m, 3), np.float32)
     n2 = np.empty((m, 3), np.float32)
     r2 = np.empty(m, np.float32)
     a2 = np.empty((m, 3), np.float32)
+    x2 = np.empty((m, 2, 3), np.float32)
     l2 = np.empty(m, np.int8)
     q = 0
     for k in range(starts.shape[0]):
@@ -707,10 +1137,12 @@ def compact_segments(starts, counts, pos, nrm, rad, alb, lvl):
                 p2[q, c] = pos[e, c]
                 n2[q, c] = nrm[e, c]
                 a2[q, c] = alb[e, c]
+                x2[q, 0, c] = axes[e, 0, c]
+                x2[q, 1, c] = axes[e, 1, c]
             r2[q] = rad[e]
             l2[q] = lvl[e]
             q += 1
-    return p2, n2, r2, a2, l2
+    return p2, n2, r2, a2, x2, l2
 
 
 @nb.njit(cache=True)
@@ -750,18 +1182,22 @@ def simplify_emit(
     center,
     radius_scale,
     min_cos,
+    edge_reach,
     offsets,
     pos,
     nrm,
     rad,
     alb,
+    axes,
     lvl,
 ):
     """Write the simplified surfels (world space), top-block rows in parallel.
 
-    A merged block becomes one surfel at its mean position with its mean normal and albedo,
-    radius = (extent bound) + (the covering radius of one pixel at the block's centre), so
-    it covers every pixel's own disc. ``lvl`` (N,) int8 gets the block level (0 = pixel).
+    A pixel (level 0) becomes the ellipse of :func:`_pixel_ellipse`, as in
+    :func:`surfels_grid`. A merged block becomes one circular surfel (``axes``: two orthogonal
+    tangents as long as the radius) at its mean position with its mean normal and albedo,
+    radius = (extent bound) + (the covering radius of one pixel at the block's centre), so it
+    covers every pixel's own surfel. ``lvl`` (N,) int8 gets the block level (0 = pixel).
 
     Row ``ti`` of top blocks writes from ``offsets[ti]``, the number of valid pixels above it
     (an upper bound of the surfels before it), so one traversal suffices; the returned
@@ -774,6 +1210,10 @@ def simplify_emit(
     tw = (w + size - 1) // size
     k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
     k11, k12 = kinv[1, 1], kinv[1, 2]
+    f00, f01, f02 = np.float32(k00), np.float32(k01), np.float32(k02)
+    f11, f12 = np.float32(k11), np.float32(k12)
+    reach = np.float32(edge_reach)
+    mc = np.float32(min_cos)
     counts = np.zeros(th, np.int64)
     for ti in prange(th):
         buf = np.empty((size * size, 3), np.int64)
@@ -786,12 +1226,14 @@ def simplify_emit(
                 bj = buf[e, 2]
                 if lv == 0:
                     z = depth[bi, bj]
-                    rx = k00 * bj + k01 * bi + k02
-                    ry = k11 * bi + k12
-                    px, py, pz = z * rx, z * ry, z
+                    frx = f00 * np.float32(bj) + f01 * np.float32(bi) + f02
+                    fry = f11 * np.float32(bi) + f12
+                    px, py, pz = z * frx, z * fry, z
                     nx, ny, nz = normals[bi, bj, 0], normals[bi, bj, 1], normals[bi, bj, 2]
                     ar, ag, ab = albedo[bi, bj, 0], albedo[bi, bj, 1], albedo[bi, bj, 2]
-                    r = _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos)
+                    ax, ay, az, bx, by, bz, r, du, dv = _pixel_ellipse(
+                        depth, mask, bi, bj, z, frx, fry, nx, ny, nz, f00, f01, f11, mc, reach
+                    )
                 else:
                     if lv == 1:
                         row = lv1[bi, bj]
@@ -808,9 +1250,18 @@ def simplify_emit(
                     rx = k00 * cj + k01 * ci + k02
                     ry = k11 * ci + k12
                     r = row[_S_EXT] + _pixel_radius(pz, rx, ry, nx, ny, nz, k00, k01, k11, min_cos)
+                    ax, ay, az = _any_tangent(nx, ny, nz)
+                    bx, by, bz = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+                    ax, ay, az, bx, by, bz = r * ax, r * ay, r * az, r * bx, r * by, r * bz
                 for c in range(3):
                     pos[s, c] = c2w[c, 0] * px + c2w[c, 1] * py + c2w[c, 2] * pz + center[c]
                     nrm[s, c] = c2w[c, 0] * nx + c2w[c, 1] * ny + c2w[c, 2] * nz
+                    axes[s, 0, c] = radius_scale * (
+                        c2w[c, 0] * ax + c2w[c, 1] * ay + c2w[c, 2] * az
+                    )
+                    axes[s, 1, c] = radius_scale * (
+                        c2w[c, 0] * bx + c2w[c, 1] * by + c2w[c, 2] * bz
+                    )
                 alb[s, 0] = ar
                 alb[s, 1] = ag
                 alb[s, 2] = ab
@@ -826,12 +1277,17 @@ def simplify_emit(
 _G_PX, _G_PY, _G_PZ = 0, 1, 2
 _G_NX, _G_NY, _G_NZ = 3, 4, 5
 _G_NP = 6  # n . p
-_G_R2 = 7  # squared support radius (metres^2)
-_G_UC, _G_VC = 8, 9  # projected centre (pixels)
-_G_TOL = 10  # blending depth tolerance (metres)
-_G_R = 11  # support radius (metres)
-_G_IR2 = 12  # 1 / squared support radius
-_NG = 13
+_G_UC, _G_VC = 7, 8  # projected centre (pixels)
+_G_TOL = 9  # blending depth tolerance (metres)
+_G_R = 10  # major support semi-axis (metres)
+_G_AX, _G_AY, _G_AZ = 11, 12, 13  # dual axis A* of the support ellipse (1 / metres)
+_G_BX, _G_BY, _G_BZ = 14, 15, 16  # dual axis B* (1 / metres)
+_G_PA, _G_PB = 17, 18  # p . A*, p . B*
+_G_W = 19  # blending weight scale: 1 / the support ellipse's area (1 / metres^2)
+_NG = 20
+# Surfels whose plane passes the camera closer than this many times their distance (seen
+# within 0.11 deg of edge-on, as a contour surfel from its own camera) are dropped.
+_EDGE_ON = 2e-3
 
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
@@ -839,6 +1295,7 @@ def splat_setup(
     positions,
     normals,
     radii,
+    axes,
     R,
     t,
     K,
@@ -857,10 +1314,14 @@ def splat_setup(
     Parameters
     ----------
     positions, normals : (N, 3) float32 (world); radii : (N,) float32 (metres)
+    axes : (N, 2, 3) float32 (world), or of length 0
+        Elliptical surfels ``{p + s a + t b : s^2 + t^2 <= 1}`` (``a``, ``b`` tangent to the
+        surfel); length 0: circular discs of radius ``radii``.
     R : (3, 3) float64, t : (3,) float64 — world to camera; K : (3, 3) float64
     width, height : int
     near : float — surfels whose disc reaches closer than ``near`` are dropped
-    cull_back : bool — drop surfels facing away; otherwise flip their normal
+    cull_back : bool — drop surfels facing away; otherwise flip their normal. Surfels seen
+        (nearly) edge-on (``_EDGE_ON``) are dropped either way.
     support : float — the splat's radius is ``support * radius``
     prefilter : float — screen-space low-pass radius in pixels (0: none)
     tol : float — blending depth tolerance, in support radii
@@ -868,6 +1329,7 @@ def splat_setup(
     box : (N, 4) int32, written: i0, i1, j0, j1 inclusive; i0 > i1 for a dropped surfel
     """
     n = positions.shape[0]
+    elliptic = axes.shape[0] == n and n > 0
     fx, s01, cx = K[0, 0], K[0, 1], K[0, 2]
     fy, cy = K[1, 1], K[1, 2]
     for s in prange(n):
@@ -876,43 +1338,66 @@ def splat_setup(
         box[s, 2] = 1
         box[s, 3] = 0
         wx, wy, wz = positions[s, 0], positions[s, 1], positions[s, 2]
-        ux, uy, uz = normals[s, 0], normals[s, 1], normals[s, 2]
+        mx, my, mz = normals[s, 0], normals[s, 1], normals[s, 2]
         x = R[0, 0] * wx + R[0, 1] * wy + R[0, 2] * wz + t[0]
         y = R[1, 0] * wx + R[1, 1] * wy + R[1, 2] * wz + t[1]
         z = R[2, 0] * wx + R[2, 1] * wy + R[2, 2] * wz + t[2]
-        nx = R[0, 0] * ux + R[0, 1] * uy + R[0, 2] * uz
-        ny = R[1, 0] * ux + R[1, 1] * uy + R[1, 2] * uz
-        nz = R[2, 0] * ux + R[2, 1] * uy + R[2, 2] * uz
+        nx = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz
+        ny = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz
+        nz = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz
         npd = nx * x + ny * y + nz * z
+        if abs(npd) <= _EDGE_ON * math.sqrt(x * x + y * y + z * z):
+            continue  # seen edge-on (a contour surfel in its own camera): covers nothing
         if npd >= 0:
             if cull_back:
                 continue
             nx, ny, nz, npd = -nx, -ny, -nz, -npd
         r = support * radii[s]
-        ez = r * math.sqrt(max(0.0, 1.0 - nz * nz))
+        if elliptic:
+            ex, ey, ez = axes[s, 0, 0], axes[s, 0, 1], axes[s, 0, 2]
+            ux = support * (R[0, 0] * ex + R[0, 1] * ey + R[0, 2] * ez)
+            uy = support * (R[1, 0] * ex + R[1, 1] * ey + R[1, 2] * ez)
+            uz = support * (R[2, 0] * ex + R[2, 1] * ey + R[2, 2] * ez)
+            ex, ey, ez = axes[s, 1, 0], axes[s, 1, 1], axes[s, 1, 2]
+            vx = support * (R[0, 0] * ex + R[0, 1] * ey + R[0, 2] * ez)
+            vy = support * (R[1, 0] * ex + R[1, 1] * ey + R[1, 2] * ez)
+            vz = support * (R[2, 0] * ex + R[2, 1] * ey + R[2, 2] * ez)
+        else:
+            ux, uy, uz = _any_tangent(nx, ny, nz)
+            vx = ny * uz - nz * uy
+            vy = nz * ux - nx * uz
+            vz = nx * uy - ny * ux
+            ux, uy, uz, vx, vy, vz = r * ux, r * uy, r * uz, r * vx, r * vy, r * vz
+        # the support ellipse is {p + s U + t V : s^2 + t^2 <= 1}; its dual basis in the
+        # plane, U* = (V x n) / c and V* = (n x U) / c with c = (U x V) . n, gives s = e . U*
+        wx = uy * vz - uz * vy
+        wy = uz * vx - ux * vz
+        wz = ux * vy - uy * vx
+        area = wx * nx + wy * ny + wz * nz
+        if area == 0.0:
+            continue
+        ia = 1.0 / area
+        dux = (vy * nz - vz * ny) * ia
+        duy = (vz * nx - vx * nz) * ia
+        duz = (vx * ny - vy * nx) * ia
+        dvx = (ny * uz - nz * uy) * ia
+        dvy = (nz * ux - nx * uz) * ia
+        dvz = (nx * uy - ny * ux) * ia
+        ez = math.sqrt(uz * uz + vz * vz)  # the ellipse's extent in depth
         if z - ez <= near:
             continue
         iz = 1.0 / z
         uc = (fx * x + s01 * y) * iz + cx
         vc = fy * y * iz + cy
-        # Exact screen bounding box of the projected disc: with M = K [r u | r v | p] (u, v a
-        # tangent frame) the disc's outline has the dual conic Q* = M diag(1, 1, -1) M^T, and
-        # the vertical tangents x = c solve Q*11 - 2 c Q*13 + c^2 Q*33 = 0 (rows: likewise).
-        if abs(nx) < 0.9:
-            ux, uy, uz = 0.0, -nz, ny  # e_x x n
-        else:
-            ux, uy, uz = nz, 0.0, -nx  # e_y x n
-        il = 1.0 / math.sqrt(ux * ux + uy * uy + uz * uz)
-        ux, uy, uz = ux * il, uy * il, uz * il
-        vx = ny * uz - nz * uy
-        vy = nz * ux - nx * uz
-        vz = nx * uy - ny * ux
-        a1x = r * (fx * ux + s01 * uy + cx * uz)
-        a1y = r * (fy * uy + cy * uz)
-        a1z = r * uz
-        a2x = r * (fx * vx + s01 * vy + cx * vz)
-        a2y = r * (fy * vy + cy * vz)
-        a2z = r * vz
+        # Exact screen bounding box of the projected ellipse: with M = K [U | V | p] its
+        # outline has the dual conic Q* = M diag(1, 1, -1) M^T, and the vertical tangents
+        # x = c solve Q*11 - 2 c Q*13 + c^2 Q*33 = 0 (rows: likewise).
+        a1x = fx * ux + s01 * uy + cx * uz
+        a1y = fy * uy + cy * uz
+        a1z = uz
+        a2x = fx * vx + s01 * vy + cx * vz
+        a2y = fy * vy + cy * vz
+        a2z = vz
         a3x = fx * x + s01 * y + cx * z
         a3y = fy * y + cy * z
         a3z = z
@@ -957,11 +1442,14 @@ def splat_setup(
         g[_G_PX], g[_G_PY], g[_G_PZ] = x, y, z
         g[_G_NX], g[_G_NY], g[_G_NZ] = nx, ny, nz
         g[_G_NP] = npd
-        g[_G_R2] = r * r
-        g[_G_IR2] = 1.0 / (r * r)
         g[_G_UC], g[_G_VC] = uc, vc
         g[_G_TOL] = tol * r
         g[_G_R] = r
+        g[_G_AX], g[_G_AY], g[_G_AZ] = dux, duy, duz
+        g[_G_BX], g[_G_BY], g[_G_BZ] = dvx, dvy, dvz
+        g[_G_PA] = dux * x + duy * y + duz * z
+        g[_G_PB] = dvx * x + dvy * y + dvz * z
+        g[_G_W] = abs(ia)
         box[s, 0], box[s, 1], box[s, 2], box[s, 3] = i0, i1, j0, j1
 
 
@@ -1005,30 +1493,35 @@ def bin_rows(box, band_rows, n_bands):
 def _plane_hit(g, dx, dy):
     """Ray (dx, dy, 1) against the surfel plane, division-free.
 
-    Returns ``den = n . ray`` (< 0 for a hit from the front, else 0) and ``e2``: the hit's
-    squared distance from the centre times ``den^2``. The hit depth is ``n.p / den``.
+    Returns ``den = n . ray`` (< 0 for a hit from the front, else 0) and ``e2 = rho^2 den^2``,
+    ``rho^2 = (e . u / r_a)^2 + (e . v / r_b)^2`` of the hit's offset ``e`` from the centre
+    (1 on the support ellipse's outline). With ``t = n.p / den`` the hit's depth,
+    ``den e = n.p ray - den p``, so each term is ``n.p (ray . A) - den (p . A)``.
     """
     den = g[_G_NX] * dx + g[_G_NY] * dy + g[_G_NZ]
     if den > -1e-6:
         return np.float32(0.0), np.float32(np.inf)
     npd = g[_G_NP]
-    ex = npd * dx - den * g[_G_PX]
-    ey = npd * dy - den * g[_G_PY]
-    ez = npd - den * g[_G_PZ]
-    return den, ex * ex + ey * ey + ez * ez
+    ea = npd * (g[_G_AX] * dx + g[_G_AY] * dy + g[_G_AZ]) - den * g[_G_PA]
+    eb = npd * (g[_G_BX] * dx + g[_G_BY] * dy + g[_G_BZ]) - den * g[_G_PB]
+    return den, ea * ea + eb * eb
 
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
-def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, ids):
+def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, tbuf, ids):
     """Flat opaque discs (no blending): per-pixel ray-disc intersection, the front one wins.
 
-    A disc whose hit is nearer than the current one by more than its depth tolerance wins;
-    within the tolerance (the same surface: on a curved surface a neighbour's tangent plane
-    lies in front of the pixel's own), the disc whose centre is nearer the hit (smaller
-    ``rho^2 = d^2 / r^2``) wins, so each pixel shows the surfel it is nearest to.
+    A disc whose hit is nearer than the current one by more than the depth tolerance wins;
+    within it (the same surface: on a curved surface a neighbour's tangent plane lies in
+    front of the pixel's own), the disc whose centre is nearer the hit (in metres) wins, so
+    each pixel shows the surfel it is nearest to, however large its neighbours are. The
+    tolerance is the larger of the two discs' (each a multiple of its radius), so the outcome
+    does not depend on the order: a large grazing disc reaching in front of small ones is
+    within its own tolerance.
 
-    ``zbuf`` (H, W) float32 (set to inf), ``rbuf`` (H, W) float32 (any) and ``ids`` (H, W)
-    int32 (set to -1) are written: depth, rho^2 and index of the winner.
+    ``zbuf`` (H, W) float32 (set to inf), ``rbuf`` and ``tbuf`` (H, W) float32 (any) and
+    ``ids`` (H, W) int32 (set to -1) are written: depth, squared distance to the centre,
+    tolerance and index of the winner.
     """
     h, w = zbuf.shape
     n_bands = offsets.shape[0] - 1
@@ -1040,8 +1533,6 @@ def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, ids):
         for q in range(offsets[b], offsets[b + 1]):
             s = items[q]
             g = geom[s]
-            r2 = g[_G_R2]
-            ir2 = g[_G_IR2]
             npd = g[_G_NP]
             tol = g[_G_TOL]
             for i in range(max(box[s, 0], r0), min(box[s, 1], r1) + 1):
@@ -1049,33 +1540,40 @@ def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, ids):
                 for j in range(box[s, 2], box[s, 3] + 1):
                     dx = k00 * j + k01 * i + k02
                     den, e2 = _plane_hit(g, dx, dy)
-                    # inside the disc: e2 / den^2 <= r^2 (den < 0 where there is a hit)
-                    if e2 <= r2 * den * den:
+                    # inside the ellipse: rho^2 = e2 / den^2 <= 1 (den < 0 where there is a hit)
+                    if e2 <= den * den:
                         iden = np.float32(1.0) / den
                         tt = npd * iden
                         z = zbuf[i, j]
-                        if tt < z - tol:
+                        # squared distance of the hit from the centre: (n.p ray - den p) / den
+                        ex = npd * dx - den * g[_G_PX]
+                        ey = npd * dy - den * g[_G_PY]
+                        ez = npd - den * g[_G_PZ]
+                        rho2 = (ex * ex + ey * ey + ez * ez) * iden * iden
+                        if z == np.float32(np.inf):
+                            win = True
+                        else:
+                            t2 = max(tol, tbuf[i, j])
+                            win = tt < z - t2 or (tt <= z + t2 and rho2 < rbuf[i, j])
+                        if win:
                             zbuf[i, j] = tt
-                            rbuf[i, j] = e2 * iden * iden * ir2
+                            rbuf[i, j] = rho2
+                            tbuf[i, j] = tol
                             ids[i, j] = s
-                        elif tt <= z + tol:
-                            rho2 = e2 * iden * iden * ir2
-                            if rho2 < rbuf[i, j]:
-                                zbuf[i, j] = tt
-                                rbuf[i, j] = rho2
-                                ids[i, j] = s
 
 
 @nb.njit(inline="always", fastmath=_FM, cache=True)
-def _ewa_sample(g, dx, dy, i, j, pf2i):
-    """(rho^2, depth) of a pixel for an EWA splat: rho^2 the smaller of the object-space one
-    (ray-disc hit over the support radius) and the screen-space one (distance to the projected
-    centre over the prefilter radius); rho^2 > 1 where neither covers the pixel."""
+def _ewa_sample(g, dx, dy, i, j, pf2i, cov2):
+    """(rho^2, depth, covered) of a pixel for an EWA splat: rho^2 the smaller of the
+    object-space one (ray-ellipse hit over the support ellipse) and the screen-space one
+    (distance to the projected centre over the prefilter radius), > 1 where neither reaches
+    the pixel; ``covered`` where the surfel itself (``rho^2 <= cov2``, the support's part
+    that is the surfel) or the prefilter (screen-space ``rho^2 <= 1``) reaches it."""
     den, e2 = _plane_hit(g, dx, dy)
     if den < 0:
         iden = np.float32(1.0) / den
         tt = g[_G_NP] * iden
-        ro = e2 * iden * iden * g[_G_IR2]
+        ro = e2 * iden * iden
     else:
         tt = g[_G_PZ]
         ro = np.float32(np.inf)
@@ -1083,27 +1581,36 @@ def _ewa_sample(g, dx, dy, i, j, pf2i):
         du = j - g[_G_UC]
         dv = i - g[_G_VC]
         rs = (du * du + dv * dv) * pf2i
+        cov = rs <= 1.0 or ro <= cov2
         if rs < ro:
             # prefilter-only pixel: depth from the plane, kept within the disc's extent
             r = g[_G_R]
             tt = min(max(tt, g[_G_PZ] - r), g[_G_PZ] + r)
-            return rs, tt
-    return ro, tt
+            return rs, tt, cov
+        return ro, tt, cov
+    return ro, tt, ro <= cov2
 
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
-def raster_ewa(geom, box, offsets, items, band_rows, kinv, prefilter, wtab, albedo, zbuf, acc):
+def raster_ewa(
+    geom, box, offsets, items, band_rows, kinv, prefilter, cov2, wtab, albedo, zbuf, tbuf, acc
+):
     """Two passes per band (Botsch et al. 2005): visibility, then blending.
 
-    Pass 1 writes the nearest splat depth into ``zbuf``; pass 2 adds every splat within its
-    depth tolerance of that front with the Gaussian weight ``wtab(rho^2)``, ``rho <= 1``.
+    Pass 1 writes the nearest depth of a splat that covers the pixel (the surfel itself or
+    its prefilter, :func:`_ewa_sample`) into ``zbuf``, and that splat's tolerance into
+    ``tbuf``; pass 2 adds, at the covered pixels, every splat within the depth tolerance of
+    that front (the larger of its own and the front's) with the Gaussian weight
+    ``wtab(rho^2)``, ``rho <= 1``. So the support beyond the surfel blends neighbours without
+    growing the silhouette.
 
     Parameters
     ----------
     prefilter : float — screen-space low-pass radius, pixels (0: none)
+    cov2 : float — ``1 / support^2``: the surfel's own ellipse in support units
     wtab : (T,) float32 — the weight at ``rho^2 = k / (T - 1)``, linearly interpolated
     albedo : (N, 3) float32 — splat colours
-    zbuf : (H, W) float32 — set to inf, written
+    zbuf : (H, W) float32 — set to inf, written; tbuf : (H, W) float32 — any, written
     acc : (H, W, 8) float32 — set to 0, written: sum w, sum w*albedo (3), sum w*normal (3),
         sum w*depth
     """
@@ -1112,7 +1619,9 @@ def raster_ewa(geom, box, offsets, items, band_rows, kinv, prefilter, wtab, albe
     k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
     k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
     pf2i = np.float32(1.0 / (prefilter * prefilter)) if prefilter > 0 else np.float32(0.0)
+    c2 = np.float32(cov2)
     tscale = np.float32(wtab.shape[0] - 1)
+    inf = np.float32(np.inf)
     for b in prange(n_bands):
         r0 = b * band_rows
         r1 = min(r0 + band_rows, h) - 1
@@ -1123,25 +1632,30 @@ def raster_ewa(geom, box, offsets, items, band_rows, kinv, prefilter, wtab, albe
                 dy = k11 * i + k12
                 for j in range(box[s, 2], box[s, 3] + 1):
                     dx = k00 * j + k01 * i + k02
-                    rho2, tt = _ewa_sample(g, dx, dy, i, j, pf2i)
-                    if rho2 <= 1.0 and tt < zbuf[i, j]:
+                    rho2, tt, cov = _ewa_sample(g, dx, dy, i, j, pf2i, c2)
+                    if cov and tt < zbuf[i, j]:
                         zbuf[i, j] = tt
+                        tbuf[i, j] = g[_G_TOL]
         for q in range(offsets[b], offsets[b + 1]):
             s = items[q]
             g = geom[s]
             a0, a1, a2 = albedo[s, 0], albedo[s, 1], albedo[s, 2]
             nx, ny, nz = g[_G_NX], g[_G_NY], g[_G_NZ]
             tol = g[_G_TOL]
+            wsc = g[_G_W]
             for i in range(max(box[s, 0], r0), min(box[s, 1], r1) + 1):
                 dy = k11 * i + k12
                 for j in range(box[s, 2], box[s, 3] + 1):
+                    z = zbuf[i, j]
+                    if z == inf:
+                        continue
                     dx = k00 * j + k01 * i + k02
-                    rho2, tt = _ewa_sample(g, dx, dy, i, j, pf2i)
-                    if rho2 <= 1.0 and tt <= zbuf[i, j] + tol:
+                    rho2, tt, cov = _ewa_sample(g, dx, dy, i, j, pf2i, c2)
+                    if rho2 <= 1.0 and tt <= z + max(tol, tbuf[i, j]):
                         x = rho2 * tscale
                         k = min(int(x), wtab.shape[0] - 2)
                         f = x - k
-                        wt = wtab[k] + f * (wtab[k + 1] - wtab[k])
+                        wt = (wtab[k] + f * (wtab[k + 1] - wtab[k])) * wsc
                         a = acc[i, j]
                         a[0] += wt
                         a[1] += wt * a0

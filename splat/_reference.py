@@ -226,24 +226,190 @@ def pixel_radius_reference(z, ray, n, kinv, min_cos):
     return 0.5 * max(np.linalg.norm(a + b), np.linalg.norm(a - b))
 
 
-def surfels_reference(depth, mask, normals, albedo, K, R, t, radius_scale=1.0, min_cos=0.2):
-    """Twin of ``_kernels.surfels_grid``: (positions, normals, radii, albedo), world space."""
+# Constants of the kernels (splat/_kernels.py), restated: the reference is written from the
+# rules, not from the kernel's code.
+EDGE_RATIO = 3.0  # a chord this many times the other side's crosses a depth edge
+STEP_BOUND = 2.0  # a boundary's tangent-plane step is at most this many inner chords
+CONTOUR_STEPS = 2.5  # a contour surfel reaches at most this many inner depth steps back
+CONTOUR_MARGIN = 4.0  # ... plus up to this many footprints of depth
+EDGE_ON = 2e-3  # splats whose plane passes this close to the camera (relative) are dropped
+
+
+def _ray(kinv, i, j):
+    """Camera ray (z = 1) of pixel (row i, column j)."""
+    return np.array(
+        [kinv[0, 0] * j + kinv[0, 1] * i + kinv[0, 2], kinv[1, 1] * i + kinv[1, 2], 1.0]
+    )
+
+
+def tangent_step_reference(z, ray, n, dr, min_cos):
+    """Where the ray, moved by ``dr``, meets the tangent plane through ``z * ray``, less that
+    point: ``z (dr - (n . dr) / (n . r) r)``, ``|n . r|`` at least ``min_cos |r|``."""
+    nr = n @ ray
+    lim = min_cos * np.linalg.norm(ray)
+    if abs(nr) < lim:
+        nr = -lim if nr <= 0 else lim
+    return z * (dr - (n @ dr) / nr * ray)
+
+
+def pixel_ellipse_reference(depth, mask, i, j, n, kinv, min_cos=0.2, edge_reach=0.75):
+    """Twin of ``_kernels._pixel_ellipse``: the semi-axis vectors A, B (camera space) of
+    pixel (i, j)'s ellipse ``{P + s A + t B : s^2 + t^2 <= 1}``, its major semi-axis, and
+    the outward direction (du, dv) of a contour pixel ((0, 0) for none).
+
+    Per image axis, with the chords ``c-`` = P - P_before and ``c+`` = P_after - P to the
+    valid neighbours and the tangent-plane step ``s``:
+
+    - both neighbours, neither chord over ``EDGE_RATIO`` times the other: the longer chord,
+      minus its component along the normal;
+    - a boundary (one neighbour, or two across a depth edge: then the shorter chord is the
+      inner one): ``sqrt(2) edge_reach s``, ``|s|`` at most ``STEP_BOUND`` inner chords;
+    - no neighbour: ``max(sqrt(2) edge_reach, 1)`` steps with ``|cos|`` >= ``min_cos``;
+
+    and A, B are those two vectors over sqrt(2). The outward side of an axis: a neighbour in
+    the image that is not valid, or a valid one across a depth edge and deeper.
+    """
+    h, w = depth.shape
+    kinv = np.asarray(kinv, np.float64)
+    n = np.asarray(n, np.float64)
+    z = float(depth[i, j])
+    r = _ray(kinv, i, j)
+    p = z * r
+
+    def point(ii, jj):
+        if 0 <= ii < h and 0 <= jj < w and mask[ii, jj]:
+            return float(depth[ii, jj]) * _ray(kinv, ii, jj)
+        return None
+
+    reach = math.sqrt(2.0) * edge_reach
+    vecs = []
+    out = []
+    for (di, dj), dr in (((0, 1), np.array([kinv[0, 0], 0.0, 0.0])),
+                         ((1, 0), np.array([kinv[0, 1], kinv[1, 1], 0.0]))):  # fmt: skip
+        pm, pp = point(i - di, j - dj), point(i + di, j + dj)
+        cm = None if pm is None else p - pm
+        cp = None if pp is None else pp - p
+        inm = 0 <= i - di < h and 0 <= j - dj < w
+        inp = 0 <= i + di < h and 0 <= j + dj < w
+        if cm is not None and cp is not None:
+            lm, lp = np.linalg.norm(cm), np.linalg.norm(cp)
+            if max(lm, lp) <= EDGE_RATIO * min(lm, lp):
+                c = cm if lm >= lp else cp
+                vecs.append(c - (c @ n) * n)
+                out.append(0)
+                continue
+            inner = min(lm, lp)
+            # across the edge: the longer side, if the neighbour there is deeper
+            out.append(1 if (lp > lm and cp[2] > 0) else (-1 if (lm > lp and cm[2] < 0) else 0))
+        elif cm is not None or cp is not None:
+            inner = np.linalg.norm(cm if cm is not None else cp)
+            out.append(int(inp and cp is None) - int(inm and cm is None))
+        else:
+            out.append(int(inp) - int(inm))
+            vecs.append(max(reach, 1.0) * tangent_step_reference(z, r, n, dr, min_cos))
+            continue
+        step = tangent_step_reference(z, r, n, dr, 1e-6)
+        ls = np.linalg.norm(step)
+        vecs.append(reach * step * min(1.0, STEP_BOUND * inner / ls))
+    a, b = vecs[0] / math.sqrt(2.0), vecs[1] / math.sqrt(2.0)
+    major = np.linalg.svd(np.stack([a, b], 1), compute_uv=False)[0]
+    return a, b, major, out[0], out[1]
+
+
+def limb_depth_reference(depth, mask, z, inner1, inner2):
+    """Twin of ``_kernels._limb_depth``: how far behind a contour pixel (depth ``z``) its
+    limb lies, from the parabola ``x(s)`` through (s, x) = (0, 0), (e1, -1), (e2, -2) with
+    ``e1``, ``e2`` the depths of the pixels ``inner1``, ``inner2`` (one and two steps inward)
+    less ``z``: the smallest s > 0 with x(s) = 1 or x'(s) = 0, at most ``CONTOUR_STEPS |e1|``.
+    ``|e1|`` without a valid ``inner2``; 0 without ``inner1`` or where x decreases at 0."""
+    h, w = depth.shape
+
+    def ok(q):
+        return 0 <= q[0] < h and 0 <= q[1] < w and bool(mask[q])
+
+    if not ok(inner1):
+        return 0.0
+    e1 = float(depth[inner1]) - z
+    if not ok(inner2):
+        return abs(e1)
+    e2 = float(depth[inner2]) - z
+    if abs(e1 * e2 * (e2 - e1)) <= 1e-30:
+        return abs(e1)
+    b, c = np.linalg.solve([[e1, e1 * e1], [e2, e2 * e2]], [-1.0, -2.0])
+    if b <= 0:
+        return 0.0
+    cands = []
+    roots = np.roots([c, b, -1.0]) if abs(c) > 0 else np.array([1.0 / b])
+    cands += [float(x.real) for x in np.atleast_1d(roots) if abs(x.imag) < 1e-12 and x.real > 0]
+    if c < 0:
+        cands.append(-b / (2 * c))
+    return min(min(cands), CONTOUR_STEPS * abs(e1))
+
+
+def contour_surfel_reference(depth, mask, i, j, du, dv, kinv):
+    """Twin of ``_kernels._contour_surfel``: (centre, normal, A, B) in camera space of the
+    contour surfel of pixel (i, j) with outward direction (du, dv). The plane holds the
+    pixel's ray; its normal is the outward image direction made perpendicular to the ray,
+    tilted by 1e-3 away from the camera; the ellipse runs from the pixel's point back along
+    the ray by the limb depth ``d`` (the larger of the axes' :func:`limb_depth_reference`,
+    plus ``min(CONTOUR_MARGIN footprints, d)``), plus a footprint either end, and is a
+    footprint ``z max(kinv00, kinv11)`` wide."""
+    kinv = np.asarray(kinv, np.float64)
+    z = float(depth[i, j])
+    r = _ray(kinv, i, j)
+    rh = r / np.linalg.norm(r)
+    d = 0.0
+    if du:
+        d = max(d, limb_depth_reference(depth, mask, z, (i, j - du), (i, j - 2 * du)))
+    if dv:
+        d = max(d, limb_depth_reference(depth, mask, z, (i - dv, j), (i - 2 * dv, j)))
+    foot = z * max(kinv[0, 0], kinv[1, 1])
+    d += min(CONTOUR_MARGIN * foot, d)
+    lat = np.array([du * kinv[0, 0] + dv * kinv[0, 1], dv * kinv[1, 1], 0.0])
+    nl = lat - (lat @ rh) * rh
+    n = nl / np.linalg.norm(nl) + 1e-3 * rh
+    n /= np.linalg.norm(n)
+    t = rh - (rh @ n) * n
+    t /= np.linalg.norm(t)
+    a_long = 0.5 * d * np.linalg.norm(r) + foot
+    return z * r + 0.5 * d * r, n, a_long * t, foot * np.cross(n, t)
+
+
+def surfels_reference(
+    depth, mask, normals, albedo, K, R, t, radius_scale=1.0, min_cos=0.2, edge_reach=0.75,
+    contours=True,
+):  # fmt: skip
+    """Twin of ``_kernels.surfels_grid``: (positions, normals, radii, albedo, axes) in world
+    space: the valid pixels' ellipses (:func:`pixel_ellipse_reference`) in row-major order,
+    then (``contours``) the contour pixels' surfels (:func:`contour_surfel_reference`)."""
     kinv = np.linalg.inv(K)
     R = np.asarray(R, np.float64)
     t = np.asarray(t, np.float64)
-    pos, nrm, rad, alb = [], [], [], []
+    rows = {"pos": [], "nrm": [], "rad": [], "alb": [], "axes": []}
+    tail = {k: [] for k in rows}
+
+    def add(to, p, n, a, b, major, alb):
+        to["pos"].append(R.T @ (p - t))
+        to["nrm"].append(R.T @ n)
+        to["axes"].append(radius_scale * np.stack([R.T @ a, R.T @ b]))
+        to["rad"].append(radius_scale * major)
+        to["alb"].append(np.asarray(alb, np.float64))
+
     for i, j in zip(*np.nonzero(mask), strict=True):
-        ray = kinv @ np.array([j, i, 1.0])
-        ray = ray / ray[2]
         z = float(depth[i, j])
         n = normals[i, j].astype(np.float64)
-        pos.append(R.T @ (z * ray - t))
-        nrm.append(R.T @ n)
-        rad.append(radius_scale * pixel_radius_reference(z, ray, n, kinv, min_cos))
-        alb.append(albedo[i, j])
-    if not pos:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
-    return np.array(pos), np.array(nrm), np.array(rad), np.array(alb, np.float64)
+        a, b, major, du, dv = pixel_ellipse_reference(
+            depth, mask, i, j, n, kinv, min_cos, edge_reach
+        )
+        add(rows, z * _ray(kinv, i, j), n, a, b, major, albedo[i, j])
+        if contours and (du or dv):
+            c, cn, ca, cb = contour_surfel_reference(depth, mask, i, j, du, dv, kinv)
+            add(tail, c, cn, ca, cb, max(np.linalg.norm(ca), np.linalg.norm(cb)), albedo[i, j])
+    out = [np.array(rows[k] + tail[k]) for k in ("pos", "nrm", "rad", "alb", "axes")]
+    if not len(out[0]):
+        return (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)),
+                np.zeros((0, 2, 3)))  # fmt: skip
+    return tuple(out)
 
 
 # ----------------------------------------------------------------------------------- simplify
@@ -365,12 +531,20 @@ def render_reference(
     prefilter=1.0,
     sharpness=2.0,
     tolerance=1.0,
+    axes=None,
 ):
     """Twin of the rasteriser (``splat_setup`` + ``raster_disc`` / ``raster_ewa`` + resolve).
 
     Every surfel is tested against **every** pixel (no bounding boxes), so the kernel's boxes
-    are checked for being conservative. Returns (albedo, normal, depth, mask) images, the
-    normal in camera space.
+    are checked for being conservative. ``axes`` (N, 2, 3) or None: ellipses
+    ``{p + s a + t b : s^2 + t^2 <= 1}`` or discs of ``radii``; a pixel's ``rho^2`` is
+    ``s^2 + t^2`` of its ray's hit over the support (``support`` times the surfel). EWA
+    covers a pixel where some surfel itself (``rho <= 1 / support``) or its prefilter does,
+    and blends there every splat with ``rho <= 1`` within the tolerance of the front (the
+    larger of the splat's and the front's), weighted ``exp(-sharpness rho^2)`` over the
+    support ellipse's area. Disc mode's tie-break within the tolerance: the hit nearest the
+    centre in metres.
+    Returns (albedo, normal, depth, mask) images, the normal in camera space.
     """
     K = np.asarray(K, np.float64)
     R = np.asarray(R, np.float64)
@@ -387,36 +561,53 @@ def render_reference(
             setups.append(None)
             continue
         n = n / np.linalg.norm(n)
+        if abs(n @ p) <= EDGE_ON * np.linalg.norm(p):
+            setups.append(None)  # edge-on
+            continue
         if n @ p >= 0:
             if cull_backfaces:
                 setups.append(None)
                 continue
             n = -n
         r = support * float(radii[s])
-        ez = r * math.sqrt(max(0.0, 1 - n[2] ** 2))
+        if axes is None:
+            u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+            u /= np.linalg.norm(u)
+            uv = r * np.stack([u, np.cross(n, u)], 1)  # (3, 2)
+        else:
+            uv = support * (R @ np.asarray(axes[s], np.float64).T)
+        ez = np.linalg.norm(uv[2])
         if p[2] - ez <= near:
             setups.append(None)
             continue
         uc = K[0, 0] * p[0] / p[2] + K[0, 1] * p[1] / p[2] + K[0, 2]
         vc = K[1, 1] * p[1] / p[2] + K[1, 2]
-        setups.append((p, n, r, uc, vc))
+        area = np.linalg.norm(np.cross(uv[:, 0], uv[:, 1]))  # of the support ellipse, / pi
+        setups.append((p, n, r, uc, vc, np.linalg.pinv(uv), area))
 
     def hits(st):
-        p, n, r, uc, vc = st
+        """(depth, rho^2, object-space rho^2) of every pixel for one splat."""
+        p, n, r, uc, vc, inv, _ = st
         den = n[0] * dx + n[1] * dy + n[2]
         with np.errstate(divide="ignore", invalid="ignore"):
             tt = np.where(den < -1e-6, (n @ p) / den, p[2])
-            q2 = (tt * dx - p[0]) ** 2 + (tt * dy - p[1]) ** 2 + (tt - p[2]) ** 2
+            e = np.stack([tt * dx - p[0], tt * dy - p[1], tt - p[2]], -1)
+            st_ = e @ inv.T  # (H, W, 2): the hit's (s, t)
+            q2 = (st_**2).sum(-1)
         q2 = np.where(den < -1e-6, q2, np.inf)
-        rho2 = q2 / (r * r)
+        rho2 = q2
+        if mode == "disc":  # the tie-break's distance of the hit from the centre, metres^2
+            return tt, rho2, np.where(den < -1e-6, (e**2).sum(-1), np.inf)
         if mode == "ewa" and prefilter > 0:
             rs = ((xs - uc) ** 2 + (ys - vc) ** 2) / prefilter**2
             pre = rs < rho2
             tt = np.where(pre, np.clip(tt, p[2] - r, p[2] + r), tt)
             rho2 = np.where(pre, rs, rho2)
-        return tt, rho2
+            return tt, rho2, (q2 <= 1.0 / support**2) | (rs <= 1.0)
+        return tt, rho2, q2 <= 1.0 / support**2
 
     zbuf = np.full((h, w), np.inf)
+    tbuf = np.zeros((h, w))  # the tolerance of the splat in zbuf
     alb = np.zeros((h, w, 3))
     nrm = np.zeros((h, w, 3))
     if mode == "disc":
@@ -424,12 +615,13 @@ def render_reference(
         for s, st in enumerate(setups):
             if st is None:
                 continue
-            tt, rho2 = hits(st)
-            tol = tolerance * st[2]
+            tt, rho2, d2 = hits(st)
+            tol = np.maximum(tolerance * st[2], tbuf)
             cov = rho2 <= 1.0
-            win = cov & ((tt < zbuf - tol) | ((tt <= zbuf + tol) & (rho2 < rbuf)))
+            win = cov & ((tt < zbuf - tol) | ((tt <= zbuf + tol) & (d2 < rbuf)))
             zbuf[win] = tt[win]
-            rbuf[win] = rho2[win]
+            rbuf[win] = d2[win]
+            tbuf[win] = tolerance * st[2]
             alb[win] = albedo[s]
             nrm[win] = st[1]
         mask = np.isfinite(zbuf)
@@ -438,17 +630,19 @@ def render_reference(
     for st in setups:
         if st is None:
             continue
-        tt, rho2 = hits(st)
-        cov = rho2 <= 1.0
-        zbuf[cov] = np.minimum(zbuf[cov], tt[cov])
+        tt, _, cov = hits(st)
+        front = cov & (tt < zbuf)
+        zbuf[front] = tt[front]
+        tbuf[front] = tolerance * st[2]
+    covered = np.isfinite(zbuf)
     wsum = np.zeros((h, w))
     zsum = np.zeros((h, w))
     for s, st in enumerate(setups):
         if st is None:
             continue
-        tt, rho2 = hits(st)
-        ok = (rho2 <= 1.0) & (tt <= zbuf + tolerance * st[2])
-        wt = np.where(ok, np.exp(-sharpness * np.where(ok, rho2, 0.0)), 0.0)
+        tt, rho2, _ = hits(st)
+        ok = covered & (rho2 <= 1.0) & (tt <= zbuf + np.maximum(tolerance * st[2], tbuf))
+        wt = np.where(ok, np.exp(-sharpness * np.where(ok, rho2, 0.0)), 0.0) / st[6]
         wsum += wt
         zsum += wt * np.where(ok, tt, 0.0)
         alb += wt[..., None] * np.asarray(albedo[s], np.float64)

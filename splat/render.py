@@ -2,24 +2,31 @@
 
 Three stages, all per frame:
 
-1. **Visibility.** Every surfel is moved into the camera (positions, normals), culled if it
-   faces away or reaches behind the near plane, and bounded on screen by the exact bounding
-   box of its projected disc (from the outline's dual conic; in ``ewa`` mode joined with the
-   prefilter's circle). Each pixel of that box casts its ray against the disc's plane
-   (perspectively exact, as Botsch et al.'s per-pixel ray casting): the hit is inside the
-   splat when its distance from the centre is within the splat radius; the nearest hit's
-   depth goes into the depth buffer.
-2. **Blending** (``ewa`` mode). Every splat whose hit lies within a depth tolerance of that
-   front (``blend_tolerance`` support radii) adds its albedo, normal and depth with the
-   Gaussian weight ``exp(-sharpness rho^2)``; ``rho`` is the smaller of the object-space
-   distance (over the support radius) and the screen-space distance to the projected centre
-   (over ``prefilter_px``): Botsch et al.'s approximation of the EWA resampling filter (the
+1. **Visibility.** Every surfel (a disc, or the ellipse ``{p + s a + t b : s^2 + t^2 <= 1}``
+   of :class:`splat.surfels.Surfels`) is moved into the camera (positions, normals, axes),
+   culled if it faces away, is seen edge-on (its plane passes the camera within 0.11 deg: a
+   contour surfel from its own camera) or reaches behind the near plane, and bounded on
+   screen by the exact bounding box of its projected ellipse (from the outline's dual conic;
+   in ``ewa`` mode joined with the prefilter's circle). Each pixel of that box casts its ray
+   against the surfel's plane (perspectively exact, as Botsch et al.'s per-pixel ray
+   casting): the hit is inside the splat when its elliptical distance ``rho`` (``s^2 + t^2``
+   of the hit, over the support) is at most 1.
+2. **Blending** (``ewa`` mode). A pixel is covered where a surfel itself (``rho`` at most
+   ``1 / ewa_support``) or its prefilter reaches it; the nearest such depth is the front.
+   At covered pixels, every splat whose hit lies within a depth tolerance of that front
+   (``blend_tolerance`` support radii of the larger of the splat and the front's) adds its
+   albedo, normal and depth with the Gaussian weight ``exp(-sharpness rho^2)`` over its
+   area (the EWA kernel's normalisation: where a large grazing splat overlaps small ones, the
+   small ones, sampling the surface more densely, dominate). ``rho`` is the smaller of the
+   object-space one and the screen-space distance to the projected centre over
+   ``prefilter_px``: Botsch et al.'s approximation of the EWA resampling filter (the
    reconstruction kernel convolved with a screen-space low-pass), which keeps every splat at
-   least a prefilter wide, so surfels smaller than a pixel neither alias nor leave holes.
+   least a prefilter wide, so surfels smaller than a pixel neither alias nor leave holes. The
+   support beyond the surfels blends neighbours but does not grow the silhouette.
    ``disc`` mode blends nothing: the front disc wins, and among discs within the depth
    tolerance of the front (one surface: on a curved surface a neighbour's tangent plane lies
-   in front of the pixel's own) the one whose centre is nearest the hit. Flat, fast, aliased
-   when discs shrink below a pixel.
+   in front of the pixel's own) the one whose centre is nearest the hit, in metres. Flat,
+   fast, aliased when discs shrink below a pixel.
 3. **Deferred shading.** Per covered pixel, the normalised blended normal, the view
    direction and the blended albedo go through ``lighting.shading.shade`` (the one shading
    code of the project) once.
@@ -46,6 +53,7 @@ from . import _kernels
 from .surfels import Surfels
 
 RENDER_MODES = ("disc", "ewa")
+_NO_AXES = np.zeros((0, 2, 3), np.float32)  # circular discs
 
 
 @functools.cache
@@ -76,8 +84,8 @@ class RenderConfig:
     radius_scale : float
         Multiplies every surfel radius (default 1).
     ewa_support : float
-        ewa: splat support radius in surfel radii (default 1.5, so neighbours overlap and
-        blend).
+        ewa: splat support in surfel radii (default 1.5, so neighbours overlap and blend;
+        the support beyond the surfel covers no pixel of its own).
     ewa_sharpness : float
         ewa: Gaussian weight ``exp(-sharpness rho^2)`` for ``rho`` in [0, 1] (default 2: the
         weight falls to 0.135 at the support's edge).
@@ -86,8 +94,9 @@ class RenderConfig:
         centre lies that close to a splat centre wherever the projected surfels are at most a
         pixel apart, so minified surfels leave no holes; larger radii grow the silhouette).
     blend_tolerance : float
-        Depth tolerance in support radii (default 1): ewa blends the splats whose hit is
-        within it behind the front; disc picks, among those, the one with the nearest centre.
+        Depth tolerance in support radii, of the larger of two splats (default 1): ewa
+        blends the splats whose hit is within it behind the front; disc picks, among those,
+        the one with the nearest centre.
     band_rows : int
         Rows per parallel raster band (default 8).
     """
@@ -219,6 +228,7 @@ def render_surfels(
             surfels.positions,
             surfels.normals,
             surfels.radii,
+            _NO_AXES if surfels.axes is None else surfels.axes,
             R,
             t,
             K,
@@ -240,6 +250,7 @@ def render_surfels(
     depth = np.empty((h, w), np.float32)
     mask = np.empty((h, w), np.bool_)
     zbuf = np.full((h, w), np.inf, np.float32)
+    tbuf = np.empty((h, w), np.float32)
     if ewa:
         acc = np.zeros((h, w, 8), np.float32)
         _kernels.raster_ewa(
@@ -250,16 +261,18 @@ def render_surfels(
             band,
             kinv,
             float(cfg.prefilter_px),
+            1.0 / (float(cfg.ewa_support) * float(cfg.ewa_support)),
             _weight_table(float(cfg.ewa_sharpness)),
             surfels.albedo,
             zbuf,
+            tbuf,
             acc,
         )
         rows = _kernels.row_offsets_acc(acc)
     else:
         ids = np.full((h, w), -1, np.int32)
         rbuf = np.empty((h, w), np.float32)
-        _kernels.raster_disc(geom, box, offsets, items, band, kinv, zbuf, rbuf, ids)
+        _kernels.raster_disc(geom, box, offsets, items, band, kinv, zbuf, rbuf, tbuf, ids)
         rows = _kernels.row_offsets_ids(ids)
     m = int(rows[-1])
     g_n = np.empty((m, 3), np.float32)
@@ -306,7 +319,9 @@ def render_surfels(
             visibility = shadows.light_visibility(
                 p_world, g_n @ R.astype(np.float32), lights.directions, bias=bias
             )
-        if lights.sh is None:
+        if lights.sh is None and lights.glossy is None:
+            # point lights only: rotate the few lights into camera space instead of every
+            # pixel's normal into the world (SH and glossy terms are kept in world space)
             lights_cam = LightSet(lights.directions @ R.T.astype(np.float32), lights.colors)
             shade(g_n, g_v, g_a, lights_cam, material, ambient, out=shaded, visibility=visibility)
         else:

@@ -2,24 +2,29 @@
 
 Two methods:
 
-- ``quadtree`` (default, numba, ~4 ms of one core at 512x512): aligned 2x2 blocks of
-  pixels, then 2x2 blocks of those (4x4), up to ``2^levels``. A block may merge when all its pixels are
+- ``quadtree`` (default, numba, ~3 ms at 512x512): aligned 2x2 blocks of pixels, then 2x2
+  blocks of those (4x4), up to ``2^levels``. A block may merge when all its pixels are
   valid, its points lie within ``max_plane_px`` pixel footprints of its mean plane (no depth
   edge, no strong curvature) and its albedo varies by at most ``max_albedo``. Its error is
   the largest angle between a pixel normal and the block's mean normal (bounded from the
   children's statistics at the upper levels, so a parent's error is never below a child's).
   Blocks whose error is at most a threshold become one surfel: mean position, mean normal,
-  mean albedo, and a radius covering every pixel's own disc. The threshold is
-  ``max_angle_deg``, or — with ``target_fraction`` — the one that leaves that fraction of
-  the pixels (found with one partial sort; the count is met exactly up to ties, unless too few
-  blocks may merge). What it loses: albedo detail inside merged blocks (bounded by
-  ``max_albedo``) and normal detail (bounded by the threshold): a merged disc is flat, one
-  normal per block, which ``disc`` rendering shows as facets and ``ewa`` blends away. It
-  keeps the silhouette at full resolution (blocks touching it never merge).
+  mean albedo, and a radius covering every pixel's own surfel (a circle); single pixels keep
+  their ellipses (:mod:`splat.surfels`), and the contour surfels follow all others. The
+  threshold is ``max_angle_deg``, or — with ``target_fraction`` — the one that leaves that
+  fraction of the pixels, contour surfels included (found with one partial sort; the count
+  is met exactly up to ties, unless too few blocks may merge). What it loses: albedo detail
+  inside merged blocks (bounded by ``max_albedo``) and normal detail (bounded by the
+  threshold): a merged disc is flat, one normal per block, which ``disc`` rendering shows as
+  facets and ``ewa`` blends away. It keeps the silhouette at full resolution (blocks
+  touching it never merge).
 - ``quadric``: the depth grid as a triangle mesh (two triangles per valid 2x2 cell, none
   across depth edges) decimated by fast-simplification's quadric edge collapse, then
   per-vertex normals (area-weighted), radii (the largest circumradius of the vertex's
-  triangles) and albedo (sampled at the vertex's projection). Irregular triangles give big,
+  triangles) and albedo (sampled at the vertex's projection), as circular discs; pixels in
+  no triangle (at grazing silhouettes every cell spans too much depth) and the contour
+  pixels keep their own surfels (:mod:`splat.surfels`) from the budget. Irregular
+  triangles give big,
   overlapping discs (lower PSNR than the quadtree at the same count), it is ~40x slower
   (150-240 ms at 512x512), and the albedo is point-sampled (aliased) rather than averaged.
 """
@@ -33,7 +38,7 @@ import numpy as np
 
 from . import _kernels
 from .normals import NormalMap
-from .surfels import SurfelConfig, Surfels, check_grid_inputs
+from .surfels import SurfelConfig, Surfels, check_grid_inputs, make_surfels
 
 SIMPLIFY_METHODS = ("quadtree", "quadric")
 # A grid cell deeper than this many pixel footprints (a 76 deg slope across its diagonal)
@@ -98,7 +103,8 @@ class SimplifyResult:
     surfels : Surfels
         World space.
     level : (N,) int8
-        Quadtree level of each surfel: 0 a pixel, k a 2^k x 2^k block (zeros for quadric).
+        Quadtree level of each surfel: 0 a pixel, k a 2^k x 2^k block, -1 a contour surfel
+        (:mod:`splat.surfels`; zeros for quadric).
     threshold_deg : float
         The merge threshold used (quadtree; NaN for quadric).
     n_pixels : int
@@ -174,17 +180,25 @@ def _quadtree(d, valid, nrm, alb, camera, cfg, scfg) -> SimplifyResult:
         stats.append(dummy)
     rows = _kernels.row_offsets(valid)
     n_pixels = int(rows[-1])
+    n_contour = 0
+    if n_pixels and scfg.contours:
+        code = np.empty(d.shape, np.int8)
+        c_rows = _kernels.contour_codes(d, valid, kinv, code)
+        n_contour = int(c_rows[-1])
     if cfg.target_fraction is None:
         tau = float(cfg.max_angle_deg)
     else:
-        tau = _threshold_for(stats, levels, n_pixels, cfg.target_fraction)
+        tau = _threshold_for(stats, levels, n_pixels, cfg.target_fraction * n_pixels - n_contour)
     size = 1 << levels
     starts = np.ascontiguousarray(rows[0 : h + 1 : size][: (h + size - 1) // size])
     pos = np.empty((n_pixels, 3), np.float32)
     nw = np.empty((n_pixels, 3), np.float32)
     rad = np.empty(n_pixels, np.float32)
     al = np.empty((n_pixels, 3), np.float32)
+    axes = np.empty((n_pixels, 2, 3), np.float32)
     lvl = np.empty(n_pixels, np.int8)
+    c2w = np.ascontiguousarray(R.T)
+    center = -R.T @ t
     if n_pixels:
         counts = _kernels.simplify_emit(
             d,
@@ -197,29 +211,39 @@ def _quadtree(d, valid, nrm, alb, camera, cfg, scfg) -> SimplifyResult:
             levels,
             tau,
             kinv,
-            np.ascontiguousarray(R.T),
-            -R.T @ t,
+            c2w,
+            center,
             float(scfg.radius_scale),
             float(scfg.min_cos),
+            float(scfg.edge_reach),
             starts,
             pos,
             nw,
             rad,
             al,
+            axes,
             lvl,
         )
-        pos, nw, rad, al, lvl = _kernels.compact_segments(starts, counts, pos, nw, rad, al, lvl)
-    return SimplifyResult(Surfels(pos, nw, rad, al), lvl, tau, n_pixels)
+        pos, nw, rad, al, axes, lvl = _kernels.compact_segments(
+            starts, counts, pos, nw, rad, al, axes, lvl, n_contour
+        )
+        if n_contour:
+            k = len(pos) - n_contour
+            _kernels.contour_grid(
+                d, valid, alb, code, kinv, c2w, center, float(scfg.radius_scale), c_rows + k,
+                pos, nw, rad, al, axes,
+            )  # fmt: skip
+            lvl[k:] = -1
+    return SimplifyResult(Surfels._trusted(pos, nw, rad, al, axes), lvl, tau, n_pixels)
 
 
-def _threshold_for(stats, levels: int, n_pixels: int, fraction: float) -> float:
-    """The smallest error threshold that leaves at most ``fraction * n_pixels`` surfels.
+def _threshold_for(stats, levels: int, n_pixels: int, target: float) -> float:
+    """The smallest error threshold that leaves at most ``target`` of the pixels' surfels.
 
     Every merge of four surfels into one saves three, and a block merges only if its children
     do (its error is at least theirs), so the count at threshold ``tau`` is
     ``n_pixels - 3 * #{blocks of any level with error <= tau}``.
     """
-    target = fraction * n_pixels
     k = math.ceil((n_pixels - target) / 3.0)
     if k <= 0:
         return -1.0
@@ -267,8 +291,16 @@ def _quadric(d, valid, nrm, alb, camera, cfg, scfg) -> SimplifyResult:
         return _quadtree(
             d, valid, nrm, alb, camera, SimplifyConfig(target_fraction=cfg.target_fraction), scfg
         )
+    # Pixels in no triangle (at grazing silhouettes every cell spans too much depth) keep
+    # their own surfels, as do the contour pixels: the mesh gets the rest of the budget.
+    whole = make_surfels(d, valid, NormalMap(nrm, valid, "x"), alb, camera, scfg)
+    in_mesh = np.zeros(n_pixels, bool)
+    in_mesh[faces.ravel()] = True
+    keep_rows = np.concatenate([np.flatnonzero(~in_mesh), np.arange(n_pixels, len(whole))])
+    budget = cfg.target_fraction * n_pixels - len(keep_rows)
+    reduction = min(max(1.0 - budget / len(verts), 0.0), 0.99)
     new_pts, new_faces = fast_simplification.simplify(
-        verts, faces, target_reduction=float(1.0 - cfg.target_fraction), preserve_border=True
+        verts, faces, target_reduction=float(reduction), preserve_border=True
     )
     used = np.unique(new_faces)
     remap = np.full(len(new_pts), -1, np.int64)
@@ -301,5 +333,28 @@ def _quadric(d, valid, nrm, alb, camera, cfg, scfg) -> SimplifyResult:
     keep = (ln > 0) & (rad > 0)
     pw = (P[keep] - t) @ R
     nw = vn[keep] @ R
-    surf = Surfels(pw, nw, scfg.radius_scale * rad[keep], col[keep])
-    return SimplifyResult(surf, np.zeros(len(surf), np.int8), float("nan"), n_pixels)
+    rw = scfg.radius_scale * rad[keep]
+    lone = keep_rows[keep_rows < n_pixels]
+    surf = Surfels(
+        np.concatenate([pw, whole.positions[keep_rows]]),
+        np.concatenate([nw, whole.normals[keep_rows]]),
+        np.concatenate([rw, whole.radii[keep_rows]]),
+        np.concatenate([col[keep], whole.albedo[keep_rows]]),
+        np.concatenate([_disc_axes(nw, rw), whole.axes[keep_rows]]),
+    )
+    level = np.zeros(len(surf), np.int8)
+    level[len(pw) + len(lone) :] = -1
+    return SimplifyResult(surf, level, float("nan"), n_pixels)
+
+
+def _disc_axes(normals, radii) -> np.ndarray:
+    """(N, 2, 3) semi-axes of discs: two orthogonal tangents of each normal, ``radii`` long."""
+    n = np.asarray(normals, np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n, u)
+    return (np.stack([u, v], axis=1) * np.asarray(radii, np.float64)[:, None, None]).astype(
+        np.float32
+    )

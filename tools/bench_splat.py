@@ -21,7 +21,13 @@ Metrics: the normals' angular error (mean and 90th percentile, degrees) for ever
 the clean and the noisy depth (Gaussian noise of a quarter pixel footprint, then the
 bilateral low-pass); relit PSNR against the exactly shaded ground truth from the same view
 and from a view 20 deg away, holes in the ground-truth mask, and the simplification's cost
-in PSNR.
+in PSNR. From 20 deg away the ground truth is restricted to what the depth camera saw
+(``_seen``: the sphere facing it, up to its silhouette; ``_well_seen``: at ``|cos| >= 0.2``).
+
+Images: ``out/bench/splat_20deg_{disc,ewa}.png`` (under the working directory): the view
+20 deg away, rows for the surfels with exact and with estimated normals, columns ground
+truth | render | 4 x |difference| | holes (red) over the seen part (grey), sRGB at one
+exposure.
 """
 
 from __future__ import annotations
@@ -268,8 +274,9 @@ def run(bench, quick: bool) -> None:
     gt20 = _gt(cam20, m20, n20, a20, lights, mat, amb)
     cos_src = _cos_to(cam20, d20, m20, n20, cam)
     seen = m20 & (cos_src > 0)  # the part of the sphere the depth camera saw
-    well = m20 & (cos_src >= 0.2)  # ... at |cos| >= min_cos, where radii are not capped
+    well = m20 & (cos_src >= 0.2)  # ... not at grazing angles
     bench.metric("splat/view20_seen_pct", 100.0 * seen.sum() / m20.sum(), "%")
+    panels = {}
     cases = (
         ("exact_normals", exact),
         ("est_normals", surfels),
@@ -291,10 +298,35 @@ def run(bench, quick: bool) -> None:
             )
             bench.metric(f"splat/holes_pct_{key}_20deg_seen", _pct(seen & ~r.mask, seen), "%")
             bench.metric(f"splat/holes_pct_{key}_20deg_well_seen", _pct(well & ~r.mask, well), "%")
+            if label in ("exact_normals", "est_normals"):
+                panels.setdefault(mode, []).append(_panel_row(r, gt20, seen))
+    for mode, rows in panels.items():
+        bench.echo(f"splat/images: {_save_png(f'splat_20deg_{mode}.png', np.concatenate(rows))}")
 
     # -------------------------------------------------------------------- baseline
     _baseline_pyvista(bench, surfels, cam, mask, lights, mat, amb, quick)
     bench.metric("splat/loadavg_1min_end", os.getloadavg()[0])
+
+
+def _panel_row(result, gt, seen):
+    """(H, 4 W, 3) linear RGB: ground truth | render | 4 x |difference| | holes over ``seen``."""
+    diff = np.where(seen[..., None], 4.0 * np.abs(result.image - gt), 0.0)
+    holes = np.where(seen[..., None], 0.25, 0.0) * np.ones(3, np.float32)
+    holes[seen & ~result.mask] = (1.0, 0.0, 0.0)
+    return np.concatenate([gt, result.image, diff, holes], axis=1)
+
+
+def _save_png(name: str, image) -> str:
+    """Write ``out/bench/<name>`` (sRGB, exposed so that the 99th percentile is 0.9)."""
+    from pathlib import Path
+
+    from hull.dataset import atomic_write_bytes, encode_png, linear_to_srgb8
+
+    scale = 0.9 / max(float(np.percentile(image, 99)), 1e-6)
+    path = Path("out") / "bench" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, encode_png(linear_to_srgb8(image * scale)))
+    return str(path)
 
 
 def _baseline_pyvista(bench, surfels, cam, mask, lights, mat, amb, quick):

@@ -104,6 +104,32 @@ def test_front_disc_wins_and_blending_5x5():
     np.testing.assert_allclose(r.depth[2, 2], 2.025, rtol=1e-6)
 
 
+def test_ewa_weights_by_area_5x5():
+    """Two concentric discs at the same depth, of radii 0.6 and 1.2 m: at the centre pixel
+    both weigh exp(0) over their areas (1 : 4), so the small one's colour takes 0.8."""
+    red = _one(z=2.0, radius=0.6, albedo=(1.0, 0.0, 0.0))
+    blue = _one(z=2.0, radius=1.2, albedo=(0.0, 0.0, 1.0))
+    r = render_surfels(_cat(blue, red), _cam5(), WHITE, cfg=RenderConfig(prefilter_px=0.0))
+    np.testing.assert_allclose(r.albedo[2, 2], [0.8, 0.0, 0.2], atol=1e-6)
+
+
+def test_ewa_support_does_not_grow_the_silhouette():
+    """A fronto-parallel square of surfels seen by its own camera: the support (1.5 surfels)
+    blends neighbours but covers only what the surfels (and the prefilter) cover: the mask
+    is the square, in both modes."""
+    K = np.array([[20.0, 0, 9.5], [0, 20.0, 9.5], [0, 0, 1]])
+    cam = Camera(K, np.eye(3), np.zeros(3), 20, 20)
+    depth = np.full((20, 20), 2.0, np.float32)
+    mask = np.zeros((20, 20), bool)
+    mask[5:15, 4:12] = True
+    nrm = np.zeros((20, 20, 3), np.float32)
+    nrm[..., 2] = -1
+    s = make_surfels(depth, mask, NormalMap(nrm, mask, "exact"), None, cam)
+    for mode in MODES:
+        r = render_surfels(s, cam, WHITE, cfg=RenderConfig(mode=mode))
+        np.testing.assert_array_equal(r.mask, mask)
+
+
 def test_disc_picks_the_nearest_centre_within_the_tolerance():
     """Two overlapping discs of one surface, the right one 5 cm behind: each pixel shows the
     disc whose centre its ray passes nearer (no blending), not simply the nearer plane.
@@ -130,7 +156,7 @@ def test_backface_culling():
     np.testing.assert_allclose(two.normal[2, 2], [0, 0, -1.0])  # flipped toward the camera
 
 
-def _random_surfels(seed, n=60):
+def _random_surfels(seed, n=60, ellipses=False):
     rng = np.random.default_rng(seed)
     pos = np.stack(
         [rng.uniform(-1.1, 1.1, n), rng.uniform(-1.1, 1.1, n), rng.uniform(1.5, 2.5, n)], 1
@@ -141,15 +167,24 @@ def _random_surfels(seed, n=60):
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
     rad = rng.uniform(0.01, 0.3, n)  # 0.07 to 2 pixels at f = 14 px, z = 2 m
     alb = rng.uniform(0, 1, (n, 3))
-    return Surfels(pos, nrm, rad, alb)
+    if not ellipses:
+        return Surfels(pos, nrm, rad, alb)
+    # two tangent semi-axes, neither of unit length nor perpendicular to each other
+    t = rng.normal(size=(n, 2, 3))
+    t -= np.einsum("nkj,nj->nk", t, nrm)[..., None] * nrm[:, None, :]
+    t *= (rad[:, None] / np.linalg.norm(t, axis=2))[..., None] * rng.uniform(0.3, 1.0, (n, 2, 1))
+    a, b = t[:, 0], t[:, 1]
+    p, q, g = (a * a).sum(1), (b * b).sum(1), (a * b).sum(1)
+    major = np.sqrt(0.5 * (p + q) + np.sqrt(0.25 * (p - q) ** 2 + g * g))
+    return Surfels(pos, nrm, major * 1.0001, alb, t)
 
 
 @pytest.mark.parametrize("mode", MODES)
-@pytest.mark.parametrize("seed", [0, 1])
-def test_kernel_matches_reference_16x16(mode, seed):
+@pytest.mark.parametrize("seed, ellipses", [(0, False), (1, False), (2, True), (3, True)])
+def test_kernel_matches_reference_16x16(mode, seed, ellipses):
     """The reference tests every surfel against every pixel: the kernel's bounding boxes must
     lose nothing, its bands must not overlap, its sums must agree."""
-    s = _random_surfels(seed)
+    s = _random_surfels(seed, n=200 if ellipses else 60, ellipses=ellipses)
     a = np.radians(10.0)
     R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     K = np.array([[14.0, 0.3, 7.2], [0, 13.0, 8.1], [0, 0, 1]])  # skew and odd centre
@@ -159,7 +194,7 @@ def test_kernel_matches_reference_16x16(mode, seed):
     alb, nrm, depth, mask = ref.render_reference(
         s.positions, s.normals, s.radii, s.albedo, K, R, cam.t, 16, 16, mode=mode,
         support=cfg.ewa_support if mode == "ewa" else 1.0, prefilter=cfg.prefilter_px,
-        sharpness=cfg.ewa_sharpness, tolerance=cfg.blend_tolerance,
+        sharpness=cfg.ewa_sharpness, tolerance=cfg.blend_tolerance, axes=s.axes,
     )  # fmt: skip
     assert mask.sum() > 80  # the case tests something (of 256 pixels)
     np.testing.assert_array_equal(r.mask, mask)
@@ -205,10 +240,11 @@ def test_same_view_relit_psnr(sphere, mode):
         r = render_surfels(surfels, sc.camera, lights, MATERIAL, AMBIENT, RenderConfig(mode=mode))
         holes = (sc.mask & ~r.mask).sum()
         assert holes <= 0.001 * sc.mask.sum()  # the goal: < 0.1% (measured: none)
+        assert not (r.mask & ~sc.mask).any()  # nor any pixel beyond the silhouette
         # the goal: >= 40 dB over the object's pixels. Measured with the exact normals: disc
-        # 134 dB (every pixel shows its own surfel: float32 rounding only), ewa 56.1 dB (the
+        # 130.5 dB (every pixel shows its own surfel: float32 rounding only), ewa 54.3 dB (the
         # blend smooths); with normals estimated from the depth (cross products): disc 50.7,
-        # ewa 50.1 dB
+        # ewa 50.5 dB
         assert psnr(r.image, gt, sc.mask) >= 40.0
 
 
@@ -217,16 +253,44 @@ def test_view_20_degrees_away(sphere, mode):
     sc, lights, gt, exact, est = sphere
     other = sphere_scene(128, azimuth_deg=20.0)
     gt2 = gt_image(other, lights)
-    r = render_surfels(exact, other.camera, lights, MATERIAL, AMBIENT, RenderConfig(mode=mode))
     seen = seen_by(other, sc.camera)
-    # surface the source saw at |cos| >= min_cos (0.2): sampled well enough to be covered;
-    # beyond that the radius is capped, and past the source's silhouette nothing was sampled
-    well = seen & (_source_cos(other, sc.camera) >= SurfelConfig().min_cos)
-    assert (well & ~r.mask).sum() <= 0.001 * well.sum()  # measured: none of 4609
-    # over all the source saw, holes at its grazing rim included: measured disc 37.4, ewa
-    # 43.4 dB (the report's figure; bounds a few dB below)
-    bound = 40.0 if mode == "ewa" else 35.0
-    assert psnr(r.image, gt2, seen) >= bound
+    for surfels in (exact, est):
+        r = render_surfels(surfels, other.camera, lights, MATERIAL, AMBIENT, RenderConfig(mode))
+        # the goal: holes in what the source saw (up to its silhouette) < 0.1%. Measured 2
+        # (disc) and 1 (ewa) of 4962 pixels (61 and 58 without contour surfels; 31 and 10
+        # with the former discs capped at |cos| >= 0.2)
+        assert (seen & ~r.mask).sum() <= 0.001 * seen.sum()
+        # measured: disc 38.4 / 38.0 dB (exact / estimated normals), ewa 45.8 / 45.7 dB
+        # (the report's figures; bounds a few dB below)
+        bound = 42.0 if mode == "ewa" else 36.0
+        assert psnr(r.image, gt2, seen) >= bound
+    # the contour surfels stand in for the strip between the last pixel and the limb
+    no_contours = make_surfels(
+        sc.depth, sc.mask, NormalMap(sc.normals, sc.mask, "gt"), sc.albedo, sc.camera,
+        SurfelConfig(contours=False),
+    )  # fmt: skip
+    holes = {}
+    for name, surfels in (("with", exact), ("without", no_contours)):
+        r = render_surfels(surfels, other.camera, lights, MATERIAL, AMBIENT, RenderConfig(mode))
+        holes[name] = (seen & ~r.mask).sum()
+    assert holes["without"] > 10 * max(1, holes["with"])
+
+
+def test_contour_surfels_are_invisible_from_their_own_camera(sphere):
+    """Edge-on to the depth camera, contour surfels change nothing in its view, even drawn
+    two-sided."""
+    sc, lights, _, exact, _ = sphere
+    n = int(sc.mask.sum())
+    assert len(exact) > n
+    pixels = Surfels(exact.positions[:n], exact.normals[:n], exact.radii[:n],
+                     exact.albedo[:n], exact.axes[:n])  # fmt: skip
+    for mode in MODES:
+        for cull in (True, False):
+            cfg = RenderConfig(mode=mode, cull_backfaces=cull)
+            a = render_surfels(exact, sc.camera, lights, MATERIAL, AMBIENT, cfg)
+            b = render_surfels(pixels, sc.camera, lights, MATERIAL, AMBIENT, cfg)
+            np.testing.assert_array_equal(a.mask, b.mask)
+            np.testing.assert_array_equal(a.image, b.image)
 
 
 def _source_cos(scene, source):
@@ -252,7 +316,7 @@ def test_subpixel_surfels_ewa_antialiases(sphere):
     ewa = render_surfels(s, small, WHITE, cfg=RenderConfig(mode="ewa"))
     e_disc = np.sqrt(np.mean((disc.albedo[disc.mask, 0] - 0.5) ** 2))
     e_ewa = np.sqrt(np.mean((ewa.albedo[ewa.mask, 0] - 0.5) ** 2))
-    # measured 0.30 and 0.11 (0.07 with a 1 px prefilter, which grows the silhouette more)
+    # measured 0.30 and 0.10 (0.07 with a 1 px prefilter, which grows the silhouette more)
     assert e_disc > 0.2 and e_ewa < 0.15
     # no holes in either: the discs tile the surface in 3-D, and the prefilter reaches every
     # pixel centre within sqrt(2)/2 px of a splat
@@ -267,7 +331,7 @@ def test_spherical_harmonics_lights_are_world_space(sphere):
     sh[0] = 1.0
     lsh = LightSet(lights.directions, lights.colors, sh=sh)
     r = render_surfels(exact, sc.camera, lsh, MATERIAL, AMBIENT, RenderConfig(mode="ewa"))
-    # same comparison as the same-view test, with an SH term: measured 55 dB
+    # same comparison as the same-view test, with an SH term: measured 53.5 dB
     assert psnr(r.image, gt_image(sc, lsh), sc.mask) >= 40.0
 
 

@@ -47,8 +47,10 @@ def test_silhouette_blocks_stay_fine():
     nm = NormalMap(nm.normals, mask, "exact")
     res = simplify_surfels(depth, mask, nm, None, cam, SimplifyConfig(target_fraction=None))
     # columns 0..31: 8 x 4 blocks of 8x8; columns 32..35: 16 blocks of 4x4; column 36
-    # (its 2x2 and 4x4 blocks reach the empty column 37): 64 single pixels
-    assert np.bincount(res.level, minlength=4).tolist() == [64, 0, 16, 32]
+    # (its 2x2 and 4x4 blocks reach the empty column 37): 64 single pixels, each also a
+    # contour pixel (level -1: its contour surfel)
+    assert np.bincount(res.level[res.level >= 0], minlength=4).tolist() == [64, 0, 16, 32]
+    assert (res.level == -1).sum() == 64 and np.all(res.level[-64:] == -1)
 
 
 @pytest.fixture(scope="module")
@@ -114,18 +116,28 @@ def test_kernel_matches_reference(levels, max_angle):
         cfg.max_plane_px,
         cfg.max_albedo,
     )
-    assert res.level.tolist() == [w[0] for w in want]
+    m = len(want)
+    assert res.level[:m].tolist() == [w[0] for w in want]
     assert (res.level > 0).sum() >= 4  # the case merges something
     kinv = np.linalg.inv(sc.camera.K)
     for k, (lv, bi, bj, st) in enumerate(want):
         if lv == 0:
             p = sc.depth[bi, bj] * (kinv @ [bj, bi, 1.0])
             n = sc.normals[bi, bj]
+            # a pixel's ellipse is the one make_surfels gives it; float32 chords: 1e-6 m
+            a, b = ref.pixel_ellipse_reference(sc.depth, mask, bi, bj, n, kinv)[:2]
+            np.testing.assert_allclose(res.surfels.axes[k], [a, b], atol=1e-6)
         else:
             p, n = st["p"], st["n"]
         # camera R = I, t = 0: world = camera; float32 sums of ~2 m: 1e-6 m
         np.testing.assert_allclose(res.surfels.positions[k], p, atol=2e-6)
         np.testing.assert_allclose(res.surfels.normals[k], n, atol=2e-6)
+    # then the contour surfels, row-major, as make_surfels makes them
+    whole = ref.surfels_reference(sc.depth, mask, sc.normals, alb, sc.camera.K, np.eye(3), 0.0)
+    n_pix = int(mask.sum())
+    assert np.all(res.level[m:] == -1) and len(res.level) - m == len(whole[0]) - n_pix > 0
+    np.testing.assert_allclose(res.surfels.positions[m:], whole[0][n_pix:], atol=2e-6)
+    np.testing.assert_allclose(res.surfels.axes[m:], whole[4][n_pix:], atol=1e-6)
 
 
 @pytest.mark.parametrize("method", ["quadtree", "quadric"])
@@ -141,15 +153,18 @@ def test_simplified_render_quality(sphere, method):
         r = render_surfels(
             res.surfels, sc.camera, lights, MATERIAL, AMBIENT, RenderConfig(mode=mode)
         )
-        # measured: quadtree none; quadric 5 pixels in disc mode (0.1%), none in ewa
+        # measured: none (quadric: 5 pixels in disc mode before the pixels in no triangle
+        # kept their own surfels)
         assert (sc.mask & ~r.mask).sum() <= 0.0015 * sc.mask.sum()
-        # measured: quadtree disc 35.5, ewa 45.5 dB (all surfels: 50.7, 50.1); quadric disc
-        # 30.4, ewa 33.0 dB (irregular triangles' circumradii make big overlapping discs).
+        # measured: quadtree disc 34.2, ewa 45.6 dB (all surfels: 50.7, 50.5); quadric disc
+        # 30.8, ewa 34.5 dB (irregular triangles' circumradii make big overlapping discs).
         # Merged discs are flat: one normal over up to 8x8 pixels, which EWA's blend smooths
         bound = {("quadtree", "disc"): 33.0, ("quadtree", "ewa"): 42.0}.get((method, mode), 28.0)
         assert psnr(r.image, gt, sc.mask) >= bound
+    # all but the contour surfels (edge-on to the camera) face it
     to_cam = sc.camera.center - res.surfels.positions
-    assert np.all(np.einsum("ij,ij->i", res.surfels.normals, to_cam) > 0)
+    facing = np.einsum("ij,ij->i", res.surfels.normals, to_cam) > 0
+    assert np.all(facing == (res.level >= 0))
 
 
 def test_empty_mask_gives_zero_surfels():
