@@ -3,9 +3,14 @@
 On the demo data set (8 cameras at 512x512, 64 lights in fast mode), generated into a
 temporary folder unless ``out/demo/dataset`` already holds it:
 
-- ``pipeline/frame_fast``: one fast-mode frame, every stage, frames cycling through the
-  data set after a warm-up frame (compilation); metric ``pipeline/fps_fast`` and the
-  per-stage medians ``pipeline/stage_fast/<stage>_ms``.
+- ``pipeline/frame_fast``: one fast-mode frame in this process, every stage, frames
+  cycling through the data set after a warm-up frame (compilation); metric
+  ``pipeline/fps_fast_one_process`` and the per-stage medians
+  ``pipeline/stage_fast_one_process/<stage>_ms``.
+- ``pipeline/fps_fast``: fast mode on a frame pool of two worker processes, one per core
+  (:mod:`tools.framepool`; the lights sampled in frame order here): 1000 / the median gap
+  between relit frames over >= 30 frames, with ``pipeline/latency_fast_ms`` (one frame's
+  time) and the workers' per-stage medians ``pipeline/stage_fast/<stage>_ms``.
 - ``pipeline/frame_quality``: the same in quality mode (Embree shadows); ``pipeline/fps_quality``.
 - ``pipeline/psnr_fast_mean``, ``pipeline/ssim_fast_mean``: fast-mode frames against the
   ground-truth relit images.
@@ -47,6 +52,43 @@ def _stage_medians(bench, mode: str, results) -> None:
         )
 
 
+def _pooled_fast(bench, root: Path, quick: bool) -> None:
+    """Fast mode on a :class:`~tools.framepool.FramePool` of two workers (one per core).
+
+    ``pipeline/fps_fast`` is 1000 / the median time between two relit frames coming out,
+    over >= 30 frames after warm-up (``pipeline/fps_fast_mean``: frames / wall time);
+    ``pipeline/latency_fast_ms`` the median time of one frame (the worker's stages plus
+    the lights, sampled in frame order in the calling process).
+    """
+    import time
+
+    from .framepool import FramePool
+
+    cycle = 8 if quick else 16  # frames held by each worker, relit in turn
+    n = 8 if quick else 36
+    with FramePool(root, "fast", workers=2, preload=range(cycle)) as pool:
+        list(pool.run(range(4)))  # warm-up: the workers compile (or load) their kernels
+        order = list(itertools.islice(itertools.cycle(range(cycle)), n))
+        stamps, results = [], []
+        t0 = time.perf_counter()
+        for r in pool.run(order):
+            stamps.append(time.perf_counter())
+            results.append(r)
+    gaps = np.diff(np.concatenate([[t0], stamps])) * 1e3
+    bench.echo(
+        f"   frame pool, 2 workers: {n} frames, median gap {np.median(gaps):.1f} ms, "
+        f"median latency {np.median([r.timings['total'] for r in results]):.1f} ms"
+    )
+    bench.metric("pipeline/fps_fast", 1000.0 / float(np.median(gaps)), "frames/s")
+    bench.metric("pipeline/fps_fast_mean", n / float(stamps[-1] - t0), "frames/s")
+    bench.metric(
+        "pipeline/latency_fast_ms",
+        float(np.median([r.timings["total"] for r in results])),
+        "ms",
+    )
+    _stage_medians(bench, "fast", results)
+
+
 def run(bench, quick: bool) -> None:
     from datasets_synth.evaluate import psnr, reference_relit, ssim
     from hull.dataset import Dataset
@@ -69,8 +111,11 @@ def run(bench, quick: bool) -> None:
                 results.append(pipe.process(next(order)))
 
             entry = bench.measure(f"pipeline/frame_{mode}", one, repeats=repeats, warmup=2)
-            bench.metric(f"pipeline/fps_{mode}", 1000.0 / entry["median_ms"], "frames/s")
-            _stage_medians(bench, mode, results[2:])
+            # fast mode: the one-process figures; fps_fast is the frame pool's (below)
+            key = f"{mode}_one_process" if mode == "fast" else mode
+            bench.metric(f"pipeline/fps_{key}", 1000.0 / entry["median_ms"], "frames/s")
+            _stage_medians(bench, key, results[2:])
+        _pooled_fast(bench, root, quick)
 
         pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
         psnrs, ssims = [], []

@@ -134,8 +134,16 @@ class Pipeline:
             self._light_sources[key] = source
         return source(probe, name=f"probe frame {index}")
 
-    def process(self, frame: FrameInput, config: PipelineConfig | None = None) -> FrameResult:
-        """Relight one frame (with ``config`` for this frame only, if given)."""
+    def process(
+        self, frame: FrameInput, config: PipelineConfig | None = None, lights=None
+    ) -> FrameResult:
+        """Relight one frame (with ``config`` for this frame only, if given).
+
+        ``lights`` (a :class:`~lighting.lights.LightSet`) replaces the lights sampled from
+        ``frame.probe``: a caller that relights frames out of order on several processes
+        samples them in frame order itself (:class:`tools.framepool.FramePool`), since the
+        ball tracker and the temporal sampler carry state from one frame to the next.
+        """
         from hull.texture import texture
         from hull.visual_hull import hull_depth, prepare_frame
         from splat.lowpass import lowpass_depth
@@ -162,8 +170,9 @@ class Pipeline:
                 depth, hd.mask, normals, color, self.virtual, cfg.simplify, cfg.surfels
             ).surfels
         clock.lap("surfels")
-        lights = self._lights(cfg, frame.probe, frame.index)
-        clock.lap("lights")
+        if lights is None:
+            lights = self._lights(cfg, frame.probe, frame.index)
+            clock.lap("lights")
         occluders = None
         if cfg.shadows:
             from lighting.shadows import ShadowScene
