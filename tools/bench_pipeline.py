@@ -20,7 +20,6 @@ temporary folder unless ``out/demo/dataset`` already holds it:
 from __future__ import annotations
 
 import itertools
-import os
 import subprocess
 import sys
 import tempfile
@@ -50,6 +49,28 @@ def _stage_medians(bench, mode: str, results) -> None:
             float(np.median([r.timings.get(stage, 0.0) for r in results])),
             "ms",
         )
+
+
+def _peak_rss_kb(child: subprocess.Popen) -> int:
+    """The child's peak resident memory in KiB: its VmHWM, read until it exits.
+
+    Not ``wait4``'s ``ru_maxrss``: Linux carries the high-water mark of the memory the
+    child had before ``exec`` (this process's own, shared by the fork) into it, so a
+    benchmark process holding a data set in memory would be counted too.
+    """
+    import time
+
+    peak = 0
+    status = Path(f"/proc/{child.pid}/status")
+    while child.poll() is None:
+        try:
+            for line in status.read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    peak = max(peak, int(line.split()[1]))
+        except OSError:
+            pass  # exited between poll() and the read
+        time.sleep(0.02)
+    return peak
 
 
 def _pooled_fast(bench, root: Path, quick: bool) -> None:
@@ -142,11 +163,8 @@ def run(bench, quick: bool) -> None:
         ]
         if quick:
             cmd += ["--frames", "4"]
-        # wait4 gives this child's own peak (RUSAGE_CHILDREN would mix in other children,
-        # such as the shadow-ray helper of the quality runs above).
         child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
-        _, status, usage = os.wait4(child.pid, 0)
-        child.returncode = os.waitstatus_to_exitcode(status)
+        peak_kb = _peak_rss_kb(child)
         if child.returncode != 0:
             raise RuntimeError(f"hullsplat run exited with status {child.returncode}")
-        bench.metric("pipeline/peak_rss_mb", usage.ru_maxrss / 1024.0, "MB")
+        bench.metric("pipeline/peak_rss_mb", peak_kb / 1024.0, "MB")
