@@ -160,40 +160,34 @@ def _exp2f_neg(x):
 
 
 @nb.njit(inline="always", fastmath=_FM, cache=True)
-def _spec_pow(s, smin, e_int, e_flt, nlev):
-    """max(0, s)^e with s clamped below at ``smin`` (callers zero results with s <= smin).
-
-    ``nlev`` (a compile-time constant after inlining) selects the ladder of that many
-    levels for the integer exponent ``e_int`` (< 2**nlev); ``nlev == 0`` uses
-    ``exp2(e_flt * log2 s)``.
-    """
+def _pow_ladder(s, smin, e_int):
+    """max(0, s)^e for an integer exponent 0 <= e_int <= LADDER_MAX, by repeated squaring
+    (eight levels); s is clamped below at ``smin`` (callers zero results with s <= smin)."""
     x = max(s, smin)
-    if nlev == 0:
-        return _exp2f_neg(e_flt * _log2f(x))
     one = np.float32(1.0)
     r = x if (e_int & 1) else one
-    if nlev > 1:
-        x = x * x
-        r = r * x if (e_int & 2) else r
-    if nlev > 2:
-        x = x * x
-        r = r * x if (e_int & 4) else r
-    if nlev > 3:
-        x = x * x
-        r = r * x if (e_int & 8) else r
-    if nlev > 4:
-        x = x * x
-        r = r * x if (e_int & 16) else r
-    if nlev > 5:
-        x = x * x
-        r = r * x if (e_int & 32) else r
-    if nlev > 6:
-        x = x * x
-        r = r * x if (e_int & 64) else r
-    if nlev > 7:
-        x = x * x
-        r = r * x if (e_int & 128) else r
+    x = x * x
+    r = r * x if (e_int & 2) else r
+    x = x * x
+    r = r * x if (e_int & 4) else r
+    x = x * x
+    r = r * x if (e_int & 8) else r
+    x = x * x
+    r = r * x if (e_int & 16) else r
+    x = x * x
+    r = r * x if (e_int & 32) else r
+    x = x * x
+    r = r * x if (e_int & 64) else r
+    x = x * x
+    r = r * x if (e_int & 128) else r
     return r
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _pow_float(s, smin, e_flt):
+    """max(0, s)^e for any exponent e >= 0 as ``exp2(e log2 s)``; s clamped as in
+    :func:`_pow_ladder`."""
+    return _exp2f_neg(e_flt * _log2f(max(s, smin)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -270,8 +264,9 @@ def _glossy_at(glossy, tables, nx, ny, nz, mx, my, mz):
 
 
 @nb.njit(inline="always", fastmath=_FM, cache=True)
-def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, nlev):
-    """sum_t max(0, d . l_t)^n C_t over the texels (rows x, y, z, r, g, b of ``tex``)."""
+def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, ladder):
+    """sum_t max(0, d . l_t)^n C_t over the texels (rows x, y, z, r, g, b of ``tex``);
+    ``ladder``: the integer exponent ``e_int`` by :func:`_pow_ladder`, else ``e_flt``."""
     zero = np.float32(0.0)
     ar = zero
     ag = zero
@@ -279,7 +274,7 @@ def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, nlev):
     tx, ty, tz, tr, tg, tb = tex[0], tex[1], tex[2], tex[3], tex[4], tex[5]
     for t in range(n_tex):
         s = x * tx[t] + y * ty[t] + z * tz[t]
-        p = _spec_pow(s, smin, e_int, e_flt, nlev)
+        p = _pow_ladder(s, smin, e_int) if ladder else _pow_float(s, smin, e_flt)
         p = p if s > smin else zero
         ar += p * tr[t]
         ag += p * tg[t]
@@ -300,10 +295,7 @@ def _prefilter_range(dirs, tex, ns, out, p0, p1):
     _set_fpcsr(csr | _FTZ_DAZ)
     for p in range(p0, p1):
         x, y, z = dirs[p, 0], dirs[p, 1], dirs[p, 2]
-        if is_int:
-            ar, ag, ab = _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, 8)
-        else:
-            ar, ag, ab = _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, 0)
+        ar, ag, ab = _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, is_int)
         out[p, 0] = norm * ar
         out[p, 1] = norm * ag
         out[p, 2] = norm * ab
@@ -351,8 +343,9 @@ def glossy_prefilter_serial(dirs, tex, ns, out):
 
 
 @nb.njit(inline="always", fastmath=_FM, cache=True)
-def _lights4(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
-    """Accumulate lights k..k+3 into the chunk's irradiance and specular sums."""
+def _lights4(ld, lc, k, m, buf, smin, e_int):
+    """Accumulate lights k..k+3 into the chunk's irradiance and specular sums (integer
+    exponent ``e_int``)."""
     zero = np.float32(0.0)
     ax, ay, az = ld[k, 0], ld[k, 1], ld[k, 2]
     bx, by, bz = ld[k + 1, 0], ld[k + 1, 1], ld[k + 1, 2]
@@ -379,10 +372,10 @@ def _lights4(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
         er[j] += e1 * ar + e2 * br + e3 * cr + e4 * dr
         eg[j] += e1 * ag + e2 * bg + e3 * cg + e4 * dg
         eb[j] += e1 * ab + e2 * bb + e3 * cb + e4 * db
-        p1 = _spec_pow(s1, smin, e_int, e_flt, nlev)
-        p2 = _spec_pow(s2, smin, e_int, e_flt, nlev)
-        p3 = _spec_pow(s3, smin, e_int, e_flt, nlev)
-        p4 = _spec_pow(s4, smin, e_int, e_flt, nlev)
+        p1 = _pow_ladder(s1, smin, e_int)
+        p2 = _pow_ladder(s2, smin, e_int)
+        p3 = _pow_ladder(s3, smin, e_int)
+        p4 = _pow_ladder(s4, smin, e_int)
         p1 = p1 if (d1 > zero and s1 > smin) else zero
         p2 = p2 if (d2 > zero and s2 > smin) else zero
         p3 = p3 if (d3 > zero and s3 > smin) else zero
@@ -393,8 +386,8 @@ def _lights4(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
 
 
 @nb.njit(inline="always", fastmath=_FM, cache=True)
-def _light1(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
-    """Accumulate light k alone (the remainder after blocks of four)."""
+def _light1(ld, lc, k, m, buf, smin, e_flt):
+    """Accumulate light k alone, any exponent ``e_flt``."""
     zero = np.float32(0.0)
     ax, ay, az = ld[k, 0], ld[k, 1], ld[k, 2]
     ar, ag, ab = lc[k, 0], lc[k, 1], lc[k, 2]
@@ -407,23 +400,11 @@ def _light1(ld, lc, k, m, buf, smin, e_int, e_flt, nlev):
         er[j] += e1 * ar
         eg[j] += e1 * ag
         eb[j] += e1 * ab
-        p1 = _spec_pow(s1, smin, e_int, e_flt, nlev)
+        p1 = _pow_float(s1, smin, e_flt)
         p1 = p1 if (d1 > zero and s1 > smin) else zero
         sr[j] += p1 * ar
         sg[j] += p1 * ag
         sb[j] += p1 * ab
-
-
-@nb.njit(inline="always", fastmath=_FM, cache=True)
-def _all_lights(ld, lc, m, buf, smin, e_int, e_flt, nlev):
-    n_lights = ld.shape[0]
-    if nlev > 0:
-        # The caller pads the lights to a multiple of four (zero colours).
-        for k in range(0, n_lights, 4):
-            _lights4(ld, lc, k, m, buf, smin, e_int, e_flt, nlev)
-    else:
-        for k in range(n_lights):
-            _light1(ld, lc, k, m, buf, smin, e_int, e_flt, nlev)
 
 
 def pad_lights(light_dirs, light_colors):
@@ -523,10 +504,12 @@ def shade_points(
             buf[5, j] = nv2 * cc - vz
             for q in range(6, 12):
                 buf[q, j] = 0.0
-        if is_int:
-            _all_lights(light_dirs, light_colors, m, buf, smin, e_int, e_flt, 8)
+        if is_int:  # the caller pads the lights to a multiple of four (zero colours)
+            for k in range(0, light_dirs.shape[0], 4):
+                _lights4(light_dirs, light_colors, k, m, buf, smin, e_int)
         else:
-            _all_lights(light_dirs, light_colors, m, buf, smin, e_int, e_flt, 0)
+            for k in range(light_dirs.shape[0]):
+                _light1(light_dirs, light_colors, k, m, buf, smin, e_flt)
         for j in range(m):
             i = i0 + j
             er, eg, eb = buf[6, j], buf[7, j], buf[8, j]
@@ -856,9 +839,9 @@ def shade_points_visible(
                 buf[7, j] += e1 * lg
                 buf[8, j] += e1 * lb
                 if is_int:
-                    p1 = _spec_pow(s1, smin, e_int, e_flt, 8)
+                    p1 = _pow_ladder(s1, smin, e_int)
                 else:
-                    p1 = _spec_pow(s1, smin, e_int, e_flt, 0)
+                    p1 = _pow_float(s1, smin, e_flt)
                 p1 = p1 * vis if (d1 > zero and s1 > smin) else zero
                 buf[9, j] += p1 * lr
                 buf[10, j] += p1 * lg

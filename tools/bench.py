@@ -5,8 +5,14 @@ Every stage's benchmarks live in ``tools/bench_<stage>.py`` with a function
 :meth:`Bench.metric`. The JSON written is::
 
     {"machine": {...}, "versions": {...},
+     "machine_speed": {STAGE: {...}},
      "results": {ID: {"median_ms": .., "p90_ms": .., "n": ..}},
      "metrics": {ID: value}}
+
+``machine_speed`` holds a small probe of how fast this machine was when each stage's
+first benchmark ran (:func:`machine_speed`; the stage is the id's first part): a shared
+virtual machine's speed changes from day to day, so figures from two runs compare only
+where their probes agree.
 """
 
 from __future__ import annotations
@@ -59,6 +65,49 @@ def machine_info() -> dict:
     return info
 
 
+def machine_speed() -> dict:
+    """A quick probe of this machine's speed (best of three tries each, ~0.3 s in all).
+
+    Returns
+    -------
+    dict
+        ``python_loop_ns``: nanoseconds per iteration of a plain Python loop (one core);
+        ``sgemm_gflops``: numpy's 512x512 float32 matrix product (BLAS, all cores);
+        ``copy_gb_per_s``: a 32 MB array copy (read + write bytes per second);
+        ``time``: when it ran (ISO 8601, UTC).
+    """
+    from datetime import UTC, datetime
+
+    def best(fn, tries=3):
+        times = []
+        for _ in range(tries):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return min(times)
+
+    def loop(n=200_000):
+        x = 0
+        for i in range(n):
+            x += i
+        return x
+
+    a = np.random.default_rng(0).random((512, 512), dtype=np.float32)
+    a @ a  # warm up BLAS threads
+    src = np.ones(8 << 20, np.float32)  # 32 MB, pages touched
+    dst = np.zeros_like(src)
+    return {
+        "python_loop_ns": best(loop) / 200_000 * 1e9,
+        "sgemm_gflops": 10 * 2 * 512**3 / best(lambda: [a @ a for _ in range(10)]) / 1e9,
+        "copy_gb_per_s": 5
+        * 2
+        * src.nbytes
+        / best(lambda: [np.copyto(dst, src) for _ in range(5)])
+        / 1e9,
+        "time": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+
+
 def versions() -> dict:
     out = {}
     for name in _PACKAGES:
@@ -85,6 +134,17 @@ class Bench:
         self.echo = echo
         self.results: dict[str, dict] = {}
         self.metrics: dict[str, float] = {}
+        self.speed: dict[str, dict] = {}
+
+    def probe_speed(self, label: str) -> dict:
+        """Record :func:`machine_speed` under ``label`` (a stage) and print it."""
+        s = machine_speed()
+        self.speed[label] = s
+        self.echo(
+            f"machine speed ({label}): python loop {s['python_loop_ns']:.0f} ns/iter, "
+            f"sgemm {s['sgemm_gflops']:.0f} GFLOP/s, copy {s['copy_gb_per_s']:.1f} GB/s"
+        )
+        return s
 
     def measure(
         self,
@@ -101,6 +161,9 @@ class Bench:
         """
         if self.quick:
             repeats, warmup, min_seconds = min(repeats, 3), min(warmup, 1), 0.0
+        stage = bench_id.split("/", 1)[0]
+        if stage not in self.speed and not self.quick:
+            self.probe_speed(stage)
         for _ in range(warmup):
             fn()
         times = []
@@ -130,6 +193,7 @@ class Bench:
         return {
             "machine": machine_info(),
             "versions": versions(),
+            "machine_speed": self.speed,
             "results": self.results,
             "metrics": self.metrics,
         }
@@ -145,6 +209,7 @@ class Bench:
                 old = json.loads(path.read_text())
                 body["results"] = {**old.get("results", {}), **body["results"]}
                 body["metrics"] = {**old.get("metrics", {}), **body["metrics"]}
+                body["machine_speed"] = {**old.get("machine_speed", {}), **self.speed}
             except (json.JSONDecodeError, AttributeError):
                 pass
         return atomic_write_bytes(
