@@ -119,6 +119,47 @@ def psnr(image: np.ndarray, reference: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
+def error_breakdown(
+    image: np.ndarray, reference: np.ndarray, mask: np.ndarray, true_mask: np.ndarray
+) -> dict:
+    """Where the displayed error of a relit image lies: on the object, or off it.
+
+    Parameters
+    ----------
+    image, reference : (H, W, 3) float
+        Linear RGB, compared as :func:`psnr` compares them (clipped, sRGB-encoded).
+    mask : (H, W) bool
+        Where the image has a surface (the visual hull's pixels).
+    true_mask : (H, W) bool
+        Where the reference has one (the ground-truth mask).
+
+    Returns
+    -------
+    dict of float
+        ``psnr_object``: PSNR (dB, peak 1) over the pixels both masks hold: the error of
+        the relit surface itself, not diluted by the empty background; ``share_excess``,
+        ``share_missing``, ``share_object``, ``share_background``: the fractions of the
+        whole image's squared error in the pixels only ``mask`` holds (the hull larger
+        than the object), only ``true_mask`` holds, both, neither (they add up to 1, or
+        are all 0 for identical images).
+    """
+    a, b = _display(image), _display(reference)
+    m, t = np.asarray(mask, bool), np.asarray(true_mask, bool)
+    if a.shape != b.shape or a.shape[:2] != m.shape or m.shape != t.shape:
+        raise ValueError(
+            f"error_breakdown: expected images {b.shape} and masks {b.shape[:2]}, got "
+            f"{a.shape}, {m.shape} and {t.shape}"
+        )
+    se = ((a - b) ** 2).sum(axis=2)
+    total = float(se.sum())
+    parts = {"excess": m & ~t, "missing": t & ~m, "object": m & t, "background": ~m & ~t}
+    out = {f"share_{k}": (float(se[v].sum()) / total if total else 0.0) for k, v in parts.items()}
+    obj = se[parts["object"]] / 3.0  # mean over the channels, as psnr
+    mse = float(obj.mean()) if obj.size else 0.0
+    out["psnr_object"] = float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+    return out
+
+
 def ssim(image: np.ndarray, reference: np.ndarray) -> float:
     """Structural similarity (Wang et al. 2004) of the displayed luma, Gaussian window sigma 1.5.
 

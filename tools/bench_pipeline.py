@@ -13,7 +13,11 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   time) and the workers' per-stage medians ``pipeline/stage_fast/<stage>_ms``.
 - ``pipeline/frame_quality``: the same in quality mode (Embree shadows); ``pipeline/fps_quality``.
 - ``pipeline/psnr_fast_mean``, ``pipeline/ssim_fast_mean``: fast-mode frames against the
-  ground-truth relit images.
+  ground-truth relit images. Where their error lies
+  (:func:`datasets_synth.evaluate.error_breakdown`): ``pipeline/psnr_fast_object_mean``
+  over the pixels both the hull and the object cover, ``pipeline/fast_error_share_excess``
+  the share of the squared error in pixels the hull covers and the object does not, and
+  ``pipeline/fast_normal_err_median_deg`` the fast mode's normals against the true ones.
 - ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child process).
 """
 
@@ -111,7 +115,13 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
 
 
 def run(bench, quick: bool) -> None:
-    from datasets_synth.evaluate import psnr, reference_relit, ssim
+    from datasets_synth.evaluate import (
+        error_breakdown,
+        psnr,
+        read_ground_truth,
+        reference_relit,
+        ssim,
+    )
     from hull.dataset import Dataset
 
     from .pipeline import Pipeline, ProbeSource, dataset_frames
@@ -139,7 +149,7 @@ def run(bench, quick: bool) -> None:
         _pooled_fast(bench, root, quick)
 
         pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
-        psnrs, ssims = [], []
+        psnrs, ssims, parts, angles = [], [], [], []
         exposure = None
         for frame in frames[: 6 if quick else n]:
             result = pipe.process(frame)
@@ -147,9 +157,26 @@ def run(bench, quick: bool) -> None:
             ref = reference_relit(ds, frame.index, pipe.config.material)
             psnrs.append(psnr(result.image * exposure, ref * exposure))
             ssims.append(ssim(result.image * exposure, ref * exposure))
+            gt = read_ground_truth(ds, frame.index)
+            hull = np.isfinite(result.depth)
+            parts.append(error_breakdown(result.image * exposure, ref * exposure, hull, gt.mask))
+            both = hull & gt.mask  # both normal maps are camera space
+            cos = np.sum(result.normals[both] * gt.normal[both], axis=1)
+            angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
         bench.metric("pipeline/psnr_fast_mean", float(np.mean(psnrs)), "dB")
         bench.metric("pipeline/psnr_fast_min", float(np.min(psnrs)), "dB")
         bench.metric("pipeline/ssim_fast_mean", float(np.mean(ssims)))
+        bench.metric(
+            "pipeline/psnr_fast_object_mean",
+            float(np.mean([p["psnr_object"] for p in parts])),
+            "dB",
+        )
+        bench.metric(
+            "pipeline/fast_error_share_excess", float(np.mean([p["share_excess"] for p in parts]))
+        )
+        bench.metric(
+            "pipeline/fast_normal_err_median_deg", float(np.median(np.concatenate(angles))), "deg"
+        )
 
         cmd = [
             sys.executable,
