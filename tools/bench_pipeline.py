@@ -18,7 +18,9 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   over the pixels both the hull and the object cover, ``pipeline/fast_error_share_excess``
   the share of the squared error in pixels the hull covers and the object does not, and
   ``pipeline/fast_normal_err_median_deg`` the fast mode's normals against the true ones.
-- ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child process).
+- ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child
+  process, its default ``--workers`` included); ``pipeline/peak_rss_mb_one_process``:
+  the same with ``--workers 1``.
 """
 
 from __future__ import annotations
@@ -55,26 +57,42 @@ def _stage_medians(bench, mode: str, results) -> None:
         )
 
 
-def _peak_rss_kb(child: subprocess.Popen) -> int:
-    """The child's peak resident memory in KiB: its VmHWM, read until it exits.
+def _descendants(pid: int) -> list[int]:
+    """``pid`` and every process below it (from ``/proc/<pid>/task/*/children``)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*/children"):
+            try:
+                todo.extend(int(c) for c in task.read_text().split())
+            except OSError:
+                pass  # the task ended meanwhile
+    return out
 
-    Not ``wait4``'s ``ru_maxrss``: Linux carries the high-water mark of the memory the
-    child had before ``exec`` (this process's own, shared by the fork) into it, so a
-    benchmark process holding a data set in memory would be counted too.
+
+def _peak_rss_kb(child: subprocess.Popen) -> int:
+    """Peak resident memory in KiB of the child and its worker processes, read until it exits.
+
+    The sum of each process's VmHWM (an upper bound of their peak together: the workers
+    hold their frames and kernels for the whole run). Not ``wait4``'s ``ru_maxrss``: Linux
+    carries the high-water mark of the memory the child had before ``exec`` (this
+    process's own, shared by the fork) into it, so a benchmark process holding a data set
+    in memory would be counted too.
     """
     import time
 
-    peak = 0
-    status = Path(f"/proc/{child.pid}/status")
+    peaks: dict[int, int] = {}
     while child.poll() is None:
-        try:
-            for line in status.read_text().splitlines():
-                if line.startswith("VmHWM:"):
-                    peak = max(peak, int(line.split()[1]))
-        except OSError:
-            pass  # exited between poll() and the read
+        for pid in _descendants(child.pid):
+            try:
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmHWM:"):
+                        peaks[pid] = max(peaks.get(pid, 0), int(line.split()[1]))
+            except OSError:
+                pass  # exited between the listing and the read
         time.sleep(0.02)
-    return peak
+    return sum(peaks.values())
 
 
 def _pooled_fast(bench, root: Path, quick: bool) -> None:
@@ -178,20 +196,22 @@ def run(bench, quick: bool) -> None:
             "pipeline/fast_normal_err_median_deg", float(np.median(np.concatenate(angles))), "deg"
         )
 
-        cmd = [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "run",
-            str(root),
-            "--out",
-            str(Path(tmp) / "run"),
-            "--quiet",
-        ]
-        if quick:
-            cmd += ["--frames", "4"]
-        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
-        peak_kb = _peak_rss_kb(child)
-        if child.returncode != 0:
-            raise RuntimeError(f"hullsplat run exited with status {child.returncode}")
-        bench.metric("pipeline/peak_rss_mb", peak_kb / 1024.0, "MB")
+        for key, extra in (("peak_rss_mb", []), ("peak_rss_mb_one_process", ["--workers", "1"])):
+            cmd = [
+                sys.executable,
+                "-m",
+                "tools.cli",
+                "run",
+                str(root),
+                "--out",
+                str(Path(tmp) / key),
+                "--quiet",
+                *extra,
+            ]
+            if quick:
+                cmd += ["--frames", "4"]
+            child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+            peak_kb = _peak_rss_kb(child)
+            if child.returncode != 0:
+                raise RuntimeError(f"hullsplat run exited with status {child.returncode}")
+            bench.metric(f"pipeline/{key}", peak_kb / 1024.0, "MB")

@@ -164,6 +164,12 @@ def _print_summary(summary) -> None:
     line = (
         f"relit {summary.frames} frames: median {total:.1f} ms/frame ({1000 / total:.1f} frames/s)"
     )
+    if summary.workers > 1:
+        # each frame's own time says nothing of the pool's rate: give the run's too
+        line += (
+            f", on {summary.workers} workers {summary.frames / summary.wall_s:.1f} frames/s "
+            f"over {summary.wall_s:.1f} s"
+        )
     if summary.psnr:
         line += f", PSNR {sum(summary.psnr) / len(summary.psnr):.2f} dB"
     print(line)
@@ -171,9 +177,17 @@ def _print_summary(summary) -> None:
     print(f"report: {summary.out / 'report.html'}")
 
 
+def _workers(args) -> int:
+    """--workers as an int >= 1 (checked here, not by argparse: one line, exit 2), or its default."""
+    from .relight import check_workers, default_workers
+
+    return default_workers() if args.workers is None else check_workers(args.workers)
+
+
 def _cmd_run(args) -> int:
     from .relight import follow_dataset, run_dataset
 
+    workers = _workers(args)
     common = dict(
         schedule=args.mode_schedule or args.mode,
         settings=args.set,
@@ -207,6 +221,7 @@ def _cmd_run(args) -> int:
             args.out,
             probe=_probe_source(args),
             virtual=_virtual_camera(args),
+            workers=workers,
             **common,
         )
     _print_summary(summary)
@@ -220,6 +235,7 @@ def _cmd_demo(args) -> int:
 
     from .relight import run_dataset
 
+    workers = _workers(args)  # before the data set is generated
     out = Path(args.out)
     dataset = out / "dataset"
     if (dataset / MANIFEST).is_file() and verify_dataset(dataset).ok:
@@ -227,8 +243,25 @@ def _cmd_demo(args) -> int:
     else:
         generate(load_recipe("demo"), dataset, overwrite=True, progress=True)
         print(f"demo data set written to {dataset}")
-    _print_summary(run_dataset(dataset, out, schedule="fast", progress=True))
+    _print_summary(run_dataset(dataset, out, schedule="fast", progress=True, workers=workers))
     return 0
+
+
+def _add_workers(parser: argparse.ArgumentParser, follow: bool = False) -> None:
+    parser.add_argument(
+        "--workers",
+        metavar="N",
+        help="relight whole frames on N processes (the lights are still sampled in frame order, "
+        "so the outputs are the same bit for bit); 1: all in this process. Default: the usable "
+        "cores, at most 2 (the measured case; this process's per-frame work - lights, video, "
+        "PSNR - and one copy of the kernels and frames per worker weigh against more); spare "
+        "cores become numba threads of the workers"
+        + (
+            ". --follow always relights in one process (the option is then ignored)"
+            if follow
+            else ""
+        ),
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -318,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="with --follow: stop when no new frame has come for this long (default 10)",
     )
+    _add_workers(r, follow=True)
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
 
@@ -327,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="run the main job on the embedded demo recipe")
     d.add_argument("--out", default=str(DEFAULT_DEMO_OUT))
+    _add_workers(d)
     d.set_defaults(func=_cmd_demo)
     return p
 

@@ -10,24 +10,27 @@ What carries state from one frame to the next stays in the calling process, in f
 order: the mode schedule and the lights (the ball tracker and the temporal sampler). The
 workers read the capture frames from the data set themselves (or keep the ones they were
 given to preload), so only frame numbers, modes and lights travel to them, and relit
-images back.
+images back (with, where asked, the depth / normal / texture maps and camera 0's capture).
 
 Results equal :meth:`tools.pipeline.Pipeline.process` on the same frames, in order.
+A frame whose input is bad (a corrupt image, a frame past the end) raises ``ValueError``
+here, naming the frame and the worker's message (which names the file).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .modes import ModeSchedule, PipelineConfig, preset
-from .pipeline import Pipeline, ProbeSource, dataset_frames
+from .pipeline import STAGES, Pipeline, ProbeSource, dataset_frames
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,8 +44,19 @@ class PooledResult:
     image : (H, W, 3) float32, relit linear RGB
     timings : dict[str, float]
         Milliseconds per stage in the worker, plus ``"lights"`` (sampled here, in frame
-        order) and ``"total"`` (the worker's total plus the lights).
+        order) and ``"total"`` (the worker's total plus the lights), in
+        :data:`~tools.pipeline.STAGES` order.
     stats : dict[str, float]
+    probe : (h, w, 3) float32
+        The mirror-ball frame the lights were sampled from (read here).
+    capture : (Hc, Wc, 3) float32 or None
+        Camera 0's capture image, linear RGB (``run(..., capture=True)``).
+    depth : (H, W) float32 or None
+        The hull's depth, NaN outside (frames in ``run(..., maps=...)``, else None).
+    normals : (H, W, 3) float32 or None
+        Camera-space normals, zeros outside (as ``depth``).
+    color : (H, W, 3) float32 or None
+        The texture map, linear RGB (as ``depth``).
     """
 
     index: int
@@ -50,28 +64,54 @@ class PooledResult:
     image: np.ndarray
     timings: dict
     stats: dict
+    probe: np.ndarray | None = None
+    capture: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    color: np.ndarray | None = None
 
 
-def _worker(root: str, preload: tuple, tasks, results) -> None:
+def _error_message(e: BaseException) -> str:
+    """The one-line message of ``e``, with an OSError's file name (as the command line shows it)."""
+    msg = str(e) or type(e).__name__
+    filename = getattr(e, "filename", None)
+    if isinstance(e, OSError) and filename and str(filename) not in msg:
+        msg = f"{filename}: {msg}"
+    return msg
+
+
+def _worker(root: str, virtual, preload: tuple, tasks, results) -> None:
     """A worker process: relight the frames named in ``tasks`` until it gets None."""
+    import signal
+    import traceback
+
+    # Ctrl-C reaches the whole process group: the caller stops the workers, and they print
+    # no traceback of their own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     from hull.dataset import Dataset
 
     ds = Dataset(root)
     frames = {f.index: f for f in dataset_frames(ds, _NoProbe(), preload)}
-    pipe = Pipeline(ds.virtual_camera, None, "fast")
+    pipe = Pipeline(virtual, None, "fast")
     while True:
         task = tasks.get()
         if task is None:
             return
-        index, cfg, lights = task
+        index, cfg, lights, want_maps, want_capture = task
         try:
             frame = frames.get(index)
             if frame is None:
                 frame = next(iter(dataset_frames(ds, _NoProbe(), [index])))
             r = pipe.process(frame, cfg, lights=lights)
-            results.put((index, r.mode, r.image, r.timings, r.stats, None))
+            maps = (r.depth, r.normals, r.color) if want_maps else (None, None, None)
+            capture = frame.images[0] if want_capture else None
+            results.put((index, (r.mode, r.image, r.timings, r.stats, capture, *maps), None))
         except Exception as e:  # reported in the caller, with the frame it belongs to
-            results.put((index, None, None, None, None, f"{type(e).__name__}: {e}"))
+            if isinstance(e, ValueError | OSError):  # bad input: one line, naming the file
+                error = ("input", _error_message(e))
+            else:  # a bug: the worker's traceback goes with it
+                error = ("bug", f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+            results.put((index, None, error))
 
 
 class _NoProbe:
@@ -93,14 +133,18 @@ class FramePool:
     config : PipelineConfig or str
         The mode of every frame that ``schedule`` does not set.
     workers : int
-        Processes (default 2, one per core of a small machine); each runs numba on one
-        thread.
+        Processes (default 2, one per core of a small machine).
+    threads : int
+        Numba threads of each worker (default 1: on a small machine, one core each).
+        Results do not depend on it (no kernel reduces across threads).
     preload : iterable of int, optional
         Frames each worker reads once when it starts, and whose ball images are read here
         at once (benchmarks: leaves disk reads out of the timed frames). Other frames are
         read when they are asked for.
-    probe : ProbeSource, optional
-        The mirror-ball frames (default: the data set's own).
+    probe : ProbeSource or VideoProbeSource, optional
+        The mirror-ball frames (default: the data set's own). Read here, in frame order.
+    virtual : Camera, optional
+        The view to render (default: the data set's virtual camera).
 
     Use as a context manager, or call :meth:`close`.
     """
@@ -112,35 +156,45 @@ class FramePool:
         workers: int = 2,
         preload: Iterable[int] = (),
         probe: ProbeSource | None = None,
+        virtual=None,
+        threads: int = 1,
     ):
         from hull.dataset import Dataset
 
         if not (isinstance(workers, int) and workers >= 1):
             raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+        if not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads: expected an integer >= 1, got {threads!r}")
         self.root = str(Path(dataset_root))
         preload = tuple(preload)
         ds = Dataset(self.root)
+        virtual = virtual or ds.virtual_camera
+        if virtual is None:
+            raise ValueError(f"{ds.root}: the data set has no virtual camera; give one (virtual)")
         self.probe = probe or ProbeSource.from_dataset(ds)
         self.config = preset(config) if isinstance(config, str) else config
         # the caller's pipeline only samples lights (in frame order); workers do the rest
-        self._lights = Pipeline(ds.virtual_camera, self.probe.camera, self.config)
+        self._lights = Pipeline(virtual, self.probe.camera, self.config)
+        self._closed = False
         ctx = mp.get_context("spawn")
         self._results = ctx.Queue()
         self._tasks = [ctx.Queue() for _ in range(workers)]
+        self._procs = []
         env = dict(os.environ)
-        os.environ["NUMBA_NUM_THREADS"] = "1"  # read by the children when numba loads
+        os.environ["NUMBA_NUM_THREADS"] = str(threads)  # read by the children when numba loads
         try:
-            self._procs = [
-                ctx.Process(
+            for k, q in enumerate(self._tasks):
+                p = ctx.Process(
                     target=_worker,
-                    args=(self.root, tuple(preload), q, self._results),
+                    args=(self.root, virtual, preload, q, self._results),
                     daemon=True,
                     name=f"hullsplat-frame-{k}",
                 )
-                for k, q in enumerate(self._tasks)
-            ]
-            for p in self._procs:
                 p.start()
+                self._procs.append(p)
+        except BaseException:
+            self.close(wait=False)
+            raise
         finally:
             os.environ.clear()
             os.environ.update(env)
@@ -148,12 +202,46 @@ class FramePool:
         # the preloaded frames' ball images too: the lights are sampled here
         self._probe_frames = {i: self.probe.frame(i) for i in preload}
 
+    @property
+    def workers(self) -> int:
+        return len(self._tasks)
+
     def run(
-        self, frames: Iterable[int], schedule: ModeSchedule | None = None
+        self,
+        frames: Iterable[int],
+        schedule: ModeSchedule | None = None,
+        *,
+        configs: Mapping[str, PipelineConfig] | None = None,
+        maps: Iterable[int] = (),
+        capture: bool = False,
     ) -> Iterator[PooledResult]:
-        """Relight ``frames`` (frame numbers) in order; at most one frame per worker in flight."""
+        """Relight ``frames`` (frame numbers) in order; at most one frame per worker in flight.
+
+        Parameters
+        ----------
+        frames : iterable of int
+        schedule : ModeSchedule, optional
+            Switches the mode at given frames (as :meth:`Pipeline.run`); the last mode set
+            stays for a later call.
+        configs : mapping of mode name to PipelineConfig, optional
+            With ``schedule``: the config of each mode it names (e.g. presets with
+            ``--set`` overrides); a mode missing from it runs its preset.
+        maps : iterable of int
+            Frames whose depth, normal and texture maps come back too (a few: each is
+            several images' worth of copying between processes).
+        capture : bool
+            Also return each frame's camera-0 capture image.
+
+        Raises
+        ------
+        ValueError
+            A frame's input is bad: "frame N: <the worker's message, naming the file>".
+        RuntimeError
+            A worker failed otherwise (its traceback in the message) or stopped.
+        """
         import time
 
+        maps = frozenset(maps)
         pending: deque = deque()
         done: dict = {}
         n = len(self._tasks)
@@ -166,46 +254,85 @@ class FramePool:
                 except StopIteration:
                     exhausted = True
                     break
-                cfg = self.config
                 if schedule is not None:
                     mode = schedule.mode_at(index)
-                    if mode != cfg.name:
-                        cfg = self.config = preset(mode)
+                    if configs is not None and mode in configs:
+                        self.config = configs[mode]
+                    elif mode != self.config.name:
+                        self.config = preset(mode)
+                cfg = self.config
                 t0 = time.perf_counter()
                 ball = self._probe_frames.get(index)
                 if ball is None:
                     ball = self.probe.frame(index)
                 lights = self._lights._lights(cfg, ball, index)
                 lights_ms = (time.perf_counter() - t0) * 1e3
-                self._tasks[self._next % n].put((index, cfg, lights))
+                self._tasks[self._next % n].put((index, cfg, lights, index in maps, capture))
                 self._next += 1
-                pending.append((index, lights_ms))
+                pending.append((index, lights_ms, ball))
             if not pending:
                 return
-            index, lights_ms = pending[0]
+            index, lights_ms, ball = pending[0]
             while index not in done:
-                got = self._results.get()
+                got = self._get(index)
                 done[got[0]] = got
-            _, mode, image, timings, stats, error = done.pop(index)
+            _, out, error = done.pop(index)
             pending.popleft()
             if error is not None:
-                raise RuntimeError(f"frame {index}: {error}")
-            timings = dict(timings)
-            timings["lights"] = lights_ms
-            timings["total"] = timings.get("total", 0.0) + lights_ms
-            yield PooledResult(index, mode, image, timings, stats)
+                kind, message = error
+                raise (ValueError if kind == "input" else RuntimeError)(f"frame {index}: {message}")
+            mode, image, timings, stats, capture_image, depth, normals, color = out
+            # in the order Pipeline.process times them (the lights between surfels and shadows)
+            worker = dict(timings, lights=lights_ms)
+            timings = {k: worker[k] for k in STAGES if k in worker}
+            timings.update((k, v) for k, v in worker.items() if k not in timings)
+            timings["total"] = worker.get("total", 0.0) + lights_ms
+            yield PooledResult(
+                index, mode, image, timings, stats, ball, capture_image, depth, normals, color
+            )
 
-    def close(self) -> None:
-        """Stop the workers."""
-        for q in self._tasks:
-            q.put(None)
+    def _get(self, index: int):
+        """The next result from any worker; a worker that has stopped raises RuntimeError."""
+        while True:
+            try:
+                return self._results.get(timeout=1.0)
+            except queue.Empty:
+                for p in self._procs:
+                    if not p.is_alive():
+                        raise RuntimeError(
+                            f"frame {index}: worker {p.name} stopped (exit code {p.exitcode})"
+                        ) from None
+
+    def peak_rss_mb(self) -> list[float]:
+        """Each live worker's peak resident memory so far, in MB (its ``VmHWM``; Linux)."""
+        peaks = []
         for p in self._procs:
-            p.join(timeout=10)
+            try:
+                for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
+                    if line.startswith("VmHWM:"):
+                        peaks.append(int(line.split()[1]) / 1024.0)
+            except OSError:
+                pass  # not running, or no /proc
+        return peaks
+
+    def close(self, wait: bool = True) -> None:
+        """Stop the workers: after their current frame (``wait``), or at once."""
+        if self._closed:
+            return
+        self._closed = True
+        if wait:
+            for q in self._tasks:
+                q.put(None)
+        for p in self._procs:
+            if wait:
+                p.join(timeout=10)
             if p.is_alive():
                 p.terminate()
+                p.join(timeout=10)
 
     def __enter__(self) -> FramePool:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        # on an error (a bad frame, Ctrl-C) the frames still in flight are not wanted
+        self.close(wait=exc_type is None)

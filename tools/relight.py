@@ -3,7 +3,11 @@ filled), write the video, the frames and the report."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import resource
+import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +35,12 @@ class RunSummary:
     psnr, ssim : list[float]
         Per frame against the ground truth, where the data set has one (else empty).
     peak_rss_mb : float
+        This process's peak resident memory (the frame pool's workers not included).
+    workers : int
+        Processes that relit the frames (1: this one).
+    wall_s : float
+        Seconds from asking for the first frame to the last one written (with workers,
+        their start-up and compilation included).
     """
 
     out: Path
@@ -39,6 +49,38 @@ class RunSummary:
     psnr: list
     ssim: list
     peak_rss_mb: float
+    workers: int = 1
+    wall_s: float = 0.0
+
+
+def default_workers() -> int:
+    """``hullsplat run``'s default ``--workers``: the usable cores, at most 2.
+
+    Two is what is measured (``hullsplat bench pipeline``: ``pipeline/fps_fast``, two
+    workers on two cores). Past that, the work left in this process, in frame order, limits
+    what more workers could give: on the demo (2 cores) it spends ~500 ms a frame (the
+    ground truth: reference image ~100 ms, PSNR ~65 ms, SSIM ~85 ms; then the lights and
+    the video) while a worker reads and relights a frame in ~330 ms, so two workers already
+    wait on it; and each worker holds its own kernels and frames (~380 MB on the demo).
+    Each worker gets the cores left over as numba threads instead (:func:`worker_threads`).
+    """
+    return max(1, min(2, len(os.sched_getaffinity(0))))
+
+
+def worker_threads(workers: int) -> int:
+    """Numba threads per worker: the usable cores shared out, at least one each."""
+    return max(1, len(os.sched_getaffinity(0)) // max(1, workers))
+
+
+def check_workers(workers) -> int:
+    """``workers`` as an int >= 1, else ValueError naming ``--workers``."""
+    try:
+        value = int(workers) if isinstance(workers, int | str) else None
+    except ValueError:
+        value = None
+    if isinstance(workers, bool) or value is None or value < 1:
+        raise ValueError(f"--workers: expected an integer >= 1, got {workers!r}")
+    return value
 
 
 def _exposure(result: FrameResult) -> float:
@@ -108,6 +150,7 @@ def run_dataset(
     fps: int | None = None,
     progress: bool = True,
     virtual: Camera | None = None,
+    workers: int = 1,
 ) -> RunSummary:
     """Relight every frame of a data set and write ``relit.mp4``, ``report.html``, ``timings.json``.
 
@@ -136,7 +179,12 @@ def run_dataset(
     virtual : Camera, optional
         The view to render (default: the data set's virtual camera). Another view has no
         ground truth, so PSNR / SSIM are then left out.
+    workers : int
+        1: relight in this process. 2 or more: on a :class:`~tools.framepool.FramePool` of
+        that many processes (no more than there are frames), the lights sampled here in
+        frame order; the outputs are the same, bit for bit, but for the times.
     """
+    workers = check_workers(workers)
     if isinstance(schedule, str):
         schedule = ModeSchedule.parse(schedule)
     ds = Dataset(dataset_root)
@@ -163,21 +211,41 @@ def run_dataset(
         def reference(index, material):
             return reference_relit(ds, index, material)
 
-    return _relight(
-        dataset_frames(ds, probe, range(n)),
-        out,
-        name=ds.root.name,
-        virtual=view,
-        probe_camera=probe.camera,
-        schedule=schedule,
-        configs=configs,
-        total=n,
-        exr=exr,
-        fps=fps or int(ds.manifest.get("fps", 24) or 24),
-        progress=progress,
-        reference=reference,
-        env=lambda: frame_zero_env(ds),
-    )
+    workers = min(workers, n)
+    with contextlib.ExitStack() as stack:
+        worker_rss = None
+        if workers == 1:
+            relit = _relit_here(dataset_frames(ds, probe, range(n)), view, probe, schedule, configs)
+        else:
+            from .framepool import FramePool
+
+            pool = FramePool(
+                ds.root,
+                configs[schedule.mode_at(0)],
+                workers=workers,
+                probe=probe,
+                virtual=view,
+                threads=worker_threads(workers),
+            )
+            stack.enter_context(pool)  # stops the workers on the way out, error or not
+            relit = _relit_on_pool(pool, n, ds.num_cameras, schedule, configs)
+            worker_rss = pool.peak_rss_mb
+        return _relight(
+            relit,
+            out,
+            name=ds.root.name,
+            virtual=view,
+            total=n,
+            exr=exr,
+            fps=fps or int(ds.manifest.get("fps", 24) or 24),
+            progress=progress,
+            reference=reference,
+            env=lambda: frame_zero_env(ds),
+            schedule=schedule,
+            configs=configs,
+            workers=workers,
+            worker_rss=worker_rss,
+        )
 
 
 def follow_dataset(
@@ -198,8 +266,9 @@ def follow_dataset(
 ) -> RunSummary:
     """Relight a data-set folder while it is being filled; the same outputs as :func:`run_dataset`.
 
-    Frames are relit as they become complete (:func:`tools.pipeline.follow_frames`). The run
-    ends when the folder's ``dataset.json`` has appeared and all its frames are relit, after
+    Frames are relit as they become complete (:func:`tools.pipeline.follow_frames`), in
+    this process (no frame pool: each frame is relit as soon as it comes). The run ends
+    when the folder's ``dataset.json`` has appeared and all its frames are relit, after
     ``frames`` frames, or when no new frame has come for ``idle_timeout_s`` seconds.
 
     Parameters
@@ -261,11 +330,10 @@ def follow_dataset(
         return EnvironmentMap(read_exr(path))
 
     return _relight(
-        stream,
+        _relit_here(stream, virtual, probe, schedule, configs),
         out,
         name=root.name,
         virtual=virtual,
-        probe_camera=probe.camera,
         schedule=schedule,
         configs=configs,
         total=None if frames is None else int(frames),
@@ -345,13 +413,55 @@ def _sample_images(raw: dict) -> dict:
     }
 
 
+@dataclass(frozen=True, eq=False)
+class _Relit:
+    """One relit frame, with what the outputs take from its input.
+
+    Attributes
+    ----------
+    index : int
+    num_cameras : int
+    capture : (Hc, Wc, 3) float32
+        Camera 0's capture image, linear RGB.
+    probe : (h, w, 3) float32
+        The mirror-ball frame, linear RGB.
+    result : FrameResult or tools.framepool.PooledResult
+        ``depth`` and ``normals`` may be None on frames the report does not show
+        (:class:`_Samples`) except the first (the exposure).
+    """
+
+    index: int
+    num_cameras: int
+    capture: np.ndarray
+    probe: np.ndarray
+    result: object
+
+
+def _relit_here(
+    stream: Iterable, virtual: Camera, probe, schedule: ModeSchedule, configs: dict
+) -> Iterator[_Relit]:
+    """The frames of ``stream`` (FrameInput) relit in this process, in order."""
+    pipe = Pipeline(virtual, probe.camera, configs[schedule.mode_at(0)])
+    for frame in stream:
+        result = pipe.process(frame, configs[schedule.mode_at(frame.index)])
+        yield _Relit(frame.index, len(frame.cameras), frame.images[0], frame.probe, result)
+
+
+def _relit_on_pool(
+    pool, n: int, num_cameras: int, schedule: ModeSchedule, configs: dict
+) -> Iterator[_Relit]:
+    """Frames 0 .. n-1 relit on a frame pool, in order; the maps only of the report's samples."""
+    maps = _Samples(n).want  # frame 0 among them: the exposure
+    for r in pool.run(range(n), schedule, configs=configs, maps=maps, capture=True):
+        yield _Relit(r.index, num_cameras, r.capture, r.probe, r)
+
+
 def _relight(
-    stream,
+    relit: Iterable[_Relit],
     out,
     *,
     name: str,
     virtual: Camera,
-    probe_camera,
     schedule: ModeSchedule,
     configs: dict[str, PipelineConfig],
     total: int | None,
@@ -361,11 +471,15 @@ def _relight(
     reference,
     env,
     nothing_came: str = "no frames to relight",
+    workers: int = 1,
+    worker_rss=None,
 ) -> RunSummary:
-    """Relight the frames of ``stream`` and write the video, EXR frames, report and timings.
+    """Write the video, EXR frames, report and timings of the frames ``relit`` yields.
 
     ``reference(index, material)`` gives the exact relit image where there is ground truth
-    (else None); ``env()`` frame 0's environment map for the sampler table (or None).
+    (else None); ``env()`` frame 0's environment map for the sampler table (or None);
+    ``worker_rss()`` the frame pool's workers' peak memory in MB (a list), where there
+    is a pool.
     """
     from tqdm import tqdm
 
@@ -375,23 +489,22 @@ def _relight(
     from .video import VideoWriter
 
     out = Path(out)
-    pipe = Pipeline(virtual, probe_camera, configs[schedule.mode_at(0)])
     results: list[dict] = []
     psnrs: list[float] = []
     ssims: list[float] = []
     samples = _Samples(total)
     exposure = None
     num_cameras = 0
+    start = time.perf_counter()
     with VideoWriter(out / "relit.mp4", fps=fps) as video:
         bar = tqdm(total=total, desc="relighting", unit="frame", disable=not progress)
-        for frame in stream:
-            num_cameras = len(frame.cameras)
-            mode = schedule.mode_at(frame.index)
-            result = pipe.process(frame, configs[mode])
+        for frame in relit:
+            result = frame.result
+            num_cameras = frame.num_cameras
             if exposure is None:
                 exposure = _exposure(result)
             relit8 = linear_to_srgb8(result.image * exposure)
-            capture8 = linear_to_srgb8(frame.images[0])
+            capture8 = linear_to_srgb8(frame.capture)
             video.write(_side_by_side(capture8, relit8, _probe_preview(frame.probe)))
             if exr:
                 atomic_write(
@@ -408,7 +521,8 @@ def _relight(
             if reference is not None:
                 from datasets_synth.evaluate import psnr, ssim
 
-                truth = reference(frame.index, configs[mode].material)
+                material = configs[schedule.mode_at(frame.index)].material
+                truth = reference(frame.index, material)
                 entry["psnr_db"] = psnr(result.image * exposure, truth * exposure)
                 entry["ssim"] = ssim(result.image * exposure, truth * exposure)
                 psnrs.append(entry["psnr_db"])
@@ -433,6 +547,7 @@ def _relight(
                 postfix["psnr"] = f"{psnrs[-1]:.1f}"
             bar.set_postfix(postfix)
         bar.close()
+    wall_s = time.perf_counter() - start
     if not results:
         raise ValueError(nothing_came)
 
@@ -443,13 +558,13 @@ def _relight(
         for stage in (*STAGES, "total")
         if any(stage in r["timings_ms"] for r in steady)
     }
-    summary = RunSummary(out, n, median_ms, psnrs, ssims, 0.0)
+    summary = RunSummary(out, n, median_ms, psnrs, ssims, 0.0, workers, wall_s)
     shown = [_sample_images(raw) for raw in samples.pick(results[-1]["frame"])]
     _write_report(
         out / "report.html", name, virtual, num_cameras, results, summary, shown, configs, env()
     )
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb)
+    summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s)
     atomic_write_bytes(
         out / "timings.json",
         dumps_json(
@@ -461,6 +576,10 @@ def _relight(
                 "psnr_mean_db": float(np.mean(psnrs)) if psnrs else None,
                 "ssim_mean": float(np.mean(ssims)) if ssims else None,
                 "peak_rss_mb": peak_rss_mb,
+                "workers": workers,
+                "peak_rss_workers_mb": worker_rss() if worker_rss is not None else [],
+                "wall_s": wall_s,
+                "fps_wall": n / wall_s if wall_s > 0 else None,
             }
         ).encode(),
     )
@@ -527,6 +646,13 @@ def _write_report(
         f"{num_cameras} cameras; median {total:.1f} ms per frame ({fps:.1f} frames/s) after the "
         f"first; peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MB."
     )
+    if summary.workers > 1:
+        rep.paragraph(
+            f"Relit on {summary.workers} worker processes, whole frames at a time (the times "
+            f"above are each frame's own): {summary.frames / summary.wall_s:.1f} frames/s over "
+            f"the whole run ({summary.wall_s:.1f} s, start-up included); the peak memory is "
+            "this process's, without the workers'."
+        )
     if summary.psnr:
         rep.paragraph(
             f"Against the ground truth: PSNR mean {np.mean(summary.psnr):.2f} dB "
@@ -599,4 +725,4 @@ def _write_report(
     rep.save(path)
 
 
-__all__ = ["RunSummary", "follow_dataset", "run_dataset"]
+__all__ = ["RunSummary", "default_workers", "follow_dataset", "run_dataset"]
