@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# Test processes (pytest-xdist). A fresh clone spends most of the suite compiling numba
+# kernels, one at a time per process: two processes use CI's two cores for it.
+TEST_JOBS ?= 2
 
 .PHONY: demo test test-fast bench lint format clean browser
 
@@ -24,10 +27,10 @@ demo: $(STAMP)
 	$(VENV)/bin/hullsplat demo
 
 test: $(STAMP) browser
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS)
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_JOBS) -m "not slow"
 
 bench: $(STAMP)
 	$(VENV)/bin/hullsplat bench all --json out/bench.json
