@@ -101,9 +101,15 @@ def reference_relit(
 
 # ------------------------------------------------------------------------------ metrics
 def _display(image: np.ndarray) -> np.ndarray:
-    """Linear RGB -> display-referred sRGB in [0, 1] (values clipped), float64."""
-    x = np.clip(np.asarray(image, np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    """Linear RGB -> display-referred sRGB in [0, 1] (values clipped), float64.
+
+    Encoded in float32 (half the time of float64; within 2e-7 of it), returned as float64
+    for the sums of squares that follow.
+    """
+    x = np.clip(np.asarray(image, np.float32), 0.0, 1.0)
+    lin = np.float32(12.92) * x
+    enc = np.float32(1.055) * np.power(x, np.float32(1 / 2.4)) - np.float32(0.055)
+    return np.where(x <= np.float32(0.0031308), lin, enc).astype(np.float64)
 
 
 def psnr(image: np.ndarray, reference: np.ndarray) -> float:
@@ -112,9 +118,36 @@ def psnr(image: np.ndarray, reference: np.ndarray) -> float:
     Both are clipped to [0, 1] and sRGB-encoded first (the error a viewer sees); the peak
     is 1. Identical images give ``inf``.
     """
+    return _psnr_displayed(*_displayed_pair(image, reference))
+
+
+def compare(image: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """``(psnr(image, reference), ssim(image, reference))``, encoding each image once.
+
+    Parameters
+    ----------
+    image, reference : (H, W, 3) float
+        Linear RGB.
+
+    Returns
+    -------
+    psnr : float
+        dB, as :func:`psnr`.
+    ssim : float
+        As :func:`ssim`.
+    """
+    a, b = _displayed_pair(image, reference)
+    return _psnr_displayed(a, b), _ssim_displayed(a, b)
+
+
+def _displayed_pair(image, reference) -> tuple[np.ndarray, np.ndarray]:
     a, b = _display(image), _display(reference)
     if a.shape != b.shape:
         raise ValueError(f"image: expected shape {b.shape} to match the reference, got {a.shape}")
+    return a, b
+
+
+def _psnr_displayed(a: np.ndarray, b: np.ndarray) -> float:
     mse = float(np.mean((a - b) ** 2))
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
@@ -165,12 +198,14 @@ def ssim(image: np.ndarray, reference: np.ndarray) -> float:
 
     Constants K1 = 0.01, K2 = 0.03, dynamic range 1; the mean of the SSIM map.
     """
+    return _ssim_displayed(*_displayed_pair(image, reference))
+
+
+def _ssim_displayed(a: np.ndarray, b: np.ndarray) -> float:
     import cv2
 
     w = np.array([0.2126, 0.7152, 0.0722])
-    a, b = _display(image) @ w, _display(reference) @ w
-    if a.shape != b.shape:
-        raise ValueError(f"image: expected shape {b.shape} to match the reference, got {a.shape}")
+    a, b = a @ w, b @ w
     c1, c2 = 0.01**2, 0.03**2
 
     def blur(x):

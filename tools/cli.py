@@ -161,14 +161,17 @@ def _virtual_camera(args, follow_root: Path | None = None):
 
 def _print_summary(summary) -> None:
     total = summary.median_ms.get("total")
-    line = (
-        f"relit {summary.frames} frames: median {total:.1f} ms/frame ({1000 / total:.1f} frames/s)"
-    )
     if summary.workers > 1:
-        # each frame's own time says nothing of the pool's rate: give the run's too
-        line += (
-            f", on {summary.workers} workers {summary.frames / summary.wall_s:.1f} frames/s "
-            f"over {summary.wall_s:.1f} s"
+        # on a pool one frame's own time says nothing of the rate: lead with the run's
+        line = (
+            f"relit {summary.frames} frames on {summary.workers} workers in "
+            f"{summary.wall_s:.1f} s ({summary.frames / summary.wall_s:.1f} frames/s, writing "
+            f"and the ground-truth comparison included; one frame: median {total:.1f} ms)"
+        )
+    else:
+        line = (
+            f"relit {summary.frames} frames: median {total:.1f} ms/frame "
+            f"({1000 / total:.1f} frames/s)"
         )
     if summary.psnr:
         line += f", PSNR {sum(summary.psnr) / len(summary.psnr):.2f} dB"

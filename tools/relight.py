@@ -519,12 +519,11 @@ def _relight(
             }
             truth = None
             if reference is not None:
-                from datasets_synth.evaluate import psnr, ssim
+                from datasets_synth.evaluate import compare
 
                 material = configs[schedule.mode_at(frame.index)].material
                 truth = reference(frame.index, material)
-                entry["psnr_db"] = psnr(result.image * exposure, truth * exposure)
-                entry["ssim"] = ssim(result.image * exposure, truth * exposure)
+                entry["psnr_db"], entry["ssim"] = compare(result.image * exposure, truth * exposure)
                 psnrs.append(entry["psnr_db"])
                 ssims.append(entry["ssim"])
             results.append(entry)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from datasets_synth.evaluate import _display, error_breakdown, psnr
+from datasets_synth.evaluate import _display, compare, error_breakdown, psnr, ssim
 
 
 def test_error_breakdown_splits_the_error_by_mask():
@@ -39,3 +39,20 @@ def test_error_breakdown_of_identical_images_and_bad_shapes():
     assert out["psnr_object"] == float("inf") and out["share_object"] == 0.0
     with pytest.raises(ValueError, match="error_breakdown: expected"):
         error_breakdown(ref, ref, m[:3], m)
+
+
+def test_compare_equals_psnr_and_ssim():
+    rng = np.random.default_rng(5)
+    ref = rng.uniform(0.0, 1.2, (32, 40, 3)).astype(np.float32)  # some values clip
+    img = ref + rng.normal(0.0, 0.02, ref.shape).astype(np.float32)
+    p, s = compare(img, ref)
+    assert p == psnr(img, ref) and s == ssim(img, ref)
+    assert 20.0 < p < 60.0 and 0.5 < s < 1.0
+
+
+def test_display_encoding_matches_float64_srgb():
+    x = np.linspace(-0.1, 1.1, 2001, dtype=np.float32).reshape(-1, 1, 1).repeat(3, axis=2)
+    c = np.clip(x.astype(np.float64), 0.0, 1.0)
+    exact = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    # float32 pow and products: a few float32 ulps of values <= 1
+    assert np.abs(_display(x) - exact).max() < 1e-6
