@@ -152,6 +152,28 @@ def _psnr_displayed(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
+def angular_error_deg(normals: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Angle between two normal maps at the pixels of ``mask``, in degrees.
+
+    Parameters
+    ----------
+    normals, reference : (H, W, 3) float
+        Unit normals in the same space (e.g. camera space).
+    mask : (H, W) bool
+
+    Returns
+    -------
+    (N,) float64
+        One angle per pixel of ``mask`` (row-major order), from ``atan2(|a x b|, a . b)``:
+        accurate for small angles too, where ``acos`` of the dot product is not.
+    """
+    a = np.asarray(normals)[mask].astype(np.float64)
+    b = np.asarray(reference)[mask].astype(np.float64)
+    return np.degrees(
+        np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
+    )
+
+
 def error_breakdown(
     image: np.ndarray, reference: np.ndarray, mask: np.ndarray, true_mask: np.ndarray
 ) -> dict:

@@ -82,15 +82,14 @@ def _peak_rss_kb(child: subprocess.Popen) -> int:
     """
     import time
 
+    from .framepool import peak_rss_kb
+
     peaks: dict[int, int] = {}
     while child.poll() is None:
         for pid in _descendants(child.pid):
-            try:
-                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                    if line.startswith("VmHWM:"):
-                        peaks[pid] = max(peaks.get(pid, 0), int(line.split()[1]))
-            except OSError:
-                pass  # exited between the listing and the read
+            kb = peak_rss_kb(pid)  # None: exited between the listing and the read
+            if kb is not None:
+                peaks[pid] = max(peaks.get(pid, 0), kb)
         time.sleep(0.02)
     return sum(peaks.values())
 
@@ -134,11 +133,11 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
 
 def run(bench, quick: bool) -> None:
     from datasets_synth.evaluate import (
+        angular_error_deg,
+        compare,
         error_breakdown,
-        psnr,
         read_ground_truth,
         reference_relit,
-        ssim,
     )
     from hull.dataset import Dataset
 
@@ -173,14 +172,14 @@ def run(bench, quick: bool) -> None:
             result = pipe.process(frame)
             exposure = exposure or _exposure(result)
             ref = reference_relit(ds, frame.index, pipe.config.material)
-            psnrs.append(psnr(result.image * exposure, ref * exposure))
-            ssims.append(ssim(result.image * exposure, ref * exposure))
+            p, q = compare(result.image * exposure, ref * exposure)
+            psnrs.append(p)
+            ssims.append(q)
             gt = read_ground_truth(ds, frame.index)
             hull = np.isfinite(result.depth)
             parts.append(error_breakdown(result.image * exposure, ref * exposure, hull, gt.mask))
-            both = hull & gt.mask  # both normal maps are camera space
-            cos = np.sum(result.normals[both] * gt.normal[both], axis=1)
-            angles.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+            # both normal maps are camera space
+            angles.append(angular_error_deg(result.normals, gt.normal, hull & gt.mask))
         bench.metric("pipeline/psnr_fast_mean", float(np.mean(psnrs)), "dB")
         bench.metric("pipeline/psnr_fast_min", float(np.min(psnrs)), "dB")
         bench.metric("pipeline/ssim_fast_mean", float(np.mean(ssims)))

@@ -141,15 +141,8 @@ def _cos_to(cam, depth, mask, normals, source):
     return np.where(mask, np.einsum("hwk,hwk->hw", n_w, v), -1.0)
 
 
-def _angles(n, ref, mask):
-    a = n[mask].astype(np.float64)
-    b = ref[mask].astype(np.float64)
-    return np.degrees(
-        np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
-    )
-
-
 def run(bench, quick: bool) -> None:
+    from datasets_synth.evaluate import angular_error_deg
     from lighting.lights import LightSet, Material
     from splat.lowpass import LowpassConfig, lowpass_depth
     from splat.normals import NormalConfig, NormalMap, estimate_normals
@@ -188,16 +181,16 @@ def run(bench, quick: bool) -> None:
             warmup=1 if slow else 3,
         )
         for case, d in (("clean", depth), ("noisy", smooth)):
-            err = _angles(estimate_normals(d, mask, cam, cfg).normals, gt_n, mask)
+            err = angular_error_deg(estimate_normals(d, mask, cam, cfg).normals, gt_n, mask)
             bench.metric(f"splat/normals_err_mean_deg_{method}_{case}", err.mean(), "deg")
             bench.metric(
                 f"splat/normals_err_p90_deg_{method}_{case}", np.percentile(err, 90), "deg"
             )
     paper = NormalConfig(method="height", combine="paper")
-    err = _angles(estimate_normals(depth, mask, cam, paper).normals, gt_n, mask)
+    err = angular_error_deg(estimate_normals(depth, mask, cam, paper).normals, gt_n, mask)
     bench.metric("splat/normals_err_mean_deg_height_paper_combine_clean", err.mean(), "deg")
     ortho = NormalConfig(method="height", perspective=False)
-    err = _angles(estimate_normals(depth, mask, cam, ortho).normals, gt_n, mask)
+    err = angular_error_deg(estimate_normals(depth, mask, cam, ortho).normals, gt_n, mask)
     bench.metric("splat/normals_err_mean_deg_height_no_perspective_clean", err.mean(), "deg")
     lp = LowpassConfig()
     _measure(

@@ -71,6 +71,18 @@ class PooledResult:
     color: np.ndarray | None = None
 
 
+def peak_rss_kb(pid: int) -> int | None:
+    """Peak resident memory of process ``pid`` so far, in KiB (its ``VmHWM``), or None
+    where it is not running or there is no ``/proc`` (Linux only)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
 def _error_message(e: BaseException) -> str:
     """The one-line message of ``e``, with an OSError's file name (as the command line shows it)."""
     msg = str(e) or type(e).__name__
@@ -304,16 +316,9 @@ class FramePool:
                         ) from None
 
     def peak_rss_mb(self) -> list[float]:
-        """Each live worker's peak resident memory so far, in MB (its ``VmHWM``; Linux)."""
-        peaks = []
-        for p in self._procs:
-            try:
-                for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
-                    if line.startswith("VmHWM:"):
-                        peaks.append(int(line.split()[1]) / 1024.0)
-            except OSError:
-                pass  # not running, or no /proc
-        return peaks
+        """Each live worker's peak resident memory so far, in MB (:func:`peak_rss_kb`)."""
+        peaks = (peak_rss_kb(p.pid) for p in self._procs)
+        return [kb / 1024.0 for kb in peaks if kb is not None]
 
     def close(self, wait: bool = True) -> None:
         """Stop the workers: after their current frame (``wait``), or at once."""

@@ -58,10 +58,10 @@ def default_workers() -> int:
 
     Two is what is measured (``hullsplat bench pipeline``: ``pipeline/fps_fast``, two
     workers on two cores). Past that, the work left in this process, in frame order, limits
-    what more workers could give: on the demo (2 cores) it spends ~500 ms a frame (the
-    ground truth: reference image ~100 ms, PSNR ~65 ms, SSIM ~85 ms; then the lights and
-    the video) while a worker reads and relights a frame in ~330 ms, so two workers already
-    wait on it; and each worker holds its own kernels and frames (~380 MB on the demo).
+    what more workers could give: on a data set with ground truth it renders the reference
+    image and compares each frame with it, samples the lights and writes the video, and on
+    the demo that already takes about as long per frame as a worker's relighting; and each
+    worker holds its own kernels and frames (~380 MB on the demo).
     Each worker gets the cores left over as numba threads instead (:func:`worker_threads`).
     """
     return max(1, min(2, len(os.sched_getaffinity(0))))
