@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ class VideoWriter:
 
     Frames are (H, W, 3) uint8 RGB; the size is fixed by the first frame and must be even
     in both directions (yuv420p); odd sizes are padded by one pixel with the edge colour.
+    The same frames always give the same file (the encoder runs on one thread).
     """
 
     def __init__(self, path: str | os.PathLike, fps: int = 24, crf: int = 20):
@@ -57,7 +59,11 @@ class VideoWriter:
         stream = self._container.add_stream("libx264", rate=self.fps)
         stream.width, stream.height = width, height
         stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": str(self.crf), "preset": "veryfast"}
+        # One encoder thread: with x264's frame threads the same frames did not always
+        # encode to the same bytes (about one run in three, the 48-frame demo); on one
+        # thread they do. It costs ~10 ms a frame of wall time, on the calling process.
+        stream.options = {"crf": str(self.crf), "preset": "veryfast", "threads": "1"}
+        stream.codec_context.time_base = Fraction(1, self.fps)
         self._stream = stream
 
     def write(self, frame: np.ndarray) -> None:
@@ -76,9 +82,11 @@ class VideoWriter:
             raise ValueError(
                 f"frame: expected {self._stream.width}x{self._stream.height} like the first frame, got {w}x{h}"
             )
-        for packet in self._stream.encode(
-            av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
-        ):
+        picture = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+        # frame n at n / fps, stated rather than left to the encoder wrapper to guess
+        picture.pts = self.frames
+        picture.time_base = Fraction(1, self.fps)
+        for packet in self._stream.encode(picture):
             self._container.mux(packet)
         self.frames += 1
 

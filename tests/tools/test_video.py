@@ -28,6 +28,27 @@ def test_writes_a_browser_playable_h264_mp4(tmp_path):
     )
 
 
+def test_frames_are_stamped_n_over_fps_and_encode_to_the_same_bytes(tmp_path):
+    import av
+
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, (64, 80, 3), dtype=np.uint8) for _ in range(8)]
+    paths = [tmp_path / f"v{k}.mp4" for k in range(3)]
+    for path in paths:
+        with VideoWriter(path, fps=24) as video:
+            for f in frames:
+                video.write(f)
+    with av.open(str(paths[0])) as container:
+        times = [float(f.time) for f in container.decode(video=0)]
+    assert times == pytest.approx([n / 24 for n in range(8)], abs=1e-6)
+    data = [p.read_bytes() for p in paths]
+    assert data[1] == data[0] and data[2] == data[0]
+    # x264 states its settings in the stream: one thread, the setting that makes the same
+    # frames give the same bytes (frame threads gave two different files in six encodings
+    # of the demo's 48 frames; they rarely show it on frames as small as these)
+    assert b" threads=1 " in data[0]
+
+
 def test_a_failed_write_leaves_no_file(tmp_path):
     path = tmp_path / "v.mp4"
     with pytest.raises(ValueError, match="frame: expected"):
