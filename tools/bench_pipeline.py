@@ -16,7 +16,9 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   ground-truth relit images. Where their error lies
   (:func:`datasets_synth.evaluate.error_breakdown`): ``pipeline/psnr_fast_object_mean``
   over the pixels both the hull and the object cover, ``pipeline/fast_error_share_excess``
-  the share of the squared error in pixels the hull covers and the object does not, and
+  the share of the squared error in pixels the hull covers and the object does not,
+  ``pipeline/psnr_fast_true_outline_mean`` the PSNR with those pixels given the background
+  (what an exact outline would leave: the rest is the surface's error), and
   ``pipeline/fast_normal_err_median_deg`` the fast mode's normals against the true ones.
 - ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child
   process, its default ``--workers`` included); ``pipeline/peak_rss_mb_one_process``:
@@ -166,7 +168,7 @@ def run(bench, quick: bool) -> None:
         _pooled_fast(bench, root, quick)
 
         pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
-        psnrs, ssims, parts, angles = [], [], [], []
+        psnrs, ssims, parts, angles, outlined = [], [], [], [], []
         exposure = None
         for frame in frames[: 6 if quick else n]:
             result = pipe.process(frame)
@@ -178,6 +180,8 @@ def run(bench, quick: bool) -> None:
             gt = read_ground_truth(ds, frame.index)
             hull = np.isfinite(result.depth)
             parts.append(error_breakdown(result.image * exposure, ref * exposure, hull, gt.mask))
+            trimmed = np.where((hull & ~gt.mask)[..., None], 0.0, result.image)  # background 0
+            outlined.append(compare(trimmed * exposure, ref * exposure)[0])
             # both normal maps are camera space
             angles.append(angular_error_deg(result.normals, gt.normal, hull & gt.mask))
         bench.metric("pipeline/psnr_fast_mean", float(np.mean(psnrs)), "dB")
@@ -191,6 +195,7 @@ def run(bench, quick: bool) -> None:
         bench.metric(
             "pipeline/fast_error_share_excess", float(np.mean([p["share_excess"] for p in parts]))
         )
+        bench.metric("pipeline/psnr_fast_true_outline_mean", float(np.mean(outlined)), "dB")
         bench.metric(
             "pipeline/fast_normal_err_median_deg", float(np.median(np.concatenate(angles))), "deg"
         )

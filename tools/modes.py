@@ -74,8 +74,12 @@ class PipelineConfig:
 def preset(name: str) -> PipelineConfig:
     """The named mode: ``fast`` (live use) or ``quality`` (shadows, more lights, EWA splats)."""
     if name == "fast":
-        # Texture visibility from the view's own hull points: ~1 ms instead of a hull per camera.
-        return PipelineConfig(name="fast", texture=TextureConfig(visibility="points"))
+        # Texture visibility from the view's own hull points (a hull per camera costs far
+        # more), in z-buffers at a quarter of the capture size: on the demo 6 ms a frame
+        # less than at half size, for 0.04 dB of PSNR (27.70 against 27.74 dB).
+        return PipelineConfig(
+            name="fast", texture=TextureConfig(visibility="points", visibility_scale=0.25)
+        )
     if name == "quality":
         return PipelineConfig(
             name="quality",
