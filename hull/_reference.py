@@ -435,3 +435,98 @@ def pool_visibility_reference(depth: np.ndarray) -> np.ndarray:
             taps = [depth[r, c] for r in rows for c in cols if np.isfinite(depth[r, c])]
             out[a, b] = max(taps) if taps else -1.0
     return out
+
+
+def photo_carve_reference(
+    depth,
+    band,
+    virtual,
+    cameras,
+    images,
+    masks,
+    mask_thr,
+    vis_maps,
+    tol,
+    n_cams,
+    min_cams,
+    threshold,
+    step,
+    n_steps,
+):
+    """Twin of :func:`hull._kernels.photo_carve`, one point at a time.
+
+    ``images`` (N, H, W, 3) linear RGB, ``masks`` (N, H, W) float, ``vis_maps`` the cameras'
+    own hull depths (:class:`hull.visual_hull.HullDepth`, any resolution). Returns the
+    (H, W) bool carved mask.
+    """
+    R = np.asarray(virtual.R, np.float64)
+    origin = -R.T @ np.asarray(virtual.t, np.float64).reshape(3)
+    Kinv = np.linalg.inv(np.asarray(virtual.K, np.float64))
+    Ps = [
+        np.asarray(c.K) @ np.hstack([np.asarray(c.R), np.asarray(c.t).reshape(3, 1)])
+        for c in cameras
+    ]
+    Vs = [
+        np.asarray(m.camera.K)
+        @ np.hstack([np.asarray(m.camera.R), np.asarray(m.camera.t).reshape(3, 1)])
+        for m in vis_maps
+    ]
+    centres = [-np.asarray(c.R).T @ np.asarray(c.t).reshape(3) for c in cameras]
+    carved = np.zeros(depth.shape, bool)
+    for y, x in zip(*np.nonzero(band & np.isfinite(depth)), strict=True):
+        ray = R.T @ (Kinv @ np.array([x, y, 1.0]))
+        keep = False
+        for k in range(n_steps):
+            X = origin + (float(depth[y, x]) + k * step) * ray
+            seen, left = [], False
+            for i in range(len(cameras)):
+                h = Ps[i] @ np.append(X, 1.0)
+                if not h[2] > 0:
+                    continue
+                u, v = h[0] / h[2], h[1] / h[2]
+                hh, ww = masks[i].shape
+                if u < -0.5 or v < -0.5 or u > ww - 0.5 or v > hh - 0.5:
+                    continue
+                i0, j0 = int(np.floor(v + 0.5)), int(np.floor(u + 0.5))
+                near = masks[i][max(i0 - 1, 0) : i0 + 2, max(j0 - 1, 0) : j0 + 2]
+                if not (near >= mask_thr).any():
+                    left = True
+                    break
+                q = Vs[i] @ np.append(X, 1.0)
+                vd = vis_maps[i].depth
+                r0, c0 = int(np.floor(q[1] / q[2])), int(np.floor(q[0] / q[2]))
+                taps = [
+                    vd[min(max(r, 0), vd.shape[0] - 1), min(max(c, 0), vd.shape[1] - 1)]
+                    for r in (r0, r0 + 1)
+                    for c in (c0, c0 + 1)
+                ]
+                taps = [t for t in taps if np.isfinite(t)]
+                if not taps or not h[2] <= max(taps) * (1.0 + tol):
+                    continue
+                to_x = X - centres[i]
+                pen = max(1.0 - to_x @ ray / (np.linalg.norm(to_x) * np.linalg.norm(ray)), 0.0)
+                seen.append((pen, i, u, v))
+            if left:
+                break
+            seen.sort(key=lambda s: s[0])  # stable: ties keep camera order
+            seen = seen[:n_cams]
+            if len(seen) < min_cams:
+                keep = True
+                break
+            cols = []
+            for _, i, u, v in seen:
+                hh, ww = images[i].shape[:2]
+                uu, vv = min(max(u, 0.0), ww - 1.0), min(max(v, 0.0), hh - 1.0)
+                j0, i0 = min(int(uu), ww - 2), min(int(vv), hh - 2)
+                fx, fy = uu - j0, vv - i0
+                im = images[i].astype(np.float64)
+                c = (im[i0, j0] * (1 - fx) + im[i0, j0 + 1] * fx) * (1 - fy) + (
+                    im[i0 + 1, j0] * (1 - fx) + im[i0 + 1, j0 + 1] * fx
+                ) * fy
+                cols.append(np.sqrt(np.maximum(c, 0.0)))
+            cols = np.array(cols)
+            if (cols.max(axis=0) - cols.min(axis=0)).max() <= threshold:
+                keep = True
+                break
+        carved[y, x] = not keep
+    return carved

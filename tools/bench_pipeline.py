@@ -20,6 +20,8 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   ``pipeline/psnr_fast_true_outline_mean`` the PSNR with those pixels given the background
   (what an exact outline would leave: the rest is the surface's error), and
   ``pipeline/fast_normal_err_median_deg`` the fast mode's normals against the true ones.
+  ``pipeline/psnr_quality_mean`` and ``pipeline/psnr_quality_no_photo_mean``: quality mode
+  on every sixth frame, with and without its photo-consistent outline.
 - ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child
   process, its default ``--workers`` included); ``pipeline/peak_rss_mb_one_process``:
   the same with ``--workers 1``.
@@ -27,6 +29,7 @@ temporary folder unless ``out/demo/dataset`` already holds it:
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import subprocess
 import sys
@@ -143,6 +146,7 @@ def run(bench, quick: bool) -> None:
     )
     from hull.dataset import Dataset
 
+    from .modes import preset
     from .pipeline import Pipeline, ProbeSource, dataset_frames
     from .relight import _exposure
 
@@ -196,6 +200,20 @@ def run(bench, quick: bool) -> None:
             "pipeline/fast_error_share_excess", float(np.mean([p["share_excess"] for p in parts]))
         )
         bench.metric("pipeline/psnr_fast_true_outline_mean", float(np.mean(outlined)), "dB")
+
+        # quality mode against the same references, with and without its photo-consistent
+        # outline (the references have no shadows: the quality mode's shadows count as error)
+        for key, cfg in (
+            ("psnr_quality_mean", preset("quality")),
+            ("psnr_quality_no_photo_mean", dataclasses.replace(preset("quality"), photo=None)),
+        ):
+            pipe = Pipeline(ds.virtual_camera, probe.camera, cfg)
+            scores = []
+            for frame in frames[:: 24 if quick else 6]:
+                result = pipe.process(frame)
+                ref = reference_relit(ds, frame.index, cfg.material)
+                scores.append(compare(result.image * exposure, ref * exposure)[0])
+            bench.metric(f"pipeline/{key}", float(np.mean(scores)), "dB")
         bench.metric(
             "pipeline/fast_normal_err_median_deg", float(np.median(np.concatenate(angles))), "deg"
         )

@@ -15,6 +15,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hull.photo import PhotoConfig
 from hull.texture import TextureConfig
 from hull.visual_hull import HullConfig
 from lighting.lights import Material
@@ -37,6 +38,10 @@ class PipelineConfig:
     name : str
         The mode's name (reported per frame).
     hull, texture, lowpass, normals, surfels : stage configs
+    photo : PhotoConfig or None
+        The photo-consistent outline (:func:`hull.photo.photo_outline`); None: the hull's
+        outline as it is. It needs every camera's own view of the hull, which the
+        quality mode's texture makes anyway.
     simplify : SimplifyConfig or None
         None: one surfel per pixel.
     lights : int
@@ -56,6 +61,7 @@ class PipelineConfig:
     lowpass: LowpassConfig = field(default_factory=LowpassConfig)
     normals: NormalConfig = field(default_factory=NormalConfig)
     surfels: SurfelConfig = field(default_factory=SurfelConfig)
+    photo: PhotoConfig | None = None
     simplify: SimplifyConfig | None = field(default_factory=SimplifyConfig)
     lights: int = 64
     sampler: str = "ll"
@@ -84,6 +90,7 @@ def preset(name: str) -> PipelineConfig:
         return PipelineConfig(
             name="quality",
             normals=NormalConfig(method="fals"),
+            photo=PhotoConfig(),
             simplify=None,
             lights=96,
             sampler="median_cut",

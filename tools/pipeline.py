@@ -1,7 +1,8 @@
 """The relighting pipeline: one frame of multi-view capture + one mirror-ball frame -> a relit image.
 
-hull -> low-pass -> normals -> texture -> surfels (+ simplify) -> lights from the ball ->
-splat + shade (+ Embree shadows in quality mode). State that outlives a frame — compiled
+hull -> low-pass -> normals -> texture (+ the photo-consistent outline in quality mode) ->
+surfels (+ simplify) -> lights from the ball -> splat + shade (+ Embree shadows in quality
+mode). State that outlives a frame — compiled
 kernels, the ball tracker and its per-geometry tables, the shadow helpers — is kept in the
 :class:`Pipeline` and reused; the mode (a :class:`~tools.modes.PipelineConfig`) may change
 from one frame to the next.
@@ -24,7 +25,17 @@ from hull.dataset import Dataset, Probe, probe_path
 
 from .modes import ModeSchedule, PipelineConfig, preset
 
-STAGES = ("hull", "lowpass", "normals", "texture", "surfels", "lights", "shadows", "render")
+STAGES = (
+    "hull",
+    "lowpass",
+    "normals",
+    "texture",
+    "photo",
+    "surfels",
+    "lights",
+    "shadows",
+    "render",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,6 +174,11 @@ class Pipeline:
         clock.lap("normals")
         color = texture(hull_frame, frame.images, hd, cfg.texture, normals.normals).color
         clock.lap("texture")
+        if cfg.photo is not None:
+            from hull.photo import photo_outline
+
+            hd = photo_outline(hull_frame, frame.images, hd, cfg.photo)
+            clock.lap("photo")
         if cfg.simplify is None:
             surfels = make_surfels(depth, hd.mask, normals, color, self.virtual, cfg.surfels)
         else:

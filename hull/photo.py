@@ -1,0 +1,191 @@
+"""A photo-consistent outline: carve the visual hull's excess rim with the reference colours.
+
+Silhouettes alone leave the hull larger than the object wherever no camera looks along
+the gap (between a torso and an arm, at the corners of the cones' intersection), and in
+a view between the cameras that excess shows as a rim around the object. Each surface
+point of that rim projects, in every camera that sees it, onto some other point of the
+object, so the cameras disagree on its colour unless the object happens to be uniform
+there. Walking each outline pixel's ray into the hull until the cameras nearest the
+view agree, as image-based photo hulls do (Slabaugh et al. 2003), finds the pixels whose
+ray meets no consistent point: those are carved, the rest keep their depth.
+
+On the demo (8 cameras, the virtual view between two of them) this removes about half of
+the excess outline and adds about 1 dB of PSNR; uniform regions keep their excess.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from .texture import _as_images, _visibility_arrays, reference_depths
+from .visual_hull import (
+    HullDepth,
+    HullFrame,
+    _centre,
+    _flat_masks,
+    _projection,
+    _row_order,
+)
+
+
+@dataclass(frozen=True)
+class PhotoConfig:
+    """Settings of the photo-consistent outline.
+
+    Attributes
+    ----------
+    band_px : float
+        Only hull pixels within this many pixels of the hull's outline are tested
+        (default 8: the excess of an 8-camera rig is a few pixels wide).
+    cameras : int
+        How many of the cameras that see a point, nearest in ray angle, must agree on its
+        colour (default 4).
+    min_cameras : int
+        A point seen by fewer cameras is taken as consistent (default 2: one camera has
+        nothing to disagree with).
+    threshold : float
+        Largest colour difference between those cameras, per channel, in square-root
+        linear RGB (close to the display's encoding), for a point to be consistent
+        (default 0.04, about 10 levels of 255 in mid-grey).
+    step_m : float
+        Step of the walk along each ray, metres (default 0.002).
+    depth_m : float
+        How far behind the hull's surface the walk goes, metres (default 0.12); a pixel
+        whose walk finds no consistent point by then is carved.
+    visibility_tolerance : float
+        Relative depth tolerance of the visibility test against each camera's own hull
+        (default 0.005, 2 cm at 4 m: the walk soon goes behind the hull's surface as a
+        camera sees it, and a looser test lets cameras that no longer see the point vote).
+    visibility_scale : float
+        Resolution of those hull depth maps relative to the reference images (default 0.5,
+        the texture's, so the maps the texture made are used again).
+    """
+
+    band_px: float = 8.0
+    cameras: int = 4
+    min_cameras: int = 2
+    threshold: float = 0.04
+    step_m: float = 0.002
+    depth_m: float = 0.12
+    visibility_tolerance: float = 0.005
+    visibility_scale: float = 0.5
+
+    def __post_init__(self):
+        for name in ("cameras", "min_cameras"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"{name}: expected an integer >= 1, got {v!r}")
+        for name in ("band_px", "threshold", "step_m", "depth_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a positive number, got {v!r}")
+        if not (np.isfinite(self.visibility_tolerance) and self.visibility_tolerance >= 0):
+            raise ValueError(
+                f"visibility_tolerance: expected >= 0, got {self.visibility_tolerance!r}"
+            )
+        if not 0 < self.visibility_scale <= 1:
+            raise ValueError(
+                f"visibility_scale: expected a value in (0, 1], got {self.visibility_scale!r}"
+            )
+
+
+def outline_band(mask: np.ndarray, width_px: float) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask`` within ``width_px`` pixels of its outline
+    (Euclidean distance to the nearest pixel outside it, or outside the image)."""
+    import cv2
+
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    padded = cv2.copyMakeBorder(m, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    return (m > 0) & (dist <= width_px)
+
+
+def photo_outline(
+    frame: HullFrame, images, hull: HullDepth, cfg: PhotoConfig = PhotoConfig()
+) -> HullDepth:
+    """The virtual view's hull depth with the photo-inconsistent outline pixels removed.
+
+    Parameters
+    ----------
+    frame : HullFrame
+        The frame the hull was computed from; each camera's own hull depth (for the
+        visibility test) is computed once and cached in it, shared with
+        :func:`hull.texture.texture` at the same ``visibility_scale``.
+    images : sequence of N (H_i, W_i, 3) float32, or (N, H, W, 3)
+        The reference images, linear RGB (uint8 is read as sRGB).
+    hull : HullDepth
+        The virtual view's hull depth (:func:`~hull.visual_hull.hull_depth`).
+    cfg : PhotoConfig
+
+    Returns
+    -------
+    HullDepth
+        ``hull`` with the carved pixels off the mask (their depth NaN).
+    """
+    if not isinstance(frame, HullFrame):
+        raise TypeError(
+            f"frame: expected a HullFrame from prepare_frame(), got {type(frame).__name__}"
+        )
+    if not isinstance(hull, HullDepth):
+        raise TypeError(f"hull: expected a HullDepth from hull_depth(), got {type(hull).__name__}")
+    if not isinstance(cfg, PhotoConfig):
+        raise TypeError(f"cfg: expected a PhotoConfig, got {type(cfg).__name__}")
+    img, img_hw = _as_images(images, frame.cameras)
+    if not hull.mask.any() or frame.empty:
+        return hull
+    carved = _carved(frame, img, img_hw, hull, cfg, outline_band(hull.mask, cfg.band_px))
+    depth = np.where(carved, np.float32(np.nan), hull.depth).astype(np.float32, copy=False)
+    return HullDepth(
+        depth=depth,
+        mask=hull.mask & ~carved,
+        camera=hull.camera,
+        starts_inside=hull.starts_inside & ~carved,
+    )
+
+
+def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, band) -> np.ndarray:
+    """(H, W) bool: the pixels of ``band`` (inside the hull) that
+    :func:`hull._kernels.photo_carve` carves; ``img``, ``img_hw`` as
+    :func:`hull.texture._as_images` gives them."""
+    key = ("visibility_arrays", float(cfg.visibility_scale))
+    if key not in frame._cache:
+        frame._cache[key] = _visibility_arrays(reference_depths(frame, cfg.visibility_scale))
+    vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
+    masks, mask_off, mask_hw = _flat_masks(frame)
+    img_off = np.concatenate([[0], np.cumsum(img_hw[:, 0] * img_hw[:, 1])[:-1]]).astype(np.int64)
+    if not (np.array_equal(mask_off, img_off) and np.array_equal(mask_hw, img_hw)):
+        raise ValueError("images: expected each image to be the size of its camera's mask")
+    virtual = hull.camera
+    Kv = np.asarray(virtual.K, np.float64)
+    Rv = np.asarray(virtual.R, np.float64)
+    H, W = hull.depth.shape
+    carved = np.empty((H, W), bool)
+    K.photo_carve(
+        np.ascontiguousarray(hull.depth, dtype=np.float32),
+        np.ascontiguousarray(band, dtype=bool),
+        _centre(virtual),
+        Rv.T @ np.linalg.inv(Kv),
+        np.array([_projection(c) for c in frame.cameras]),
+        np.array([_centre(c) for c in frame.cameras]),
+        img,
+        img_off,
+        img_hw,
+        masks,
+        float(frame.cfg.threshold),
+        vis_p,
+        vis_depth,
+        vis_off,
+        vis_hw,
+        float(cfg.visibility_tolerance),
+        int(cfg.cameras),
+        int(cfg.min_cameras),
+        float(cfg.threshold),
+        float(cfg.step_m),
+        int(np.floor(cfg.depth_m / cfg.step_m)) + 1,
+        _row_order(H),
+        carved,
+    )
+    return carved

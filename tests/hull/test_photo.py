@@ -1,0 +1,147 @@
+"""The photo-consistent outline: kernel vs loop reference, and what it carves on a capture."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hull import _reference as ref
+from hull.photo import PhotoConfig, _carved, outline_band, photo_outline
+from hull.texture import _as_images, reference_depths
+from hull.visual_hull import hull_depth, prepare_frame
+
+# The demo's rig at full size over two frames: 8 cameras at 512x512 on a ring, the view
+# between two of them, where the hull's excess outline shows (the effect is a matter of
+# pixels, so smaller images would not show it).
+RECIPE = """
+name = "photo-test"
+seed = 2006
+num_frames = 2
+fps = 2.0
+
+[scene]
+kind = "humanoid"
+detail = 2
+
+[rig]
+num_cameras = 8
+width = 512
+height = 512
+
+[virtual]
+azimuth_deg = 22.5
+elevation_deg = 20.0
+
+[environment]
+kind = "sky"
+height = 16
+
+[probe]
+width = 64
+height = 48
+"""
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    from datasets_synth.generate import generate
+    from datasets_synth.recipe import load_recipe
+    from hull.dataset import Dataset
+
+    root = tmp_path_factory.mktemp("photo")
+    (root / "photo.toml").write_text(RECIPE)
+    generate(load_recipe(root / "photo.toml"), root / "ds", progress=False)
+    return Dataset(root / "ds")
+
+
+def test_kernel_matches_loop_reference(capture):
+    ds = capture
+    frame = prepare_frame(ds.cameras, ds.masks(1))
+    hd = hull_depth(frame, ds.virtual_camera)
+    cfg = PhotoConfig()
+    # 150 pixels of the outline band (the loop reference is slow)
+    ys, xs = np.nonzero(outline_band(hd.mask, cfg.band_px))
+    pick = np.random.default_rng(0).choice(len(ys), 150, replace=False)
+    band = np.zeros_like(hd.mask)
+    band[ys[pick], xs[pick]] = True
+    images = ds.images(1)
+    img, img_hw = _as_images(images, frame.cameras)
+    got = _carved(frame, img, img_hw, hd, cfg, band)
+    want = ref.photo_carve_reference(
+        hd.depth,
+        band,
+        ds.virtual_camera,
+        ds.cameras,
+        images,
+        np.asarray(frame.masks),
+        frame.cfg.threshold,
+        reference_depths(frame, cfg.visibility_scale),
+        cfg.visibility_tolerance,
+        cfg.cameras,
+        cfg.min_cameras,
+        cfg.threshold,
+        cfg.step_m,
+        int(np.floor(cfg.depth_m / cfg.step_m)) + 1,
+    )
+    assert not got[~band].any()
+    # both carve and keep some of the sample, so the comparison means something
+    assert 0 < want.sum() < 150
+    np.testing.assert_array_equal(got, want)
+
+
+def test_outline_moves_toward_the_true_silhouette(capture):
+    from datasets_synth.evaluate import read_ground_truth
+
+    ds = capture
+    for f in range(ds.num_frames):
+        frame = prepare_frame(ds.cameras, ds.masks(f))
+        hd = hull_depth(frame, ds.virtual_camera)
+        out = photo_outline(frame, ds.images(f), hd)
+        truth = read_ground_truth(ds, f).mask
+        carved = hd.mask & ~out.mask
+        assert not (out.mask & ~hd.mask).any()  # it only removes pixels
+        assert np.isnan(out.depth[carved]).all()
+        np.testing.assert_array_equal(out.depth[out.mask], hd.depth[out.mask])
+        excess = hd.mask & ~truth
+
+        def iou(m, truth=truth):
+            return (m & truth).sum() / (m | truth).sum()
+
+        # Measured on these two frames: IoU 0.895 -> 0.931 and 0.780 -> 0.856; 59 % and
+        # 47 % of the excess carved; 2.4 % and 1.5 % of the object's pixels carved (its
+        # own rim, where the captures blend into the background). The bounds leave room
+        # for renderer differences, not for a carving that stops working.
+        assert iou(out.mask) >= iou(hd.mask) + 0.02
+        assert (carved & excess).sum() >= 0.35 * excess.sum()
+        assert (carved & truth).sum() <= 0.04 * (hd.mask & truth).sum()
+
+
+def test_a_uniformly_coloured_object_keeps_its_outline(capture):
+    # one colour in every image: every point is consistent, nothing can be carved
+    ds = capture
+    frame = prepare_frame(ds.cameras, ds.masks(0))
+    hd = hull_depth(frame, ds.virtual_camera)
+    grey = np.full((len(ds.cameras), 512, 512, 3), 0.4, np.float32)
+    out = photo_outline(frame, grey, hd)
+    np.testing.assert_array_equal(out.mask, hd.mask)
+
+
+def test_bad_settings_and_inputs():
+    with pytest.raises(ValueError, match="cameras: expected an integer >= 1"):
+        PhotoConfig(cameras=0)
+    with pytest.raises(ValueError, match="threshold: expected a positive number"):
+        PhotoConfig(threshold=-1.0)
+    with pytest.raises(ValueError, match="visibility_scale"):
+        PhotoConfig(visibility_scale=2.0)
+    with pytest.raises(TypeError, match="frame: expected a HullFrame"):
+        photo_outline(None, [], None)
+
+
+def test_outline_band():
+    m = np.zeros((9, 9), bool)
+    m[1:8, 1:8] = True
+    band = outline_band(m, 1.0)
+    assert band[1, 4] and band[7, 4] and not band[2, 4] and not band[0, 4]
+    # beyond the image counts as outside: the centre of a full 3x3 is 2 pixels from it
+    assert outline_band(np.ones((3, 3), bool), 2.0).all()
+    assert not outline_band(np.ones((3, 3), bool), 1.0)[1, 1]
