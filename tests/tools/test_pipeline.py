@@ -172,18 +172,22 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
     live.mkdir()
     arrived = {}
 
-    def capture():  # a capture that writes one frame every 0.3 s, the manifest last
+    def capture():  # a capture that writes one frame every 0.6 s, the manifest last
         shutil.copy(tiny / "transforms.json", live / "transforms.json")
         for f in range(ds.num_frames):
-            time.sleep(0.3)
+            time.sleep(0.6)
             rels = [image_path(f, c) for c in range(ds.num_cameras)]
             rels += [mask_path(f, c) for c in range(ds.num_cameras)] + [probe_path(f)]
-            for rel in rels:
+            for k, rel in enumerate(rels):
                 (live / rel).parent.mkdir(parents=True, exist_ok=True)
                 tmp = live / (rel + ".part")
                 shutil.copy(tiny / rel, tmp)
+                if k == len(rels) - 1:
+                    # stamped before the file that completes the frame appears, so a
+                    # follower that sees the frame sees it after this time, however the
+                    # threads are scheduled
+                    arrived[f] = time.monotonic()
                 tmp.rename(live / rel)  # whole files only, as hull.dataset.atomic_write does
-            arrived[f] = time.monotonic()
         shutil.copy(tiny / "dataset.json", live / "dataset.json")
 
     probe = ProbeSource(ds.probe.camera, pattern=str(live / "probe" / "{:06d}.exr"))
