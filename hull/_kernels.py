@@ -2012,6 +2012,16 @@ def zbuffer_points(points, normals, eye, P, out):
 
 # --------------------------------------------------------------- photo-consistent outline
 @njit(cache=True, error_model="numpy", inline="always")
+def _project(P, i, X0, X1, X2):
+    """(u, v, z): the image of world point X in camera ``P[i]`` (3, 4) and its depth there
+    (u, v are meaningless where z <= 0)."""
+    z = P[i, 2, 0] * X0 + P[i, 2, 1] * X1 + P[i, 2, 2] * X2 + P[i, 2, 3]
+    u = (P[i, 0, 0] * X0 + P[i, 0, 1] * X1 + P[i, 0, 2] * X2 + P[i, 0, 3]) / z
+    v = (P[i, 1, 0] * X0 + P[i, 1, 1] * X1 + P[i, 1, 2] * X2 + P[i, 1, 3]) / z
+    return u, v, z
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _inside_near(masks, off, h, w, u, v, thr):
     """Whether a silhouette pixel at or above ``thr`` lies within one pixel of (u, v)."""
     j = int(np.floor(u + 0.5))
@@ -2106,26 +2116,9 @@ def photo_carve(
                 inside = True
                 n_vis = 0
                 for i in range(N):
-                    hz = (
-                        cam_p[i, 2, 0] * X0
-                        + cam_p[i, 2, 1] * X1
-                        + cam_p[i, 2, 2] * X2
-                        + cam_p[i, 2, 3]
-                    )
+                    u, v, hz = _project(cam_p, i, X0, X1, X2)
                     if not hz > 0.0:
                         continue
-                    u = (
-                        cam_p[i, 0, 0] * X0
-                        + cam_p[i, 0, 1] * X1
-                        + cam_p[i, 0, 2] * X2
-                        + cam_p[i, 0, 3]
-                    ) / hz
-                    v = (
-                        cam_p[i, 1, 0] * X0
-                        + cam_p[i, 1, 1] * X1
-                        + cam_p[i, 1, 2] * X2
-                        + cam_p[i, 1, 3]
-                    ) / hz
                     hi_ = img_hw[i, 0]
                     wi = img_hw[i, 1]
                     if u < -0.5 or v < -0.5 or u > wi - 0.5 or v > hi_ - 0.5:
@@ -2133,24 +2126,7 @@ def photo_carve(
                     if not _inside_near(masks, img_off[i], hi_, wi, u, v, mask_thr):
                         inside = False
                         break
-                    qz = (
-                        vis_p[i, 2, 0] * X0
-                        + vis_p[i, 2, 1] * X1
-                        + vis_p[i, 2, 2] * X2
-                        + vis_p[i, 2, 3]
-                    )
-                    qu = (
-                        vis_p[i, 0, 0] * X0
-                        + vis_p[i, 0, 1] * X1
-                        + vis_p[i, 0, 2] * X2
-                        + vis_p[i, 0, 3]
-                    ) / qz
-                    qv = (
-                        vis_p[i, 1, 0] * X0
-                        + vis_p[i, 1, 1] * X1
-                        + vis_p[i, 1, 2] * X2
-                        + vis_p[i, 1, 3]
-                    ) / qz
+                    qu, qv, _ = _project(vis_p, i, X0, X1, X2)
                     vh = vis_hw[i, 0]
                     vw = vis_hw[i, 1]
                     a = min(max(int(np.floor(qv)), -1), vh - 1) + 1
