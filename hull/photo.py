@@ -10,7 +10,7 @@ view agree, as image-based photo hulls do (Slabaugh et al. 2003), finds the pixe
 ray meets no consistent point: those are carved, the rest keep their depth.
 
 On the demo (8 cameras, the virtual view between two of them) this removes about half of
-the excess outline and adds about 1 dB of PSNR; uniform regions keep their excess.
+the excess outline and adds 1 to 1.5 dB of PSNR; uniform regions keep their excess.
 """
 
 from __future__ import annotations
