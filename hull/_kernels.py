@@ -1373,6 +1373,34 @@ def _bilinear_rgb(img, off, h, w, u, v, out):
         out[c] = a * (1 - fy) + b * fy
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn):
+    """1 - cos of the angle between camera i's ray to X and the virtual ray (rx, ry, rz) of
+    length rn: the unstructured-lumigraph penalty, clamped at 0."""
+    cx = X0 - cam_c[i, 0]
+    cy = X1 - cam_c[i, 1]
+    cz = X2 - cam_c[i, 2]
+    cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+    return max(1.0 - (cx * rx + cy * ry + cz * rz) / (cn * rn), 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _insert_by_penalty(pen, idx, us, vs, n, p, i, u, v):
+    """Insert camera i (penalty p, image point (u, v)) into the first ``n`` slots, which stay
+    sorted by penalty (ties in insertion order)."""
+    pos = n
+    while pos > 0 and pen[pos - 1] > p:
+        pen[pos] = pen[pos - 1]
+        idx[pos] = idx[pos - 1]
+        us[pos] = us[pos - 1]
+        vs[pos] = vs[pos - 1]
+        pos -= 1
+    pen[pos] = p
+    idx[pos] = i
+    us[pos] = u
+    vs[pos] = v
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def pool_visibility(depth, off, hw, out, out_off):
     """Pool depth maps for the texture's visibility test: one read instead of four.
@@ -1542,7 +1570,7 @@ def blend_texture(
         idx = np.empty(N, np.int64)
         us = np.empty(N)
         vs = np.empty(N)
-        vis = np.empty(N, np.bool_)
+        vis_cam = np.empty(N, np.bool_)  # by camera index
         col = np.empty(3)
         acc = np.empty(3)
         for x in range(W):
@@ -1597,34 +1625,15 @@ def blend_texture(
                 a = min(max(int(np.floor(qv)), -1), vh - 1) + 1
                 b = min(max(int(np.floor(qu)), -1), vw - 1) + 1
                 dmax = vis_depth[vis_off[i] + a * (vw + 1) + b]
-                cx = X0 - cam_c[i, 0]
-                cy = X1 - cam_c[i, 1]
-                cz = X2 - cam_c[i, 2]
-                cn = np.sqrt(cx * cx + cy * cy + cz * cz)
-                cosang = (cx * rx + cy * ry + cz * rz) / (cn * rn)
-                p = 1.0 - cosang
-                if p < 0.0:
-                    p = 0.0
-                # insert by penalty
-                pos = n_in
-                while pos > 0 and pen[pos - 1] > p:
-                    pen[pos] = pen[pos - 1]
-                    idx[pos] = idx[pos - 1]
-                    us[pos] = us[pos - 1]
-                    vs[pos] = vs[pos - 1]
-                    vis[pos] = vis[pos - 1]
-                    pos -= 1
-                pen[pos] = p
-                idx[pos] = i
-                us[pos] = u
-                vs[pos] = v
-                vis[pos] = dmax >= 0.0 and hz <= dmax * (1.0 + tol)
+                p = _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn)
+                _insert_by_penalty(pen, idx, us, vs, n_in, p, i, u, v)
+                vis_cam[i] = dmax >= 0.0 and hz <= dmax * (1.0 + tol)
                 n_in += 1
             if n_in == 0:
                 continue
             n_vis = 0
             for c in range(n_in):
-                if vis[c]:
+                if vis_cam[idx[c]]:
                     bits |= np.uint64(1) << np.uint64(idx[c])
                     n_vis += 1
             seen_out[y, x] = bits
@@ -1640,7 +1649,7 @@ def blend_texture(
             m = 0
             pmax = 0.0
             for c in range(n_in):
-                if vis[c]:
+                if vis_cam[idx[c]]:
                     if m == k_blend:
                         thr = pen[c]
                         break
@@ -1654,7 +1663,7 @@ def blend_texture(
             wsum = 0.0
             m = 0
             for c in range(n_in):
-                if not vis[c]:
+                if not vis_cam[idx[c]]:
                     continue
                 if m == k_blend:
                     break
@@ -1674,7 +1683,7 @@ def blend_texture(
             else:
                 # every blended weight vanished (tied penalties): the nearest visible camera
                 c = 0
-                while not vis[c]:
+                while not vis_cam[idx[c]]:
                     c += 1
                 i = idx[c]
                 _bilinear_rgb(img, img_off[i], img_hw[i, 0], img_hw[i, 1], us[c], vs[c], col)
@@ -2134,22 +2143,8 @@ def photo_carve(
                     dmax = vis_depth[vis_off[i] + a * (vw + 1) + b]
                     if not (dmax >= 0.0 and hz <= dmax * (1.0 + tol)):
                         continue
-                    cx = X0 - cam_c[i, 0]
-                    cy = X1 - cam_c[i, 1]
-                    cz = X2 - cam_c[i, 2]
-                    cn = np.sqrt(cx * cx + cy * cy + cz * cz)
-                    p = max(1.0 - (cx * rx + cy * ry + cz * rz) / (cn * rn), 0.0)
-                    pos = n_vis  # insert by penalty
-                    while pos > 0 and pen[pos - 1] > p:
-                        pen[pos] = pen[pos - 1]
-                        idx[pos] = idx[pos - 1]
-                        us[pos] = us[pos - 1]
-                        vs[pos] = vs[pos - 1]
-                        pos -= 1
-                    pen[pos] = p
-                    idx[pos] = i
-                    us[pos] = u
-                    vs[pos] = v
+                    p = _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn)
+                    _insert_by_penalty(pen, idx, us, vs, n_vis, p, i, u, v)
                     n_vis += 1
                 if not inside:
                     break  # the walk left the hull
