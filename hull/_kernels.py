@@ -39,22 +39,34 @@ _INF = np.inf
 
 
 # ----------------------------------------------------------------------------- contours
+@njit(cache=True, error_model="numpy", inline="always")
+def _f32_threshold(thr):
+    """The float32 ``t`` with ``v >= t`` exactly when ``v >= thr``, for every float32 ``v``
+    (so the tests on float32 masks need no conversion to float64)."""
+    t = np.float32(thr)
+    if t < thr:
+        t = np.nextafter(t, np.float32(np.inf))
+    return t
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def mask_bbox(mask, thr):
     """Inclusive bounding box (i0, i1, j0, j1) of ``mask >= thr``; i0 > i1 when empty."""
     H, W = mask.shape
+    t = _f32_threshold(thr)
     i0, i1, j0, j1 = H, -1, W, -1
     for i in range(H):
-        cnt = 0
+        row = mask[i]
+        cnt = np.int32(0)
         for j in range(W):  # a plain count: vectorised
-            cnt += mask[i, j] >= thr
+            cnt += np.int32(row[j] >= t)
         if cnt == 0:
             continue
         lo = 0
-        while mask[i, lo] < thr:
+        while row[lo] < t:
             lo += 1
         hi = W - 1
-        while mask[i, hi] < thr:
+        while row[hi] < t:
             hi -= 1
         if i < i0:
             i0 = i
@@ -64,7 +76,7 @@ def mask_bbox(mask, thr):
     return i0, i1, j0, j1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _val(mask, i, j):
     H, W = mask.shape
     if i < 0 or j < 0 or i >= H or j >= W:
@@ -153,18 +165,20 @@ def _grow2i(a):
 
 
 @njit(cache=True, error_model="numpy", nogil=True, inline="always")
-def _row_classes(mask, thr, ii, j0, out):
-    """out[b] = 1 where pixel (ii, j0 - 1 + b) is at or above thr (0 beyond the image)."""
+def _row_classes(mask, t, ii, j0, out):
+    """out[b] = 1 where pixel (ii, j0 - 1 + b) is at or above the float32 threshold ``t``
+    (0 beyond the image)."""
     H, W = mask.shape
     n = out.shape[0]
     for b in range(n):
         out[b] = 0
     if ii < 0 or ii >= H:
         return
+    row = mask[ii]
     b_lo = max(0, 1 - j0)
     b_hi = min(n, W - j0 + 1)
     for b in range(b_lo, b_hi):  # no branch: vectorised
-        out[b] = mask[ii, j0 - 1 + b] >= thr
+        out[b] = row[j0 - 1 + b] >= t
 
 
 def _marching_table() -> np.ndarray:
@@ -211,34 +225,63 @@ def contour_linear(mask, thr):
     bbox : (4,) int64, (i0, i1, j0, j1) inclusive box of the pixels at or above ``thr``
         (i0 > i1 when there is none)
     """
-    H, W = mask.shape
     i0, i1, j0, j1 = mask_bbox(mask, thr)
     bbox = np.array([i0, i1, j0, j1], np.int64)
     if i0 > i1:
         return np.zeros((0, 2)), np.zeros((0, 2), np.int32), bbox
+    # a contour's length is about its box's perimeter; in the rare case it is longer, again
+    # with room for more (the arrays are never grown inside the loop: that costs a third)
+    cap = 8 * (i1 - i0 + j1 - j0 + 3) + 16
+    while True:
+        verts = np.empty((cap, 2))
+        edges = np.empty((cap, 2), np.int32)
+        nv, ne = _marching_rows(mask, thr, i0, i1, j0, j1, verts, edges)
+        if nv >= 0:
+            return verts[:nv].copy(), edges[:ne].copy(), bbox
+        cap *= 4
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _marching_rows(mask, thr, i0, i1, j0, j1, verts, edges):
+    """The marching triangles of :func:`contour_linear` over the box (i0, i1, j0, j1),
+    into ``verts`` and ``edges``: returns their counts, or (-1, -1) when they do not fit."""
     table = _MARCHING
-    # grid nodes: rows i0 - 1 .. i1 + 1, columns j0 - 1 .. j1 + 1 (b = column - j0 + 1)
+    t32 = _f32_threshold(thr)
+    cap_v = verts.shape[0]
+    cap_e = edges.shape[0]
+    # grid nodes: rows i0 - 1 .. i1 + 1, columns j0 - 1 .. j1 + 1 (b = column - j0 + 1);
+    # the rows of pixel classes and of horizontal grid edges alternate between two buffers
     gw = j1 - j0 + 3
-    cap = 8 * (i1 - i0 + gw) + 16
-    verts = np.empty((cap, 2))
-    edges = np.empty((cap, 2), np.int32)
     nv = 0
     ne = 0
-    top = np.empty(gw, np.uint8)
-    bot = np.empty(gw, np.uint8)
-    h_top = np.full(gw, -1, np.int64)  # horizontal grid edges of the cells' top row
-    h_bot = np.full(gw, -1, np.int64)
+    classes = np.empty((2, gw), np.uint8)
+    h_ids = np.full((2, gw), -1, np.int64)  # horizontal grid edges of the cells' top, bottom
     v_row = np.empty(gw, np.int64)  # vertical grid edges of this row of cells
-    _row_classes(mask, thr, i0 - 1, j0, top)
+    nw = (gw + 6) // 8  # the crossed flags of the gw - 1 cells, read 8 at a time
+    crossed = np.zeros(8 * nw, np.uint8)
+    words = crossed.view(np.uint64)
+    _row_classes(mask, t32, i0 - 1, j0, classes[0])
+    cur = 0
     for ia in range(i0 - 1, i1 + 1):
-        _row_classes(mask, thr, ia + 1, j0, bot)
+        top = classes[cur]
+        bot = classes[1 - cur]
+        h_top = h_ids[cur]
+        h_bot = h_ids[1 - cur]
+        _row_classes(mask, t32, ia + 1, j0, bot)
         for b in range(gw):
             h_bot[b] = -1
             v_row[b] = -1
-        for b in range(gw - 1):
-            case = top[b] | (top[b + 1] << 1) | (bot[b] << 2) | (bot[b + 1] << 3)
-            if case == 0 or case == 15:
+        for b in range(gw - 1):  # no branch: vectorised
+            crossed[b] = (top[b] ^ top[b + 1]) | (top[b] ^ bot[b]) | (bot[b] ^ bot[b + 1])
+        b = 0
+        while b < gw - 1:
+            if b & 7 == 0 and words[b >> 3] == 0:
+                b += 8
                 continue
+            if crossed[b] == 0:
+                b += 1
+                continue
+            case = top[b] | (top[b + 1] << 1) | (bot[b] << 2) | (bot[b + 1] << 3)
             d_id = -1
             jb = j0 - 1 + b
             for t in range(2):
@@ -268,8 +311,8 @@ def contour_linear(mask, thr):
                         ddj = 0.0 if (code == 2 or code == 3) else 1.0
                         fb = _val(mask, gi + int(ddi), gj + int(ddj))
                         tt = (thr - fa) / (fb - fa)
-                        if nv == verts.shape[0]:
-                            verts = _grow2(verts)
+                        if nv == cap_v:
+                            return -1, -1
                         k = nv
                         verts[nv, 0] = gj + tt * ddj
                         verts[nv, 1] = gi + tt * ddi
@@ -288,14 +331,14 @@ def contour_linear(mask, thr):
                         p_exit = k
                     else:
                         p_entry = k
-                if ne == edges.shape[0]:
-                    edges = _grow2i(edges)
+                if ne == cap_e:
+                    return -1, -1
                 edges[ne, 0] = p_exit
                 edges[ne, 1] = p_entry
                 ne += 1
-        top, bot = bot, top
-        h_top, h_bot = h_bot, h_top
-    return verts[:nv].copy(), edges[:ne].copy(), bbox
+            b += 1
+        cur = 1 - cur
+    return nv, ne
 
 
 # ------------------------------------------------------------------------- contour loops
@@ -331,8 +374,10 @@ def chain_loops(verts, edges):
         fill[a] += 1
     used = np.zeros(ne, np.bool_)
     nxt = out_cnt[:nv].copy()  # next unused outgoing edge of each vertex
-    slots = np.empty((ne + ne // 2 + 2, 2))
-    is_edge = np.zeros(ne + ne // 2 + 2, np.bool_)
+    # one slot per edge and one closing slot per loop, a loop having at least one edge:
+    # never more than 2 ne slots (the arrays are not grown inside the loop, which is slow)
+    slots = np.empty((2 * ne + 2, 2))
+    is_edge = np.zeros(2 * ne + 2, np.bool_)
     ns = 0
     for k0 in range(ne):
         if used[k0]:
@@ -341,11 +386,6 @@ def chain_loops(verts, edges):
         while True:
             used[k] = True
             a = edges[k, 0]
-            if ns + 2 > slots.shape[0]:
-                slots = _grow2(slots)
-                ie = np.zeros(slots.shape[0], np.bool_)
-                ie[: is_edge.shape[0]] = is_edge
-                is_edge = ie
             slots[ns, 0] = verts[a, 0]
             slots[ns, 1] = verts[a, 1]
             is_edge[ns] = True
