@@ -768,6 +768,51 @@ def accumulate_cells_f32(frame, pix, cell, weight, n_cells):
     return out, n_bad
 
 
+@nb.njit(cache=True)
+def detection_gray_hdr(frame, y0, x0, scale_stride, out):
+    """The gray image edge finding sees in a linear HDR frame, tone-mapped into [0, 1).
+
+    Rec. 709 luminance ``Y`` (NaN, Inf and negative values as 0), ``x = Y / s`` with ``s``
+    the median of the positive ``Y`` over every ``scale_stride``-th row and column (1 when
+    there are none), then ``x / (1 + x)``.
+
+    Parameters
+    ----------
+    frame : (H, W, 3) float32, C-contiguous, linear RGB
+    y0, x0 : int, the top left corner of the window read
+    scale_stride : int >= 1
+    out : (h, w) float32, written: the window ``frame[y0:y0 + h, x0:x0 + w]``
+    """
+    h, w = out.shape
+    for i in range(h):
+        src = frame[y0 + i]
+        dst = out[i]
+        for j in range(w):
+            c = x0 + j
+            y = (
+                np.float32(0.2126) * src[c, 0]
+                + np.float32(0.7152) * src[c, 1]
+                + np.float32(0.0722) * src[c, 2]
+            )
+            # NaN fails the comparison: it becomes 0 with the negative values
+            dst[j] = y if (y > 0 and y < np.inf) else np.float32(0.0)
+    s = scale_stride
+    pos = np.empty(((h + s - 1) // s) * ((w + s - 1) // s), np.float32)
+    n_pos = 0
+    for i in range(0, h, s):
+        for j in range(0, w, s):
+            y = out[i, j]
+            pos[n_pos] = y
+            n_pos += y > 0
+    scale = max(float(np.median(pos[:n_pos])), 1e-12) if n_pos else 1.0
+    inv = np.float32(1.0 / scale)
+    for i in range(h):
+        for j in range(w):
+            x = out[i, j] * inv
+            out[i, j] = x / (np.float32(1.0) + x)
+    return out
+
+
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
 def shade_points_visible(
     normals,

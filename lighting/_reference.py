@@ -244,3 +244,14 @@ def accumulate_cells_reference(linear_pixels, cell, weight, n_cells):
     lin = np.asarray(linear_pixels, np.float64)
     w = np.asarray(weight, np.float64)
     return np.stack([np.bincount(cell, w * lin[:, c], n_cells) for c in range(3)], axis=1)
+
+
+def detection_gray_hdr_reference(frame, scale_stride):
+    """(H, W) float32: :func:`lighting._kernels.detection_gray_hdr`, in numpy."""
+    f = np.asarray(frame, np.float64)
+    y = 0.2126 * f[..., 0] + 0.7152 * f[..., 1] + 0.0722 * f[..., 2]
+    y = np.where(np.isfinite(y) & (y > 0), y, 0.0)
+    sub = y[::scale_stride, ::scale_stride]
+    scale = max(float(np.median(sub[sub > 0])), 1e-12) if np.any(sub > 0) else 1.0
+    x = y / scale
+    return (x / (1.0 + x)).astype(np.float32)

@@ -182,19 +182,24 @@ def frame_to_linear(frame, *, clip_level: int = 250, name: str = "frame"):
     return check_radiance(arr, name), np.zeros(arr.shape[:2], bool)
 
 
-def _detection_gray(frame) -> np.ndarray:
-    """Float32 gray image in [0, 1] for edge finding: 8-bit as is, HDR tone-mapped."""
+def _detection_gray(frame, box=None) -> np.ndarray:
+    """Float32 gray image in [0, 1] for edge finding, of the whole frame or of the window
+    ``box = (x0, y0, x1, y1)``: 8-bit as is, HDR tone-mapped by ``x / (1 + x)`` of the
+    luminance over its median (taken over every 4th row and column of a window above 64k
+    pixels: the scale needs no more)."""
     import cv2
 
     arr = np.asarray(frame)
+    x0, y0, x1, y1 = (0, 0, arr.shape[1], arr.shape[0]) if box is None else box
     if arr.dtype == np.uint8:
-        g = cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_RGB2GRAY)
+        g = cv2.cvtColor(np.ascontiguousarray(arr[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY)
         return g.astype(np.float32) * np.float32(1 / 255)
-    lum = np.asarray(arr, np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    lum = np.nan_to_num(np.maximum(lum, 0), nan=0.0, posinf=0.0)
-    scale = float(np.median(lum[lum > 0])) if np.any(lum > 0) else 1.0
-    x = lum / max(scale, 1e-12)
-    return (x / (1.0 + x)).astype(np.float32)
+    from . import _kernels
+
+    out = np.empty((y1 - y0, x1 - x0), np.float32)
+    stride = 4 if out.size > 65536 else 1
+    full = np.ascontiguousarray(arr, np.float32)
+    return _kernels.detection_gray_hdr(full, y0, x0, stride, out)
 
 
 # =============================================================================================
@@ -330,16 +335,25 @@ def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
 
 
 def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
-    """Gauss-Newton for the centre of a circle of known radius through points."""
+    """Gauss-Newton for the centre of a circle of known radius through points.
+
+    Each step solves the 2 x 2 normal equations of the radial residuals (the points lie
+    around the circle, so they are well conditioned; least squares where they are not).
+    """
     for _ in range(iters):
         dx, dy = x - cx, y - cy
-        dist = np.hypot(dx, dy)
-        dist = np.maximum(dist, 1e-9)
+        dist = np.maximum(np.hypot(dx, dy), 1e-9)
         res = dist - r
-        jac = -np.stack([dx / dist, dy / dist], axis=1)
-        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        ux, uy = dx / dist, dy / dist
+        a, b, c = ux @ ux, ux @ uy, uy @ uy
+        gx, gy = ux @ res, uy @ res
+        det = a * c - b * b
+        if det > 1e-9 * a * c:
+            step = ((c * gx - b * gy) / det, (a * gy - b * gx) / det)
+        else:
+            step, *_ = np.linalg.lstsq(-np.stack([ux, uy], axis=1), -res, rcond=None)
         cx, cy = cx + step[0], cy + step[1]
-        if np.abs(step).max() < 1e-4:
+        if max(abs(step[0]), abs(step[1])) < 1e-4:
             break
     return float(cx), float(cy)
 
@@ -595,7 +609,7 @@ class BallTracker:
             x1 = min(int(np.ceil(last.cx + m)) + 1, arr.shape[1])
             y1 = min(int(np.ceil(last.cy + m)) + 1, arr.shape[0])
             if x1 - x0 > 8 and y1 - y0 > 8:
-                gray = _blur(_detection_gray(arr[y0:y1, x0:x1]), cfg.blur_sigma)
+                gray = _blur(_detection_gray(arr, (x0, y0, x1, y1)), cfg.blur_sigma)
                 fixed = self.steady_radius if cfg.steady_radius and len(self._radii) >= 3 else None
                 local = BallCircle(last.cx - x0, last.cy - y0, last.radius)
                 c = refine_circle(gray, local, cfg, fixed_radius=fixed, n_hypotheses=32)

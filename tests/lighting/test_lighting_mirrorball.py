@@ -171,3 +171,23 @@ def test_texel_directions_behind_the_ball_are_masked():
     to_cam = geom.to_camera()
     assert not un.valid[d @ -to_cam > np.cos(np.radians(25))].any()
     assert not un.valid[d @ to_cam > np.cos(np.radians(10))].any()
+
+
+@pytest.mark.parametrize("stride", [1, 4])
+def test_hdr_detection_gray_matches_its_reference(stride):
+    from lighting import _kernels
+    from lighting._reference import detection_gray_hdr_reference
+
+    rng = np.random.default_rng(7)
+    frame = (rng.lognormal(0.0, 1.5, (90, 120, 3)) - 0.2).astype(np.float32)
+    frame[3, 4] = (np.nan, 1.0, 1.0)
+    frame[5, 6, 1] = np.inf
+    y0, x0, h, w = 7, 11, 60, 75  # a window, as the tracker reads
+    out = np.empty((h, w), np.float32)
+    got = _kernels.detection_gray_hdr(frame, y0, x0, stride, out)
+    want = detection_gray_hdr_reference(frame[y0 : y0 + h, x0 : x0 + w], stride)
+    # float32 luminance against float64: a few ulps of values in [0, 1)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+    whole = _kernels.detection_gray_hdr(frame, 0, 0, stride, np.empty((90, 120), np.float32))
+    assert whole[3, 4] == 0.0 and whole[5, 6] == 0.0  # NaN and Inf count as black
+    assert np.all((whole >= 0) & (whole < 1))
