@@ -11,6 +11,7 @@ nerfstudio's ``transforms.json`` and by pyrender) live here and nowhere else:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,11 +74,26 @@ class Camera:
         object.__setattr__(self, "width", w)
         object.__setattr__(self, "height", h)
 
+    @classmethod
+    def _valid(cls, K, R, t, width: int, height: int) -> Camera:
+        """A camera made from parts known to be valid (read-only float64 arrays of the right
+        shapes, a proper rotation, positive integer sizes), without checking them again:
+        the derived cameras of :meth:`scaled` and :meth:`cropped`."""
+        self = object.__new__(cls)
+        for name, value in (("K", K), ("R", R), ("t", t), ("width", width), ("height", height)):
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        return self
+
     # ------------------------------------------------------------------ basics
-    @property
+    # (a camera never changes: what is derived from it is computed once)
+    @functools.cached_property
     def center(self) -> np.ndarray:
-        """(3,) float64 — the camera centre in world coordinates, ``-R^T t``."""
-        return -self.R.T @ self.t
+        """(3,) float64, read-only — the camera centre in world coordinates, ``-R^T t``."""
+        c = -self.R.T @ self.t
+        c.setflags(write=False)
+        return c
 
     @property
     def fx(self) -> float:
@@ -100,10 +116,12 @@ class Camera:
         """(height, width) of the image, as numpy arrays have it."""
         return (self.height, self.width)
 
-    @property
+    @functools.cached_property
     def P(self) -> np.ndarray:
-        """(3, 4) float64 — the projection matrix ``K [R | t]``."""
-        return self.K @ np.hstack([self.R, self.t[:, None]])
+        """(3, 4) float64, read-only — the projection matrix ``K [R | t]``."""
+        P = self.K @ np.hstack([self.R, self.t[:, None]])
+        P.setflags(write=False)
+        return P
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Camera):
@@ -332,6 +350,12 @@ class Camera:
         """The same camera for an image resized by ``factor`` (pixel centres kept consistent)."""
         if not factor > 0:
             raise ValueError(f"factor: expected a positive number, got {factor}")
+        memo = self.__dict__.setdefault("_scaled_memo", {})  # the stages ask every frame
+        if factor not in memo:
+            memo[factor] = self._rescaled(factor)
+        return memo[factor]
+
+    def _rescaled(self, factor: float) -> Camera:
         w = int(round(self.width * factor))
         h = int(round(self.height * factor))
         sx, sy = w / self.width, h / self.height
@@ -341,7 +365,11 @@ class Camera:
         K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
         K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
         K[2] = [0, 0, 1]
-        return Camera(K, self.R, self.t, w, h)
+        if w <= 0 or h <= 0:
+            raise ValueError(
+                f"factor: {factor} leaves no pixel of a {self.width}x{self.height} image"
+            )
+        return Camera._valid(K, self.R, self.t, w, h)
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
         """The camera of the sub-image ``[y0:y0+height, x0:x0+width]``."""

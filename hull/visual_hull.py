@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _kernels as K
+from .camera import Camera
 
 _OUTSIDE = ("unknown", "empty")
 
@@ -202,6 +203,9 @@ def _check_camera(cam, where: str):
 
 
 def _projection(cam) -> np.ndarray:
+    """(3, 4) float64 ``K [R | t]`` (read-only: a :class:`Camera` keeps its own)."""
+    if isinstance(cam, Camera):
+        return cam.P
     Km = np.asarray(cam.K, dtype=np.float64)
     return Km @ np.hstack(
         [np.asarray(cam.R, np.float64), np.asarray(cam.t, np.float64).reshape(3, 1)]
@@ -209,6 +213,9 @@ def _projection(cam) -> np.ndarray:
 
 
 def _centre(cam) -> np.ndarray:
+    """(3,) float64 camera centre ``-R^T t`` (a writable copy: kernels take it)."""
+    if isinstance(cam, Camera):
+        return cam.center.copy()
     R = np.asarray(cam.R, dtype=np.float64)
     return -R.T @ np.asarray(cam.t, dtype=np.float64).reshape(3)
 
@@ -581,18 +588,16 @@ def _view_setup(frame: HullFrame, virtual):
 def _boxes_in_view(box: np.ndarray | None, cams) -> np.ndarray:
     """(n,) bool: the box lies in front of each camera and inside its image."""
     out = np.zeros(len(cams), bool)
-    if box is None:
+    if box is None or not len(cams):
         return out
     corners = np.array(np.meshgrid(box[0:2], box[2:4], box[4:6], indexing="ij")).reshape(3, -1).T
-    for k, cam in enumerate(cams):
-        P = _projection(cam)
-        h = corners @ P[:, :3].T + P[:, 3]
-        if not np.all(h[:, 2] > 0):
-            continue
-        u = h[:, 0] / h[:, 2]
-        v = h[:, 1] / h[:, 2]
-        Wc, Hc = int(cam.width), int(cam.height)
-        out[k] = bool(np.all((u > -0.5) & (u < Wc - 0.5) & (v > -0.5) & (v < Hc - 0.5)))
+    P = np.array([_projection(cam) for cam in cams])  # (n, 3, 4)
+    h = np.einsum("nij,cj->nci", P[:, :, :3], corners) + P[:, None, :, 3]  # (n, 8, 3)
+    size = np.array([(int(cam.width), int(cam.height)) for cam in cams], np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = h[..., :2] / h[..., 2:]
+    inside = (uv > -0.5) & (uv < size[:, None, :] - 0.5)
+    out[:] = np.all(h[..., 2] > 0, axis=1) & np.all(inside, axis=(1, 2))
     return out
 
 

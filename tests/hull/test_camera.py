@@ -118,6 +118,20 @@ def test_scale_and_crop_keep_projections_consistent():
     np.testing.assert_allclose(uv_crop, uv - [100, 50], atol=1e-9)
 
 
+def test_derived_values_are_kept_and_equal_checked_ones():
+    cam = random_camera(np.random.default_rng(8), 640, 480)
+    half = cam.scaled(0.5)
+    assert cam.scaled(0.5) is half  # made once per factor
+    # the unchecked construction gives the camera the checked one would
+    assert half == Camera(half.K, half.R, half.t, half.width, half.height)
+    np.testing.assert_array_equal(cam.P, cam.K @ np.hstack([cam.R, cam.t[:, None]]))
+    np.testing.assert_array_equal(cam.center, -cam.R.T @ cam.t)
+    for arr in (half.K, half.R, half.t, cam.P, cam.center):
+        assert not arr.flags.writeable
+    with pytest.raises(ValueError, match="leaves no pixel"):
+        cam.scaled(1e-4)
+
+
 def test_dict_round_trip_and_missing_fields():
     cam = random_camera(np.random.default_rng(6))
     assert Camera.from_dict(cam.to_dict()) == cam
