@@ -1073,12 +1073,11 @@ def _block_merged(lv1, lv2, lv3, level, bi, bj, tau):
 
 
 @nb.njit(inline="always", cache=True)
-def _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, emit, h, w):
+def _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, emit, h, w, stack):
     """Walk the quadtree of top block (ti, tj): each surfel it yields goes into ``emit``
-    ((K, 3) int64) as (level, block row, block column); returns how many."""
+    ((K, 3) int64) as (level, block row, block column); returns how many. ``stack``:
+    (4 levels + 4, 3) int64 room for the walk's (level, bi, bj)."""
     n = 0
-    # explicit stack of (level, bi, bj)
-    stack = np.empty((4 * levels + 4, 3), np.int64)
     stack[0, 0] = levels
     stack[0, 1] = ti
     stack[0, 2] = tj
@@ -1217,9 +1216,21 @@ def simplify_emit(
     counts = np.zeros(th, np.int64)
     for ti in prange(th):
         buf = np.empty((size * size, 3), np.int64)
+        stack = np.empty((4 * levels + 4, 3), np.int64)
         s = offsets[ti]
+        # the columns of this row of top blocks that hold a valid pixel: the walk of a top
+        # block without one would visit each of its pixels for nothing
+        col_any = np.zeros(tw * size, np.uint8)
+        for i in range(ti * size, min((ti + 1) * size, h)):
+            for j in range(w):  # no branch: vectorised
+                col_any[j] |= mask[i, j]
         for tj in range(tw):
-            m = _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, buf, h, w)
+            any_valid = False
+            for j in range(tj * size, (tj + 1) * size):
+                any_valid |= col_any[j] != 0
+            if not any_valid:
+                continue
+            m = _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, buf, h, w, stack)
             for e in range(m):
                 lv = buf[e, 0]
                 bi = buf[e, 1]
