@@ -7,6 +7,10 @@ kernels, the ball tracker and its per-geometry tables, the shadow helpers — is
 :class:`Pipeline` and reused; the mode (a :class:`~tools.modes.PipelineConfig`) may change
 from one frame to the next.
 
+The per-pixel stages after the hull (low-pass, normals, texture, outline, surfels) work
+on the window of the virtual view around the object (:func:`object_window`), with a
+cropped camera: aligned and with a margin so that their results are the whole view's.
+
 This module wires stages together and times them; the numerical work is in ``hull``,
 ``splat`` and ``lighting``.
 """
@@ -112,6 +116,57 @@ class _Clock:
         return self.times
 
 
+# The per-pixel stages (low-pass, normals, texture, outline, surfels) see only the window
+# of the virtual view around the object. Its corners lie on multiples of this many pixels
+# (the largest block of the surfel simplification, so its blocks fall as in the whole
+# view), with this margin of empty pixels around the object (so every object pixel keeps
+# the neighbours it has in the whole view): the results are those of the whole view.
+WINDOW_ALIGN = 8
+WINDOW_MARGIN = 2
+
+
+def object_window(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """``(y0, y1, x0, x1)``: the aligned window around the True pixels of ``mask`` (H, W)
+    bool, with a margin, within the image; None when there are none."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not len(rows):
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    H, W = mask.shape
+    a, m = WINDOW_ALIGN, WINDOW_MARGIN
+    y0 = max(0, (int(rows[0]) - m) // a * a)
+    x0 = max(0, (int(cols[0]) - m) // a * a)
+    y1 = min(H, -(-(int(rows[-1]) + 1 + m) // a) * a)
+    x1 = min(W, -(-(int(cols[-1]) + 1 + m) // a) * a)
+    return y0, y1, x0, x1
+
+
+def _cropped(hd, window):
+    """The hull depth ``hd`` in the camera of ``window`` (itself when None)."""
+    from hull.visual_hull import HullDepth
+
+    if window is None:
+        return hd
+    y0, y1, x0, x1 = window
+    part = (slice(y0, y1), slice(x0, x1))
+    return HullDepth(
+        depth=np.ascontiguousarray(hd.depth[part]),
+        mask=np.ascontiguousarray(hd.mask[part]),
+        camera=hd.camera.cropped(x0, y0, x1 - x0, y1 - y0),
+        starts_inside=np.ascontiguousarray(hd.starts_inside[part]),
+    )
+
+
+def _pasted(part: np.ndarray, window, shape, fill) -> np.ndarray:
+    """A window's map ``part`` in a whole view of ``shape`` (H, W), ``fill`` elsewhere."""
+    if window is None:
+        return part
+    y0, y1, x0, x1 = window
+    out = np.full(tuple(shape) + part.shape[2:], fill, part.dtype)
+    out[y0:y1, x0:x1] = part
+    return out
+
+
 class Pipeline:
     """Relights frames of one capture rig seen from one virtual camera.
 
@@ -166,11 +221,15 @@ class Pipeline:
         cfg = config or self.config
         clock = _Clock()
         hull_frame = prepare_frame(frame.cameras, frame.masks, cfg.hull)
-        hd = hull_depth(hull_frame, self.virtual)
+        hd_full = hull_depth(hull_frame, self.virtual)
+        # the per-pixel stages work on the window around the object (module docstring)
+        window = object_window(hd_full.mask)
+        hd = _cropped(hd_full, window)
+        view = hd.camera
         clock.lap("hull")
         depth = lowpass_depth(hd.depth, hd.mask, cfg.lowpass)
         clock.lap("lowpass")
-        normals = estimate_normals(depth, hd.mask, self.virtual, cfg.normals)
+        normals = estimate_normals(depth, hd.mask, view, cfg.normals)
         clock.lap("normals")
         color = texture(hull_frame, frame.images, hd, cfg.texture, normals.normals).color
         clock.lap("texture")
@@ -180,10 +239,10 @@ class Pipeline:
             hd = photo_outline(hull_frame, frame.images, hd, cfg.photo)
             clock.lap("photo")
         if cfg.simplify is None:
-            surfels = make_surfels(depth, hd.mask, normals, color, self.virtual, cfg.surfels)
+            surfels = make_surfels(depth, hd.mask, normals, color, view, cfg.surfels)
         else:
             surfels = simplify_surfels(
-                depth, hd.mask, normals, color, self.virtual, cfg.simplify, cfg.surfels
+                depth, hd.mask, normals, color, view, cfg.simplify, cfg.surfels
             ).surfels
         clock.lap("surfels")
         if lights is None:
@@ -214,9 +273,9 @@ class Pipeline:
             image=render.image,
             timings=clock.total(),
             stats=stats,
-            depth=hd.depth,
-            normals=normals.normals,
-            color=color,
+            depth=_pasted(hd.depth, window, hd_full.depth.shape, np.nan),
+            normals=_pasted(normals.normals, window, hd_full.depth.shape, 0.0),
+            color=_pasted(color, window, hd_full.depth.shape, 0.0),
         )
 
     def run(

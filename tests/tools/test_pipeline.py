@@ -208,3 +208,53 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
     # the same pixels as relighting the finished data set
     for a, b in zip(done, images, strict=True):
         np.testing.assert_array_equal(a.image, b)
+
+
+def test_object_window_is_aligned_with_a_margin_and_clamped():
+    from tools.pipeline import WINDOW_ALIGN, WINDOW_MARGIN, object_window
+
+    mask = np.zeros((100, 120), bool)
+    assert object_window(mask) is None
+    mask[30:41, 50:53] = True
+    y0, y1, x0, x1 = object_window(mask)
+    assert y0 % WINDOW_ALIGN == 0 and x0 % WINDOW_ALIGN == 0
+    assert y1 % WINDOW_ALIGN == 0 and x1 % WINDOW_ALIGN == 0
+    assert y0 <= 30 - WINDOW_MARGIN and x0 <= 50 - WINDOW_MARGIN
+    assert y1 >= 41 + WINDOW_MARGIN and x1 >= 53 + WINDOW_MARGIN
+    mask[99, 0] = True  # the image's edges clamp it (rows 30-99, columns 0-52)
+    assert object_window(mask) == (24, 100, 0, 56)
+
+
+def test_the_object_window_gives_the_whole_views_results(tiny):
+    """The pipeline runs the per-pixel stages on the window around the object; the same
+    stages on the whole view give the same maps and the same image, bit for bit."""
+    from hull.texture import texture
+    from hull.visual_hull import hull_depth, prepare_frame
+    from splat.lowpass import lowpass_depth
+    from splat.normals import estimate_normals
+    from splat.render import render_surfels
+    from splat.simplify import simplify_surfels
+    from tools.pipeline import object_window
+
+    ds = Dataset(tiny)
+    probe = ProbeSource.from_dataset(ds)
+    frame = next(iter(dataset_frames(ds, probe)))
+    view = ds.virtual_camera
+    pipe = Pipeline(view, probe.camera, "fast")
+    cfg = pipe.config
+    lights = pipe._lights(cfg, frame.probe, frame.index)
+    got = pipe.process(frame, lights=lights)
+
+    hf = prepare_frame(frame.cameras, frame.masks, cfg.hull)
+    hd = hull_depth(hf, view)
+    y0, y1, x0, x1 = object_window(hd.mask)
+    assert (y1 - y0) * (x1 - x0) < 0.5 * hd.mask.size  # the window is a real cut
+    depth = lowpass_depth(hd.depth, hd.mask, cfg.lowpass)
+    normals = estimate_normals(depth, hd.mask, view, cfg.normals)
+    color = texture(hf, frame.images, hd, cfg.texture, normals.normals).color
+    surfels = simplify_surfels(depth, hd.mask, normals, color, view, cfg.simplify, cfg.surfels)
+    image = render_surfels(surfels.surfels, view, lights, cfg.material, cfg=cfg.render).image
+    np.testing.assert_array_equal(got.depth, hd.depth)
+    np.testing.assert_array_equal(got.normals, normals.normals)
+    np.testing.assert_array_equal(got.color, color)
+    np.testing.assert_array_equal(got.image, image)
