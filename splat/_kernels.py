@@ -1713,34 +1713,24 @@ def resolve_disc(
 ):
     """Per-pixel attributes of the front disc, and the compact arrays to shade.
 
-    Outputs images (albedo, normal, depth, mask; ``image`` gets ``background`` where nothing
-    covers) and, for the covered pixels in row-major order, normals ``g_n``, view directions
-    ``g_v`` (unit, toward the camera), albedo ``g_a`` (all (M, 3) float32) and pixel indices
-    ``g_i`` (M,) int64. ``offsets`` from :func:`row_offsets_ids`.
+    Outputs images (albedo, normal, depth, mask) at the covered pixels — the caller fills
+    the rest (:func:`fill_uncovered`: ``background``, 0, NaN, False) — and, for the covered
+    pixels in row-major order, normals ``g_n``, view directions ``g_v`` (unit, toward the
+    camera), albedo ``g_a`` (all (M, 3) float32) and pixel indices ``g_i`` (M,) int64.
+    ``offsets`` from :func:`row_offsets_ids`; ``image`` and ``background`` are not used
+    (the shaded colours are scattered into ``image`` later).
     """
     h, w = ids.shape
     k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
     k11, k12 = np.float32(kinv[1, 1]), np.float32(kinv[1, 2])
-    b0, b1, b2 = background[0], background[1], background[2]
-    nan = np.float32(np.nan)
-    z0 = np.float32(0.0)
     for i in prange(h):
         m = offsets[i]
+        if offsets[i + 1] == m:
+            continue  # nothing covers this row
         dy = k11 * i + k12
         for j in range(w):
             s = ids[i, j]
             if s < 0:
-                out_mask[i, j] = False
-                out_depth[i, j] = nan
-                out_alb[i, j, 0] = z0
-                out_alb[i, j, 1] = z0
-                out_alb[i, j, 2] = z0
-                out_nrm[i, j, 0] = z0
-                out_nrm[i, j, 1] = z0
-                out_nrm[i, j, 2] = z0
-                image[i, j, 0] = b0
-                image[i, j, 1] = b1
-                image[i, j, 2] = b2
                 continue
             out_mask[i, j] = True
             out_depth[i, j] = zbuf[i, j]
@@ -1787,21 +1777,18 @@ def row_offsets_acc(acc):
 def resolve_ewa(
     acc, kinv, background, image, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, g_v, g_a, g_i
 ):
-    """Normalise the blended sums (see :func:`resolve_disc` for the outputs)."""
+    """Normalise the blended sums (see :func:`resolve_disc` for the outputs: the covered
+    pixels only)."""
     h, w = out_mask.shape
     k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
     k11, k12 = kinv[1, 1], kinv[1, 2]
     for i in prange(h):
         m = offsets[i]
+        if offsets[i + 1] == m:
+            continue  # nothing covers this row
         for j in range(w):
             a = acc[i, j]
             if not a[0] > 0.0:
-                out_mask[i, j] = False
-                out_depth[i, j] = np.nan
-                for c in range(3):
-                    out_alb[i, j, c] = 0.0
-                    out_nrm[i, j, c] = 0.0
-                    image[i, j, c] = background[c]
                 continue
             iw = 1.0 / a[0]
             nx, ny, nz = a[4], a[5], a[6]
@@ -1829,6 +1816,28 @@ def resolve_ewa(
             g_v[m, 2] = -il
             g_i[m] = i * w + j
             m += 1
+
+
+@nb.njit(cache=True)
+def fill_uncovered(image, albedo, normal, depth, mask, background):
+    """Give every pixel the uncovered value (``background``, 0, 0, NaN, False) before a
+    resolve writes the covered ones. All arrays C-contiguous."""
+    b0, b1, b2 = background[0], background[1], background[2]
+    img = image.reshape(-1, 3)
+    for p in range(img.shape[0]):
+        img[p, 0] = b0
+        img[p, 1] = b1
+        img[p, 2] = b2
+    alb = albedo.reshape(-1)
+    nrm = normal.reshape(-1)
+    for p in range(alb.shape[0]):
+        alb[p] = 0.0
+        nrm[p] = 0.0
+    dep = depth.reshape(-1)
+    msk = mask.reshape(-1)
+    for p in range(dep.shape[0]):
+        dep[p] = np.nan
+        msk[p] = False
 
 
 @nb.njit(parallel=True, cache=True)

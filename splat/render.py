@@ -280,6 +280,7 @@ def render_surfels(
     g_a = np.empty((m, 3), np.float32)
     g_i = np.empty(m, np.int64)
     image = np.empty((h, w, 3), np.float32)
+    _kernels.fill_uncovered(image, albedo, normal, depth, mask, bg)
     if ewa:
         _kernels.resolve_ewa(
             acc, kinv, bg, image, albedo, normal, depth, mask, rows, g_n, g_v, g_a, g_i
