@@ -8,9 +8,10 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   ``pipeline/fps_fast_one_process`` and the per-stage medians
   ``pipeline/stage_fast_one_process/<stage>_ms``.
 - ``pipeline/fps_fast``: fast mode on a frame pool of two worker processes, one per core
-  (:mod:`tools.framepool`; the lights sampled in frame order here): 1000 / the median gap
-  between relit frames over >= 30 frames, with ``pipeline/latency_fast_ms`` (one frame's
-  time) and the workers' per-stage medians ``pipeline/stage_fast/<stage>_ms``.
+  (:mod:`tools.framepool`; the lights sampled in frame order here): 1000 / the median time
+  per relit frame (half the gap between frames two apart) over >= 30 frames, with
+  ``pipeline/latency_fast_ms`` (one frame's time) and the workers' per-stage medians
+  ``pipeline/stage_fast/<stage>_ms``.
 - ``pipeline/frame_quality``: the same in quality mode (Embree shadows); ``pipeline/fps_quality``.
 - ``pipeline/psnr_fast_mean``, ``pipeline/ssim_fast_mean``: fast-mode frames against the
   ground-truth relit images. Where their error lies
@@ -102,8 +103,9 @@ def _peak_rss_kb(child: subprocess.Popen) -> int:
 def _pooled_fast(bench, root: Path, quick: bool) -> None:
     """Fast mode on a :class:`~tools.framepool.FramePool` of two workers (one per core).
 
-    ``pipeline/fps_fast`` is 1000 / the median time between two relit frames coming out,
-    over >= 30 frames after warm-up (``pipeline/fps_fast_mean``: frames / wall time);
+    ``pipeline/fps_fast`` is 1000 / the median time per relit frame coming out (half the
+    time between frames two apart), over >= 30 frames after warm-up
+    (``pipeline/fps_fast_mean``: frames / wall time);
     ``pipeline/latency_fast_ms`` the median time of one frame (the worker's stages plus
     the lights, sampled in frame order in the calling process).
     """
@@ -121,12 +123,16 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
         for r in pool.run(order):
             stamps.append(time.perf_counter())
             results.append(r)
-    gaps = np.diff(np.concatenate([[t0], stamps])) * 1e3
+    # The pool hands each worker its next frame ahead, so results come in pairs: the time
+    # per frame is half the gap between frames two apart (the gap to the next frame alone
+    # would count the short gaps within a pair)
+    times = np.concatenate([[t0], stamps])
+    per_frame = (times[2:] - times[:-2]) * 1e3 / 2
     bench.echo(
-        f"   frame pool, 2 workers: {n} frames, median gap {np.median(gaps):.1f} ms, "
+        f"   frame pool, 2 workers: {n} frames, median time per frame {np.median(per_frame):.1f} ms, "
         f"median latency {np.median([r.timings['total'] for r in results]):.1f} ms"
     )
-    bench.metric("pipeline/fps_fast", 1000.0 / float(np.median(gaps)), "frames/s")
+    bench.metric("pipeline/fps_fast", 1000.0 / float(np.median(per_frame)), "frames/s")
     bench.metric("pipeline/fps_fast_mean", n / float(stamps[-1] - t0), "frames/s")
     bench.metric(
         "pipeline/latency_fast_ms",

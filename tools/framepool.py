@@ -126,6 +126,9 @@ def _worker(root: str, virtual, preload: tuple, tasks, results) -> None:
             results.put((index, None, error))
 
 
+_IN_FLIGHT = 2  # frames per worker handed out ahead of the results
+
+
 class _NoProbe:
     """Probe source for workers: their lights come with the task, the ball is not read."""
 
@@ -227,7 +230,9 @@ class FramePool:
         maps: Iterable[int] = (),
         capture: bool = False,
     ) -> Iterator[PooledResult]:
-        """Relight ``frames`` (frame numbers) in order; at most one frame per worker in flight.
+        """Relight ``frames`` (frame numbers) in order, up to two frames per worker in flight
+        (a worker that hands in a frame finds the next one waiting: it never idles while this
+        process samples lights or uses the results).
 
         Parameters
         ----------
@@ -260,7 +265,7 @@ class FramePool:
         it = iter(frames)
         exhausted = False
         while True:
-            while not exhausted and len(pending) < n:
+            while not exhausted and len(pending) < _IN_FLIGHT * n:
                 try:
                     index = next(it)
                 except StopIteration:
