@@ -22,7 +22,10 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   (what an exact outline would leave: the rest is the surface's error), and
   ``pipeline/fast_normal_err_median_deg`` the fast mode's normals against the true ones.
   ``pipeline/psnr_quality_mean`` and ``pipeline/psnr_quality_no_photo_mean``: quality mode
-  on every sixth frame, with and without its photo-consistent outline.
+  on every sixth frame, with and without its photo-consistent outline. The same fast-mode
+  figures on a sphere in the demo's rig, whose visual hull is nearly its own shape:
+  ``pipeline/psnr_fast_sphere_mean``, ``pipeline/sphere_mask_iou`` and
+  ``pipeline/psnr_fast_sphere_true_outline_mean``.
 - ``pipeline/peak_rss_mb``: peak resident memory of ``hullsplat run`` on the demo (a child
   process, its default ``--workers`` included); ``pipeline/peak_rss_mb_one_process``:
   the same with ``--workers 1``.
@@ -142,6 +145,47 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
     _stage_medians(bench, "fast", results)
 
 
+def _convex_object(bench, tmp: Path, frames: int) -> None:
+    """Fast mode on a sphere in the demo's rig: an object whose visual hull is nearly its
+    own shape (``pipeline/psnr_fast_sphere_mean``, ``pipeline/sphere_mask_iou``: the hull
+    outline's IoU with the true one, ``pipeline/psnr_fast_sphere_true_outline_mean``)."""
+    from datasets_synth.evaluate import compare, read_ground_truth, reference_relit
+    from datasets_synth.generate import generate
+    from datasets_synth.recipe import load_recipe
+    from hull.dataset import Dataset
+
+    from .pipeline import Pipeline, ProbeSource, dataset_frames
+    from .relight import _exposure
+
+    recipe = load_recipe(
+        "demo",
+        {
+            "name": "demo_sphere",
+            "num_frames": frames,
+            "scene": {"kind": "sphere", "size_m": 0.9, "position": (0.0, 0.9, 0.0)},
+        },
+    )
+    root = tmp / "demo_sphere"
+    generate(recipe, root, progress=False)
+    ds = Dataset(root)
+    probe = ProbeSource.from_dataset(ds)
+    pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
+    psnrs, ious, outlined, exposure = [], [], [], None
+    for frame in dataset_frames(ds, probe, range(frames)):
+        result = pipe.process(frame)
+        exposure = exposure or _exposure(result)
+        ref = reference_relit(ds, frame.index, pipe.config.material) * exposure
+        gt = read_ground_truth(ds, frame.index)
+        hull = np.isfinite(result.depth)
+        psnrs.append(compare(result.image * exposure, ref)[0])
+        ious.append((hull & gt.mask).sum() / (hull | gt.mask).sum())
+        trimmed = np.where((hull & ~gt.mask)[..., None], 0.0, result.image)  # background 0
+        outlined.append(compare(trimmed * exposure, ref)[0])
+    bench.metric("pipeline/psnr_fast_sphere_mean", float(np.mean(psnrs)), "dB")
+    bench.metric("pipeline/sphere_mask_iou", float(np.mean(ious)))
+    bench.metric("pipeline/psnr_fast_sphere_true_outline_mean", float(np.mean(outlined)), "dB")
+
+
 def run(bench, quick: bool) -> None:
     from datasets_synth.evaluate import (
         angular_error_deg,
@@ -223,6 +267,7 @@ def run(bench, quick: bool) -> None:
         bench.metric(
             "pipeline/fast_normal_err_median_deg", float(np.median(np.concatenate(angles))), "deg"
         )
+        _convex_object(bench, Path(tmp), 4 if quick else 8)
 
         for key, extra in (("peak_rss_mb", []), ("peak_rss_mb_one_process", ["--workers", "1"])):
             cmd = [
