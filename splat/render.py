@@ -339,3 +339,49 @@ def render_surfels(
             )
         _kernels.scatter_shaded(shaded, g_i, image)
     return RenderResult(image, albedo, normal, depth, mask)
+
+
+def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Fade a rendered object's outline into the background.
+
+    A visual hull holds the object with a margin at its outline (it bulges where the
+    camera cones meet past the object's limbs), so its outermost pixels are the least
+    certain: they are drawn with coverage ``alpha = clip((d - 1/2) / width_px, 0, 1)``,
+    ``d`` the distance of the pixel's centre to the nearest pixel outside ``mask`` (the
+    outline lies half a pixel beyond the last pixel centre). The image's edge is not an
+    outline: an object the frame cuts keeps its edge there.
+
+    Parameters
+    ----------
+    image : (H, W, 3) float32
+        Rendered linear RGB.
+    mask : (H, W) bool
+        The pixels the object covers.
+    width_px : float
+        Width of the fade, pixels (> 0; 0 returns ``image`` as it is).
+    background : (3,) float
+        Linear RGB behind the object.
+
+    Returns
+    -------
+    (H, W, 3) float32
+        ``background + alpha (image - background)`` (``image`` itself when nothing fades).
+    """
+    import cv2
+
+    if not (np.isfinite(width_px) and width_px >= 0):
+        raise ValueError(f"width_px: expected a finite value >= 0, got {width_px}")
+    m = np.asarray(mask)
+    if m.shape != image.shape[:2]:
+        raise ValueError(
+            f"mask: expected shape {image.shape[:2]} to match the image, got {m.shape}"
+        )
+    if width_px == 0 or not m.any():
+        return image
+    inside = np.ascontiguousarray(m, dtype=np.uint8)
+    padded = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
+    d = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    alpha = np.clip((d - np.float32(0.5)) / np.float32(width_px), 0.0, 1.0)
+    alpha[~m.astype(bool)] = 0.0
+    bg = np.asarray(background, np.float32)
+    return (bg + alpha[..., None] * (image - bg)).astype(np.float32, copy=False)

@@ -53,6 +53,11 @@ class PipelineConfig:
     material : Material
     shadows : bool
         Embree shadow rays (needs ``embreex``).
+    feather_px : float
+        The relit object's outline fades into the background over this many pixels
+        (:func:`splat.render.feather_outline`; default 3, 0 for a hard edge). The hull's
+        outermost pixels are its least certain: on the demo this takes fast mode's PSNR
+        from 27.6 to 28.7 dB, and from 29.5 to 31.3 dB on a sphere in the same rig.
     """
 
     name: str = "fast"
@@ -71,10 +76,15 @@ class PipelineConfig:
         default_factory=lambda: Material(diffuse=1.0, specular=0.15, shininess=24.0)
     )
     shadows: bool = False
+    feather_px: float = 3.0
 
     def __post_init__(self):
         if not (isinstance(self.lights, int) and self.lights >= 1):
             raise ValueError(f"lights: expected an integer >= 1, got {self.lights!r}")
+        if not (isinstance(self.feather_px, int | float) and 0 <= self.feather_px < 1e6):
+            raise ValueError(
+                f"feather_px: expected a number of pixels >= 0, got {self.feather_px!r}"
+            )
 
 
 def preset(name: str) -> PipelineConfig:

@@ -214,7 +214,7 @@ class Pipeline:
         from hull.visual_hull import hull_depth, prepare_frame
         from splat.lowpass import lowpass_depth
         from splat.normals import estimate_normals
-        from splat.render import render_surfels
+        from splat.render import feather_outline, render_surfels
         from splat.simplify import simplify_surfels
         from splat.surfels import make_surfels
 
@@ -261,6 +261,7 @@ class Pipeline:
         render = render_surfels(
             surfels, self.virtual, lights, cfg.material, cfg=cfg.render, shadows=occluders
         )
+        image = feather_outline(render.image, render.mask, cfg.feather_px, cfg.render.background)
         clock.lap("render")
         stats = {
             "hull_pixels": int(hd.mask.sum()),
@@ -270,7 +271,7 @@ class Pipeline:
         return FrameResult(
             index=frame.index,
             mode=cfg.name,
-            image=render.image,
+            image=image,
             timings=clock.total(),
             stats=stats,
             depth=_pasted(hd.depth, window, hd_full.depth.shape, np.nan),

@@ -362,3 +362,23 @@ def test_bad_inputs_rejected():
         RenderConfig(background=(0.0, 1.0))
     with pytest.raises(TypeError, match="material: expected a Material"):
         render_surfels(_one(), _cam5(), WHITE, material="phong")
+
+
+def test_feather_outline_fades_the_outline_and_keeps_the_frame_edge():
+    from splat.render import feather_outline
+
+    h, w = 40, 50
+    mask = np.zeros((h, w), bool)
+    mask[10:30, 0:30] = True  # touches the image's left edge
+    image = np.full((h, w, 3), 0.8, np.float32)
+    bg = (0.1, 0.2, 0.3)
+    out = feather_outline(image, mask, 2.0, bg)
+    np.testing.assert_array_equal(out[~mask], np.broadcast_to(np.float32(bg), out[~mask].shape))
+    # alpha = (d - 1/2) / 2 with d the distance to the nearest outside pixel: 1, 2, 3 ...
+    for d, alpha in ((1, 0.25), (2, 0.75), (3, 1.0)):
+        want = np.float32(bg) + np.float32(alpha) * (np.float32(0.8) - np.float32(bg))
+        np.testing.assert_allclose(out[20, 30 - d], want, rtol=1e-6)  # inward from the right
+    np.testing.assert_array_equal(out[20, 0], image[20, 0])  # the frame's edge does not fade
+    assert feather_outline(image, mask, 0.0, bg) is image
+    with pytest.raises(ValueError, match="mask: expected shape"):
+        feather_outline(image, mask[:-1], 2.0, bg)

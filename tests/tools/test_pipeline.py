@@ -232,7 +232,7 @@ def test_the_object_window_gives_the_whole_views_results(tiny):
     from hull.visual_hull import hull_depth, prepare_frame
     from splat.lowpass import lowpass_depth
     from splat.normals import estimate_normals
-    from splat.render import render_surfels
+    from splat.render import feather_outline, render_surfels
     from splat.simplify import simplify_surfels
     from tools.pipeline import object_window
 
@@ -253,7 +253,8 @@ def test_the_object_window_gives_the_whole_views_results(tiny):
     normals = estimate_normals(depth, hd.mask, view, cfg.normals)
     color = texture(hf, frame.images, hd, cfg.texture, normals.normals).color
     surfels = simplify_surfels(depth, hd.mask, normals, color, view, cfg.simplify, cfg.surfels)
-    image = render_surfels(surfels.surfels, view, lights, cfg.material, cfg=cfg.render).image
+    render = render_surfels(surfels.surfels, view, lights, cfg.material, cfg=cfg.render)
+    image = feather_outline(render.image, render.mask, cfg.feather_px, cfg.render.background)
     np.testing.assert_array_equal(got.depth, hd.depth)
     np.testing.assert_array_equal(got.normals, normals.normals)
     np.testing.assert_array_equal(got.color, color)
