@@ -354,7 +354,7 @@ def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) ->
     Parameters
     ----------
     image : (H, W, 3) float32
-        Rendered linear RGB.
+        Rendered linear RGB, ``background`` outside ``mask`` (as the renderer leaves it).
     mask : (H, W) bool
         The pixels the object covers.
     width_px : float
@@ -365,7 +365,8 @@ def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) ->
     Returns
     -------
     (H, W, 3) float32
-        ``background + alpha (image - background)`` (``image`` itself when nothing fades).
+        ``background + alpha (image - background)``, a new array (``image`` itself when
+        nothing fades).
     """
     import cv2
 
@@ -376,12 +377,25 @@ def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) ->
         raise ValueError(
             f"mask: expected shape {image.shape[:2]} to match the image, got {m.shape}"
         )
-    if width_px == 0 or not m.any():
+    m = m.astype(bool, copy=False)
+    rows = np.flatnonzero(m.any(axis=1))
+    if width_px == 0 or not len(rows):
         return image
-    inside = np.ascontiguousarray(m, dtype=np.uint8)
-    padded = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
+    cols = np.flatnonzero(m.any(axis=0))
+    # the object's box and one uncovered pixel around it (where the image allows): the
+    # distances inside it are those of the whole image
+    H, W = m.shape
+    y0, y1 = max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 2, H)
+    x0, x1 = max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 2, W)
+    box = m[y0:y1, x0:x1]
+    padded = cv2.copyMakeBorder(box.astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
     d = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    alpha = np.clip((d - np.float32(0.5)) / np.float32(width_px), 0.0, 1.0)
-    alpha[~m.astype(bool)] = 0.0
+    alpha = (d - np.float32(0.5)) / np.float32(width_px)
+    ys, xs = np.nonzero(box & (alpha < 1.0))  # the pixels that fade; the rest stay as they are
+    a = np.maximum(alpha[ys, xs], 0.0)[:, None]
     bg = np.asarray(background, np.float32)
-    return (bg + alpha[..., None] * (image - bg)).astype(np.float32, copy=False)
+    out = np.array(image, dtype=np.float32)
+    ys += y0
+    xs += x0
+    out[ys, xs] = bg + a * (out[ys, xs] - bg)
+    return out

@@ -55,9 +55,10 @@ class PipelineConfig:
         Embree shadow rays (needs ``embreex``).
     feather_px : float
         The relit object's outline fades into the background over this many pixels
-        (:func:`splat.render.feather_outline`; default 3, 0 for a hard edge). The hull's
-        outermost pixels are its least certain: on the demo this takes fast mode's PSNR
-        from 27.6 to 28.7 dB, and from 29.5 to 31.3 dB on a sphere in the same rig.
+        (:func:`splat.render.feather_outline`; default 3, the quality preset 1; 0 for a
+        hard edge). The hull's outermost pixels are its least certain: on the demo this
+        takes fast mode's PSNR from 27.6 to 28.7 dB, and from 29.5 to 31.3 dB on a sphere
+        in the same rig.
     """
 
     name: str = "fast"
@@ -106,6 +107,10 @@ def preset(name: str) -> PipelineConfig:
             sampler="median_cut",
             render=RenderConfig(mode="ewa"),
             shadows=True,
+            # the photo-consistent outline has removed most of the hull's rim: a 3-pixel
+            # fade then takes off more of the object than of the rim (27.70 -> 27.14 dB on
+            # the demo), a 1-pixel one still helps a little (27.74 dB)
+            feather_px=1.0,
         )
     raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {name!r}")
 

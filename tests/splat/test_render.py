@@ -370,8 +370,8 @@ def test_feather_outline_fades_the_outline_and_keeps_the_frame_edge():
     h, w = 40, 50
     mask = np.zeros((h, w), bool)
     mask[10:30, 0:30] = True  # touches the image's left edge
-    image = np.full((h, w, 3), 0.8, np.float32)
     bg = (0.1, 0.2, 0.3)
+    image = np.where(mask[..., None], np.float32(0.8), np.float32(bg)).astype(np.float32)
     out = feather_outline(image, mask, 2.0, bg)
     np.testing.assert_array_equal(out[~mask], np.broadcast_to(np.float32(bg), out[~mask].shape))
     # alpha = (d - 1/2) / 2 with d the distance to the nearest outside pixel: 1, 2, 3 ...
