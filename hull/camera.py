@@ -373,12 +373,13 @@ class Camera:
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
         """The camera of the sub-image ``[y0:y0+height, x0:x0+width]``."""
-        if width <= 0 or height <= 0:
-            raise ValueError(f"crop size: expected positive, got {width}x{height}")
+        w, h = int(width), int(height)
+        if w <= 0 or h <= 0 or w != width or h != height:
+            raise ValueError(f"crop size: expected positive integers, got {width}x{height}")
         K = self.K.copy()
         K[0, 2] -= x0
         K[1, 2] -= y0
-        return Camera(K, self.R, self.t, width, height)
+        return Camera._valid(K, self.R, self.t, w, h)
 
     # -------------------------------------------------------------- dict I/O
     def to_dict(self) -> dict:

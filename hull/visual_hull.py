@@ -140,6 +140,17 @@ class HullDepth:
     camera: object
     starts_inside: np.ndarray
 
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> HullDepth:
+        """The maps of the sub-image ``[y0:y0+height, x0:x0+width]``, in the camera of that
+        sub-image (``camera.cropped``)."""
+        part = (slice(y0, y0 + height), slice(x0, x0 + width))
+        return HullDepth(
+            depth=np.ascontiguousarray(self.depth[part]),
+            mask=np.ascontiguousarray(self.mask[part]),
+            camera=self.camera.cropped(x0, y0, width, height),
+            starts_inside=np.ascontiguousarray(self.starts_inside[part]),
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class HullFrame:

@@ -1699,8 +1699,6 @@ def resolve_disc(
     geom,
     albedo,
     kinv,
-    background,
-    image,
     out_alb,
     out_nrm,
     out_depth,
@@ -1717,8 +1715,8 @@ def resolve_disc(
     the rest (:func:`fill_uncovered`: ``background``, 0, NaN, False) — and, for the covered
     pixels in row-major order, normals ``g_n``, view directions ``g_v`` (unit, toward the
     camera), albedo ``g_a`` (all (M, 3) float32) and pixel indices ``g_i`` (M,) int64.
-    ``offsets`` from :func:`row_offsets_ids`; ``image`` and ``background`` are not used
-    (the shaded colours are scattered into ``image`` later).
+    ``offsets`` from :func:`row_offsets_ids`. The shaded colours go into the image later
+    (:func:`scatter_shaded`).
     """
     h, w = ids.shape
     k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
@@ -1774,9 +1772,7 @@ def row_offsets_acc(acc):
 
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
-def resolve_ewa(
-    acc, kinv, background, image, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, g_v, g_a, g_i
-):
+def resolve_ewa(acc, kinv, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, g_v, g_a, g_i):
     """Normalise the blended sums (see :func:`resolve_disc` for the outputs: the covered
     pixels only)."""
     h, w = out_mask.shape

@@ -282,9 +282,7 @@ def render_surfels(
     image = np.empty((h, w, 3), np.float32)
     _kernels.fill_uncovered(image, albedo, normal, depth, mask, bg)
     if ewa:
-        _kernels.resolve_ewa(
-            acc, kinv, bg, image, albedo, normal, depth, mask, rows, g_n, g_v, g_a, g_i
-        )
+        _kernels.resolve_ewa(acc, kinv, albedo, normal, depth, mask, rows, g_n, g_v, g_a, g_i)
     else:
         _kernels.resolve_disc(
             ids,
@@ -292,8 +290,6 @@ def render_surfels(
             geom,
             surfels.albedo,
             kinv,
-            bg,
-            image,
             albedo,
             normal,
             depth,

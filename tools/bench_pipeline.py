@@ -145,6 +145,14 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
     _stage_medians(bench, "fast", results)
 
 
+def _true_outline_psnr(image, ref, hull, truth) -> float:
+    """PSNR of ``image`` against ``ref`` with the pixels the hull covers and the object does
+    not given the background (0): what an exact outline would leave."""
+    from datasets_synth.evaluate import compare
+
+    return compare(np.where((hull & ~truth)[..., None], 0.0, image), ref)[0]
+
+
 def _convex_object(bench, tmp: Path, frames: int) -> None:
     """Fast mode on a sphere in the demo's rig: an object whose visual hull is nearly its
     own shape (``pipeline/psnr_fast_sphere_mean``, ``pipeline/sphere_mask_iou``: the hull
@@ -179,8 +187,7 @@ def _convex_object(bench, tmp: Path, frames: int) -> None:
         hull = np.isfinite(result.depth)
         psnrs.append(compare(result.image * exposure, ref)[0])
         ious.append((hull & gt.mask).sum() / (hull | gt.mask).sum())
-        trimmed = np.where((hull & ~gt.mask)[..., None], 0.0, result.image)  # background 0
-        outlined.append(compare(trimmed * exposure, ref)[0])
+        outlined.append(_true_outline_psnr(result.image * exposure, ref, hull, gt.mask))
     bench.metric("pipeline/psnr_fast_sphere_mean", float(np.mean(psnrs)), "dB")
     bench.metric("pipeline/sphere_mask_iou", float(np.mean(ious)))
     bench.metric("pipeline/psnr_fast_sphere_true_outline_mean", float(np.mean(outlined)), "dB")
@@ -234,8 +241,9 @@ def run(bench, quick: bool) -> None:
             gt = read_ground_truth(ds, frame.index)
             hull = np.isfinite(result.depth)
             parts.append(error_breakdown(result.image * exposure, ref * exposure, hull, gt.mask))
-            trimmed = np.where((hull & ~gt.mask)[..., None], 0.0, result.image)  # background 0
-            outlined.append(compare(trimmed * exposure, ref * exposure)[0])
+            outlined.append(
+                _true_outline_psnr(result.image * exposure, ref * exposure, hull, gt.mask)
+            )
             # both normal maps are camera space
             angles.append(angular_error_deg(result.normals, gt.normal, hull & gt.mask))
         bench.metric("pipeline/psnr_fast_mean", float(np.mean(psnrs)), "dB")

@@ -141,22 +141,6 @@ def object_window(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     return y0, y1, x0, x1
 
 
-def _cropped(hd, window):
-    """The hull depth ``hd`` in the camera of ``window`` (itself when None)."""
-    from hull.visual_hull import HullDepth
-
-    if window is None:
-        return hd
-    y0, y1, x0, x1 = window
-    part = (slice(y0, y1), slice(x0, x1))
-    return HullDepth(
-        depth=np.ascontiguousarray(hd.depth[part]),
-        mask=np.ascontiguousarray(hd.mask[part]),
-        camera=hd.camera.cropped(x0, y0, x1 - x0, y1 - y0),
-        starts_inside=np.ascontiguousarray(hd.starts_inside[part]),
-    )
-
-
 def _pasted(part: np.ndarray, window, shape, fill) -> np.ndarray:
     """A window's map ``part`` in a whole view of ``shape`` (H, W), ``fill`` elsewhere."""
     if window is None:
@@ -224,7 +208,10 @@ class Pipeline:
         hd_full = hull_depth(hull_frame, self.virtual)
         # the per-pixel stages work on the window around the object (module docstring)
         window = object_window(hd_full.mask)
-        hd = _cropped(hd_full, window)
+        hd = hd_full
+        if window is not None:
+            y0, y1, x0, x1 = window
+            hd = hd_full.cropped(x0, y0, x1 - x0, y1 - y0)
         view = hd.camera
         clock.lap("hull")
         depth = lowpass_depth(hd.depth, hd.mask, cfg.lowpass)
