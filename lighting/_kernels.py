@@ -926,3 +926,49 @@ def shade_points_visible(
         if use_glossy:
             _add_glossy(glossy, glossy_tables, ks_g, buf, i0, m, out)
         _set_fpcsr(csr)
+
+
+@nb.njit(parallel=True, cache=True)
+def shadow_rays(origins, normals, light_dirs):
+    """The shadow rays of every point toward every light above its surface.
+
+    Parameters
+    ----------
+    origins, normals : (N, 3) float32
+        Ray origins (world, metres; already pushed off the surface) and unit normals.
+    light_dirs : (K, 3) float32
+        Unit directions toward the lights.
+
+    Returns
+    -------
+    rays : (M, 6) float32
+        ``[origin, direction]`` of each pair with ``n . l > 0`` (the dot product summed
+        x, y, z in float32), points in order and, per point, lights in order.
+    pairs : (M,) int64
+        ``i * K + k`` of each ray: its place in a flat (N, K) visibility map.
+    """
+    n, k = origins.shape[0], light_dirs.shape[0]
+    counts = np.zeros(n + 1, np.int64)
+    for i in prange(n):
+        c = 0
+        for j in range(k):
+            d = normals[i, 0] * light_dirs[j, 0] + normals[i, 1] * light_dirs[j, 1]
+            d = d + normals[i, 2] * light_dirs[j, 2]
+            c += d > 0
+        counts[i + 1] = c
+    for i in range(n):
+        counts[i + 1] += counts[i]
+    rays = np.empty((counts[n], 6), np.float32)
+    pairs = np.empty(counts[n], np.int64)
+    for i in prange(n):
+        r = counts[i]
+        for j in range(k):
+            d = normals[i, 0] * light_dirs[j, 0] + normals[i, 1] * light_dirs[j, 1]
+            d = d + normals[i, 2] * light_dirs[j, 2]
+            if d > 0:
+                for q in range(3):
+                    rays[r, q] = origins[i, q]
+                    rays[r, 3 + q] = light_dirs[j, q]
+                pairs[r] = i * k + j
+                r += 1
+    return rays, pairs

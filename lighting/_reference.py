@@ -255,3 +255,18 @@ def detection_gray_hdr_reference(frame, scale_stride):
     scale = max(float(np.median(sub[sub > 0])), 1e-12) if np.any(sub > 0) else 1.0
     x = y / scale
     return (x / (1.0 + x)).astype(np.float32)
+
+
+def shadow_rays_reference(origins, normals, light_dirs):
+    """Twin of :func:`lighting._kernels.shadow_rays`: ``(rays (M, 6) float32, pairs (M,))``."""
+    o = np.asarray(origins, np.float32)
+    n = np.asarray(normals, np.float32)
+    ld = np.asarray(light_dirs, np.float32)
+    up = np.zeros((len(n), len(ld)), bool)
+    for i in range(len(n)):
+        for j in range(len(ld)):
+            d = np.float32(n[i, 0] * ld[j, 0]) + np.float32(n[i, 1] * ld[j, 1])
+            up[i, j] = np.float32(d + np.float32(n[i, 2] * ld[j, 2])) > 0
+    pi, li = np.nonzero(up)
+    rays = np.concatenate([o[pi], ld[li]], axis=1).astype(np.float32)
+    return rays, (pi * len(ld) + li).astype(np.int64)

@@ -1,14 +1,23 @@
-"""Shadow rays with Embree (the optional ``embreex`` package), for the quality mode.
+"""Shadow rays with Embree, for the quality mode.
 
 For every shaded point and every light above its surface, one occlusion ray from the point
 (pushed off the surface along its normal) toward the light: is the light blocked by the
 object? The object is a triangle mesh or a set of oriented discs (surfels, each made a small
 polygon of triangles).
 
-``embreex`` is imported only when a :class:`ShadowScene` is made; without it that raises an
-ImportError that says so and carries the original message. Embree's ``run`` holds the GIL
-(two threads trace no faster than one, measured), so both cores are used by a helper process
-that traces half of the points (``workers=2``), while this process traces the other half.
+Two ways to reach Embree, chosen per :class:`ShadowScene`:
+
+- ``"open3d"`` (default): Open3D's ``RaycastingScene``. It takes the triangles as one
+  array (a scene of the demo's 10k surfels, 20k triangles, is ready in about 1 ms) and
+  traces a batch of rays on several threads.
+- ``"embreex"``: the ``embreex`` package, imported only when such a scene is made (without
+  it that raises an ImportError that says so). Its mesh construction reads the triangles
+  one element at a time (about 4 us a triangle: 80 ms for those 20k) and its ``run`` holds
+  the GIL (two threads trace no faster than one), so both cores are used by a helper
+  process that traces half of the points (``workers=2``).
+
+Both give the same answers (a test traces the same rays with both). The rays of all pairs
+are made by one kernel (:func:`lighting._kernels.shadow_rays`).
 """
 
 from __future__ import annotations
@@ -24,6 +33,9 @@ _WORKER_SCENES: dict = {}  # in the helper process: scene id -> embree scene
 _SENT_SCENE = 0  # in this process: the scene id the helper holds
 
 
+BACKENDS = ("open3d", "embreex")
+
+
 def import_embree():
     """The embreex modules (rtcore_scene, mesh_construction), or a clear ImportError."""
     try:
@@ -36,11 +48,42 @@ def import_embree():
     return rtcore_scene, TriangleMesh
 
 
-def _build(triangles: np.ndarray):
+def _build(triangles: np.ndarray, backend: str):
+    """The backend's scene of (T, 3, 3) float32 C-contiguous triangles."""
+    if backend == "open3d":
+        from hull._optional import import_open3d
+
+        o3d = import_open3d()
+        scene = o3d.t.geometry.RaycastingScene()
+        vertices = triangles.reshape(-1, 3)
+        faces = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+        scene.add_triangles(o3d.core.Tensor.from_numpy(vertices), o3d.core.Tensor.from_numpy(faces))
+        return scene
     rtcore_scene, TriangleMesh = import_embree()
     scene = rtcore_scene.EmbreeScene()
-    TriangleMesh(scene, np.ascontiguousarray(triangles, np.float32))
+    TriangleMesh(scene, triangles)
     return scene
+
+
+def _tracer(scene, backend: str, threads: int = 1):
+    """``trace(rays (M, 6) float32) -> (M,) bool``: is each ray blocked?"""
+    if backend == "open3d":
+        from hull._optional import import_open3d
+
+        o3d = import_open3d()
+
+        def trace(rays):
+            tensor = o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays))
+            return scene.test_occlusions(tensor, nthreads=threads).numpy()
+
+        return trace
+
+    def trace(rays):
+        o = np.ascontiguousarray(rays[:, :3])
+        d = np.ascontiguousarray(rays[:, 3:])
+        return scene.run(o, d, query="OCCLUDED") != -1
+
+    return trace
 
 
 def _check_points(name: str, arr, n: int | None = None) -> np.ndarray:
@@ -54,9 +97,10 @@ def _check_points(name: str, arr, n: int | None = None) -> np.ndarray:
 
 
 def disc_triangles(centers, normals, radii, segments: int = 6) -> np.ndarray:
-    """Oriented discs as triangle fans: (N * segments, 3, 3) float32.
+    """Oriented discs as polygons: (N * (segments - 2), 3, 3) float32 triangles.
 
-    Each disc becomes a regular polygon of ``segments`` sides with the disc's area.
+    Each disc becomes a regular polygon of ``segments`` sides with the disc's area, cut into
+    ``segments - 2`` triangles that share its first corner (a square is two triangles).
 
     Parameters
     ----------
@@ -79,14 +123,14 @@ def disc_triangles(centers, normals, radii, segments: int = 6) -> np.ndarray:
     e2 = np.cross(n, e1)
     # Polygon with the disc's area: (s / 2) R^2 sin(2 pi / s) = pi r^2.
     rp = r * np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
-    ang = np.arange(segments + 1) * (2 * np.pi / segments)
+    ang = np.arange(segments) * (2 * np.pi / segments)
     ring = c[:, None, :] + rp[:, None, None] * (
         np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
     )
-    tri = np.empty((len(c), segments, 3, 3))
-    tri[:, :, 0] = c[:, None, :]
-    tri[:, :, 1] = ring[:, :-1]
-    tri[:, :, 2] = ring[:, 1:]
+    tri = np.empty((len(c), segments - 2, 3, 3))
+    tri[:, :, 0] = ring[:, :1]
+    tri[:, :, 1] = ring[:, 1:-1]
+    tri[:, :, 2] = ring[:, 2:]
     return tri.reshape(-1, 3, 3).astype(np.float32)
 
 
@@ -97,22 +141,27 @@ class ShadowScene:
     ----------
     triangles : (T, 3, 3) float
         Triangle vertices, world, metres.
+    backend : {"open3d", "embreex"}
+        How Embree is reached (module docstring); default ``"open3d"``.
     """
 
-    def __init__(self, triangles):
+    def __init__(self, triangles, backend: str = "open3d"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
         tri = np.asarray(triangles, np.float32)
         if tri.ndim != 3 or tri.shape[1:] != (3, 3) or len(tri) == 0:
             raise ValueError(f"triangles: expected shape (T, 3, 3) with T >= 1, got {tri.shape}")
         if not np.all(np.isfinite(tri)):
             raise ValueError("triangles: expected finite vertices, got NaN or Inf")
         self.triangles = np.ascontiguousarray(tri)
-        self._scene = _build(self.triangles)
+        self.backend = backend
+        self._scene = _build(self.triangles, backend)
         self._id = next(_SCENE_IDS)
         lo, hi = self.triangles.reshape(-1, 3).min(0), self.triangles.reshape(-1, 3).max(0)
         self.diagonal = float(np.linalg.norm(hi - lo))
 
     @classmethod
-    def from_mesh(cls, vertices, faces) -> ShadowScene:
+    def from_mesh(cls, vertices, faces, backend: str = "open3d") -> ShadowScene:
         """From a mesh: vertices (V, 3) float, faces (F, 3) int."""
         v = _check_points("vertices", vertices)
         f = np.asarray(faces)
@@ -120,24 +169,26 @@ class ShadowScene:
             raise ValueError(f"faces: expected an (F, 3) integer array, got {f.dtype} {f.shape}")
         if len(f) and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError(f"faces: indices must be in [0, {len(v)}), got {f.min()}..{f.max()}")
-        return cls(v[f])
+        return cls(v[f], backend)
 
     @classmethod
-    def from_discs(cls, centers, normals, radii, segments: int = 6) -> ShadowScene:
+    def from_discs(
+        cls, centers, normals, radii, segments: int = 6, backend: str = "open3d"
+    ) -> ShadowScene:
         """From oriented discs (surfels); see :func:`disc_triangles`."""
-        return cls(disc_triangles(centers, normals, radii, segments))
+        return cls(disc_triangles(centers, normals, radii, segments), backend)
 
     def occluded(self, origins, directions) -> np.ndarray:
         """(R,) bool: does the ray from each origin along its unit direction hit the scene?"""
-        o = np.ascontiguousarray(origins, np.float32)
-        d = np.ascontiguousarray(directions, np.float32)
+        o = np.asarray(origins, np.float32)
+        d = np.asarray(directions, np.float32)
         if o.shape != d.shape or o.ndim != 2 or o.shape[1] != 3:
             raise ValueError(
                 f"origins, directions: expected two (R, 3) arrays, got {o.shape} and {d.shape}"
             )
         if len(o) == 0:
             return np.zeros(0, bool)
-        return self._scene.run(o, d, query="OCCLUDED") != -1
+        return _tracer(self._scene, self.backend)(np.concatenate([o, d], axis=1))
 
     def light_visibility(
         self,
@@ -147,7 +198,7 @@ class ShadowScene:
         *,
         bias: float | None = None,
         workers: int = 2,
-        batch: int = 1 << 20,
+        batch: int = 1 << 21,
     ) -> np.ndarray:
         """Which lights reach which points.
 
@@ -161,9 +212,11 @@ class ShadowScene:
             Ray origins are pushed this far along the normal (metres; default 1e-4 of the
             scene's bounding-box diagonal) against self-shadowing.
         workers : int
-            1: trace here; 2: a helper process traces half the points at the same time.
+            Cores that trace: threads of the ``"open3d"`` backend (>= 1); with
+            ``"embreex"``, 1 traces here and 2 has a helper process trace half the points
+            at the same time.
         batch : int
-            Rays traced per call (memory bound).
+            Rays traced per call (memory bound: 32 bytes a ray).
 
         Returns
         -------
@@ -173,56 +226,57 @@ class ShadowScene:
         p = _check_points("points", points)
         n = _check_points("normals", normals, len(p))
         ld = _check_points("light_dirs", light_dirs)
-        if workers not in (1, 2):
-            raise ValueError(f"workers: expected 1 or 2, got {workers}")
+        if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
+            raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+        if self.backend == "embreex" and workers > 2:
+            raise ValueError(f"workers: the embreex backend takes 1 or 2, got {workers}")
         b = 1e-4 * self.diagonal if bias is None else float(bias)
         origins = (p + b * n).astype(np.float32)
         n32 = n.astype(np.float32)
         ld32 = ld.astype(np.float32)
+        if self.backend == "open3d":
+            trace = _tracer(self._scene, "open3d", int(workers))
+            return _visibility(trace, origins, n32, ld32, batch)
+        trace = _tracer(self._scene, "embreex")
         if workers == 1 or len(p) < 4096:
-            return _visibility(self._scene, origins, n32, ld32, batch)
+            return _visibility(trace, origins, n32, ld32, batch)
         global _SENT_SCENE
         half = len(p) // 2
         helper = _pool()
         send = None if _SENT_SCENE == self._id else self.triangles
         helper.send(self._id, send, origins[half:], n32[half:], ld32, batch)
         _SENT_SCENE = self._id
-        first = _visibility(self._scene, origins[:half], n32[:half], ld32, batch)
+        first = _visibility(trace, origins[:half], n32[:half], ld32, batch)
         packed, shape = helper.receive()
         second = np.unpackbits(packed, count=shape[0] * shape[1]).reshape(shape).astype(bool)
         return np.concatenate([first, second])
 
 
-def _visibility(scene, origins, normals, light_dirs, batch) -> np.ndarray:
+def _visibility(trace, origins, normals, light_dirs, batch) -> np.ndarray:
+    """(N, K) bool: lights above each point's surface whose ray ``trace`` finds free."""
+    from ._kernels import shadow_rays
+
     n_pts, k = len(origins), len(light_dirs)
     vis = np.zeros((n_pts, k), bool)
     if n_pts == 0 or k == 0:
         return vis
     step = max(1, batch // k)
     for i in range(0, n_pts, step):
-        o = origins[i : i + step]
-        up = (normals[i : i + step] @ light_dirs.T) > 0
-        pi, li = np.nonzero(up)
-        if len(pi) == 0:
-            continue
-        hit = scene.run(
-            np.ascontiguousarray(o[pi]), np.ascontiguousarray(light_dirs[li]), query="OCCLUDED"
-        )
-        blk = up.copy()
-        blk[pi, li] = hit == -1
-        vis[i : i + step] = blk
+        rays, pairs = shadow_rays(origins[i : i + step], normals[i : i + step], light_dirs)
+        if len(rays):
+            vis[i : i + step].reshape(-1)[pairs] = ~trace(rays)
     return vis
 
 
 def _worker_visibility(scene_id, triangles, origins, normals, light_dirs, batch):
-    """Runs in the helper process; keeps the most recent scene built."""
+    """Runs in the helper process (embreex backend); keeps the most recent scene built."""
     scene = _WORKER_SCENES.get(scene_id)
     if scene is None:
         if triangles is None:
             raise RuntimeError(f"shadow helper: scene {scene_id} was never sent")
         _WORKER_SCENES.clear()
-        scene = _WORKER_SCENES[scene_id] = _build(triangles)
-    vis = _visibility(scene, origins, normals, light_dirs, batch)
+        scene = _WORKER_SCENES[scene_id] = _build(triangles, "embreex")
+    vis = _visibility(_tracer(scene, "embreex"), origins, normals, light_dirs, batch)
     return np.packbits(vis), vis.shape
 
 

@@ -14,8 +14,9 @@ Timings (medians after warm-up, numba compiled, 2 cores):
   for exponent 32.
 - ``lighting/ball_track``: tracking the ball in the next frame (it moves by a pixel).
 - ``lighting/shadows_512_64``: occlusion rays for 512x512 ground-plane points x 64 lights
-  under an 80k-triangle sphere, both cores; metric ``lighting/shadow_mrays_per_s`` (and
-  ``..._1core``).
+  under an 80k-triangle sphere, both cores, Open3D's Embree; metric
+  ``lighting/shadow_mrays_per_s`` (and ``..._1core``; ``..._embreex``: the embreex backend
+  with its helper process).
 
 Accuracy metrics (real probes from ../shared/data/real/probes; skipped when absent):
 
@@ -203,12 +204,7 @@ def _bench_shadows(bench, quick: bool) -> None:
     except ImportError as e:
         bench.echo(f"lighting/shadows: skipped ({e})")
         return
-    try:
-        mesh = trimesh.creation.icosphere(subdivisions=6, radius=0.5)
-        scene = ShadowScene.from_mesh(mesh.vertices, mesh.faces)
-    except ImportError as e:
-        bench.echo(f"lighting/shadows: skipped ({e})")
-        return
+    mesh = trimesh.creation.icosphere(subdivisions=6, radius=0.5)
     rng = np.random.default_rng(1)
     side = 128 if quick else 512
     n = side * side
@@ -217,10 +213,20 @@ def _bench_shadows(bench, quick: bool) -> None:
     ld = rng.normal(size=(64, 3))
     ld[:, 1] = np.abs(ld[:, 1]) + 0.05  # all above the ground: every pair is traced
     ld /= np.linalg.norm(ld, axis=1, keepdims=True)
-    for workers, suffix in ((2, ""), (1, "_1core")):
+    name = f"lighting/shadows_{side}_64"
+    for backend, workers, suffix in (
+        ("open3d", 2, ""),
+        ("open3d", 1, "_1core"),
+        ("embreex", 2, "_embreex"),
+    ):
+        try:
+            scene = ShadowScene.from_mesh(mesh.vertices, mesh.faces, backend)
+        except ImportError as e:
+            bench.echo(f"{name}{suffix}: skipped ({e})")
+            continue
         entry = bench.measure(
-            f"lighting/shadows_512_64{suffix}" if not quick else f"lighting/shadows_128_64{suffix}",
-            lambda w=workers: scene.light_visibility(pts, nrm, ld, workers=w),
+            f"{name}{suffix}",
+            lambda s=scene, w=workers: s.light_visibility(pts, nrm, ld, workers=w),
             repeats=3,
             warmup=1,
         )

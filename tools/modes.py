@@ -52,7 +52,7 @@ class PipelineConfig:
     render : RenderConfig
     material : Material
     shadows : bool
-        Embree shadow rays (needs ``embreex``).
+        Embree shadow rays (:class:`lighting.shadows.ShadowScene`, through Open3D).
     feather_px : float
         The relit object's outline fades into the background over this many pixels
         (:func:`splat.render.feather_outline`; default 3, the quality preset 1; 0 for a

@@ -1,16 +1,25 @@
-"""Embree shadow rays and shadowed shading."""
+"""Embree shadow rays (both backends) and shadowed shading."""
 
 import sys
 
 import numpy as np
 import pytest
 
-from lighting._reference import shade_visible_reference
+from lighting._kernels import shadow_rays
+from lighting._reference import shade_visible_reference, shadow_rays_reference
 from lighting.lights import LightSet, Material
 from lighting.shading import shade
+from lighting.shadows import BACKENDS, ShadowScene, disc_triangles, shutdown_workers
 
-embreex = pytest.importorskip("embreex")
-from lighting.shadows import ShadowScene, disc_triangles, shutdown_workers  # noqa: E402
+
+def _skip_without(backend):
+    pytest.importorskip("embreex" if backend == "embreex" else "open3d")
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request):
+    _skip_without(request.param)
+    return request.param
 
 
 def _octahedron(r=0.5):
@@ -36,9 +45,9 @@ def _expected(points, light_dirs, r_in):
     return dist < r_in, dist > 0.5
 
 
-def test_mesh_occlusion_against_bounding_spheres():
+def test_mesh_occlusion_against_bounding_spheres(backend):
     v, f = _octahedron()
-    scene = ShadowScene.from_mesh(v, f)
+    scene = ShadowScene.from_mesh(v, f, backend)
     rng = np.random.default_rng(0)
     pts, nrm = _ground(500, rng)
     ld = rng.normal(size=(16, 3))
@@ -51,18 +60,18 @@ def test_mesh_occlusion_against_bounding_spheres():
     assert vis[free].all()
 
 
-def test_lights_below_the_surface_are_not_visible():
+def test_lights_below_the_surface_are_not_visible(backend):
     v, f = _octahedron()
-    scene = ShadowScene.from_mesh(v, f)
+    scene = ShadowScene.from_mesh(v, f, backend)
     vis = scene.light_visibility(
         [[3.0, 0, 0]], [[1.0, 0, 0]], [[-1.0, 0, 0], [0, 1.0, 0], [1.0, 0, 0]]
     )
     np.testing.assert_array_equal(vis, [[False, False, True]])
 
 
-def test_two_workers_give_the_same_answer():
+def test_two_workers_give_the_same_answer(backend):
     v, f = _octahedron()
-    scene = ShadowScene.from_mesh(v, f)
+    scene = ShadowScene.from_mesh(v, f, backend)
     rng = np.random.default_rng(1)
     pts, nrm = _ground(6000, rng)
     ld = rng.normal(size=(8, 3))
@@ -78,20 +87,27 @@ def test_two_workers_give_the_same_answer():
     np.testing.assert_array_equal(one, again)
 
 
-def test_discs_cast_shadows_and_keep_their_area():
-    tri = disc_triangles([[0.0, 0, 0]], [[0.0, 1, 0]], 0.3, segments=6)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    assert area.sum() == pytest.approx(np.pi * 0.09, rel=1e-5)
-    scene = ShadowScene.from_discs([[0.0, 0, 0]], [[0.0, 1, 0]], 0.3)
+def test_discs_cast_shadows_and_keep_their_area(backend):
+    for segments in (3, 4, 6):
+        tri = disc_triangles([[0.0, 0, 0]], [[0.0, 1, 0]], 0.3, segments=segments)
+        assert tri.shape == (segments - 2, 3, 3)
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        # float32 corners: the area to 1e-5
+        assert area.sum() == pytest.approx(np.pi * 0.09, rel=1e-5)
+        # every corner on the polygon's circle, in the disc's plane
+        assert np.allclose(tri[..., 1], 0.0)
+        rp = 0.3 * np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
+        assert np.allclose(np.linalg.norm(tri, axis=-1), rp, rtol=1e-6)
+    scene = ShadowScene.from_discs([[0.0, 0, 0]], [[0.0, 1, 0]], 0.3, backend=backend)
     vis = scene.light_visibility([[0.0, -1, 0], [1.0, -1, 0]], [[0.0, 1, 0]] * 2, [[0.0, 1, 0]])
     np.testing.assert_array_equal(vis[:, 0], [False, True])
 
 
-def test_surfels_do_not_shadow_themselves():
+def test_surfels_do_not_shadow_themselves(backend):
     rng = np.random.default_rng(2)
     c = np.stack([rng.uniform(-1, 1, 200), np.zeros(200), rng.uniform(-1, 1, 200)], axis=1)
     n = np.tile([0.0, 1.0, 0.0], (200, 1))
-    scene = ShadowScene.from_discs(c, n, 0.08)
+    scene = ShadowScene.from_discs(c, n, 0.08, backend=backend)
     ld = np.array([[0.3, 0.9, 0.1], [0.0, 1.0, 0.0]])
     ld /= np.linalg.norm(ld, axis=1, keepdims=True)
     assert scene.light_visibility(c, n, ld, workers=1).all()
@@ -125,6 +141,7 @@ def test_shadowed_shading_kernel_matches_reference():
 
 
 def test_bad_shadow_input():
+    _skip_without("open3d")
     v, f = _octahedron()
     with pytest.raises(ValueError, match="faces: indices must be in"):
         ShadowScene.from_mesh(v, f + 10)
@@ -133,6 +150,10 @@ def test_bad_shadow_input():
     scene = ShadowScene.from_mesh(v, f)
     with pytest.raises(ValueError, match=r"normals: expected shape \(1, 3\)"):
         scene.light_visibility([[0.0, 0, 0]], [[0.0, 1, 0]] * 2, [[0.0, 1, 0]])
+    with pytest.raises(ValueError, match="workers: expected an integer >= 1, got 0"):
+        scene.light_visibility([[0.0, 0, 0]], [[0.0, 1, 0]], [[0.0, 1, 0]], workers=0)
+    with pytest.raises(ValueError, match="backend: expected one of open3d, embreex, got 'optix'"):
+        ShadowScene.from_mesh(v, f, "optix")
     n = np.zeros((2, 3), np.float32)
     with pytest.raises(ValueError, match=r"visibility: expected shape \(2, 1\)"):
         shade(
@@ -148,4 +169,40 @@ def test_missing_embreex_fails_clearly(monkeypatch):
     monkeypatch.delitem(sys.modules, "embreex.mesh_construction", raising=False)
     v, f = _octahedron()
     with pytest.raises(ImportError, match="shadow rays need the optional package 'embreex'"):
-        shadows.ShadowScene.from_mesh(v, f)
+        shadows.ShadowScene.from_mesh(v, f, "embreex")
+
+
+def test_both_backends_block_the_same_rays():
+    """Embree behind either binding: the same rays blocked on a disc scene of 3000 surfels
+    around a sphere, traced from a ground plane and from the surfels themselves."""
+    _skip_without("embreex")
+    _skip_without("open3d")
+    rng = np.random.default_rng(4)
+    c = rng.normal(size=(3000, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    scenes = [ShadowScene.from_discs(c * 0.5, c, 0.03, segments=4, backend=b) for b in BACKENDS]
+    pts, nrm = _ground(2000, rng)
+    pts, nrm = np.concatenate([pts, c * 0.5]), np.concatenate([nrm, c])
+    ld = rng.normal(size=(24, 3))
+    ld /= np.linalg.norm(ld, axis=1, keepdims=True)
+    vis = [s.light_visibility(pts, nrm, ld, bias=0.02, workers=1) for s in scenes]
+    assert 0.1 < vis[0].mean() < 0.9  # both blocked and free pairs
+    np.testing.assert_array_equal(vis[0], vis[1])
+
+
+def test_shadow_rays_kernel_matches_reference():
+    rng = np.random.default_rng(5)
+    o = rng.normal(size=(400, 3)).astype(np.float32)
+    n = rng.normal(size=(400, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ld = rng.normal(size=(13, 3)).astype(np.float32)
+    ld /= np.linalg.norm(ld, axis=1, keepdims=True)
+    n[0] = [1, 0, 0]
+    ld[0] = [0, 1, 0]  # n . l == 0 exactly: not above the surface
+    rays, pairs = shadow_rays(o, n, ld)
+    want_rays, want_pairs = shadow_rays_reference(o, n, ld)
+    np.testing.assert_array_equal(pairs, want_pairs)
+    np.testing.assert_array_equal(rays, want_rays)
+    assert 0 not in pairs
+    empty_rays, empty_pairs = shadow_rays(o[:0], n[:0], ld)
+    assert empty_rays.shape == (0, 6) and empty_pairs.shape == (0,)
