@@ -57,6 +57,7 @@ def reference_relit(
     *,
     env_height: int = 32,
     background=(0.0, 0.0, 0.0),
+    shadows: bool = False,
 ) -> np.ndarray:
     """The exact relit image of the virtual view at ``frame``.
 
@@ -72,6 +73,9 @@ def reference_relit(
         texels, each one light (32: 2048 lights).
     background : (3,) float
         Linear RGB outside the object.
+    shadows : bool
+        Lights the true object blocks do not reach a point (:func:`true_mesh`; rays start
+        :data:`SHADOW_BIAS_M` off the surface). The ambient term is not shadowed.
 
     Returns
     -------
@@ -93,10 +97,54 @@ def reference_relit(
     v_world = view @ R
     out = np.empty(gt.depth.shape + (3,), np.float32)
     out[:] = np.asarray(background, np.float32)
+    visibility = None
+    if shadows:
+        from lighting.shadows import ShadowScene
+
+        vertices, faces = true_mesh(dataset, frame)
+        p_world = (p_cam - np.asarray(cam.t, np.float64).reshape(3)) @ R
+        visibility = ShadowScene.from_mesh(vertices, faces).light_visibility(
+            p_world, n_world, lights.directions, bias=SHADOW_BIAS_M
+        )
     out[m] = shade(
-        n_world.astype(np.float32), v_world.astype(np.float32), gt.albedo[m], lights, material
+        n_world.astype(np.float32),
+        v_world.astype(np.float32),
+        gt.albedo[m],
+        lights,
+        material,
+        visibility=visibility,
     )
     return out
+
+
+# Shadow rays of the reference start 1 mm off the true surface: the normals are interpolated
+# over 2-4 mm faces, and a ray toward a light at a grazing angle would otherwise hit the
+# face it starts on.
+SHADOW_BIAS_M = 1e-3
+
+
+def true_mesh(dataset: Dataset, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """The synthetic object of ``frame`` as one world-space mesh, from the data set's recipe.
+
+    Returns
+    -------
+    vertices : (V, 3) float64, metres
+    faces : (F, 3) int64
+    """
+    from .generate import frame_time
+    from .recipe import RecipeError, recipe_from_dict
+    from .scenes import build_scene
+
+    source = str(dataset.root / "dataset.json")
+    if "recipe" not in dataset.manifest:
+        raise ValueError(f"{source}: the data set has no recipe to rebuild its object from")
+    try:
+        recipe = recipe_from_dict(dataset.manifest["recipe"], source)
+    except RecipeError as e:
+        raise ValueError(f"{source}: its recipe does not load: {e}") from None
+    model = build_scene(recipe.scene, recipe.motion)
+    mesh = model.world_mesh(model.poses(frame_time(recipe, frame)))
+    return mesh.vertices, mesh.faces
 
 
 # ------------------------------------------------------------------------------ metrics

@@ -929,7 +929,7 @@ def shade_points_visible(
 
 
 @nb.njit(parallel=True, cache=True)
-def shadow_rays(origins, normals, light_dirs):
+def shadow_rays(origins, normals, light_dirs, start):
     """The shadow rays of every point toward every light above its surface.
 
     Parameters
@@ -938,12 +938,15 @@ def shadow_rays(origins, normals, light_dirs):
         Ray origins (world, metres; already pushed off the surface) and unit normals.
     light_dirs : (K, 3) float32
         Unit directions toward the lights.
+    start : float32
+        Each ray starts this far along its direction from its point (metres).
 
     Returns
     -------
     rays : (M, 6) float32
-        ``[origin, direction]`` of each pair with ``n . l > 0`` (the dot product summed
-        x, y, z in float32), points in order and, per point, lights in order.
+        ``[origin + start * direction, direction]`` of each pair with ``n . l > 0`` (the
+        dot product summed x, y, z in float32), points in order and, per point, lights in
+        order.
     pairs : (M,) int64
         ``i * K + k`` of each ray: its place in a flat (N, K) visibility map.
     """
@@ -967,7 +970,7 @@ def shadow_rays(origins, normals, light_dirs):
             d = d + normals[i, 2] * light_dirs[j, 2]
             if d > 0:
                 for q in range(3):
-                    rays[r, q] = origins[i, q]
+                    rays[r, q] = origins[i, q] + start * light_dirs[j, q]
                     rays[r, 3 + q] = light_dirs[j, q]
                 pairs[r] = i * k + j
                 r += 1

@@ -257,7 +257,7 @@ def detection_gray_hdr_reference(frame, scale_stride):
     return (x / (1.0 + x)).astype(np.float32)
 
 
-def shadow_rays_reference(origins, normals, light_dirs):
+def shadow_rays_reference(origins, normals, light_dirs, start=0.0):
     """Twin of :func:`lighting._kernels.shadow_rays`: ``(rays (M, 6) float32, pairs (M,))``."""
     o = np.asarray(origins, np.float32)
     n = np.asarray(normals, np.float32)
@@ -268,5 +268,6 @@ def shadow_rays_reference(origins, normals, light_dirs):
             d = np.float32(n[i, 0] * ld[j, 0]) + np.float32(n[i, 1] * ld[j, 1])
             up[i, j] = np.float32(d + np.float32(n[i, 2] * ld[j, 2])) > 0
     pi, li = np.nonzero(up)
-    rays = np.concatenate([o[pi], ld[li]], axis=1).astype(np.float32)
+    s = np.float32(start)
+    rays = np.concatenate([o[pi] + s * ld[li], ld[li]], axis=1).astype(np.float32)
     return rays, (pi * len(ld) + li).astype(np.int64)

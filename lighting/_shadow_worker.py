@@ -1,7 +1,7 @@
 """The shadow-ray helper process (``python -m lighting._shadow_worker``).
 
 Reads length-prefixed pickled requests ``(scene_id, triangles or None, origins, normals,
-light_dirs, batch)`` from standard input and writes ``(ok, result)`` replies to standard
+light_dirs, start, batch)`` from standard input and writes ``(ok, result)`` replies to standard
 output, until standard input closes. Started by :mod:`lighting.shadows`; not for direct use.
 """
 

@@ -197,6 +197,7 @@ class ShadowScene:
         light_dirs,
         *,
         bias: float | None = None,
+        start: float = 0.0,
         workers: int = 2,
         batch: int = 1 << 21,
     ) -> np.ndarray:
@@ -211,6 +212,9 @@ class ShadowScene:
         bias : float, optional
             Ray origins are pushed this far along the normal (metres; default 1e-4 of the
             scene's bounding-box diagonal) against self-shadowing.
+        start : float
+            Each ray starts this far along its direction from its (pushed) origin, metres
+            (default 0): occluders nearer than that along the ray are not seen.
         workers : int
             Cores that trace: threads of the ``"open3d"`` backend (>= 1); with
             ``"embreex"``, 1 traces here and 2 has a helper process trace half the points
@@ -231,28 +235,30 @@ class ShadowScene:
         if self.backend == "embreex" and workers > 2:
             raise ValueError(f"workers: the embreex backend takes 1 or 2, got {workers}")
         b = 1e-4 * self.diagonal if bias is None else float(bias)
+        if not (np.isfinite(start) and start >= 0):
+            raise ValueError(f"start: expected a distance >= 0 in metres, got {start!r}")
         origins = (p + b * n).astype(np.float32)
         n32 = n.astype(np.float32)
         ld32 = ld.astype(np.float32)
         if self.backend == "open3d":
             trace = _tracer(self._scene, "open3d", int(workers))
-            return _visibility(trace, origins, n32, ld32, batch)
+            return _visibility(trace, origins, n32, ld32, start, batch)
         trace = _tracer(self._scene, "embreex")
         if workers == 1 or len(p) < 4096:
-            return _visibility(trace, origins, n32, ld32, batch)
+            return _visibility(trace, origins, n32, ld32, start, batch)
         global _SENT_SCENE
         half = len(p) // 2
         helper = _pool()
         send = None if _SENT_SCENE == self._id else self.triangles
-        helper.send(self._id, send, origins[half:], n32[half:], ld32, batch)
+        helper.send(self._id, send, origins[half:], n32[half:], ld32, start, batch)
         _SENT_SCENE = self._id
-        first = _visibility(trace, origins[:half], n32[:half], ld32, batch)
+        first = _visibility(trace, origins[:half], n32[:half], ld32, start, batch)
         packed, shape = helper.receive()
         second = np.unpackbits(packed, count=shape[0] * shape[1]).reshape(shape).astype(bool)
         return np.concatenate([first, second])
 
 
-def _visibility(trace, origins, normals, light_dirs, batch) -> np.ndarray:
+def _visibility(trace, origins, normals, light_dirs, start, batch) -> np.ndarray:
     """(N, K) bool: lights above each point's surface whose ray ``trace`` finds free."""
     from ._kernels import shadow_rays
 
@@ -262,13 +268,15 @@ def _visibility(trace, origins, normals, light_dirs, batch) -> np.ndarray:
         return vis
     step = max(1, batch // k)
     for i in range(0, n_pts, step):
-        rays, pairs = shadow_rays(origins[i : i + step], normals[i : i + step], light_dirs)
+        rays, pairs = shadow_rays(
+            origins[i : i + step], normals[i : i + step], light_dirs, np.float32(start)
+        )
         if len(rays):
             vis[i : i + step].reshape(-1)[pairs] = ~trace(rays)
     return vis
 
 
-def _worker_visibility(scene_id, triangles, origins, normals, light_dirs, batch):
+def _worker_visibility(scene_id, triangles, origins, normals, light_dirs, start, batch):
     """Runs in the helper process (embreex backend); keeps the most recent scene built."""
     scene = _WORKER_SCENES.get(scene_id)
     if scene is None:
@@ -276,7 +284,7 @@ def _worker_visibility(scene_id, triangles, origins, normals, light_dirs, batch)
             raise RuntimeError(f"shadow helper: scene {scene_id} was never sent")
         _WORKER_SCENES.clear()
         scene = _WORKER_SCENES[scene_id] = _build(triangles, "embreex")
-    vis = _visibility(_tracer(scene, "embreex"), origins, normals, light_dirs, batch)
+    vis = _visibility(_tracer(scene, "embreex"), origins, normals, light_dirs, start, batch)
     return np.packbits(vis), vis.shape
 
 

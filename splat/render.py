@@ -99,6 +99,13 @@ class RenderConfig:
         the one with the nearest centre.
     band_rows : int
         Rows per parallel raster band (default 8).
+    shadow_start_radii : float
+        With shadows: occluders nearer than this many typical (median) surfel radii along a
+        shadow ray are not seen (default 16, ~6 cm on the demo). The hull's ridges and the
+        tilt of neighbouring discs would otherwise shadow the surface they lie on: against
+        references with the true object's shadows the demo's quality mode scores 28.1 dB
+        with 0, 29.3 dB with 16, and its mean shadow factor on a frame whose hull is good
+        is then the truth's (0.958 against 0.949).
     """
 
     mode: str = "ewa"
@@ -111,6 +118,7 @@ class RenderConfig:
     prefilter_px: float = 0.71
     blend_tolerance: float = 1.0
     band_rows: int = 8
+    shadow_start_radii: float = 16.0
 
     def __post_init__(self):
         if self.mode not in RENDER_MODES:
@@ -126,7 +134,7 @@ class RenderConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"RenderConfig.{name}: expected a finite value > 0, got {v}")
-        for name in ("prefilter_px", "blend_tolerance"):
+        for name in ("prefilter_px", "blend_tolerance", "shadow_start_radii"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"RenderConfig.{name}: expected a finite value >= 0, got {v}")
@@ -310,11 +318,16 @@ def render_surfels(
             z = depth.reshape(-1)[g_i].astype(np.float64)
             p_cam = np.stack([u, v, np.ones_like(u)], axis=1) @ kinv.T * z[:, None]
             p_world = (p_cam - t) @ R
-            # Start rays two typical surfel radii off the surface: the discs around a pixel
-            # tilt with the surface's curvature and would shadow it at grazing lights.
-            bias = 2.0 * float(np.median(surfels.radii))
+            # Start rays two typical surfel radii off the surface (the discs around a pixel
+            # tilt with the surface's curvature and would shadow it at grazing lights), and
+            # look for occluders only beyond cfg.shadow_start_radii along them.
+            r_typical = float(np.median(surfels.radii))
             visibility = shadows.light_visibility(
-                p_world, g_n @ R.astype(np.float32), lights.directions, bias=bias
+                p_world,
+                g_n @ R.astype(np.float32),
+                lights.directions,
+                bias=2.0 * r_typical,
+                start=cfg.shadow_start_radii * r_typical,
             )
         if lights.sh is None and lights.glossy is None:
             # point lights only: rotate the few lights into camera space instead of every

@@ -22,7 +22,10 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   (what an exact outline would leave: the rest is the surface's error), and
   ``pipeline/fast_normal_err_median_deg`` the fast mode's normals against the true ones.
   ``pipeline/psnr_quality_mean`` and ``pipeline/psnr_quality_no_photo_mean``: quality mode
-  on every sixth frame, with and without its photo-consistent outline. The same fast-mode
+  on every sixth frame, with and without its photo-consistent outline, against references
+  that hold the true object's shadows (``shadows=True`` of
+  :func:`~datasets_synth.evaluate.reference_relit`); ``..._unshadowed_ref_mean`` against the
+  fast mode's references, which have none. The same fast-mode
   figures on a sphere in the demo's rig, whose visual hull is nearly its own shape:
   ``pipeline/psnr_fast_sphere_mean``, ``pipeline/sphere_mask_iou`` and
   ``pipeline/psnr_fast_sphere_true_outline_mean``.
@@ -259,19 +262,31 @@ def run(bench, quick: bool) -> None:
         )
         bench.metric("pipeline/psnr_fast_true_outline_mean", float(np.mean(outlined)), "dB")
 
-        # quality mode against the same references, with and without its photo-consistent
-        # outline (the references have no shadows: the quality mode's shadows count as error)
+        # quality mode, with and without its photo-consistent outline, against references
+        # with the true object's shadows (the quality mode renders shadows), and against the
+        # fast mode's references without them
+        quality_frames = frames[:: 24 if quick else 6]
+        shadowed = {
+            f.index: reference_relit(ds, f.index, preset("quality").material, shadows=True)
+            for f in quality_frames
+        }
         for key, cfg in (
             ("psnr_quality_mean", preset("quality")),
             ("psnr_quality_no_photo_mean", dataclasses.replace(preset("quality"), photo=None)),
         ):
             pipe = Pipeline(ds.virtual_camera, probe.camera, cfg)
-            scores = []
-            for frame in frames[:: 24 if quick else 6]:
+            scores, unshadowed = [], []
+            for frame in quality_frames:
                 result = pipe.process(frame)
+                scores.append(compare(result.image * exposure, shadowed[frame.index] * exposure)[0])
                 ref = reference_relit(ds, frame.index, cfg.material)
-                scores.append(compare(result.image * exposure, ref * exposure)[0])
+                unshadowed.append(compare(result.image * exposure, ref * exposure)[0])
             bench.metric(f"pipeline/{key}", float(np.mean(scores)), "dB")
+            bench.metric(
+                f"pipeline/{key.replace('_mean', '_unshadowed_ref_mean')}",
+                float(np.mean(unshadowed)),
+                "dB",
+            )
         bench.metric(
             "pipeline/fast_normal_err_median_deg", float(np.median(np.concatenate(angles))), "deg"
         )

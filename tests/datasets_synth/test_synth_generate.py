@@ -24,6 +24,7 @@ from hull.dataset import (
     verify_dataset,
 )
 from lighting.hdr_io import read_exr
+from lighting.lights import Material
 
 
 @pytest.fixture(scope="module")
@@ -248,3 +249,44 @@ def test_sensor_noise_is_seeded_by_recipe_and_frame(tmp_path):
     assert abs(diff[unclipped].std() - 2.0) < 0.3
     with pytest.raises(ValueError, match="frame_index"):
         generate_frame(noisy, 3, tmp_path / "d")
+
+
+def test_true_mesh_is_the_frames_object(tiny_root):
+    """Rays of the virtual view meet the rebuilt mesh at the ground-truth depth."""
+    from datasets_synth.evaluate import read_ground_truth, true_mesh
+    from hull._optional import import_open3d
+
+    o3d = import_open3d()
+    ds = Dataset(tiny_root)
+    cam = ds.virtual_camera
+    for frame in (0, ds.num_frames - 1):
+        gt = read_ground_truth(ds, frame)
+        vertices, faces = true_mesh(ds, frame)
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(
+            o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
+        )
+        ys, xs = np.nonzero(gt.mask)
+        origin, dirs = cam.pixel_rays(np.stack([xs, ys], axis=1).astype(np.float64))
+        rays = np.concatenate([np.broadcast_to(origin, dirs.shape), dirs], axis=1)
+        t = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
+        z = t * (dirs @ np.asarray(cam.R)[2])
+        err = np.abs(z - gt.depth[ys, xs])
+        # float32 rays and depths of a ~4 m view: 1e-4 m; a few mask pixels whose rays graze
+        # past the mesh got their depth from a neighbour (ground_truth's fill)
+        assert np.mean(err < 1e-4) > 0.99
+
+
+def test_shadowed_reference_only_darkens(tiny_root):
+    from datasets_synth.evaluate import reference_relit
+
+    ds = Dataset(tiny_root)
+    mat = Material(diffuse=1.0, specular=0.15, shininess=24.0)
+    lit = reference_relit(ds, 1, mat, env_height=16)
+    shadowed = reference_relit(ds, 1, mat, env_height=16, shadows=True)
+    # float32 sums of the same lights, some dropped: never brighter beyond rounding
+    assert np.all(shadowed <= lit * (1 + 1e-5) + 1e-7)
+    on = lit.max(axis=-1) > 0
+    darker = (lit - shadowed).max(axis=-1) > 0.05 * lit.max(axis=-1)
+    # the humanoid shades itself (arms, legs) from part of the sky: some pixels lose 5 %
+    assert 0.1 < darker[on].mean() < 0.6  # 25-29 % on the three frames

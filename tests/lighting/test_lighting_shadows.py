@@ -103,6 +103,16 @@ def test_discs_cast_shadows_and_keep_their_area(backend):
     np.testing.assert_array_equal(vis[:, 0], [False, True])
 
 
+def test_occluders_before_the_start_are_not_seen(backend):
+    # a disc 0.5 m above a point, blocking the light straight up
+    scene = ShadowScene.from_discs([[0.0, 0.5, 0]], [[0.0, 1, 0]], 0.2, backend=backend)
+    p, n, ld = [[0.0, 0, 0]], [[0.0, 1, 0]], [[0.0, 1, 0]]
+    assert not scene.light_visibility(p, n, ld, start=0.4, workers=1)[0, 0]
+    assert scene.light_visibility(p, n, ld, start=0.6, workers=1)[0, 0]
+    with pytest.raises(ValueError, match="start: expected a distance >= 0"):
+        scene.light_visibility(p, n, ld, start=-1.0)
+
+
 def test_surfels_do_not_shadow_themselves(backend):
     rng = np.random.default_rng(2)
     c = np.stack([rng.uniform(-1, 1, 200), np.zeros(200), rng.uniform(-1, 1, 200)], axis=1)
@@ -199,10 +209,12 @@ def test_shadow_rays_kernel_matches_reference():
     ld /= np.linalg.norm(ld, axis=1, keepdims=True)
     n[0] = [1, 0, 0]
     ld[0] = [0, 1, 0]  # n . l == 0 exactly: not above the surface
-    rays, pairs = shadow_rays(o, n, ld)
-    want_rays, want_pairs = shadow_rays_reference(o, n, ld)
-    np.testing.assert_array_equal(pairs, want_pairs)
-    np.testing.assert_array_equal(rays, want_rays)
-    assert 0 not in pairs
-    empty_rays, empty_pairs = shadow_rays(o[:0], n[:0], ld)
+    for start in (0.0, 0.25):
+        rays, pairs = shadow_rays(o, n, ld, np.float32(start))
+        want_rays, want_pairs = shadow_rays_reference(o, n, ld, start)
+        np.testing.assert_array_equal(pairs, want_pairs)
+        # the same float32 products and sums, unless the compiler fuses one into an FMA
+        np.testing.assert_allclose(rays, want_rays, rtol=1e-6, atol=1e-7)
+        assert 0 not in pairs
+    empty_rays, empty_pairs = shadow_rays(o[:0], n[:0], ld, np.float32(0.0))
     assert empty_rays.shape == (0, 6) and empty_pairs.shape == (0,)
