@@ -136,13 +136,39 @@ def read_png(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
     if img is None:
         raise DatasetError(f"{path}: not a readable image (corrupt or unknown format)")
-    return img if grey else np.ascontiguousarray(img[..., ::-1])
+    return img if grey else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def srgb_to_linear(image: np.ndarray) -> np.ndarray:
-    """(..., 3) uint8 sRGB -> float32 linear RGB in [0, 1] (IEC 61966-2-1)."""
-    x = np.asarray(image, dtype=np.float32) / 255.0
+def _srgb_decode(x: np.ndarray) -> np.ndarray:
+    """sRGB values in [0, 1] (float32) -> linear float32 (IEC 61966-2-1)."""
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+# (256, 1) float32: the linear value of every 8-bit sRGB code
+_SRGB_LUT = _srgb_decode(np.arange(256, dtype=np.float32) / np.float32(255.0)).reshape(256, 1)
+
+
+def srgb_to_linear(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(..., 3) uint8 sRGB -> float32 linear RGB in [0, 1] (IEC 61966-2-1).
+
+    8-bit input goes through a 256-entry table (``cv2.LUT``: the same numbers as the
+    formula, several times faster); ``out`` (float32, the input's shape, C-contiguous)
+    receives them when given. Other dtypes are read as codes 0..255 through the formula.
+    """
+    a = np.asarray(image)
+    if a.dtype != np.uint8 or a.size == 0:
+        return _srgb_decode(np.asarray(a, dtype=np.float32) / 255.0)
+    import cv2
+
+    src = np.ascontiguousarray(a).reshape(-1, 1)
+    if out is None:
+        return cv2.LUT(src, _SRGB_LUT).reshape(a.shape)
+    if out.shape != a.shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(
+            f"out: expected a C-contiguous float32 array of shape {a.shape}, got {out.dtype} {out.shape}"
+        )
+    cv2.LUT(src, _SRGB_LUT, dst=out.reshape(-1, 1))
+    return out
 
 
 def linear_to_srgb8(image: np.ndarray) -> np.ndarray:
@@ -391,12 +417,18 @@ class Dataset:
     def images(self, frame: int) -> np.ndarray:
         """(N, H, W, 3) float32 linear RGB of every camera at ``frame``."""
         self._check_frame(frame)
-        return np.stack(
-            [
-                srgb_to_linear(self._read_sized(image_path(frame, c), c))
-                for c in range(self.num_cameras)
-            ]
-        )
+        shapes = {c.shape for c in self.cameras}
+        if len(shapes) != 1:
+            return np.stack(
+                [
+                    srgb_to_linear(self._read_sized(image_path(frame, c), c))
+                    for c in range(self.num_cameras)
+                ]
+            )
+        out = np.empty((self.num_cameras, *shapes.pop(), 3), np.float32)
+        for c in range(self.num_cameras):
+            srgb_to_linear(self._read_sized(image_path(frame, c), c), out=out[c])
+        return out
 
     def masks(self, frame: int) -> np.ndarray:
         """(N, H, W) bool silhouettes of every camera at ``frame`` (True = object)."""

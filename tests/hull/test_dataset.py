@@ -199,3 +199,23 @@ def test_srgb_round_trip_is_exact_for_every_8_bit_value():
     assert lin.dtype == np.float32 and lin[0, 0, 0] == 0 and lin[-1, 0, 0] == 1
     assert np.array_equal(linear_to_srgb8(lin), v)
     assert np.all(np.diff(lin[:, 0, 0]) > 0)  # strictly increasing
+
+
+def test_srgb_table_gives_the_formulas_numbers():
+    """The 8-bit table (cv2.LUT) against IEC 61966-2-1 evaluated in float64: within one
+    float32 rounding of the float32 formula, which it reproduces exactly."""
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    x = img.astype(np.float32) / np.float32(255.0)
+    formula = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    np.testing.assert_array_equal(srgb_to_linear(img), formula)
+    x64 = img / 255.0
+    exact = np.where(x64 <= 0.04045, x64 / 12.92, ((x64 + 0.055) / 1.055) ** 2.4)
+    assert np.abs(srgb_to_linear(img) - exact).max() <= 2e-7  # a few float32 ulps below 1
+    out = np.full(img.shape, -1.0, np.float32)
+    assert srgb_to_linear(img, out=out) is out
+    np.testing.assert_array_equal(out, formula)
+    with pytest.raises(ValueError, match=r"out: expected a C-contiguous float32 array of shape"):
+        srgb_to_linear(img, out=np.empty(img.shape, np.float64))
+    # other dtypes are read as codes through the formula
+    np.testing.assert_array_equal(srgb_to_linear(img.astype(np.float64)), formula)
