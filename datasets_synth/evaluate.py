@@ -151,13 +151,16 @@ def true_mesh(dataset: Dataset, frame: int) -> tuple[np.ndarray, np.ndarray]:
 def _display(image: np.ndarray) -> np.ndarray:
     """Linear RGB -> display-referred sRGB in [0, 1] (values clipped), float64.
 
-    Encoded in float32 (half the time of float64; within 2e-7 of it), returned as float64
-    for the sums of squares that follow.
+    Through the interpolated table of :func:`hull.dataset.srgb_tables` (within 1e-7 of the
+    float64 formula, a fraction of the time of a power per sample).
     """
-    x = np.clip(np.asarray(image, np.float32), 0.0, 1.0)
-    lin = np.float32(12.92) * x
-    enc = np.float32(1.055) * np.power(x, np.float32(1 / 2.4)) - np.float32(0.055)
-    return np.where(x <= np.float32(0.0031308), lin, enc).astype(np.float64)
+    from hull._kernels import srgb_display
+    from hull.dataset import srgb_tables
+
+    x = np.ascontiguousarray(image, dtype=np.float32)
+    out = np.empty(x.shape, np.float64)
+    srgb_display(x.reshape(-1), srgb_tables()[2], out.reshape(-1))
+    return out
 
 
 def psnr(image: np.ndarray, reference: np.ndarray) -> float:

@@ -530,3 +530,17 @@ def photo_carve_reference(
                 break
         carved[y, x] = not keep
     return carved
+
+
+def srgb8_encode_reference(x: np.ndarray) -> np.ndarray:
+    """Twin of :func:`hull._kernels.srgb8_encode`: the IEC 61966-2-1 formula in float32,
+    rounded to 8 bits (NaN as 0)."""
+    x = np.clip(np.nan_to_num(np.asarray(x, np.float32), nan=0.0), 0.0, 1.0)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(y * 255.0).astype(np.uint8)
+
+
+def srgb_display_reference(x: np.ndarray) -> np.ndarray:
+    """Twin of :func:`hull._kernels.srgb_display`: the formula in float64 (NaN kept)."""
+    x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)

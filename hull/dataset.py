@@ -18,6 +18,7 @@ last, so a folder without it is not a finished data set.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -172,10 +173,60 @@ def srgb_to_linear(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarr
 
 
 def linear_to_srgb8(image: np.ndarray) -> np.ndarray:
-    """(..., 3) float linear RGB -> uint8 sRGB, values clipped to [0, 1] first."""
-    x = np.clip(np.asarray(image, dtype=np.float32), 0.0, 1.0)
+    """(..., 3) float linear RGB -> uint8 sRGB, values clipped to [0, 1] first (NaN -> 0).
+
+    The codes of the IEC 61966-2-1 formula in float32, rounded half to even, found through
+    tables (:func:`srgb_tables`) rather than a power per sample: the same numbers, about
+    ten times faster.
+    """
+    from ._kernels import srgb8_encode
+
+    x = np.ascontiguousarray(image, dtype=np.float32)
+    out = np.empty(x.shape, np.uint8)
+    start, thresholds, _ = srgb_tables()
+    srgb8_encode(x.reshape(-1), start, thresholds, out.reshape(-1))
+    return out
+
+
+def _srgb8_formula(x: np.ndarray) -> np.ndarray:
+    x = np.clip(np.asarray(x, dtype=np.float32), 0.0, 1.0)
     y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
     return np.round(y * 255.0).astype(np.uint8)
+
+
+@functools.cache
+def srgb_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tables of the sRGB encoding kernels (:mod:`hull._kernels`), made once.
+
+    Returns
+    -------
+    start_code : (65536,) uint8
+        The 8-bit code of ``k / 65536``.
+    thresholds : (257,) float32
+        The smallest float32 value of each code 1..255 (the formula is monotonic), found
+        by bisection over the float32 bit patterns of [0, 1]; ``-inf`` and ``+inf`` at
+        the ends.
+    display : (65537,) float64
+        The power piece of the encoding, ``1.055 x^(1/2.4) - 0.055`` in float64, at
+        ``k / 65536``; linearly interpolated above the linear piece (x > 0.0031308) it is
+        within 1e-7 of the formula.
+    """
+    from ._kernels import SRGB_TABLE_STEPS as n
+
+    grid = np.arange(n + 1, dtype=np.float64) / n
+    start = _srgb8_formula(grid[:n].astype(np.float32))
+    codes = np.arange(1, 256)
+    lo = np.zeros(255, np.int64)  # bits of 0.0: code 0
+    hi = np.full(255, np.float32(1.0).view(np.int32), np.int64)  # bits of 1.0: code 255
+    while np.any(hi - lo > 1):
+        mid = (lo + hi) // 2
+        up = _srgb8_formula(mid.astype(np.int32).view(np.float32)) >= codes
+        hi = np.where(up, mid, hi)
+        lo = np.where(up, lo, mid)
+    thresholds = np.concatenate([[-np.inf], hi.astype(np.int32).view(np.float32), [np.inf]]).astype(
+        np.float32
+    )
+    return start, thresholds, 1.055 * grid ** (1 / 2.4) - 0.055
 
 
 def dumps_json(obj) -> str:

@@ -219,3 +219,44 @@ def test_srgb_table_gives_the_formulas_numbers():
         srgb_to_linear(img, out=np.empty(img.shape, np.float64))
     # other dtypes are read as codes through the formula
     np.testing.assert_array_equal(srgb_to_linear(img.astype(np.float64)), formula)
+
+
+def test_srgb8_tables_give_the_formulas_codes():
+    """linear_to_srgb8 (tables) against its twin (the float32 formula, rounded) on random
+    values and on every code's threshold and the float32 values around it."""
+    from hull._reference import srgb8_encode_reference
+    from hull.dataset import srgb_tables
+
+    rng = np.random.default_rng(1)
+    _, thresholds, _ = srgb_tables()
+    around = thresholds[1:-1].view(np.int32)[:, None] + np.arange(-4, 5)[None]
+    x = np.concatenate(
+        [
+            rng.uniform(-0.1, 1.1, 200_000).astype(np.float32),
+            around.ravel().view(np.float32),
+            np.float32([0.0, 1.0, np.inf, -np.inf, 1e-30, 0.0031308]),
+        ]
+    )
+    np.testing.assert_array_equal(linear_to_srgb8(x), srgb8_encode_reference(x))
+    assert linear_to_srgb8(np.float32([np.nan]))[0] == 0
+    img = rng.random((5, 7, 3)).astype(np.float64)  # any float dtype and shape
+    np.testing.assert_array_equal(linear_to_srgb8(img), srgb8_encode_reference(img))
+
+
+def test_display_encoding_table_is_within_1e7_of_the_formula():
+    from datasets_synth.evaluate import _display
+    from hull._reference import srgb_display_reference
+
+    rng = np.random.default_rng(2)
+    x = np.concatenate(
+        [
+            rng.uniform(-0.1, 1.1, 200_000).astype(np.float32),
+            # around the junction of the linear and power pieces
+            np.linspace(0.003, 0.0032, 5000, dtype=np.float32),
+        ]
+    )
+    got = _display(x)
+    assert got.dtype == np.float64
+    # linear interpolation of 65536 buckets: (h^2 / 8) max|f''| above the junction, 7e-8
+    assert np.abs(got - srgb_display_reference(x)).max() <= 1e-7
+    assert np.isnan(_display(np.float32([np.nan]))[0])
