@@ -271,3 +271,26 @@ def shadow_rays_reference(origins, normals, light_dirs, start=0.0):
     s = np.float32(start)
     rays = np.concatenate([o[pi] + s * ld[li], ld[li]], axis=1).astype(np.float32)
     return rays, (pi * len(ld) + li).astype(np.int64)
+
+
+def disc_triangles_reference(centers, normals, radii, segments: int) -> np.ndarray:
+    """Twin of :func:`lighting._kernels.disc_polygons`: (N * (segments - 2), 3, 3) float32."""
+    c = np.asarray(centers, np.float64)
+    n = np.asarray(normals, np.float64)
+    r = np.broadcast_to(np.asarray(radii, np.float64), (len(c),))
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    # polygon with the disc's area: (s / 2) R^2 sin(2 pi / s) = pi r^2.
+    rp = r * np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
+    ang = np.arange(segments) * (2 * np.pi / segments)
+    ring = c[:, None, :] + rp[:, None, None] * (
+        np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
+    )
+    tri = np.empty((len(c), segments - 2, 3, 3))
+    tri[:, :, 0] = ring[:, :1]
+    tri[:, :, 1] = ring[:, 1:-1]
+    tri[:, :, 2] = ring[:, 2:]
+    return tri.reshape(-1, 3, 3).astype(np.float32)

@@ -116,22 +116,11 @@ def disc_triangles(centers, normals, radii, segments: int = 6) -> np.ndarray:
         raise ValueError("radii: expected finite positive radii")
     if segments < 3:
         raise ValueError(f"segments: expected >= 3, got {segments}")
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
-    # Polygon with the disc's area: (s / 2) R^2 sin(2 pi / s) = pi r^2.
-    rp = r * np.sqrt(2 * np.pi / (segments * np.sin(2 * np.pi / segments)))
-    ang = np.arange(segments) * (2 * np.pi / segments)
-    ring = c[:, None, :] + rp[:, None, None] * (
-        np.cos(ang)[None, :, None] * e1[:, None, :] + np.sin(ang)[None, :, None] * e2[:, None, :]
-    )
-    tri = np.empty((len(c), segments - 2, 3, 3))
-    tri[:, :, 0] = ring[:, :1]
-    tri[:, :, 1] = ring[:, 1:-1]
-    tri[:, :, 2] = ring[:, 2:]
-    return tri.reshape(-1, 3, 3).astype(np.float32)
+    from ._kernels import disc_polygons
+
+    out = np.empty((len(c) * (segments - 2), 3, 3), np.float32)
+    disc_polygons(c, n, np.ascontiguousarray(r), int(segments), out)
+    return out
 
 
 class ShadowScene:
@@ -157,8 +146,10 @@ class ShadowScene:
         self.backend = backend
         self._scene = _build(self.triangles, backend)
         self._id = next(_SCENE_IDS)
-        lo, hi = self.triangles.reshape(-1, 3).min(0), self.triangles.reshape(-1, 3).max(0)
-        self.diagonal = float(np.linalg.norm(hi - lo))
+        # per axis (a column each): numpy's min over axis 0 of an (M, 3) array is ~20x slower
+        corners = self.triangles.reshape(-1, 3)
+        extent = [corners[:, k].max() - corners[:, k].min() for k in range(3)]
+        self.diagonal = float(np.linalg.norm(extent))
 
     @classmethod
     def from_mesh(cls, vertices, faces, backend: str = "open3d") -> ShadowScene:

@@ -6,7 +6,11 @@ import numpy as np
 import pytest
 
 from lighting._kernels import shadow_rays
-from lighting._reference import shade_visible_reference, shadow_rays_reference
+from lighting._reference import (
+    disc_triangles_reference,
+    shade_visible_reference,
+    shadow_rays_reference,
+)
 from lighting.lights import LightSet, Material
 from lighting.shading import shade
 from lighting.shadows import BACKENDS, ShadowScene, disc_triangles, shutdown_workers
@@ -218,3 +222,16 @@ def test_shadow_rays_kernel_matches_reference():
         assert 0 not in pairs
     empty_rays, empty_pairs = shadow_rays(o[:0], n[:0], ld, np.float32(0.0))
     assert empty_rays.shape == (0, 6) and empty_pairs.shape == (0,)
+
+
+def test_disc_kernel_matches_reference():
+    rng = np.random.default_rng(6)
+    c = rng.normal(size=(500, 3))
+    n = rng.normal(size=(500, 3))
+    n[:50, 0] = 5.0  # |n_x| >= 0.9 after normalising: the other helper axis
+    r = rng.uniform(0.001, 0.05, 500)
+    for segments in (3, 4, 6):
+        got = disc_triangles(c, n, r, segments)
+        want = disc_triangles_reference(c, n, r, segments)
+        # float64 in both, the same formulas; float32 out: within one float32 rounding
+        np.testing.assert_allclose(got, want, rtol=0, atol=4e-7 * np.abs(c).max())
