@@ -17,6 +17,7 @@ This module wires stages together and times them; the numerical work is in ``hul
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -82,12 +83,20 @@ class FrameResult:
         Milliseconds per stage (keys from :data:`STAGES` that ran) and ``"total"``.
     stats : dict[str, float]
         Counts: hull pixels, surfels, lights.
+    window : (y0, y1, x0, x1) or None
+        Where in the view the per-pixel stages worked (:func:`object_window`); None for
+        the whole view.
+    depth_window, normals_window, color_window : arrays
+        The maps of that window (below).
     depth : (H, W) float32
         The hull's depth (NaN outside).
     normals : (H, W, 3) float32
         Camera-space normals (zeros outside).
     color : (H, W, 3) float32
         The texture map (linear RGB).
+
+    The whole-view maps are made when first read: most frames of a run need only the
+    image.
     """
 
     index: int
@@ -95,9 +104,22 @@ class FrameResult:
     image: np.ndarray
     timings: dict
     stats: dict
-    depth: np.ndarray
-    normals: np.ndarray
-    color: np.ndarray
+    window: tuple[int, int, int, int] | None
+    depth_window: np.ndarray
+    normals_window: np.ndarray
+    color_window: np.ndarray
+
+    @functools.cached_property
+    def depth(self) -> np.ndarray:
+        return _pasted(self.depth_window, self.window, self.image.shape[:2], np.nan)
+
+    @functools.cached_property
+    def normals(self) -> np.ndarray:
+        return _pasted(self.normals_window, self.window, self.image.shape[:2], 0.0)
+
+    @functools.cached_property
+    def color(self) -> np.ndarray:
+        return _pasted(self.color_window, self.window, self.image.shape[:2], 0.0)
 
 
 class _Clock:
@@ -261,9 +283,10 @@ class Pipeline:
             image=image,
             timings=clock.total(),
             stats=stats,
-            depth=_pasted(hd.depth, window, hd_full.depth.shape, np.nan),
-            normals=_pasted(normals.normals, window, hd_full.depth.shape, 0.0),
-            color=_pasted(color, window, hd_full.depth.shape, 0.0),
+            window=window,
+            depth_window=hd.depth,
+            normals_window=normals.normals,
+            color_window=color,
         )
 
     def run(
