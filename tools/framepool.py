@@ -57,6 +57,10 @@ class PooledResult:
         Camera-space normals, zeros outside (as ``depth``).
     color : (H, W, 3) float32 or None
         The texture map, linear RGB (as ``depth``).
+    reference : (H, W, 3) float32 or None
+        The exact relit image of the frame
+        (:func:`datasets_synth.evaluate.reference_relit` with the frame's material), made
+        by the worker (``run(..., reference=True)``), else None.
     """
 
     index: int
@@ -69,6 +73,7 @@ class PooledResult:
     depth: np.ndarray | None = None
     normals: np.ndarray | None = None
     color: np.ndarray | None = None
+    reference: np.ndarray | None = None
 
 
 def peak_rss_kb(pid: int) -> int | None:
@@ -109,7 +114,7 @@ def _worker(root: str, virtual, preload: tuple, tasks, results) -> None:
         task = tasks.get()
         if task is None:
             return
-        index, cfg, lights, want_maps, want_capture = task
+        index, cfg, lights, want_maps, want_capture, want_reference = task
         try:
             frame = frames.get(index)
             if frame is None:
@@ -117,7 +122,13 @@ def _worker(root: str, virtual, preload: tuple, tasks, results) -> None:
             r = pipe.process(frame, cfg, lights=lights)
             maps = (r.depth, r.normals, r.color) if want_maps else (None, None, None)
             capture = frame.images[0] if want_capture else None
-            results.put((index, (r.mode, r.image, r.timings, r.stats, capture, *maps), None))
+            reference = None
+            if want_reference:
+                from datasets_synth.evaluate import reference_relit
+
+                reference = reference_relit(ds, index, cfg.material)
+            out = (r.mode, r.image, r.timings, r.stats, capture, *maps, reference)
+            results.put((index, out, None))
         except Exception as e:  # reported in the caller, with the frame it belongs to
             if isinstance(e, ValueError | OSError):  # bad input: one line, naming the file
                 error = ("input", _error_message(e))
@@ -229,6 +240,7 @@ class FramePool:
         configs: Mapping[str, PipelineConfig] | None = None,
         maps: Iterable[int] = (),
         capture: bool = False,
+        reference: bool = False,
     ) -> Iterator[PooledResult]:
         """Relight ``frames`` (frame numbers) in order, up to two frames per worker in flight
         (a worker that hands in a frame finds the next one waiting: it never idles while this
@@ -248,6 +260,9 @@ class FramePool:
             several images' worth of copying between processes).
         capture : bool
             Also return each frame's camera-0 capture image.
+        reference : bool
+            Also return each frame's exact relit image (the data set must have ground
+            truth): the workers make them, in parallel, instead of the caller.
 
         Raises
         ------
@@ -284,7 +299,8 @@ class FramePool:
                     ball = self.probe.frame(index)
                 lights = self._lights._lights(cfg, ball, index)
                 lights_ms = (time.perf_counter() - t0) * 1e3
-                self._tasks[self._next % n].put((index, cfg, lights, index in maps, capture))
+                task = (index, cfg, lights, index in maps, capture, reference)
+                self._tasks[self._next % n].put(task)
                 self._next += 1
                 pending.append((index, lights_ms, ball))
             if not pending:
@@ -298,14 +314,14 @@ class FramePool:
             if error is not None:
                 kind, message = error
                 raise (ValueError if kind == "input" else RuntimeError)(f"frame {index}: {message}")
-            mode, image, timings, stats, capture_image, depth, normals, color = out
+            mode, image, timings, stats, capture_image, depth, normals, color, ref = out
             # in the order Pipeline.process times them (the lights between surfels and shadows)
             worker = dict(timings, lights=lights_ms)
             timings = {k: worker[k] for k in STAGES if k in worker}
             timings.update((k, v) for k, v in worker.items() if k not in timings)
             timings["total"] = worker.get("total", 0.0) + lights_ms
             yield PooledResult(
-                index, mode, image, timings, stats, ball, capture_image, depth, normals, color
+                index, mode, image, timings, stats, ball, capture_image, depth, normals, color, ref
             )
 
     def _get(self, index: int):

@@ -228,7 +228,9 @@ def run_dataset(
                 threads=worker_threads(workers),
             )
             stack.enter_context(pool)  # stops the workers on the way out, error or not
-            relit = _relit_on_pool(pool, n, ds.num_cameras, schedule, configs)
+            relit = _relit_on_pool(
+                pool, n, ds.num_cameras, schedule, configs, reference=reference is not None
+            )
             worker_rss = pool.peak_rss_mb
         return _relight(
             relit,
@@ -448,11 +450,14 @@ def _relit_here(
 
 
 def _relit_on_pool(
-    pool, n: int, num_cameras: int, schedule: ModeSchedule, configs: dict
+    pool, n: int, num_cameras: int, schedule: ModeSchedule, configs: dict, reference: bool
 ) -> Iterator[_Relit]:
-    """Frames 0 .. n-1 relit on a frame pool, in order; the maps only of the report's samples."""
+    """Frames 0 .. n-1 relit on a frame pool, in order; the maps only of the report's
+    samples; with ``reference``, the workers make each frame's exact relit image too."""
     maps = _Samples(n).want  # frame 0 among them: the exposure
-    for r in pool.run(range(n), schedule, configs=configs, maps=maps, capture=True):
+    for r in pool.run(
+        range(n), schedule, configs=configs, maps=maps, capture=True, reference=reference
+    ):
         yield _Relit(r.index, num_cameras, r.capture, r.probe, r)
 
 
@@ -521,8 +526,9 @@ def _relight(
             if reference is not None:
                 from datasets_synth.evaluate import compare
 
-                material = configs[schedule.mode_at(frame.index)].material
-                truth = reference(frame.index, material)
+                truth = getattr(result, "reference", None)  # made by a pool's worker
+                if truth is None:
+                    truth = reference(frame.index, configs[schedule.mode_at(frame.index)].material)
                 entry["psnr_db"], entry["ssim"] = compare(result.image * exposure, truth * exposure)
                 psnrs.append(entry["psnr_db"])
                 ssims.append(entry["ssim"])

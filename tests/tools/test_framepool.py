@@ -18,6 +18,7 @@ def test_pooled_frames_equal_the_pipeline_and_follow_the_schedule(tiny):
     expected = list(pipe.run(dataset_frames(ds, probe), schedule))
     with FramePool(tiny, "fast", workers=2, preload=[0]) as pool:  # frames 1, 2 read on demand
         got = list(pool.run(range(ds.num_frames), schedule, maps=[1], capture=True))
+        with_refs = list(pool.run([0, 2], schedule, reference=True))
         # past the end: a bad input, as ValueError (the command line's one line), naming
         # the frame and the file
         with pytest.raises(ValueError, match=r"frame 7: .*ds: frame 7 out of range 0\.\.2"):
@@ -37,6 +38,14 @@ def test_pooled_frames_equal_the_pipeline_and_follow_the_schedule(tiny):
     assert got[0].depth is None and got[2].normals is None and got[2].color is None
     for name in ("depth", "normals", "color"):
         np.testing.assert_array_equal(getattr(got[1], name), getattr(expected[1], name))
+    # the exact relit images, made by the workers with each frame's material
+    from datasets_synth.evaluate import reference_relit
+    from tools.modes import preset
+
+    assert all(r.reference is None for r in got)
+    for r in with_refs:
+        want = reference_relit(ds, r.index, preset(r.mode).material)
+        np.testing.assert_array_equal(r.reference, want)
 
 
 @pytest.mark.slow
