@@ -51,7 +51,7 @@ def import_embree():
 def _build(triangles: np.ndarray, backend: str):
     """The backend's scene of (T, 3, 3) float32 C-contiguous triangles."""
     if backend == "open3d":
-        from hull._optional import import_open3d
+        from ._optional import import_open3d
 
         o3d = import_open3d()
         scene = o3d.t.geometry.RaycastingScene()
@@ -68,7 +68,7 @@ def _build(triangles: np.ndarray, backend: str):
 def _tracer(scene, backend: str, threads: int = 1):
     """``trace(rays (M, 6) float32) -> (M,) bool``: is each ray blocked?"""
     if backend == "open3d":
-        from hull._optional import import_open3d
+        from ._optional import import_open3d
 
         o3d = import_open3d()
 

@@ -266,10 +266,11 @@ def run(bench, quick: bool) -> None:
         # with the true object's shadows (the quality mode renders shadows), and against the
         # fast mode's references without them
         quality_frames = frames[:: 24 if quick else 6]
+        material = preset("quality").material  # the photo-less variant keeps it
         shadowed = {
-            f.index: reference_relit(ds, f.index, preset("quality").material, shadows=True)
-            for f in quality_frames
+            f.index: reference_relit(ds, f.index, material, shadows=True) for f in quality_frames
         }
+        plain = {f.index: reference_relit(ds, f.index, material) for f in quality_frames}
         for key, cfg in (
             ("psnr_quality_mean", preset("quality")),
             ("psnr_quality_no_photo_mean", dataclasses.replace(preset("quality"), photo=None)),
@@ -278,9 +279,9 @@ def run(bench, quick: bool) -> None:
             scores, unshadowed = [], []
             for frame in quality_frames:
                 result = pipe.process(frame)
-                scores.append(compare(result.image * exposure, shadowed[frame.index] * exposure)[0])
-                ref = reference_relit(ds, frame.index, cfg.material)
-                unshadowed.append(compare(result.image * exposure, ref * exposure)[0])
+                image = result.image * exposure
+                scores.append(compare(image, shadowed[frame.index] * exposure)[0])
+                unshadowed.append(compare(image, plain[frame.index] * exposure)[0])
             bench.metric(f"pipeline/{key}", float(np.mean(scores)), "dB")
             bench.metric(
                 f"pipeline/{key.replace('_mean', '_unshadowed_ref_mean')}",

@@ -430,6 +430,9 @@ class _Relit:
     result : FrameResult or tools.framepool.PooledResult
         ``depth`` and ``normals`` may be None on frames the report does not show
         (:class:`_Samples`) except the first (the exposure).
+    reference : (H, W, 3) float32 or None
+        The exact relit image, where a frame pool's worker made it (else the caller's
+        ``reference`` makes it, where there is ground truth).
     """
 
     index: int
@@ -437,6 +440,7 @@ class _Relit:
     capture: np.ndarray
     probe: np.ndarray
     result: object
+    reference: np.ndarray | None = None
 
 
 def _relit_here(
@@ -458,7 +462,7 @@ def _relit_on_pool(
     for r in pool.run(
         range(n), schedule, configs=configs, maps=maps, capture=True, reference=reference
     ):
-        yield _Relit(r.index, num_cameras, r.capture, r.probe, r)
+        yield _Relit(r.index, num_cameras, r.capture, r.probe, r, r.reference)
 
 
 def _relight(
@@ -526,7 +530,7 @@ def _relight(
             if reference is not None:
                 from datasets_synth.evaluate import compare
 
-                truth = getattr(result, "reference", None)  # made by a pool's worker
+                truth = frame.reference
                 if truth is None:
                     truth = reference(frame.index, configs[schedule.mode_at(frame.index)].material)
                 entry["psnr_db"], entry["ssim"] = compare(result.image * exposure, truth * exposure)

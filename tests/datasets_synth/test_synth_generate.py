@@ -254,7 +254,7 @@ def test_sensor_noise_is_seeded_by_recipe_and_frame(tmp_path):
 def test_true_mesh_is_the_frames_object(tiny_root):
     """Rays of the virtual view meet the rebuilt mesh at the ground-truth depth."""
     from datasets_synth.evaluate import read_ground_truth, true_mesh
-    from hull._optional import import_open3d
+    from lighting._optional import import_open3d
 
     o3d = import_open3d()
     ds = Dataset(tiny_root)

@@ -1,4 +1,8 @@
-"""Optional heavy imports, done on first use so that ``import hull`` stays light."""
+"""Optional heavy imports, done on first use so that ``import lighting`` stays light.
+
+Open3D serves the shadow rays here and the normals of ``splat``; it lives in ``lighting``
+because ``splat`` may import ``lighting`` and ``lighting`` imports no other package of ours.
+"""
 
 from __future__ import annotations
 
