@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
-# As the command line does (tools/cli.py): numba's workqueue layer, unless chosen otherwise.
-os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+from tools.threads import SHARED, prefer
+
+# pytest-xdist runs several test processes on the cores: workqueue first (tools/threads.py)
+prefer(SHARED)
 
 ROOT = Path(__file__).resolve().parents[1]
 

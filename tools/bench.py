@@ -62,6 +62,13 @@ def machine_info() -> dict:
                 break
     except OSError:
         pass
+    try:  # the threading layer the kernels ran on (tools.threads), once one has run
+        import numba
+
+        info["numba_threading_layer"] = numba.threading_layer()
+        info["numba_threads"] = numba.get_num_threads()
+    except (ImportError, ValueError):
+        pass
     return info
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 from pathlib import Path
 
@@ -370,13 +369,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _threading_defaults() -> None:
-    """Numba's workqueue threading layer, unless the user chose one.
+    """Numba's OpenMP layer first, unless the user chose a layer (:mod:`tools.threads`)."""
+    from .threads import ALONE, prefer
 
-    OpenMP's worker threads spin while they wait; on a two-core machine whose other core is
-    busy that turned each parallel region into milliseconds of waiting. The pipeline calls
-    its kernels from one thread at a time, which is all workqueue asks.
-    """
-    os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+    prefer(ALONE)
 
 
 def main(argv: list[str] | None = None) -> int:

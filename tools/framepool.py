@@ -31,6 +31,7 @@ import numpy as np
 
 from .modes import ModeSchedule, PipelineConfig, preset
 from .pipeline import STAGES, Pipeline, ProbeSource, dataset_frames
+from .threads import one_thread, worker_environment
 
 
 @dataclass(frozen=True, eq=False)
@@ -161,8 +162,9 @@ class FramePool:
     workers : int
         Processes (default 2, one per core of a small machine).
     threads : int
-        Numba threads of each worker (default 1: on a small machine, one core each).
-        Results do not depend on it (no kernel reduces across threads).
+        Numba threads of each worker (default 1: on a small machine, one core each;
+        such a worker prefers numba's OpenMP layer, :mod:`tools.threads`). Results do not
+        depend on it (no kernel reduces across threads).
     preload : iterable of int, optional
         Frames each worker reads once when it starts, and whose ball images are read here
         at once (benchmarks: leaves disk reads out of the timed frames). Other frames are
@@ -207,7 +209,8 @@ class FramePool:
         self._tasks = [ctx.Queue() for _ in range(workers)]
         self._procs = []
         env = dict(os.environ)
-        os.environ["NUMBA_NUM_THREADS"] = str(threads)  # read by the children when numba loads
+        # read by the children when numba loads (tools.threads: one thread runs on OpenMP)
+        os.environ.update(worker_environment(threads))
         try:
             for k, q in enumerate(self._tasks):
                 p = ctx.Process(
@@ -271,9 +274,13 @@ class FramePool:
         RuntimeError
             A worker failed otherwise (its traceback in the message) or stopped.
         """
+        # the workers hold the cores: this process's own kernels (the lights) take one
+        with one_thread():
+            yield from self._run(frames, schedule, configs, frozenset(maps), capture, reference)
+
+    def _run(self, frames, schedule, configs, maps, capture, reference) -> Iterator[PooledResult]:
         import time
 
-        maps = frozenset(maps)
         pending: deque = deque()
         done: dict = {}
         n = len(self._tasks)

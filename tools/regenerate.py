@@ -913,7 +913,8 @@ def local_cluster(n_workers: int, render_threads: int | None = None):
         Threads of each worker's software renderer (Mesa llvmpipe, ``LP_NUM_THREADS``).
         Default: the worker's share of the cores (cores // n_workers), unless the user set
         ``LP_NUM_THREADS``; left to itself every process starts one render thread per
-        core, and two workers on two cores fight over them.
+        core, and two workers on two cores fight over them. Numba's threads are shared
+        out the same way, unless the user set ``NUMBA_NUM_THREADS``.
 
     A task survives ``ALLOWED_FAILURES`` deaths of its worker.
 
@@ -927,7 +928,12 @@ def local_cluster(n_workers: int, render_threads: int | None = None):
     import dask
     from distributed import LocalCluster
 
-    env = {}
+    from .threads import worker_environment
+
+    # numba's threads too: each worker's share of the cores, and a layer that suits it
+    # (tools.threads)
+    share = max(1, _cpu_count() // n_workers)
+    env = {} if "NUMBA_NUM_THREADS" in os.environ else worker_environment(share)
     if render_threads is not None:
         env["LP_NUM_THREADS"] = str(render_threads)
     elif "LP_NUM_THREADS" not in os.environ:
