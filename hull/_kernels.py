@@ -76,6 +76,58 @@ def mask_bbox(mask, thr):
     return i0, i1, j0, j1
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def unit_mask(src, scale, thr, out):
+    """A silhouette as 0..1 float32 values, its box and its bad values, in one pass.
+
+    Parameters
+    ----------
+    src : (H, W) bool, integer or float array
+    scale : float, multiplies every value in float32 (1 / 255 for uint8, 1 / 65535 for
+        uint16, 1 otherwise): ``out = float32(src) * float32(scale)``
+    thr : float, the silhouette's level
+    out : (H, W) float32, written
+
+    Returns
+    -------
+    i0, i1, j0, j1 : int, the inclusive box of ``out >= thr`` (i0 > i1 when empty), as
+        :func:`mask_bbox` finds it
+    n_bad : int, values of ``out`` that are NaN or infinite
+    """
+    H, W = src.shape
+    t = _f32_threshold(thr)
+    sc = np.float32(scale)
+    inf = np.float32(np.inf)
+    i0, i1, j0, j1 = H, -1, W, -1
+    n_bad = 0
+    for i in range(H):
+        s_row = src[i]
+        row = out[i]
+        for j in range(W):  # no branch: vectorised
+            row[j] = np.float32(s_row[j]) * sc
+        cnt = np.int32(0)
+        bad = np.int32(0)
+        for j in range(W):
+            v = row[j]
+            cnt += np.int32(v >= t)
+            bad += np.int32(not (abs(v) < inf))
+        n_bad += bad
+        if cnt == 0:
+            continue
+        lo = 0
+        while row[lo] < t or row[lo] != row[lo]:
+            lo += 1
+        hi = W - 1
+        while row[hi] < t or row[hi] != row[hi]:
+            hi -= 1
+        if i < i0:
+            i0 = i
+        i1 = i
+        j0 = min(j0, lo)
+        j1 = max(j1, hi)
+    return i0, i1, j0, j1, n_bad
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _val(mask, i, j):
     H, W = mask.shape
@@ -94,9 +146,14 @@ def contour_pixel(mask, thr):
     edges : (E, 2) int32, vertex indices (a, b) of each oriented edge
     bbox : (4,) int64, (i0, i1, j0, j1) inclusive box of the pixels at or above ``thr``
     """
-    H, W = mask.shape
     i0, i1, j0, j1 = mask_bbox(mask, thr)
-    bbox = np.array([i0, i1, j0, j1], np.int64)
+    return contour_pixel_in(mask, thr, np.array([i0, i1, j0, j1], np.int64))
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def contour_pixel_in(mask, thr, bbox):
+    """:func:`contour_pixel` given the box ``bbox`` (4,) int64 of ``mask >= thr``."""
+    i0, i1, j0, j1 = bbox[0], bbox[1], bbox[2], bbox[3]
     if i0 > i1:
         return np.zeros((0, 2)), np.zeros((0, 2), np.int32), bbox
     # corner (i + .5, j + .5) for i in [i0 - 1, i1], j in [j0 - 1, j1]
@@ -226,7 +283,13 @@ def contour_linear(mask, thr):
         (i0 > i1 when there is none)
     """
     i0, i1, j0, j1 = mask_bbox(mask, thr)
-    bbox = np.array([i0, i1, j0, j1], np.int64)
+    return contour_linear_in(mask, thr, np.array([i0, i1, j0, j1], np.int64))
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def contour_linear_in(mask, thr, bbox):
+    """:func:`contour_linear` given the box ``bbox`` (4,) int64 of ``mask >= thr``."""
+    i0, i1, j0, j1 = bbox[0], bbox[1], bbox[2], bbox[3]
     if i0 > i1:
         return np.zeros((0, 2)), np.zeros((0, 2), np.int32), bbox
     # a contour's length is about its box's perimeter; in the rare case it is longer, again
@@ -410,7 +473,7 @@ def chain_loops(verts, edges):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def contour_loops(mask, thr, subpixel):
+def contour_loops(mask, thr, subpixel, bbox):
     """A silhouette's contour as closed loops, ready for the epipolar bins.
 
     :func:`contour_linear` (or :func:`contour_pixel`), :func:`chain_loops`, then per edge
@@ -421,6 +484,7 @@ def contour_loops(mask, thr, subpixel):
     mask : (H, W) float32, 0..1
     thr : float, the silhouette's level
     subpixel : bool, the interpolated isoline (True) or the pixel squares' outline
+    bbox : (4,) int64, the box (i0, i1, j0, j1) of ``mask >= thr`` (:func:`unit_mask`)
 
     Returns
     -------
@@ -433,9 +497,9 @@ def contour_loops(mask, thr, subpixel):
         uncentred image coordinates (+inf, -inf when the contour is empty)
     """
     if subpixel:
-        verts, edges, bbox = contour_linear(mask, thr)
+        verts, edges, bbox = contour_linear_in(mask, thr, bbox)
     else:
-        verts, edges, bbox = contour_pixel(mask, thr)
+        verts, edges, bbox = contour_pixel_in(mask, thr, bbox)
     slots, is_edge = chain_loops(verts, edges)
     H, W = mask.shape
     cx = (W - 1) / 2.0

@@ -544,3 +544,19 @@ def srgb_display_reference(x: np.ndarray) -> np.ndarray:
     """Twin of :func:`hull._kernels.srgb_display`: the formula in float64 (NaN kept)."""
     x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def unit_mask_reference(src: np.ndarray, scale: float, thr: float):
+    """Twin of :func:`hull._kernels.unit_mask`: ``(out, (i0, i1, j0, j1), n_bad)`` with
+    ``out = float32(src) * float32(scale)``, the box of ``out >= thr`` ((H, -1, W, -1)
+    when empty) and the count of NaN or infinite values."""
+    a = np.asarray(src)
+    out = a.astype(np.float32) * np.float32(scale)
+    H, W = a.shape
+    with np.errstate(invalid="ignore"):
+        on = out.astype(np.float64) >= thr
+    rows, cols = np.flatnonzero(on.any(axis=1)), np.flatnonzero(on.any(axis=0))
+    box = (
+        (int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])) if len(rows) else (H, -1, W, -1)
+    )
+    return out, box, int((~np.isfinite(out)).sum())

@@ -252,15 +252,18 @@ def _checked_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
     return arr
 
 
-def _mask_into(arr: np.ndarray, out: np.ndarray) -> None:
-    """Write a mask as 0..1 float32 values: bool as 0/1, uint8 / 255, uint16 / 65535, other
-    integers and floats as given."""
-    if arr.dtype == np.uint8:
-        np.multiply(arr, np.float32(1.0 / 255.0), out=out)
-    elif arr.dtype == np.uint16:
-        np.multiply(arr, np.float32(1.0 / 65535.0), out=out)
-    else:
-        np.copyto(out, arr, casting="unsafe")
+def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.ndarray:
+    """Write a mask as 0..1 float32 values (bool as 0/1, uint8 / 255, uint16 / 65535, other
+    integers and floats as given) and return the (4,) int64 box of ``out >= thr``
+    (:func:`hull._kernels.unit_mask`). A float mask with NaN or Inf raises ValueError
+    naming ``where``."""
+    scale = {np.dtype(np.uint8): 1.0 / 255.0, np.dtype(np.uint16): 1.0 / 65535.0}.get(
+        arr.dtype, 1.0
+    )
+    i0, i1, j0, j1, n_bad = K.unit_mask(arr, scale, thr, out)
+    if n_bad:
+        raise ValueError(f"{where}: expected finite mask values, got {n_bad} NaN or Inf")
+    return np.array([i0, i1, j0, j1], np.int64)
 
 
 def _check_inputs(cameras, masks):
@@ -326,10 +329,8 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
     thr = float(cfg.threshold)
 
     def contour(i):
-        _mask_into(arrs[i], fmasks[i])
-        if np.issubdtype(arrs[i].dtype, np.floating) and not np.isfinite(fmasks[i]).all():
-            raise ValueError(f"masks[{i}]: expected finite mask values, got NaN or Inf")
-        return _contour_loops(fmasks[i], thr, cfg.subpixel)
+        box = _mask_into(arrs[i], fmasks[i], thr, f"masks[{i}]")
+        return _contour_loops(fmasks[i], thr, cfg.subpixel, box)
 
     slots, is_edge, lines, extents, fully, nonempty = [], [], [], [], [], []
     for sl, ie, ln, bbox, ext, shape in _map_cameras(contour, range(len(cameras))):
@@ -408,11 +409,12 @@ def _map_cameras(fn, items):
 _POOL = None
 
 
-def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool):
+def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool, box: np.ndarray):
     """A silhouette's contour as closed loops in centred image coordinates, with each edge's
-    homogeneous line, the silhouette's pixel bounding box, the contour's extents (for the
-    bounding octagon) and the mask's shape."""
-    sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel)
+    homogeneous line, the silhouette's pixel bounding box (``box``, from
+    :func:`_mask_into`), the contour's extents (for the bounding octagon) and the mask's
+    shape."""
+    sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel, box)
     return sl, ie, ln, tuple(int(b) for b in bbox), ext, mask.shape
 
 

@@ -243,6 +243,34 @@ def test_mask_of_the_wrong_size():
         prepare_frame(cams, masks)
 
 
+@pytest.mark.parametrize("dtype", [np.bool_, np.uint8, np.uint16, np.int32, np.float32, np.float64])
+def test_unit_mask_matches_reference(dtype):
+    rng = np.random.default_rng(7)
+    top = {np.bool_: 2, np.uint8: 256, np.uint16: 65536, np.int32: 2}.get(dtype)
+    if top is None:
+        src = rng.random((40, 56)).astype(dtype)
+    else:
+        src = rng.integers(0, top, (40, 56)).astype(dtype)
+    src[:3] = 0  # rows and columns outside the box
+    src[:, -5:] = 0
+    scale = {np.uint8: 1 / 255, np.uint16: 1 / 65535}.get(dtype, 1.0)
+    for thr in (0.5, 0.3):
+        out = np.empty(src.shape, np.float32)
+        *box, n_bad = K.unit_mask(src, scale, thr, out)
+        want, want_box, want_bad = ref.unit_mask_reference(src, scale, thr)
+        np.testing.assert_array_equal(out, want)
+        assert tuple(box) == want_box and n_bad == want_bad == 0
+        assert tuple(box) == tuple(K.mask_bbox(out, thr))
+    if np.issubdtype(dtype, np.floating):
+        src[5, 7], src[9, 2] = np.nan, np.inf
+        out = np.empty(src.shape, np.float32)
+        *box, n_bad = K.unit_mask(src, scale, 0.5, out)
+        want, want_box, want_bad = ref.unit_mask_reference(src, scale, 0.5)
+        assert n_bad == want_bad == 2 and tuple(box) == want_box
+    empty = np.zeros((6, 9), dtype)
+    assert K.unit_mask(empty, scale, 0.5, np.empty((6, 9), np.float32)) == (6, -1, 9, -1, 0)
+
+
 def test_mask_with_nan_names_the_mask():
     cams = ring(4)
     masks = sphere_masks(cams)
