@@ -49,6 +49,18 @@ def _f32_threshold(thr):
     return t
 
 
+@njit(cache=True, error_model="numpy", nogil=True, inline="always")
+def _row_extent(row, t):
+    """First and last index of a row's values ``>= t`` (the row has at least one)."""
+    lo = 0
+    while not row[lo] >= t:  # NaN fails the test too
+        lo += 1
+    hi = row.shape[0] - 1
+    while not row[hi] >= t:
+        hi -= 1
+    return lo, hi
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def mask_bbox(mask, thr):
     """Inclusive bounding box (i0, i1, j0, j1) of ``mask >= thr``; i0 > i1 when empty."""
@@ -62,12 +74,7 @@ def mask_bbox(mask, thr):
             cnt += np.int32(row[j] >= t)
         if cnt == 0:
             continue
-        lo = 0
-        while row[lo] < t:
-            lo += 1
-        hi = W - 1
-        while row[hi] < t:
-            hi -= 1
+        lo, hi = _row_extent(row, t)
         if i < i0:
             i0 = i
         i1 = i
@@ -114,12 +121,7 @@ def unit_mask(src, scale, thr, out):
         n_bad += bad
         if cnt == 0:
             continue
-        lo = 0
-        while row[lo] < t or row[lo] != row[lo]:
-            lo += 1
-        hi = W - 1
-        while row[hi] < t or row[hi] != row[hi]:
-            hi -= 1
+        lo, hi = _row_extent(row, t)
         if i < i0:
             i0 = i
         i1 = i
