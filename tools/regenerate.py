@@ -930,10 +930,11 @@ def local_cluster(n_workers: int, render_threads: int | None = None):
 
     from .threads import worker_environment
 
-    # numba's threads too: each worker's share of the cores, and a layer that suits it
-    # (tools.threads)
+    # numba's threads too: each worker's share of the cores (or the user's count), and the
+    # layer that suits that count (tools.threads)
     share = max(1, _cpu_count() // n_workers)
-    env = {} if "NUMBA_NUM_THREADS" in os.environ else worker_environment(share)
+    user = os.environ.get("NUMBA_NUM_THREADS", "").strip()
+    env = worker_environment(int(user) if user.isdigit() and int(user) >= 1 else share)
     if render_threads is not None:
         env["LP_NUM_THREADS"] = str(render_threads)
     elif "LP_NUM_THREADS" not in os.environ:
