@@ -2057,6 +2057,75 @@ def polygon_spans(poly, H, W, spans):
             spans[y, 1] = int(min(hi, W - 1.0))
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def fill_between_rays(depth, starts, rel_tol, exact):
+    """Fill a hull depth map traced at every other row and column, or mark pixels to trace.
+
+    ``depth`` and ``starts`` hold traced values at the grid pixels (even row and even
+    column) and NaN / False elsewhere, as :func:`ibvh_depth` leaves the rays it skips.
+    Every other pixel is written from its two (along a grid row or column) or four
+    (between grid rows and columns) grid neighbours:
+
+    - all of them miss: a miss (left NaN);
+    - all of them hit, their depths agree (``max - min <= rel_tol * min``) and they all start
+      inside the hull or none does: the harmonic mean of their depths (exact on a plane,
+      whose 1 / z is affine in the image) and their ``starts``;
+    - otherwise (and next to a hit where a neighbour would lie past the image's last row or
+      column): marked in ``exact``, to be traced.
+
+    Parameters
+    ----------
+    depth : (H, W) float32, metres; written off the grid
+    starts : (H, W) bool; written off the grid
+    rel_tol : float, the neighbours' depth spread allowed, relative to the nearest
+    exact : (H, W) bool, written: True where the pixel must be traced
+
+    Returns
+    -------
+    int, the number of pixels marked
+    """
+    H, W = depth.shape
+    exact[:, :] = False
+    # only pixels next to a traced hit can be anything but a miss
+    i0, i1, j0, j1 = H, -1, W, -1
+    for y in range(0, H, 2):
+        for x in range(0, W, 2):
+            if depth[y, x] == depth[y, x]:
+                i0 = min(i0, y)
+                i1 = max(i1, y)
+                j0 = min(j0, x)
+                j1 = max(j1, x)
+    n_exact = 0
+    for y in range(max(i0 - 1, 0), min(i1 + 2, H)):
+        ya = y - (y & 1)
+        yb = y + (y & 1)
+        for x in range(max(j0 - 1, 0), min(j1 + 2, W)):
+            xa = x - (x & 1)
+            xb = x + (x & 1)
+            if ya == yb and xa == xb:
+                continue  # a traced pixel
+            edge = yb >= H or xb >= W  # past the last row or column: none to fill from
+            yc = min(yb, H - 1 - ((H - 1) & 1))
+            xc = min(xb, W - 1 - ((W - 1) & 1))
+            a = np.float64(depth[ya, xa])
+            b = np.float64(depth[ya, xc])
+            c = np.float64(depth[yc, xa])
+            d = np.float64(depth[yc, xc])
+            hits = (a == a) + (b == b) + (c == c) + (d == d)
+            if hits == 0:
+                continue
+            inside = starts[ya, xa] + starts[ya, xc] + starts[yc, xa] + starts[yc, xc]
+            lo = min(min(a, b), min(c, d))
+            hi = max(max(a, b), max(c, d))
+            if not edge and hits == 4 and hi - lo <= rel_tol * lo and (inside == 0 or inside == 4):
+                depth[y, x] = 4.0 / (1.0 / a + 1.0 / b + 1.0 / c + 1.0 / d)
+                starts[y, x] = inside == 4
+            else:
+                exact[y, x] = True
+                n_exact += 1
+    return n_exact
+
+
 @njit(cache=True, error_model="numpy")
 def coincident_lookup(hm, masks, off, h, w, model, thr, rect, unknown, pre_ok, extra_cov):
     """Apply a camera whose centre is the virtual camera's: each ray is wholly in or out.

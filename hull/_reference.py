@@ -560,3 +560,32 @@ def unit_mask_reference(src: np.ndarray, scale: float, thr: float):
         (int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])) if len(rows) else (H, -1, W, -1)
     )
     return out, box, int((~np.isfinite(out)).sum())
+
+
+def fill_between_rays_reference(depth: np.ndarray, starts: np.ndarray, rel_tol: float):
+    """Loop twin of :func:`hull._kernels.fill_between_rays`: (depth, starts, exact), new
+    arrays, from a map traced at the even rows' even columns (NaN / False elsewhere)."""
+    depth = depth.astype(np.float32).copy()
+    starts = starts.astype(bool).copy()
+    H, W = depth.shape
+    exact = np.zeros((H, W), bool)
+    for y in range(H):
+        for x in range(W):
+            if y % 2 == 0 and x % 2 == 0:
+                continue
+            rows = sorted({y - y % 2, y + y % 2})
+            cols = sorted({x - x % 2, x + x % 2})
+            inside = [(r, c) for r in rows for c in cols if r < H and c < W]
+            d = np.array([depth[r, c] for r, c in inside], np.float64)
+            s = np.array([starts[r, c] for r, c in inside])
+            hit = np.isfinite(d)
+            if not hit.any():
+                continue  # a miss (a neighbour past the image counts only next to a hit)
+            if len(inside) < len(rows) * len(cols):
+                exact[y, x] = True
+            elif hit.all() and d.max() - d.min() <= rel_tol * d.min() and s.all() == s.any():
+                depth[y, x] = len(d) / np.sum(1.0 / d)
+                starts[y, x] = s.all()
+            else:
+                exact[y, x] = True
+    return depth, starts, exact

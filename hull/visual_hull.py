@@ -79,6 +79,19 @@ class HullConfig:
         longer side (a small view's few rays do not pay for the bins of a long contour:
         every camera's 128x128 hull of the demo takes 15 % less); a speed setting, results
         do not depend on it.
+    ray_step : {1, 2}
+        1 (default): every pixel's ray is traced; the depth is exact with respect to the
+        silhouettes. 2: the rays of every other row and column are traced first; a pixel
+        between them takes the harmonic mean of its traced neighbours' depths where they
+        all hit and agree within ``ray_step_tolerance_px`` footprints, is a miss where they
+        all miss, and is traced otherwise (the outline and the depth edges). A demo view
+        takes 30 % less time (one thread: 47 -> 33 ms); a hole or a sliver of the hull
+        narrower than two pixels can be missed.
+    ray_step_tolerance_px : float
+        With ``ray_step=2``: how far apart, in pixel footprints (depth / focal length), the
+        neighbours' depths may be for a pixel between them to be filled (default 8.0: on the
+        demo the relit frames' PSNR is the same as with every ray traced, 28.80 against
+        28.78 dB; 4.0 traces more of the steep surface near the outline, 2-3 ms more).
     """
 
     near: float | None = None
@@ -90,6 +103,8 @@ class HullConfig:
     threshold: float = 0.5
     bounds_margin_px: float = 1.0
     bins_per_edge: float = 1.0
+    ray_step: int = 1
+    ray_step_tolerance_px: float = 8.0
 
     def __post_init__(self):
         if self.outside not in _OUTSIDE:
@@ -118,6 +133,12 @@ class HullConfig:
             raise ValueError(f"bounds_margin_px: expected >= 0, got {self.bounds_margin_px!r}")
         if not self.bins_per_edge > 0:
             raise ValueError(f"bins_per_edge: expected > 0, got {self.bins_per_edge!r}")
+        if self.ray_step not in (1, 2) or isinstance(self.ray_step, bool):
+            raise ValueError(f"ray_step: expected 1 or 2, got {self.ray_step!r}")
+        if not (np.isfinite(self.ray_step_tolerance_px) and self.ray_step_tolerance_px >= 0):
+            raise ValueError(
+                f"ray_step_tolerance_px: expected a finite value >= 0, got {self.ray_step_tolerance_px!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -669,9 +690,34 @@ def _empty_depth(virtual) -> HullDepth:
 
 
 def _run_kernel(frame: HullFrame, virtual):
+    """(depth, starts_inside) of ``virtual``: every ray traced, or with ``cfg.ray_step == 2``
+    the grid of every other row and column first, then the pixels between that
+    :func:`hull._kernels.fill_between_rays` cannot fill."""
+    cfg = frame.cfg
+    trace = _tracer(frame, virtual)
+    if cfg.ray_step == 1:
+        return trace(None)
+    H, W = int(virtual.height), int(virtual.width)
+    grid = np.zeros((H, W), bool)
+    grid[::2, ::2] = True
+    depth, starts = trace(grid)
+    focal = 0.5 * (abs(float(virtual.K[0, 0])) + abs(float(virtual.K[1, 1])))
+    exact = np.empty((H, W), bool)
+    if K.fill_between_rays(depth, starts, cfg.ray_step_tolerance_px / focal, exact):
+        d2, s2 = trace(exact)
+        np.copyto(depth, d2, where=exact)
+        np.copyto(starts, s2, where=exact)
+    return depth, starts
+
+
+def _tracer(frame: HullFrame, virtual):
+    """A function ``trace(subset)`` -> (depth, starts_inside) of ``virtual``'s rays: all of
+    them (``subset`` None) or those where the (H, W) bool ``subset`` is True (NaN and False
+    elsewhere). The bins and camera arrays are made once for every call."""
     cfg = frame.cfg
     H, W, origin, dmat, near, far, keep, coincident = _view_setup(frame, virtual)
     thr = float(cfg.threshold)
+    model = K.MODEL_LINEAR if cfg.subpixel else K.MODEL_PIXEL
     unknown_all = ~frame.carve_outside
     # cameras whose centre is the virtual one's: each ray is wholly inside or outside
     extra = np.zeros((0, 0), np.int32)
@@ -691,7 +737,7 @@ def _run_kernel(frame: HullFrame, virtual):
                 int(all_off[i]),
                 int(Hc),
                 int(Wc),
-                K.MODEL_LINEAR if cfg.subpixel else K.MODEL_PIXEL,
+                model,
                 thr,
                 rect,
                 bool(unknown_all[i]),
@@ -743,47 +789,57 @@ def _run_kernel(frame: HullFrame, virtual):
     mask_off = np.ascontiguousarray(all_off[keep]) if n else np.zeros(0, np.int64)
     spans = _spans(frame.polyhedron, virtual, H, W)
     box = frame.box if frame.box is not None else np.zeros(6)
-    depth = np.empty((H, W), np.float32)
-    starts_inside = np.empty((H, W), bool)
-    K.ibvh_depth(
-        H,
-        W,
-        origin,
-        dmat,
-        _row_order(H),
-        spans,
-        box,
-        frame.box is not None,
-        float(near),
-        float(far),
-        cam_h,
-        cam_e,
-        cam_ref,
-        cam_rect,
-        cam_full,
-        np.ascontiguousarray(unknown_all[keep]) if n else np.zeros(0, bool),
-        cam_pmin,
-        cam_scale,
-        cam_nbins,
-        bin_off,
-        bin_start,
-        bin_items,
-        bin_dir,
-        item_r,
-        recs,
-        max_items,
-        masks,
-        mask_off,
-        mask_hw,
-        K.MODEL_LINEAR if cfg.subpixel else K.MODEL_PIXEL,
-        thr,
-        extra,
-        pre,
-        int(cfg.min_views) if cfg.outside == "unknown" else 1,
-        depth,
-        starts_inside,
-    )
-    return depth, starts_inside
+    unknown = np.ascontiguousarray(unknown_all[keep]) if n else np.zeros(0, bool)
+    min_views = int(cfg.min_views) if cfg.outside == "unknown" else 1
+    rows = _row_order(H)
+
+    def trace(subset):
+        ok = pre
+        if subset is not None:
+            ok = subset & pre if pre.size else subset
+        depth = np.empty((H, W), np.float32)
+        starts_inside = np.empty((H, W), bool)
+        K.ibvh_depth(
+            H,
+            W,
+            origin,
+            dmat,
+            rows,
+            spans,
+            box,
+            frame.box is not None,
+            float(near),
+            float(far),
+            cam_h,
+            cam_e,
+            cam_ref,
+            cam_rect,
+            cam_full,
+            unknown,
+            cam_pmin,
+            cam_scale,
+            cam_nbins,
+            bin_off,
+            bin_start,
+            bin_items,
+            bin_dir,
+            item_r,
+            recs,
+            max_items,
+            masks,
+            mask_off,
+            mask_hw,
+            model,
+            thr,
+            extra,
+            ok,
+            min_views,
+            depth,
+            starts_inside,
+        )
+        return depth, starts_inside
+
+    return trace
 
 
 # ------------------------------------------------------------------ voxels and meshes

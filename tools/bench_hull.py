@@ -6,6 +6,10 @@ Speed (medians after warm-up, on whatever cores numba is given):
   cameras of 512 x 512: :func:`~hull.visual_hull.prepare_frame` (contours, bounding
   polyhedron) and :func:`~hull.visual_hull.hull_depth`.
 - ``hull/depth_view_{S}_{N}cams``: the per-view part alone (frame prepared).
+- ``hull/depth_512_8cams_fast``: the same frame with the fast mode's hull settings
+  (``HullConfig.ray_step=2``); ``hull/fast_mask_mismatch_px`` and
+  ``hull/fast_depth_dev_p99_px`` (99th percentile, in pixel footprints) against every ray
+  traced.
 - ``hull/texture_{S}_{N}cams``: :func:`~hull.texture.texture` on top (visibility maps cached).
 - ``hull/refdepth_{S}_{N}cams``: building the per-frame visibility maps (each camera's own
   hull depth at the texture's ``visibility_scale``).
@@ -154,6 +158,23 @@ def run(bench, quick: bool) -> None:
             lambda frame=frame, virtual=virtual: hull_depth(frame, virtual),
             repeats=reps,
         )
+    # ---- the fast mode's hull: every other row and column traced, the rest filled
+    from .modes import preset
+
+    fast = preset("fast").hull
+    cams, masks, _, _ = scenes[8]
+    virtual = _virtual(512)
+    bench.measure(
+        "hull/depth_512_8cams_fast",
+        lambda: hull_depth(prepare_frame(cams, masks, fast), virtual),
+        repeats=reps,
+    )
+    exact = hull_depth(prepare_frame(cams, masks, cfg), virtual)
+    filled = hull_depth(prepare_frame(cams, masks, fast), virtual)
+    bench.metric("hull/fast_mask_mismatch_px", int((filled.mask != exact.mask).sum()), "px")
+    both = filled.mask & exact.mask
+    rel = np.abs(filled.depth[both] - exact.depth[both]) * virtual.fx / exact.depth[both]
+    bench.metric("hull/fast_depth_dev_p99_px", float(np.percentile(rel, 99)), "footprints")
     # ---- texture on top, and the per-frame visibility maps
     tcfg = TextureConfig()
     cams, masks, images, parts = scenes[8]

@@ -350,6 +350,66 @@ def test_config_rejects_bad_values():
         HullConfig(near=2.0, far=1.0)
     with pytest.raises(ValueError, match="min_views"):
         HullConfig(min_views=0)
+    with pytest.raises(ValueError, match="ray_step"):
+        HullConfig(ray_step=3)
+    with pytest.raises(ValueError, match="ray_step_tolerance_px"):
+        HullConfig(ray_step_tolerance_px=float("nan"))
+
+
+# ------------------------------------------------------------ every other ray (ray_step=2)
+@pytest.mark.parametrize("shape", [(7, 9), (8, 8), (33, 20)])
+def test_fill_between_rays_matches_reference(shape):
+    rng = np.random.default_rng(sum(shape))
+    depth = (2.0 + 0.02 * rng.standard_normal(shape)).astype(np.float32)
+    depth[rng.random(shape) < 0.15] = np.nan
+    starts = rng.random(shape) < 0.1
+    grid = np.zeros(shape, bool)
+    grid[::2, ::2] = True
+    depth[~grid] = np.nan  # as the tracer leaves the rays it skips
+    starts[~grid] = False
+    d, s, exact = depth.copy(), starts.copy(), np.empty(shape, bool)
+    n = K.fill_between_rays(d, s, 0.01, exact)
+    want_d, want_s, want_exact = ref.fill_between_rays_reference(depth, starts, 0.01)
+    np.testing.assert_array_equal(exact, want_exact)
+    assert n == want_exact.sum()
+    np.testing.assert_array_equal(d, want_d)  # NaN where both have NaN
+    np.testing.assert_array_equal(s, want_s)
+    np.testing.assert_array_equal(d[grid], depth[grid])  # traced pixels untouched
+    # the noise (1 % of the depth, against a 1 % tolerance) exercises every outcome
+    off = ~grid
+    assert (off & np.isfinite(d)).any() and exact.any() and (off & ~exact & np.isnan(d)).any()
+
+
+def test_every_other_ray_matches_every_ray_on_the_humanoid():
+    parts = ref.humanoid_ellipsoids()
+    cams = [
+        Camera.look_at(
+            [3.0 * np.sin(a), 1.0 + 0.6 * (k % 2), 3.0 * np.cos(a)],
+            [0, 0.9, 0],
+            width=192,
+            height=192,
+            fov_y_deg=40,
+        )
+        for k, a in enumerate(np.linspace(0, 2 * np.pi, 8, endpoint=False))
+    ]
+    masks = [ref.ellipsoid_outline_masks(c, *parts, factor=2) for c in cams]
+    virtual = Camera.look_at([1.1, 1.3, 3.0], [0, 0.9, 0], width=256, height=256, fov_y_deg=40)
+    exact = hull_depth(prepare_frame(cams, masks), virtual)
+    cfg = HullConfig(ray_step=2)
+    got = hull_depth(prepare_frame(cams, masks, cfg), virtual)
+    # the traced grid is the exact hull's
+    np.testing.assert_array_equal(got.depth[::2, ::2], exact.depth[::2, ::2])
+    # Measured (tolerance 8 footprints): 7 of 7314 hull pixels differ in the mask (slivers
+    # between traced rays); depth errors 0 at the median (half the pixels are traced), 1.36
+    # footprints at the 99th percentile, 6.4 at most. The bounds leave about 1.5x room.
+    n_hull = exact.mask.sum()
+    assert (got.mask != exact.mask).sum() <= 0.0015 * n_hull
+    both = got.mask & exact.mask
+    footprint = exact.depth[both] / virtual.fx
+    err = np.abs(got.depth[both] - exact.depth[both]) / footprint
+    assert np.median(err) <= 0.05
+    assert np.percentile(err, 99) <= 2.0
+    assert np.max(err) <= cfg.ray_step_tolerance_px
 
 
 # ---------------------------------------------------------------------------- real data
