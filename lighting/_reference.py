@@ -294,3 +294,123 @@ def disc_triangles_reference(centers, normals, radii, segments: int) -> np.ndarr
     tri[:, :, 1] = ring[:, 1:-1]
     tri[:, :, 2] = ring[:, 2:]
     return tri.reshape(-1, 3, 3).astype(np.float32)
+
+
+def _bilinear_reflect(gray, u, v):
+    """Bilinear samples of ``gray`` at (u, v), borders reflected (OpenCV's BORDER_REFLECT)."""
+    H, W = gray.shape
+
+    def reflect(i, n):
+        i = np.where(i < 0, -i - 1, i)
+        return np.where(i >= n, 2 * n - i - 1, i)
+
+    j0 = np.floor(u).astype(np.int64)
+    i0 = np.floor(v).astype(np.int64)
+    fu, fv = u - j0, v - i0
+    g = gray.astype(np.float64)
+    ja, jb, ia, ib = reflect(j0, W), reflect(j0 + 1, W), reflect(i0, H), reflect(i0 + 1, H)
+    top = g[ia, ja] * (1 - fu) + g[ia, jb] * fu
+    bot = g[ib, ja] * (1 - fu) + g[ib, jb] * fu
+    return top * (1 - fv) + bot * fv
+
+
+def edge_candidates_reference(gray, cx, cy, r, search, n_rays, n_cand=3):
+    """Twin of :func:`lighting._kernels.edge_candidates`: ``(x, y, strength)``, each
+    (n_rays, n_cand), in numpy (a stable sort ranks the maxima)."""
+    step = 0.5
+    radii = r + np.arange(-search, search + step / 2, step)
+    radii = radii[radii > 1.0]
+    ang = np.arange(n_rays) * (2 * np.pi / n_rays)
+    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    prof = _bilinear_reflect(gray, cx + ca * radii[None, :], cy + sa * radii[None, :])
+    g = np.abs(np.diff(prof, axis=1))  # between radii[i] and radii[i + 1]
+    gp = np.pad(g, ((0, 0), (1, 1)))
+    peak = (gp[:, 1:-1] >= gp[:, :-2]) & (gp[:, 1:-1] > gp[:, 2:])
+    score = np.where(peak, g, 0.0)
+    idx = np.argsort(-score, axis=1, kind="stable")[:, :n_cand]
+    rows = np.arange(n_rays)[:, None]
+    g0, g1, g2 = gp[rows, idx], gp[rows, idx + 1], gp[rows, idx + 2]
+    den = g0 - 2 * g1 + g2
+    off = np.where(np.abs(den) > 1e-12, 0.5 * (g0 - g2) / np.where(den == 0, 1, den), 0.0)
+    rr = radii[0] + (idx + 0.5 + np.clip(off, -0.5, 0.5)) * step
+    strength = score[rows, idx]
+    return cx + ca * rr, cy + sa * rr, strength
+
+
+def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
+    """Gauss-Newton for the centre of a circle of known radius through points."""
+    for _ in range(iters):
+        dx, dy = x - cx, y - cy
+        dist = np.maximum(np.hypot(dx, dy), 1e-9)
+        res = dist - r
+        ux, uy = dx / dist, dy / dist
+        a, b, c = ux @ ux, ux @ uy, uy @ uy
+        gx, gy = ux @ res, uy @ res
+        det = a * c - b * b
+        if det > 1e-9 * a * c:
+            step = ((c * gx - b * gy) / det, (a * gy - b * gx) / det)
+        else:
+            step, *_ = np.linalg.lstsq(-np.stack([ux, uy], axis=1), -res, rcond=None)
+        cx, cy = cx + step[0], cy + step[1]
+        if max(abs(step[0]), abs(step[1])) < 1e-4:
+            break
+    return float(cx), float(cy)
+
+
+def _fit_circle(x, y):
+    """Algebraic (Kasa) least-squares circle through points."""
+    a = np.stack([x, y, np.ones_like(x)], axis=1)
+    sol, *_ = np.linalg.lstsq(a, x * x + y * y, rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
+
+
+def circle_consensus_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
+    """Twin of :func:`lighting._kernels.circle_consensus`, in numpy: the same tuple."""
+    ax, ay, bx, by, qx, qy = hx[:, 0], hy[:, 0], hx[:, 1], hy[:, 1], hx[:, 2], hy[:, 2]
+    d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
+    d = np.where(np.abs(d) < 1e-9, np.nan, d)
+    a2, b2, q2 = ax * ax + ay * ay, bx * bx + by * by, qx * qx + qy * qy
+    ux = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
+    uy = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
+    ur = np.hypot(ax - ux, ay - uy)
+    ux, uy, ur = np.append(ux, cx0), np.append(uy, cy0), np.append(ur, r0)
+    if fixed_radius > 0:
+        ur = np.full_like(ur, fixed_radius)
+    with np.errstate(invalid="ignore"):
+        sane = (
+            np.isfinite(ur) & (np.abs(ur - r0) < search) & (np.hypot(ux - cx0, uy - cy0) < search)
+        )
+    if not sane.any():
+        return cx0, cy0, r0, 0.0, np.inf, False
+    ux, uy, ur = ux[sane], uy[sane], ur[sane]
+
+    def nearest(cx, cy, r):
+        dist = np.abs(
+            np.hypot(x - np.asarray(cx)[..., None, None], y - np.asarray(cy)[..., None, None])
+            - np.asarray(r)[..., None, None]
+        )
+        dist = np.where(good, dist, np.inf)
+        return dist.min(axis=-1), dist.argmin(axis=-1)
+
+    score = (nearest(ux, uy, ur)[0] < 2 * tol).sum(axis=1)
+    strong = score >= 0.85 * score.max()
+    h = int(np.flatnonzero(strong)[np.argmax(ur[strong])])
+    cx, cy, r = ux[h], uy[h], ur[h]
+    rows = np.arange(len(x))
+    for _ in range(4):
+        dmin, j = nearest(cx, cy, r)
+        inl = dmin < 2 * tol
+        if inl.sum() < 5:
+            return cx, cy, r, 0.0, np.inf, False
+        px, py = x[rows, j][inl], y[rows, j][inl]
+        if fixed_radius > 0:
+            r = fixed_radius
+            cx, cy = _fit_center_fixed_radius(px, py, cx, cy, r)
+        else:
+            cx, cy, r = _fit_circle(px, py)
+    dmin, _ = nearest(cx, cy, r)
+    inl = dmin < tol
+    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or not inl.any():
+        return cx, cy, r, 0.0, np.inf, False
+    return cx, cy, r, float(inl.mean()), float(np.sqrt(np.mean(dmin[inl] ** 2))), True

@@ -334,82 +334,6 @@ def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     return float(cx), float(cy), float(r)
 
 
-def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
-    """Gauss-Newton for the centre of a circle of known radius through points.
-
-    Each step solves the 2 x 2 normal equations of the radial residuals (the points lie
-    around the circle, so they are well conditioned; least squares where they are not).
-    """
-    for _ in range(iters):
-        dx, dy = x - cx, y - cy
-        dist = np.maximum(np.hypot(dx, dy), 1e-9)
-        res = dist - r
-        ux, uy = dx / dist, dy / dist
-        a, b, c = ux @ ux, ux @ uy, uy @ uy
-        gx, gy = ux @ res, uy @ res
-        det = a * c - b * b
-        if det > 1e-9 * a * c:
-            step = ((c * gx - b * gy) / det, (a * gy - b * gx) / det)
-        else:
-            step, *_ = np.linalg.lstsq(-np.stack([ux, uy], axis=1), -res, rcond=None)
-        cx, cy = cx + step[0], cy + step[1]
-        if max(abs(step[0]), abs(step[1])) < 1e-4:
-            break
-    return float(cx), float(cy)
-
-
-def _edge_candidates(gray, cx, cy, r, search, n_rays, n_cand=3):
-    """Sub-pixel edge candidates along ``n_rays`` radial probes around a rough circle.
-
-    Each probe samples the blurred gray image every half pixel within ``search`` pixels of
-    the rough radius; the ``n_cand`` strongest local maxima of the radial gradient are kept
-    and refined by a parabola.
-
-    Returns
-    -------
-    x, y, strength : (n_rays, n_cand) float64
-        Candidate positions (pixels) and gradient magnitudes (0 where a probe has fewer).
-    """
-    import cv2
-
-    step = 0.5
-    radii = r + np.arange(-search, search + step / 2, step)
-    radii = radii[radii > 1.0]
-    ang = np.arange(n_rays) * (2 * np.pi / n_rays)
-    ca, sa = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    mx = (cx + ca * radii[None, :]).astype(np.float32)
-    my = (cy + sa * radii[None, :]).astype(np.float32)
-    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    g = np.abs(np.diff(prof.astype(np.float64), axis=1))  # between radii[i] and radii[i+1]
-    gp = np.pad(g, ((0, 0), (1, 1)))
-    peak = (gp[:, 1:-1] >= gp[:, :-2]) & (gp[:, 1:-1] > gp[:, 2:])
-    score = np.where(peak, g, 0.0)
-    n_cand = min(n_cand, g.shape[1])
-    idx = np.argsort(-score, axis=1)[:, :n_cand]
-    rows = np.arange(n_rays)[:, None]
-    g1 = gp[rows, idx + 1]
-    g0 = gp[rows, idx]
-    g2 = gp[rows, idx + 2]
-    den = g0 - 2 * g1 + g2
-    off = np.where(np.abs(den) > 1e-12, 0.5 * (g0 - g2) / np.where(den == 0, 1, den), 0.0)
-    rr = radii[0] + (idx + 0.5 + np.clip(off, -0.5, 0.5)) * step
-    strength = score[rows, idx]
-    return cx + ca * rr, cy + sa * rr, strength
-
-
-def _circles_from_triplets(x, y):
-    """Circles (cx, cy, r) through point triplets x, y: (n, 3) -> three (n,) arrays."""
-    ax, ay = x[:, 0], y[:, 0]
-    bx, by = x[:, 1], y[:, 1]
-    qx, qy = x[:, 2], y[:, 2]
-    d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
-    d = np.where(np.abs(d) < 1e-9, np.nan, d)
-    a2, b2, q2 = ax * ax + ay * ay, bx * bx + by * by, qx * qx + qy * qy
-    ux = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
-    uy = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
-    return ux, uy, np.hypot(ax - ux, ay - uy)
-
-
 def refine_circle(
     gray: np.ndarray,
     circle: BallCircle,
@@ -425,7 +349,8 @@ def refine_circle(
     Probes the blurred gray image along ``cfg.n_rays`` rays and keeps three edge candidates
     per probe (the ball's reflection has edges of its own); a RANSAC consensus over circles
     through three candidates picks the outline, then a least-squares fit to its inliers
-    (only the centre for ``fixed_radius``) refines it.
+    (only the centre for ``fixed_radius``) refines it (kernels
+    :func:`lighting._kernels.edge_candidates` and :func:`lighting._kernels.circle_consensus`).
 
     Parameters
     ----------
@@ -447,82 +372,48 @@ def refine_circle(
     BallCircle
         With ``confidence`` = fraction of probes with an inlier edge.
     """
-    search = cfg.search_px if search_px is None else search_px
+    from . import _kernels
+
+    search = float(cfg.search_px if search_px is None else search_px)
     n_rays = cfg.n_rays
-    x, y, strength = _edge_candidates(gray, circle.cx, circle.cy, circle.radius, search, n_rays)
-    # A clear edge: above a noise floor of 2 gray levels (of 255) per half pixel, and above
-    # a tenth of the typical strongest edge per probe.
-    floor = max(0.1 * float(np.median(strength[:, 0])), 2.0 / 255)
-    good = strength > floor
+    x = np.empty((n_rays, 3))
+    y = np.empty((n_rays, 3))
+    strength = np.empty((n_rays, 3))
+    g = np.ascontiguousarray(gray, dtype=np.float32)
+    cx0, cy0, r0 = float(circle.cx), float(circle.cy), float(circle.radius)
+    _kernels.edge_candidates(g, cx0, cy0, r0, search, n_rays, x, y, strength)
+    good = strength > edge_floor(strength)
     fail = BallCircle(circle.cx, circle.cy, circle.radius, confidence=0.0, residual_px=np.inf)
     if good.any(axis=1).sum() < 5:
         return fail
-    tol = cfg.inlier_px
+    hx, hy = ransac_triplets(x, y, good, n_hypotheses, seed)
+    cx, cy, r, confidence, rms, ok = _kernels.circle_consensus(
+        x, y, good, hx, hy, cx0, cy0, r0, float(fixed_radius or 0.0), search, float(cfg.inlier_px)
+    )
+    if not ok:
+        return fail
+    return BallCircle(float(cx), float(cy), float(r), confidence=confidence, residual_px=rms)
 
-    def support(cx, cy, r):
-        """Per probe: the candidate nearest the circle; inlier probes; their distances."""
-        dist = np.abs(
-            np.hypot(x - cx[..., None, None], y - cy[..., None, None]) - r[..., None, None]
-        )
-        dist = np.where(good, dist, np.inf)
-        best = dist.min(axis=-1)
-        return best
 
+def edge_floor(strength: np.ndarray) -> float:
+    """The level above which an edge candidate is clear: 2 gray levels (of 255) per half
+    pixel, and a tenth of the typical strongest edge per probe (``strength[:, 0]``)."""
+    return max(0.1 * float(np.median(strength[:, 0])), 2.0 / 255)
+
+
+def ransac_triplets(x, y, good, n_hypotheses: int, seed: int):
+    """Three good candidates of three different probes per hypothesis, drawn with
+    ``default_rng(seed)``: ``(hx, hy)``, each (n, 3) float64, n <= ``n_hypotheses``."""
     rng = np.random.default_rng(seed)
     ray_ok = np.flatnonzero(good.any(axis=1))
     rays = ray_ok[rng.integers(0, len(ray_ok), (n_hypotheses, 3))]
     rays = rays[
         (rays[:, 0] != rays[:, 1]) & (rays[:, 1] != rays[:, 2]) & (rays[:, 0] != rays[:, 2])
     ]
-    n_hyp = len(rays)
     cand_n = good.sum(axis=1)
-    picks = (rng.random((n_hyp, 3)) * cand_n[rays]).astype(int)
-    hx, hy = x[rays, picks], y[rays, picks]
-    ux, uy, ur = _circles_from_triplets(hx, hy)
-    # Plus the rough circle itself as a hypothesis.
-    ux = np.append(ux, circle.cx)
-    uy = np.append(uy, circle.cy)
-    ur = np.append(ur, circle.radius)
-    if fixed_radius is not None:
-        ur = np.full_like(ur, fixed_radius)
-    sane = (
-        np.isfinite(ur)
-        & (np.abs(ur - circle.radius) < search)
-        & (np.hypot(ux - circle.cx, uy - circle.cy) < search)
-    )
-    if not sane.any():
-        return fail
-    ux, uy, ur = ux[sane], uy[sane], ur[sane]
-    best = support(ux, uy, ur)  # (n_hyp, n_rays)
-    score = (best < 2 * tol).sum(axis=1)
-    # The region just behind the ball reflects into a thin annulus inside the rim, which
-    # often shows as a second, concentric edge: among well-supported circles take the
-    # outermost.
-    strong = score >= 0.85 * score.max()
-    h = int(np.flatnonzero(strong)[np.argmax(ur[strong])])
-    cx, cy, r = ux[h], uy[h], ur[h]
-    for _ in range(4):
-        dist = np.abs(np.hypot(x - cx, y - cy) - r)
-        dist = np.where(good, dist, np.inf)
-        j = np.argmin(dist, axis=1)
-        d = dist[np.arange(n_rays), j]
-        inl = d < 2 * tol
-        if inl.sum() < 5:
-            return fail
-        px, py = x[np.arange(n_rays), j][inl], y[np.arange(n_rays), j][inl]
-        if fixed_radius is None:
-            cx, cy, r = _fit_circle(px, py)
-        else:
-            r = fixed_radius
-            cx, cy = _fit_center_fixed_radius(px, py, cx, cy, r)
-    dist = np.abs(np.hypot(x - cx, y - cy) - r)
-    dist = np.where(good, dist, np.inf)
-    d = dist.min(axis=1)
-    inl = d < tol
-    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or not inl.any():
-        return fail
-    rms = float(np.sqrt(np.mean(d[inl] ** 2)))
-    return BallCircle(float(cx), float(cy), float(r), confidence=float(inl.mean()), residual_px=rms)
+    # the good candidates of a probe come first (they are sorted by strength)
+    picks = (rng.random((len(rays), 3)) * cand_n[rays]).astype(int)
+    return np.ascontiguousarray(x[rays, picks]), np.ascontiguousarray(y[rays, picks])
 
 
 def find_ball(

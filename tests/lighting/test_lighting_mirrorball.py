@@ -191,3 +191,36 @@ def test_hdr_detection_gray_matches_its_reference(stride):
     whole = _kernels.detection_gray_hdr(frame, 0, 0, stride, np.empty((90, 120), np.float32))
     assert whole[3, 4] == 0.0 and whole[5, 6] == 0.0  # NaN and Inf count as black
     assert np.all((whole >= 0) & (whole < 1))
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_circle_refinement_kernels_match_their_references(fixed):
+    from lighting import _kernels
+    from lighting._reference import circle_consensus_reference, edge_candidates_reference
+    from lighting.mirrorball import _blur, _detection_gray, edge_floor, ransac_triplets
+
+    cam, geom, img = _scene(sun_sky_env(32))
+    true = geom.image_circle()
+    gray = _blur(_detection_gray(to_srgb8(img)), 1.5)
+    # a rough circle off by a few pixels; the probes near the image border reflect
+    cx, cy, r = true.cx + 3.0, true.cy - 2.0, true.radius + 4.0
+    n_rays, search = 96, 12.0
+    x, y, s = (np.empty((n_rays, 3)) for _ in range(3))
+    _kernels.edge_candidates(gray, cx, cy, r, search, n_rays, x, y, s)
+    want_x, want_y, want_s = edge_candidates_reference(gray, cx, cy, r, search, n_rays)
+    np.testing.assert_allclose(s, want_s, rtol=0, atol=1e-12)
+    found = want_s > 0  # a probe's missing candidates have no position to compare
+    np.testing.assert_allclose(x[found], want_x[found], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(y[found], want_y[found], rtol=0, atol=1e-9)
+    assert (found.sum(axis=1) >= 2).any()  # some probes rank several maxima
+    good = s > edge_floor(s)
+    hx, hy = ransac_triplets(x, y, good, 64, 0)
+    fixed_r = true.radius if fixed else 0.0
+    got = _kernels.circle_consensus(x, y, good, hx, hy, cx, cy, r, fixed_r, search, 1.5)
+    want = circle_consensus_reference(x, y, good, hx, hy, cx, cy, r, fixed_r, search, 1.5)
+    assert got[5] and want[5]
+    # summation order differs (numpy's BLAS against a loop): 1e-9 px
+    np.testing.assert_allclose(got[:5], want[:5], rtol=0, atol=1e-9)
+    assert abs(got[0] - true.cx) < 0.5 and abs(got[1] - true.cy) < 0.5
+    if fixed:
+        assert got[2] == true.radius
