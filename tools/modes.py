@@ -96,10 +96,11 @@ def preset(name: str) -> PipelineConfig:
         # less than at half size, for 0.04 dB of PSNR (27.70 against 27.74 dB).
         # Every other row and column of the hull's rays traced, the rest filled where the
         # traced ones agree (HullConfig.ray_step): the view's hull 30 % cheaper for the
-        # same PSNR on the demo (28.80 against 28.78 dB).
+        # same PSNR on the demo (28.80 against 28.78 dB). With a quarter of the rays,
+        # half the epipolar bins pay better (one thread: 29.4 -> 27.5 ms a view).
         return PipelineConfig(
             name="fast",
-            hull=HullConfig(ray_step=2),
+            hull=HullConfig(ray_step=2, bins_per_edge=0.5),
             texture=TextureConfig(visibility="points", visibility_scale=0.25),
         )
     if name == "quality":
