@@ -415,9 +415,12 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
 
 
 def _map_cameras(fn, items):
-    """``[fn(x) for x in items]`` on two threads (the kernels release the GIL)."""
+    """``[fn(x) for x in items]`` on as many threads as numba is given, at most two (the
+    kernels release the GIL); one thread (a frame pool's worker) maps in place."""
+    import numba
+
     items = list(items)
-    if len(items) < 4:
+    if len(items) < 4 or numba.get_num_threads() < 2:
         return [fn(x) for x in items]
     from concurrent.futures import ThreadPoolExecutor
 
