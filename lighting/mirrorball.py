@@ -9,6 +9,7 @@ pixel whose ray ``V`` from the camera centre hits the ball at ``E``, the ball no
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -398,21 +399,38 @@ def refine_circle(
 def edge_floor(strength: np.ndarray) -> float:
     """The level above which an edge candidate is clear: 2 gray levels (of 255) per half
     pixel, and a tenth of the typical strongest edge per probe (``strength[:, 0]``)."""
-    return max(0.1 * float(np.median(strength[:, 0])), 2.0 / 255)
+    return max(0.1 * _median(strength[:, 0].tolist()), 2.0 / 255)
+
+
+def _median(values: list) -> float:
+    """The median of a short list (``np.median`` costs ~50 us a call on a few values)."""
+    v = sorted(values)
+    n = len(v)
+    return float(v[n // 2]) if n % 2 else 0.5 * (float(v[n // 2 - 1]) + float(v[n // 2]))
+
+
+@functools.lru_cache(maxsize=16)
+def _uniform_draws(seed: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two (n, 3) arrays of uniform [0, 1) numbers from ``default_rng(seed)``, made once."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.random((n, 3)), rng.random((n, 3))
+    a.setflags(write=False)
+    b.setflags(write=False)
+    return a, b
 
 
 def ransac_triplets(x, y, good, n_hypotheses: int, seed: int):
-    """Three good candidates of three different probes per hypothesis, drawn with
-    ``default_rng(seed)``: ``(hx, hy)``, each (n, 3) float64, n <= ``n_hypotheses``."""
-    rng = np.random.default_rng(seed)
+    """Three good candidates of three different probes per hypothesis, drawn from uniform
+    numbers of ``default_rng(seed)`` (the same for every call): ``(hx, hy)``, each (n, 3)
+    float64, n <= ``n_hypotheses``."""
+    u_ray, u_pick = _uniform_draws(int(seed), int(n_hypotheses))
     ray_ok = np.flatnonzero(good.any(axis=1))
-    rays = ray_ok[rng.integers(0, len(ray_ok), (n_hypotheses, 3))]
-    rays = rays[
-        (rays[:, 0] != rays[:, 1]) & (rays[:, 1] != rays[:, 2]) & (rays[:, 0] != rays[:, 2])
-    ]
+    rays = ray_ok[(u_ray * len(ray_ok)).astype(np.int64)]
+    keep = (rays[:, 0] != rays[:, 1]) & (rays[:, 1] != rays[:, 2]) & (rays[:, 0] != rays[:, 2])
+    rays = rays[keep]
     cand_n = good.sum(axis=1)
     # the good candidates of a probe come first (they are sorted by strength)
-    picks = (rng.random((len(rays), 3)) * cand_n[rays]).astype(int)
+    picks = (u_pick[keep] * cand_n[rays]).astype(np.int64)
     return np.ascontiguousarray(x[rays, picks]), np.ascontiguousarray(y[rays, picks])
 
 
@@ -483,7 +501,7 @@ class BallTracker:
 
     @property
     def steady_radius(self) -> float | None:
-        return float(np.median(self._radii)) if self._radii else None
+        return _median(self._radii) if self._radii else None
 
     def update(self, frame, *, name: str = "frame") -> BallCircle:
         """The ball in the next frame (raises :class:`BallNotFoundError` naming ``name``)."""
