@@ -1693,30 +1693,13 @@ def row_offsets_ids(ids):
 
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
-def resolve_disc(
-    ids,
-    zbuf,
-    geom,
-    albedo,
-    kinv,
-    out_alb,
-    out_nrm,
-    out_depth,
-    out_mask,
-    offsets,
-    g_n,
-    g_v,
-    g_a,
-    g_i,
-):
-    """Per-pixel attributes of the front disc, and the compact arrays to shade.
-
-    Outputs images (albedo, normal, depth, mask) at the covered pixels — the caller fills
-    the rest (:func:`fill_uncovered`: ``background``, 0, NaN, False) — and, for the covered
-    pixels in row-major order, normals ``g_n``, view directions ``g_v`` (unit, toward the
-    camera), albedo ``g_a`` (all (M, 3) float32) and pixel indices ``g_i`` (M,) int64.
+def resolve_disc(ids, zbuf, geom, albedo, kinv, offsets, g_n, g_v, g_a, g_d, g_i):
+    """The front disc's attributes at the covered pixels, compact, in row-major order:
+    normals ``g_n``, view directions ``g_v`` (unit, toward the camera), albedo ``g_a`` (all
+    (M, 3) float32), depth ``g_d`` (M,) float32 and pixel indices ``g_i`` (M,) int64.
     ``offsets`` from :func:`row_offsets_ids`. The shaded colours go into the image later
-    (:func:`scatter_shaded`).
+    (:func:`scatter_shaded`); whole-view maps are made from these arrays on request
+    (:class:`splat.render.RenderResult`).
     """
     h, w = ids.shape
     k00, k01, k02 = np.float32(kinv[0, 0]), np.float32(kinv[0, 1]), np.float32(kinv[0, 2])
@@ -1730,18 +1713,11 @@ def resolve_disc(
             s = ids[i, j]
             if s < 0:
                 continue
-            out_mask[i, j] = True
-            out_depth[i, j] = zbuf[i, j]
+            g_d[m] = zbuf[i, j]
             dx = k00 * j + k01 * i + k02
             il = np.float32(1.0) / math.sqrt(dx * dx + dy * dy + np.float32(1.0))
             a0, a1, a2 = albedo[s, 0], albedo[s, 1], albedo[s, 2]
             n0, n1, n2 = geom[s, _G_NX], geom[s, _G_NY], geom[s, _G_NZ]
-            out_alb[i, j, 0] = a0
-            out_alb[i, j, 1] = a1
-            out_alb[i, j, 2] = a2
-            out_nrm[i, j, 0] = n0
-            out_nrm[i, j, 1] = n1
-            out_nrm[i, j, 2] = n2
             g_a[m, 0] = a0
             g_a[m, 1] = a1
             g_a[m, 2] = a2
@@ -1772,10 +1748,9 @@ def row_offsets_acc(acc):
 
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
-def resolve_ewa(acc, kinv, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, g_v, g_a, g_i):
-    """Normalise the blended sums (see :func:`resolve_disc` for the outputs: the covered
-    pixels only)."""
-    h, w = out_mask.shape
+def resolve_ewa(acc, kinv, offsets, g_n, g_v, g_a, g_d, g_i):
+    """Normalise the blended sums (see :func:`resolve_disc` for the compact outputs)."""
+    h, w = acc.shape[0], acc.shape[1]
     k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
     k11, k12 = kinv[1, 1], kinv[1, 2]
     for i in prange(h):
@@ -1796,14 +1771,9 @@ def resolve_ewa(acc, kinv, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, 
             dx = k00 * j + k01 * i + k02
             dy = k11 * i + k12
             il = 1.0 / math.sqrt(dx * dx + dy * dy + 1.0)
-            out_mask[i, j] = True
-            out_depth[i, j] = a[7] * iw
+            g_d[m] = a[7] * iw
             for c in range(3):
-                out_alb[i, j, c] = a[1 + c] * iw
                 g_a[m, c] = a[1 + c] * iw
-            out_nrm[i, j, 0] = nx
-            out_nrm[i, j, 1] = ny
-            out_nrm[i, j, 2] = nz
             g_n[m, 0] = nx
             g_n[m, 1] = ny
             g_n[m, 2] = nz
@@ -1815,25 +1785,15 @@ def resolve_ewa(acc, kinv, out_alb, out_nrm, out_depth, out_mask, offsets, g_n, 
 
 
 @nb.njit(cache=True)
-def fill_uncovered(image, albedo, normal, depth, mask, background):
-    """Give every pixel the uncovered value (``background``, 0, 0, NaN, False) before a
-    resolve writes the covered ones. All arrays C-contiguous."""
+def fill_uncovered(image, background):
+    """Give every pixel of ``image`` (H, W, 3) the ``background`` before the shaded colours
+    of the covered ones are scattered in (:func:`scatter_shaded`)."""
     b0, b1, b2 = background[0], background[1], background[2]
     img = image.reshape(-1, 3)
     for p in range(img.shape[0]):
         img[p, 0] = b0
         img[p, 1] = b1
         img[p, 2] = b2
-    alb = albedo.reshape(-1)
-    nrm = normal.reshape(-1)
-    for p in range(alb.shape[0]):
-        alb[p] = 0.0
-        nrm[p] = 0.0
-    dep = depth.reshape(-1)
-    msk = mask.reshape(-1)
-    for p in range(dep.shape[0]):
-        dep[p] = np.nan
-        msk[p] = False
 
 
 @nb.njit(parallel=True, cache=True)

@@ -146,27 +146,55 @@ class RenderConfig:
 
 @dataclass(frozen=True, eq=False)
 class RenderResult:
-    """A rendered frame.
+    """A rendered frame: the shaded image, and the covered pixels' attributes.
 
     Attributes
     ----------
     image : (H, W, 3) float32
         Shaded linear RGB; ``background`` where nothing was drawn.
-    albedo : (H, W, 3) float32
-        Blended albedo (0 outside ``mask``).
-    normal : (H, W, 3) float32
-        Unit normals in the render camera's space (0 outside ``mask``).
-    depth : (H, W) float32
-        Depth along the render camera's +z, metres (NaN outside ``mask``).
-    mask : (H, W) bool
-        Pixels covered by at least one splat.
+    pixels : (M,) int64
+        Row-major indices of the covered pixels (pixels covered by at least one splat),
+        ascending.
+    pixel_albedo, pixel_normal : (M, 3) float32
+        Blended albedo and unit normal (render camera space) at those pixels.
+    pixel_depth : (M,) float32
+        Depth along the render camera's +z, metres, at those pixels.
+
+    The whole-view maps ``mask`` (H, W) bool, ``albedo`` and ``normal`` (H, W, 3) float32
+    (0 outside the mask) and ``depth`` (H, W) float32 (NaN outside) are made from these on
+    first read: a caller that wants only the image does not pay for writing them.
     """
 
     image: np.ndarray
-    albedo: np.ndarray
-    normal: np.ndarray
-    depth: np.ndarray
-    mask: np.ndarray
+    pixels: np.ndarray
+    pixel_albedo: np.ndarray
+    pixel_normal: np.ndarray
+    pixel_depth: np.ndarray
+
+    def _map(self, values: np.ndarray, fill) -> np.ndarray:
+        h, w = self.image.shape[:2]
+        out = np.full((h * w,) + values.shape[1:], fill, np.float32)
+        out[self.pixels] = values
+        return out.reshape((h, w) + values.shape[1:])
+
+    @functools.cached_property
+    def mask(self) -> np.ndarray:
+        h, w = self.image.shape[:2]
+        out = np.zeros(h * w, bool)
+        out[self.pixels] = True
+        return out.reshape(h, w)
+
+    @functools.cached_property
+    def albedo(self) -> np.ndarray:
+        return self._map(self.pixel_albedo, 0.0)
+
+    @functools.cached_property
+    def normal(self) -> np.ndarray:
+        return self._map(self.pixel_normal, 0.0)
+
+    @functools.cached_property
+    def depth(self) -> np.ndarray:
+        return self._map(self.pixel_depth, np.nan)
 
 
 def render_surfels(
@@ -253,10 +281,6 @@ def render_surfels(
     band = int(cfg.band_rows)
     n_bands = (h + band - 1) // band
     offsets, items = _kernels.bin_rows(box, band, n_bands)
-    albedo = np.empty((h, w, 3), np.float32)
-    normal = np.empty((h, w, 3), np.float32)
-    depth = np.empty((h, w), np.float32)
-    mask = np.empty((h, w), np.bool_)
     zbuf = np.full((h, w), np.inf, np.float32)
     tbuf = np.empty((h, w), np.float32)
     if ewa:
@@ -286,28 +310,14 @@ def render_surfels(
     g_n = np.empty((m, 3), np.float32)
     g_v = np.empty((m, 3), np.float32)
     g_a = np.empty((m, 3), np.float32)
+    g_d = np.empty(m, np.float32)
     g_i = np.empty(m, np.int64)
     image = np.empty((h, w, 3), np.float32)
-    _kernels.fill_uncovered(image, albedo, normal, depth, mask, bg)
+    _kernels.fill_uncovered(image, bg)
     if ewa:
-        _kernels.resolve_ewa(acc, kinv, albedo, normal, depth, mask, rows, g_n, g_v, g_a, g_i)
+        _kernels.resolve_ewa(acc, kinv, rows, g_n, g_v, g_a, g_d, g_i)
     else:
-        _kernels.resolve_disc(
-            ids,
-            zbuf,
-            geom,
-            surfels.albedo,
-            kinv,
-            albedo,
-            normal,
-            depth,
-            mask,
-            rows,
-            g_n,
-            g_v,
-            g_a,
-            g_i,
-        )
+        _kernels.resolve_disc(ids, zbuf, geom, surfels.albedo, kinv, rows, g_n, g_v, g_a, g_d, g_i)
     shaded = np.empty((m, 3), np.float32)
     if m:
         visibility = None
@@ -315,7 +325,7 @@ def render_surfels(
             # World-space points of the shaded pixels: x_world = R^T (depth K^-1 [u, v, 1] - t).
             u = (g_i % w).astype(np.float64)
             v = (g_i // w).astype(np.float64)
-            z = depth.reshape(-1)[g_i].astype(np.float64)
+            z = g_d.astype(np.float64)
             p_cam = np.stack([u, v, np.ones_like(u)], axis=1) @ kinv.T * z[:, None]
             p_world = (p_cam - t) @ R
             # Start rays two typical surfel radii off the surface (the discs around a pixel
@@ -347,10 +357,12 @@ def render_surfels(
                 visibility=visibility,
             )
         _kernels.scatter_shaded(shaded, g_i, image)
-    return RenderResult(image, albedo, normal, depth, mask)
+    return RenderResult(image, g_i, g_a, g_n, g_d)
 
 
-def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) -> np.ndarray:
+def feather_outline(
+    image, mask, width_px: float, background=(0.0, 0.0, 0.0), *, in_place: bool = False
+) -> np.ndarray:
     """Fade a rendered object's outline into the background.
 
     A visual hull holds the object with a margin at its outline (it bulges where the
@@ -370,12 +382,14 @@ def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) ->
         Width of the fade, pixels (> 0; 0 returns ``image`` as it is).
     background : (3,) float
         Linear RGB behind the object.
+    in_place : bool
+        Fade ``image`` itself (a C-contiguous float32 array) instead of a copy.
 
     Returns
     -------
     (H, W, 3) float32
-        ``background + alpha (image - background)``, a new array (``image`` itself when
-        nothing fades).
+        ``background + alpha (image - background)``: a new array, or ``image`` itself with
+        ``in_place`` or when nothing fades.
     """
     import cv2
 
@@ -403,7 +417,7 @@ def feather_outline(image, mask, width_px: float, background=(0.0, 0.0, 0.0)) ->
     ys, xs = np.nonzero(box & (alpha < 1.0))  # the pixels that fade; the rest stay as they are
     a = np.maximum(alpha[ys, xs], 0.0)[:, None]
     bg = np.asarray(background, np.float32)
-    out = np.array(image, dtype=np.float32)
+    out = image if in_place else np.array(image, dtype=np.float32)
     ys += y0
     xs += x0
     out[ys, xs] = bg + a * (out[ys, xs] - bg)

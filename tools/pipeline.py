@@ -270,7 +270,9 @@ class Pipeline:
         render = render_surfels(
             surfels, self.virtual, lights, cfg.material, cfg=cfg.render, shadows=occluders
         )
-        image = feather_outline(render.image, render.mask, cfg.feather_px, cfg.render.background)
+        image = feather_outline(
+            render.image, render.mask, cfg.feather_px, cfg.render.background, in_place=True
+        )
         clock.lap("render")
         stats = {
             "hull_pixels": int(hd.mask.sum()),

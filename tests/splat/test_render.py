@@ -380,5 +380,8 @@ def test_feather_outline_fades_the_outline_and_keeps_the_frame_edge():
         np.testing.assert_allclose(out[20, 30 - d], want, rtol=1e-6)  # inward from the right
     np.testing.assert_array_equal(out[20, 0], image[20, 0])  # the frame's edge does not fade
     assert feather_outline(image, mask, 0.0, bg) is image
+    own = image.copy()
+    assert feather_outline(own, mask, 2.0, bg, in_place=True) is own
+    np.testing.assert_array_equal(own, out)  # the same fade, in the given array
     with pytest.raises(ValueError, match="mask: expected shape"):
         feather_outline(image, mask[:-1], 2.0, bg)
