@@ -1796,6 +1796,26 @@ def fill_uncovered(image, background):
         img[p, 2] = b2
 
 
+@nb.njit(cache=True)
+def fade_outline(image, inside, alpha, y0, x0, background):
+    """``image[y0 + i, x0 + j] = bg + max(alpha, 0) (image - bg)`` at the pixels of the box
+    where ``inside`` holds and ``alpha < 1`` (in place; the others stay as they are).
+
+    image : (H, W, 3) float32; inside : (h, w) bool; alpha : (h, w) float32, the box's
+    coverage; y0, x0 : int, its corner in ``image``; background : (3,) float32
+    """
+    h, w = inside.shape
+    zero = np.float32(0.0)
+    for i in range(h):
+        for j in range(w):
+            a = alpha[i, j]
+            if inside[i, j] and a < 1.0:
+                a = max(a, zero)
+                for c in range(3):
+                    b = background[c]
+                    image[y0 + i, x0 + j, c] = b + a * (image[y0 + i, x0 + j, c] - b)
+
+
 @nb.njit(parallel=True, cache=True)
 def scatter_shaded(shaded, g_i, image):
     """Write ``shaded`` (M, 3) into ``image`` (H, W, 3) at the row-major pixel indices ``g_i``."""

@@ -653,3 +653,13 @@ def render_reference(
     nrm[mask] /= ln[mask][:, None]
     depth = np.where(mask, zsum / np.where(mask, wsum, 1.0), np.nan)
     return alb, nrm, depth, mask
+
+
+def fade_outline_reference(image, inside, alpha, y0, x0, background):
+    """Twin of :func:`splat._kernels.fade_outline`: a faded copy of ``image``."""
+    out = np.array(image, dtype=np.float32)
+    ys, xs = np.nonzero(inside & (alpha < 1.0))
+    a = np.maximum(alpha[ys, xs], 0.0)[:, None]
+    bg = np.asarray(background, np.float32)
+    out[ys + y0, xs + x0] = bg + a * (out[ys + y0, xs + x0] - bg)
+    return out

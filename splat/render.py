@@ -414,11 +414,7 @@ def feather_outline(
     padded = cv2.copyMakeBorder(box.astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
     d = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     alpha = (d - np.float32(0.5)) / np.float32(width_px)
-    ys, xs = np.nonzero(box & (alpha < 1.0))  # the pixels that fade; the rest stay as they are
-    a = np.maximum(alpha[ys, xs], 0.0)[:, None]
-    bg = np.asarray(background, np.float32)
     out = image if in_place else np.array(image, dtype=np.float32)
-    ys += y0
-    xs += x0
-    out[ys, xs] = bg + a * (out[ys, xs] - bg)
+    bg = np.asarray(background, np.float32)
+    _kernels.fade_outline(out, np.ascontiguousarray(box), alpha, y0, x0, bg)
     return out

@@ -385,3 +385,19 @@ def test_feather_outline_fades_the_outline_and_keeps_the_frame_edge():
     np.testing.assert_array_equal(own, out)  # the same fade, in the given array
     with pytest.raises(ValueError, match="mask: expected shape"):
         feather_outline(image, mask[:-1], 2.0, bg)
+
+
+def test_fade_outline_kernel_matches_reference():
+    from splat import _kernels
+    from splat import _reference as ref
+
+    rng = np.random.default_rng(3)
+    image = rng.random((30, 40, 3), dtype=np.float32)
+    inside = rng.random((12, 15)) < 0.7
+    alpha = (rng.random((12, 15)) * 2.0 - 0.5).astype(np.float32)  # below 0, 0..1, above 1
+    bg = np.array([0.1, 0.2, 0.3], np.float32)
+    want = ref.fade_outline_reference(image, inside, alpha, 5, 7, bg)
+    got = image.copy()
+    _kernels.fade_outline(got, inside, alpha, 5, 7, bg)
+    np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(got, image)  # some pixels fade
