@@ -1636,6 +1636,7 @@ def blend_texture(
     k_blend,
     tol,
     row_order,
+    all_seen,
     color_out,
     seen_out,
 ):
@@ -1657,6 +1658,9 @@ def blend_texture(
     k_blend : int, how many of the nearest (by ray angle) cameras that see a point are blended
     tol : float, relative depth tolerance of the visibility test
     row_order : (H,) int64, the order rows are handed to threads (load balance)
+    all_seen : bool, test every camera's visibility for ``seen_out``; False: the cameras
+        are taken nearest in ray angle first and the walk stops once ``k_blend + 1`` see
+        the point (the colour is the same; ``seen_out`` then holds only those tested)
     color_out : (H, W, 3) float32, written; black where no camera's image holds the point
     seen_out : (H, W) uint64, written: bit i set where camera i sees the point
 
@@ -1677,6 +1681,8 @@ def blend_texture(
         us = np.empty(N)
         vs = np.empty(N)
         vis_cam = np.empty(N, np.bool_)  # by camera index
+        pen_all = np.empty(N)
+        order = np.empty(N, np.int64)
         col = np.empty(3)
         acc = np.empty(3)
         for x in range(W):
@@ -1696,9 +1702,22 @@ def blend_texture(
             X0 = origin[0] + d * rx
             X1 = origin[1] + d * ry
             X2 = origin[2] + d * rz
-            n_in = 0
-            bits = np.uint64(0)
+            # the cameras nearest in ray angle first (ties in camera order)
             for i in range(N):
+                p = _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn)
+                pen_all[i] = p
+                pos = i
+                while pos > 0 and pen_all[order[pos - 1]] > p:
+                    order[pos] = order[pos - 1]
+                    pos -= 1
+                order[pos] = i
+            n_in = 0
+            n_seen = 0
+            bits = np.uint64(0)
+            for oi in range(N):
+                if not all_seen and n_seen > k_blend:
+                    break  # the k nearest that see it and the next one decide the colour
+                i = order[oi]
                 hz = (
                     cam_p[i, 2, 0] * X0 + cam_p[i, 2, 1] * X1 + cam_p[i, 2, 2] * X2 + cam_p[i, 2, 3]
                 )
@@ -1731,9 +1750,12 @@ def blend_texture(
                 a = min(max(int(np.floor(qv)), -1), vh - 1) + 1
                 b = min(max(int(np.floor(qu)), -1), vw - 1) + 1
                 dmax = vis_depth[vis_off[i] + a * (vw + 1) + b]
-                p = _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn)
-                _insert_by_penalty(pen, idx, us, vs, n_in, p, i, u, v)
+                pen[n_in] = pen_all[i]
+                idx[n_in] = i
+                us[n_in] = u
+                vs[n_in] = v
                 vis_cam[i] = dmax >= 0.0 and hz <= dmax * (1.0 + tol)
+                n_seen += vis_cam[i]
                 n_in += 1
             if n_in == 0:
                 continue

@@ -81,9 +81,10 @@ class TextureMaps:
     ----------
     color : (H, W, 3) float32
         Linear RGB; 0 off the hull and where no reference image holds the point.
-    seen_by : (H, W) uint64
+    seen_by : (H, W) uint64, or None
         Bit i set where reference camera i sees the surface point (not occluded, inside its
-        image). 0 off the hull and where the colour came from the fallback camera.
+        image). 0 off the hull and where the colour came from the fallback camera. None
+        when :func:`texture` was asked for the colour alone (``seen=False``).
     """
 
     color: np.ndarray
@@ -248,6 +249,8 @@ def texture(
     hull: HullDepth,
     cfg: TextureConfig = TextureConfig(),
     normals: np.ndarray | None = None,
+    *,
+    seen: bool = True,
 ) -> TextureMaps:
     """Colour the virtual view's hull surface from the reference images.
 
@@ -262,6 +265,10 @@ def texture(
     cfg : TextureConfig
     normals : (H, W, 3) float, optional
         Camera-space normals of the virtual view; needed by ``cfg.visibility == "points"``.
+    seen : bool
+        Also find every camera that sees each point (``seen_by``; default). False: the
+        colour alone (the same colour), testing the cameras nearest in ray angle first only
+        until ``cfg.blend_cameras + 1`` of them see the point.
 
     Returns
     -------
@@ -283,10 +290,11 @@ def texture(
     H, W = hull.depth.shape
     if not hull.mask.any():
         return TextureMaps(
-            color=np.zeros((H, W, 3), np.float32), seen_by=np.zeros((H, W), np.uint64)
+            color=np.zeros((H, W, 3), np.float32),
+            seen_by=np.zeros((H, W), np.uint64) if seen else None,
         )
     color = np.empty((H, W, 3), np.float32)
-    seen = np.empty((H, W), np.uint64)
+    seen_by = np.empty((H, W), np.uint64)
     N = len(frame.cameras)
     cam_p = np.array([_projection(c) for c in frame.cameras])
     cam_c = np.array([_centre(c) for c in frame.cameras])
@@ -322,7 +330,8 @@ def texture(
         int(min(cfg.blend_cameras, N)),
         float(cfg.visibility_tolerance),
         _row_order(H),
+        bool(seen),
         color,
-        seen,
+        seen_by,
     )
-    return TextureMaps(color=color, seen_by=seen)
+    return TextureMaps(color=color, seen_by=seen_by if seen else None)

@@ -240,7 +240,9 @@ class Pipeline:
         clock.lap("lowpass")
         normals = estimate_normals(depth, hd.mask, view, cfg.normals)
         clock.lap("normals")
-        color = texture(hull_frame, frame.images, hd, cfg.texture, normals.normals).color
+        color = texture(
+            hull_frame, frame.images, hd, cfg.texture, normals.normals, seen=False
+        ).color
         clock.lap("texture")
         if cfg.photo is not None:
             from hull.photo import photo_outline

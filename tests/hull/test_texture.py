@@ -66,6 +66,10 @@ def test_texture_matches_loop_reference():
     # float32 images and float64 loop arithmetic: 1e-5 is float32 rounding of values <= 1
     np.testing.assert_allclose(tex.color, color, atol=1e-5)
     assert (tex.seen_by[hd.mask] > 0).mean() > 0.9
+    # the colour alone: the cameras nearest in angle until three see the point, same colour
+    alone = texture(frame, images, hd, cfg, seen=False)
+    assert alone.seen_by is None
+    np.testing.assert_array_equal(alone.color, tex.color)
 
 
 def test_texture_of_a_coloured_sphere():
