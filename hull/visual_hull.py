@@ -4,7 +4,9 @@ For every pixel of a virtual camera, the parts of its ray that lie inside every 
 cone are found along the ray's epipolar line in each reference image and intersected; the
 start of the first part is the depth. The result is exact with respect to the silhouettes
 (no voxel grid) and costs, per output pixel, a few edge tests per reference camera, however
-large the scene.
+large the scene. (``HullConfig.ray_step=2``, the fast mode's setting, traces every other
+row and column and fills the pixels between where the traced rays agree: a sliver or a
+hole narrower than two pixels can then be missed.)
 
 How it is done (kernels in :mod:`hull._kernels`):
 
