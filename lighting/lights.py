@@ -182,6 +182,19 @@ class LightSet:
     def __len__(self) -> int:
         return len(self.directions)
 
+    @classmethod
+    def _trusted(cls, directions: np.ndarray, colors: np.ndarray) -> LightSet:
+        """Point lights from arrays our own code made from checked inputs, without the
+        checks: ``directions`` the (K, 3) float32 of a checked LightSet, ``colors`` finite
+        (K, 3) float32, both C-contiguous (a sampler's per-frame lights)."""
+        self = object.__new__(cls)
+        for name, arr in (("directions", directions), ("colors", colors)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "sh", None)
+        object.__setattr__(self, "glossy", None)
+        return self
+
 
 @dataclass(frozen=True)
 class Material:

@@ -766,6 +766,8 @@ class BallLightSampler:
         self._w = np.ascontiguousarray(omega[ok][order], np.float32)
         self._wsum = np.bincount(cell, self._w.astype(np.float64), self.k)
         self._lut = None
+        # the lights' directions, checked once (every frame's lights share them)
+        self._unit_dirs = LightSet(self.directions, np.zeros((self.k, 3))).directions
 
     @property
     def n_pixels(self) -> int:
@@ -816,7 +818,8 @@ class BallLightSampler:
         mean[seen] = sums[seen] / self._wsum[seen, None]
         if not seen.all():
             mean[~seen] = sums.sum(axis=0) / max(self._wsum.sum(), 1e-300)
-        return LightSet(self.directions, mean * self.cell_solid_angle[:, None])
+        colors = np.ascontiguousarray(mean * self.cell_solid_angle[:, None], dtype=np.float32)
+        return LightSet._trusted(self._unit_dirs, colors)
 
 
 def _tri_solid_angle(a, b, c):

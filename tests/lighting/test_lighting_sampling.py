@@ -11,7 +11,7 @@ from lighting._reference import (
     sh_basis_reference,
 )
 from lighting.envmap import EnvironmentMap, load_environment, texel_directions
-from lighting.lights import Material
+from lighting.lights import LightSet, Material
 from lighting.mirrorball import (
     BallGeometry,
     BallUnwrapper,
@@ -206,6 +206,12 @@ def test_ball_sampler_ll_ca_agree_with_the_map():
         # (half exposure, sRGB-decoded) adds quantisation.
         assert relative_rms(got, on_map) < 0.03
         assert relative_rms(got8, on_map) < 0.04
+        # a frame's lights skip LightSet's checks: they are what a checked one holds
+        lights = ball(img)
+        checked = LightSet(ball.directions, lights.colors)
+        np.testing.assert_array_equal(lights.directions, checked.directions)
+        assert lights.colors.dtype == np.float32 and lights.sh is None
+        assert not lights.colors.flags.writeable and not lights.directions.flags.writeable
 
 
 @pytest.mark.parametrize("k", [0, -3, 16 * 32 + 1])
