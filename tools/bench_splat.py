@@ -5,7 +5,9 @@ The input is analytic, so no data set is needed: a sphere of radius 0.5 m ray-ca
 lit by 64 world-space lights. Timings (medians after warm-up, numba compiled):
 
 - ``splat/lowpass_512_<method>``: bilateral, guided, median (masked, edge-preserving).
-- ``splat/normals_512_<method>``: height, angle (the paper's), cross, fals, pca.
+- ``splat/normals_512_<method>``: height, angle (the paper's), cross, fals, pca; their
+  errors on the sphere (``normals_err_*``) and on the synthetic humanoid, the demo
+  recipe's first frame (``humanoid_normals_err_*``), clean and noisy after the low-pass.
 - ``splat/lowpass_normals_512``: bilateral + cross, the fast mode's pair.
 - ``splat/surfels_512``: one surfel per pixel, world space.
 - ``splat/simplify_512_30pct`` (quadtree) and ``splat/simplify_512_30pct_quadric``.
@@ -186,6 +188,7 @@ def run(bench, quick: bool) -> None:
             bench.metric(
                 f"splat/normals_err_p90_deg_{method}_{case}", np.percentile(err, 90), "deg"
             )
+    _humanoid_normals(bench, quick)
     paper = NormalConfig(method="height", combine="paper")
     err = angular_error_deg(estimate_normals(depth, mask, cam, paper).normals, gt_n, mask)
     bench.metric("splat/normals_err_mean_deg_height_paper_combine_clean", err.mean(), "deg")
@@ -299,6 +302,43 @@ def run(bench, quick: bool) -> None:
     # -------------------------------------------------------------------- baseline
     _baseline_pyvista(bench, surfels, cam, mask, lights, mat, amb, quick)
     bench.metric("splat/loadavg_1min_end", os.getloadavg()[0])
+
+
+def _humanoid_normals(bench, quick: bool) -> None:
+    """The normals table on the synthetic humanoid: the demo recipe's first frame, its exact
+    depth and normals in the virtual view, clean and with the same noise as the sphere's
+    after the default low-pass (``splat/humanoid_normals_err_{mean,p90}_deg_<method>_<case>``)."""
+    import tempfile
+    from pathlib import Path
+
+    from datasets_synth.evaluate import angular_error_deg, read_ground_truth
+    from datasets_synth.generate import generate
+    from datasets_synth.recipe import load_recipe
+    from hull.dataset import Dataset
+    from splat.lowpass import LowpassConfig, lowpass_depth
+    from splat.normals import NormalConfig, estimate_normals
+
+    with tempfile.TemporaryDirectory(prefix="hullsplat-bench-splat-") as tmp:
+        root = Path(tmp) / "humanoid"
+        generate(load_recipe("demo", {"num_frames": 1}), root, progress=False)
+        ds = Dataset(root)
+        gt = read_ground_truth(ds, 0)
+        cam = ds.virtual_camera
+    mask = gt.mask & np.isfinite(gt.depth)
+    depth = np.where(mask, gt.depth, np.nan).astype(np.float32)
+    normals = np.asarray(gt.normal, np.float32)
+    bench.metric("splat/humanoid_pixels", float(mask.sum()), "valid pixels")
+    rng = np.random.default_rng(2)
+    foot = float(np.nanmedian(depth)) / cam.fx
+    noisy = (depth + rng.normal(0, NOISE_FOOTPRINTS * foot, depth.shape)).astype(np.float32)
+    smooth = lowpass_depth(noisy, mask, LowpassConfig())
+    for method in ("height", "angle", "cross", "fals") + (() if quick else ("pca",)):
+        cfg = NormalConfig(method=method)
+        for case, d in (("clean", depth), ("noisy", smooth)):
+            err = angular_error_deg(estimate_normals(d, mask, cam, cfg).normals, normals, mask)
+            key = f"splat/humanoid_normals_err_{{}}_deg_{method}_{case}"
+            bench.metric(key.format("mean"), err.mean(), "deg")
+            bench.metric(key.format("p90"), np.percentile(err, 90), "deg")
 
 
 def _panel_row(result, gt, seen):
