@@ -50,15 +50,16 @@ def _f32_threshold(thr):
 
 
 @njit(cache=True, error_model="numpy", nogil=True, inline="always")
-def _row_extent(row, t):
-    """First and last index of a row's values ``>= t`` (the row has at least one)."""
+def _grow_box(row, t, i, i0, i1, j0, j1):
+    """The box (i0, i1, j0, j1) grown by row ``i``'s values ``>= t`` (the row has at least
+    one; rows come in ascending order)."""
     lo = 0
     while not row[lo] >= t:  # NaN fails the test too
         lo += 1
     hi = row.shape[0] - 1
     while not row[hi] >= t:
         hi -= 1
-    return lo, hi
+    return min(i0, i), i, min(j0, lo), max(j1, hi)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -74,12 +75,7 @@ def mask_bbox(mask, thr):
             cnt += np.int32(row[j] >= t)
         if cnt == 0:
             continue
-        lo, hi = _row_extent(row, t)
-        if i < i0:
-            i0 = i
-        i1 = i
-        j0 = min(j0, lo)
-        j1 = max(j1, hi)
+        i0, i1, j0, j1 = _grow_box(row, t, i, i0, i1, j0, j1)
     return i0, i1, j0, j1
 
 
@@ -121,12 +117,7 @@ def unit_mask(src, scale, thr, out):
         n_bad += bad
         if cnt == 0:
             continue
-        lo, hi = _row_extent(row, t)
-        if i < i0:
-            i0 = i
-        i1 = i
-        j0 = min(j0, lo)
-        j1 = max(j1, hi)
+        i0, i1, j0, j1 = _grow_box(row, t, i, i0, i1, j0, j1)
     return i0, i1, j0, j1, n_bad
 
 

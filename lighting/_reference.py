@@ -357,16 +357,10 @@ def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
     return float(cx), float(cy)
 
 
-def _fit_circle(x, y):
-    """Algebraic (Kasa) least-squares circle through points."""
-    a = np.stack([x, y, np.ones_like(x)], axis=1)
-    sol, *_ = np.linalg.lstsq(a, x * x + y * y, rcond=None)
-    cx, cy = sol[0] / 2, sol[1] / 2
-    return float(cx), float(cy), float(np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0)))
-
-
 def circle_consensus_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
     """Twin of :func:`lighting._kernels.circle_consensus`, in numpy: the same tuple."""
+    from .mirrorball import _fit_circle  # the algebraic (Kasa) fit, in numpy
+
     ax, ay, bx, by, qx, qy = hx[:, 0], hy[:, 0], hx[:, 1], hy[:, 1], hx[:, 2], hy[:, 2]
     d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
     d = np.where(np.abs(d) < 1e-9, np.nan, d)
