@@ -9,8 +9,9 @@ each frame takes about as long as it does on one thread (its latency).
 What carries state from one frame to the next stays in the calling process, in frame
 order: the mode schedule and the lights (the ball tracker and the temporal sampler). The
 workers read the capture frames from the data set themselves (or keep the ones they were
-given to preload), so only frame numbers, modes and lights travel to them, and relit
-images back (with, where asked, the depth / normal / texture maps and camera 0's capture).
+given to preload), so only frame numbers, modes and lights travel to them. The relit images come back
+through shared memory (:class:`_ImageSlots`); the depth / normal / texture maps, camera 0's
+capture and the reference images, where asked for, through the results queue.
 
 Results equal :meth:`tools.pipeline.Pipeline.process` on the same frames, in order.
 A frame whose input is bad (a corrupt image, a frame past the end) raises ``ValueError``
@@ -25,6 +26,7 @@ import queue
 from collections import deque
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
+from multiprocessing import shared_memory
 from pathlib import Path
 
 import numpy as np
@@ -98,7 +100,7 @@ def _error_message(e: BaseException) -> str:
     return msg
 
 
-def _worker(root: str, virtual, preload: tuple, tasks, results) -> None:
+def _worker(root: str, virtual, preload: tuple, tasks, results, slots_name: str) -> None:
     """A worker process: relight the frames named in ``tasks`` until it gets None."""
     import signal
     import traceback
@@ -111,34 +113,97 @@ def _worker(root: str, virtual, preload: tuple, tasks, results) -> None:
     ds = Dataset(root)
     frames = {f.index: f for f in dataset_frames(ds, _NoProbe(), preload)}
     pipe = Pipeline(virtual, None, "fast")
-    while True:
-        task = tasks.get()
-        if task is None:
-            return
-        index, cfg, lights, want_maps, want_capture, want_reference = task
-        try:
-            frame = frames.get(index)
-            if frame is None:
-                frame = next(iter(dataset_frames(ds, _NoProbe(), [index])))
-            r = pipe.process(frame, cfg, lights=lights)
-            maps = (r.depth, r.normals, r.color) if want_maps else (None, None, None)
-            capture = frame.images[0] if want_capture else None
-            reference = None
-            if want_reference:
-                from datasets_synth.evaluate import reference_relit
+    slots = _ImageSlots.attach(slots_name, (int(virtual.height), int(virtual.width), 3))
+    try:
+        while True:
+            task = tasks.get()
+            if task is None:
+                return
+            seq, index, cfg, lights, want_maps, want_capture, want_reference, slot = task
+            try:
+                frame = frames.get(index)
+                if frame is None:
+                    frame = next(iter(dataset_frames(ds, _NoProbe(), [index])))
+                r = pipe.process(frame, cfg, lights=lights)
+                maps = (r.depth, r.normals, r.color) if want_maps else (None, None, None)
+                capture = frame.images[0] if want_capture else None
+                reference = None
+                if want_reference:
+                    from datasets_synth.evaluate import reference_relit
 
-                reference = reference_relit(ds, index, cfg.material)
-            out = (r.mode, r.image, r.timings, r.stats, capture, *maps, reference)
-            results.put((index, out, None))
-        except Exception as e:  # reported in the caller, with the frame it belongs to
-            if isinstance(e, ValueError | OSError):  # bad input: one line, naming the file
-                error = ("input", _error_message(e))
-            else:  # a bug: the worker's traceback goes with it
-                error = ("bug", f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
-            results.put((index, None, error))
+                    reference = reference_relit(ds, index, cfg.material)
+                # the image waits in its slot (None here) unless it does not fit one
+                image = None if slots.put(slot, r.image) else r.image
+                out = (r.mode, image, r.timings, r.stats, capture, *maps, reference)
+                results.put((seq, out, None))
+            except Exception as e:  # reported in the caller, with the frame it belongs to
+                if isinstance(e, ValueError | OSError):  # bad input: one line, naming the file
+                    error = ("input", _error_message(e))
+                else:  # a bug: the worker's traceback goes with it
+                    error = ("bug", f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+                results.put((seq, None, error))
+    finally:
+        slots.close()
 
 
 _IN_FLIGHT = 2  # frames per worker handed out ahead of the results
+
+
+class _ImageSlots:
+    """Room in shared memory for ``_IN_FLIGHT`` relit images of each worker.
+
+    A worker writes a frame's float32 image into the slot its task names and the caller
+    copies it out: 3 MB a frame through the results queue's pipe took the caller about
+    9 ms of CPU a frame (pickled, then read 64 KiB at a time), a copy out of a slot 0.3 ms.
+    A task reuses a slot only after the caller has read the frame before it there (tasks
+    go to the workers in turn, and at most ``_IN_FLIGHT`` per worker are unread).
+    """
+
+    def __init__(self, shm: shared_memory.SharedMemory, shape: tuple, owner: bool):
+        self._shm = shm
+        self.shape = tuple(shape)
+        self._owner = owner
+        self._size = int(np.prod(self.shape))
+
+    @classmethod
+    def create(cls, shape: tuple, count: int) -> _ImageSlots:
+        """Slots for ``count`` float32 images of ``shape`` (the caller's side)."""
+        size = int(np.prod(shape)) * 4 * count
+        return cls(shared_memory.SharedMemory(create=True, size=max(size, 1)), shape, True)
+
+    @classmethod
+    def attach(cls, name: str, shape: tuple) -> _ImageSlots:
+        """The slots made by :meth:`create` (a worker's side)."""
+        return cls(shared_memory.SharedMemory(name=name), shape, False)
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    def _view(self, slot: int) -> np.ndarray:
+        return np.ndarray(
+            self.shape, np.float32, buffer=self._shm.buf, offset=slot * self._size * 4
+        )
+
+    def put(self, slot: int, image: np.ndarray) -> bool:
+        """Write ``image`` into ``slot``; False (nothing written) where it does not fit."""
+        if image.shape != self.shape or image.dtype != np.float32:
+            return False
+        np.copyto(self._view(slot), image)
+        return True
+
+    def get(self, slot: int) -> np.ndarray:
+        """A copy of the image in ``slot``."""
+        return self._view(slot).copy()
+
+    def close(self) -> None:
+        """Let go of the memory (and, on the caller's side, free it)."""
+        try:
+            self._shm.close()
+        except BufferError:  # a view is still alive somewhere: the memory goes at exit
+            return
+        if self._owner:
+            self._shm.unlink()
 
 
 class _NoProbe:
@@ -208,6 +273,11 @@ class FramePool:
         self._results = ctx.Queue()
         self._tasks = [ctx.Queue() for _ in range(workers)]
         self._procs = []
+        self._slots = [
+            _ImageSlots.create((int(virtual.height), int(virtual.width), 3), _IN_FLIGHT)
+            for _ in range(workers)
+        ]
+        self._unread = 0  # tasks handed out whose results have not come back
         env = dict(os.environ)
         # read by the children when numba loads (tools.threads: one thread runs on OpenMP)
         os.environ.update(worker_environment(threads))
@@ -215,7 +285,7 @@ class FramePool:
             for k, q in enumerate(self._tasks):
                 p = ctx.Process(
                     target=_worker,
-                    args=(self.root, virtual, preload, q, self._results),
+                    args=(self.root, virtual, preload, q, self._results, self._slots[k].name),
                     daemon=True,
                     name=f"hullsplat-frame-{k}",
                 )
@@ -284,6 +354,10 @@ class FramePool:
         pending: deque = deque()
         done: dict = {}
         n = len(self._tasks)
+        # results of an earlier run left unread (its loop stopped early) are not wanted,
+        # and their slots are about to be reused
+        while self._unread:
+            self._get("a frame of an earlier run")
         it = iter(frames)
         exhausted = False
         while True:
@@ -306,22 +380,29 @@ class FramePool:
                     ball = self.probe.frame(index)
                 lights = self._lights._lights(cfg, ball, index)
                 lights_ms = (time.perf_counter() - t0) * 1e3
-                task = (index, cfg, lights, index in maps, capture, reference)
-                self._tasks[self._next % n].put(task)
+                # results are matched to tasks by the task's number (a frame may be in
+                # flight twice)
+                seq = self._next
+                worker, slot = seq % n, (seq // n) % _IN_FLIGHT
+                task = (seq, index, cfg, lights, index in maps, capture, reference, slot)
+                self._tasks[worker].put(task)
                 self._next += 1
-                pending.append((index, lights_ms, ball))
+                self._unread += 1
+                pending.append((seq, index, lights_ms, ball, worker, slot))
             if not pending:
                 return
-            index, lights_ms, ball = pending[0]
-            while index not in done:
-                got = self._get(index)
+            seq, index, lights_ms, ball, worker, slot = pending[0]
+            while seq not in done:
+                got = self._get(f"frame {index}")
                 done[got[0]] = got
-            _, out, error = done.pop(index)
+            _, out, error = done.pop(seq)
             pending.popleft()
             if error is not None:
                 kind, message = error
                 raise (ValueError if kind == "input" else RuntimeError)(f"frame {index}: {message}")
             mode, image, timings, stats, capture_image, depth, normals, color, ref = out
+            if image is None:
+                image = self._slots[worker].get(slot)
             # in the order Pipeline.process times them (the lights between surfels and shadows)
             worker = dict(timings, lights=lights_ms)
             timings = {k: worker[k] for k in STAGES if k in worker}
@@ -331,16 +412,19 @@ class FramePool:
                 index, mode, image, timings, stats, ball, capture_image, depth, normals, color, ref
             )
 
-    def _get(self, index: int):
-        """The next result from any worker; a worker that has stopped raises RuntimeError."""
+    def _get(self, what: str):
+        """The next result from any worker; a worker that has stopped raises RuntimeError
+        (its message starts with ``what``, the frame waited for)."""
         while True:
             try:
-                return self._results.get(timeout=1.0)
+                got = self._results.get(timeout=1.0)
+                self._unread -= 1
+                return got
             except queue.Empty:
                 for p in self._procs:
                     if not p.is_alive():
                         raise RuntimeError(
-                            f"frame {index}: worker {p.name} stopped (exit code {p.exitcode})"
+                            f"{what}: worker {p.name} stopped (exit code {p.exitcode})"
                         ) from None
 
     def peak_rss_mb(self) -> list[float]:
@@ -362,6 +446,8 @@ class FramePool:
             if p.is_alive():
                 p.terminate()
                 p.join(timeout=10)
+        for slots in self._slots:
+            slots.close()
 
     def __enter__(self) -> FramePool:
         return self

@@ -19,6 +19,13 @@ def test_pooled_frames_equal_the_pipeline_and_follow_the_schedule(tiny):
     with FramePool(tiny, "fast", workers=2, preload=[0]) as pool:  # frames 1, 2 read on demand
         got = list(pool.run(range(ds.num_frames), schedule, maps=[1], capture=True))
         with_refs = list(pool.run([0, 2], schedule, reference=True))
+        # a run left after its first frame (the others still in flight), then one longer
+        # than the frames in flight: every image slot is written again, the early run's
+        # images read by nobody
+        early = pool.run(range(ds.num_frames), schedule)
+        next(early)
+        early.close()
+        again = list(pool.run([2, 1, 0, 1, 2], schedule))
         # past the end: a bad input, as ValueError (the command line's one line), naming
         # the frame and the file
         with pytest.raises(ValueError, match=r"frame 7: .*ds: frame 7 out of range 0\.\.2"):
@@ -34,6 +41,8 @@ def test_pooled_frames_equal_the_pipeline_and_follow_the_schedule(tiny):
         assert list(b.timings)[-1] == "total"
         np.testing.assert_array_equal(b.probe, probe.frame(b.index))
         np.testing.assert_array_equal(b.capture, ds.images(b.index)[0])
+    for b in again:
+        np.testing.assert_array_equal(b.image, expected[b.index].image)
     # the maps come back only for the frames asked
     assert got[0].depth is None and got[2].normals is None and got[2].color is None
     for name in ("depth", "normals", "color"):
