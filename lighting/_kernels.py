@@ -704,20 +704,22 @@ def _region_priority(sat, r0, r1, c0, c1, row_sin, dtheta, dphi, by_extent):
 # Ball frames: per-pixel cell sums (LL / CA sampling straight from the probe image).
 
 
-@nb.njit(cache=True, parallel=True)
-def accumulate_cells_u8(frame, pix, start, weight, lut, clip_level):
+@nb.njit(cache=True, nogil=True)
+def accumulate_cells_u8(frame, pix, cell, weight, n_cells, lut, clip_level):
     """Weighted sums of linear radiance per cell from an 8-bit sRGB frame.
 
     Parameters
     ----------
     frame : (H, W, 3) uint8
     pix : (P,) int64
-        Flat pixel indices (row * W + col), grouped by cell: cell ``c`` holds
-        ``pix[start[c]:start[c + 1]]``.
-    start : (n_cells + 1,) int64
-        Where each cell's pixels begin in ``pix`` (and ``weight``).
+        Flat pixel indices (row * W + col), in image order (ascending): one pass reads the
+        frame front to back, which the memory prefetcher follows (grouped by cell, the
+        same sums took 1.5 times as long).
+    cell : (P,) int32
+        The cell of each pixel, in ``0 .. n_cells - 1``.
     weight : (P,) float32
         Weight of each pixel (its solid angle).
+    n_cells : int
     lut : (256,) float32
         sRGB code -> linear value.
     clip_level : int
@@ -726,65 +728,47 @@ def accumulate_cells_u8(frame, pix, start, weight, lut, clip_level):
     Returns
     -------
     sums : (n_cells, 3) float64
-        Each cell's sum runs over its pixels in the order given (a cell's sum does not
-        depend on the number of threads).
+        Each cell's sum runs over its pixels in the order given; ``weight * value`` is
+        taken in float32, the sum in float64.
     n_clipped : int
         Pixels with a clipped channel.
     """
     flat = frame.reshape(-1, 3)
-    n_cells = start.shape[0] - 1
-    out = np.empty((n_cells, 3))
-    clipped = np.zeros(n_cells, np.int64)
-    for c in prange(n_cells):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        n = 0
-        for p in range(start[c], start[c + 1]):
-            q = pix[p]
-            wgt = weight[p]
-            a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
-            n += (a >= clip_level) | (b >= clip_level) | (d >= clip_level)
-            s0 += wgt * lut[a]
-            s1 += wgt * lut[b]
-            s2 += wgt * lut[d]
-        out[c, 0] = s0
-        out[c, 1] = s1
-        out[c, 2] = s2
-        clipped[c] = n
-    return out, clipped.sum()
+    out = np.zeros((n_cells, 3))
+    n = 0
+    for p in range(pix.shape[0]):
+        q = pix[p]
+        c = cell[p]
+        wgt = weight[p]
+        a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+        n += (a >= clip_level) | (b >= clip_level) | (d >= clip_level)
+        out[c, 0] += wgt * lut[a]
+        out[c, 1] += wgt * lut[b]
+        out[c, 2] += wgt * lut[d]
+    return out, n
 
 
-@nb.njit(cache=True, parallel=True)
-def accumulate_cells_f32(frame, pix, start, weight):
+@nb.njit(cache=True, nogil=True)
+def accumulate_cells_f32(frame, pix, cell, weight, n_cells):
     """As :func:`accumulate_cells_u8` for a linear float32 frame (H, W, 3).
 
     Returns the sums and the number of pixels with a negative or non-finite channel.
     """
     flat = frame.reshape(-1, 3)
-    n_cells = start.shape[0] - 1
-    out = np.empty((n_cells, 3))
-    bad = np.zeros(n_cells, np.int64)
-    for c in prange(n_cells):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        n = 0
-        for p in range(start[c], start[c + 1]):
-            q = pix[p]
-            wgt = weight[p]
-            a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
-            # Written so that NaN fails every comparison: a pixel is good only if all hold.
-            if not (a >= 0 and b >= 0 and d >= 0 and a < np.inf and b < np.inf and d < np.inf):
-                n += 1
-            s0 += wgt * a
-            s1 += wgt * b
-            s2 += wgt * d
-        out[c, 0] = s0
-        out[c, 1] = s1
-        out[c, 2] = s2
-        bad[c] = n
-    return out, bad.sum()
+    out = np.zeros((n_cells, 3))
+    n = 0
+    for p in range(pix.shape[0]):
+        q = pix[p]
+        c = cell[p]
+        wgt = weight[p]
+        a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+        # Written so that NaN fails every comparison: a pixel is good only if all hold.
+        if not (a >= 0 and b >= 0 and d >= 0 and a < np.inf and b < np.inf and d < np.inf):
+            n += 1
+        out[c, 0] += wgt * a
+        out[c, 1] += wgt * b
+        out[c, 2] += wgt * d
+    return out, n
 
 
 @nb.njit(cache=True)

@@ -755,16 +755,11 @@ class BallLightSampler:
             centers = cen / np.maximum(np.linalg.norm(cen, axis=1, keepdims=True), 1e-12)
         self.cell_solid_angle = np.bincount(fine_cell, fo, self.k)
         self.directions = centers.astype(np.float64)
-        flat = (ys.astype(np.int64) * w + xs.astype(np.int64))[ok]
-        cell = pix_cell[ok]
-        # the pixels grouped by cell, in image order within a cell: a frame's pass then sums
-        # each cell in registers (and the cells on threads)
-        order = np.argsort(cell, kind="stable")
-        cell = cell[order]
-        self._pix = np.ascontiguousarray(flat[order], np.int64)
-        self._start = np.searchsorted(cell, np.arange(self.k + 1)).astype(np.int64)
-        self._w = np.ascontiguousarray(omega[ok][order], np.float32)
-        self._wsum = np.bincount(cell, self._w.astype(np.float64), self.k)
+        # the ball's pixels in image order (a frame's pass reads it front to back)
+        self._pix = np.ascontiguousarray((ys.astype(np.int64) * w + xs.astype(np.int64))[ok])
+        self._cell = np.ascontiguousarray(pix_cell[ok], np.int32)
+        self._w = np.ascontiguousarray(omega[ok], np.float32)
+        self._wsum = np.bincount(self._cell, self._w.astype(np.float64), self.k)
         self._lut = None
         # the lights' directions, checked once (every frame's lights share them)
         self._unit_dirs = LightSet(self.directions, np.zeros((self.k, 3))).directions
@@ -792,8 +787,9 @@ class BallLightSampler:
             sums, n_clip = _kernels.accumulate_cells_u8(
                 np.ascontiguousarray(arr),
                 self._pix,
-                self._start,
+                self._cell,
                 self._w,
+                self.k,
                 self._lut,
                 self.unwrap_cfg.clip_level,
             )
@@ -808,7 +804,9 @@ class BallLightSampler:
                     f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}"
                 )
             arr32 = np.ascontiguousarray(arr, np.float32)
-            sums, n_bad = _kernels.accumulate_cells_f32(arr32, self._pix, self._start, self._w)
+            sums, n_bad = _kernels.accumulate_cells_f32(
+                arr32, self._pix, self._cell, self._w, self.k
+            )
             if n_bad:
                 from .envmap import check_radiance
 

@@ -65,24 +65,24 @@ def test_median_cut_regions_partition_the_map():
 def test_cell_accumulation_kernels_match_reference():
     rng = np.random.default_rng(2)
     frame = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
-    pix = rng.choice(600, 400, replace=False).astype(np.int64)
-    cell = np.sort(rng.integers(0, 7, 400)).astype(np.int64)  # grouped by cell
+    pix = np.sort(rng.choice(600, 400, replace=False)).astype(np.int64)  # image order
+    cell = rng.integers(0, 7, 400).astype(np.int32)
     cell[cell == 3] = 4  # a cell without pixels sums to 0
-    start = np.searchsorted(cell, np.arange(8)).astype(np.int64)
     w = rng.random(400).astype(np.float32)
     lut = np.ascontiguousarray(srgb8_to_linear_lut())
-    got, n_clip = _kernels.accumulate_cells_u8(frame, pix, start, w, lut, 250)
+    got, n_clip = _kernels.accumulate_cells_u8(frame, pix, cell, w, 7, lut, 250)
     lin = lut[frame.reshape(-1, 3)[pix]]
     # The kernel multiplies weight and radiance in float32 (2^-24 relative), sums in float64.
     np.testing.assert_allclose(got, accumulate_cells_reference(lin, cell, w, 7), rtol=1e-6)
+    assert not got[3].any()
     assert n_clip == int((frame.reshape(-1, 3)[pix] >= 250).any(axis=1).sum())
     f32 = rng.random((20, 30, 3)).astype(np.float32)
-    got, n_bad = _kernels.accumulate_cells_f32(f32, pix, start, w)
+    got, n_bad = _kernels.accumulate_cells_f32(f32, pix, cell, w, 7)
     want = accumulate_cells_reference(f32.reshape(-1, 3)[pix], cell, w, 7)
     np.testing.assert_allclose(got, want, rtol=1e-6)
     assert n_bad == 0
     f32.reshape(-1, 3)[pix[:3]] = [[np.nan, 0, 0], [0, -1, 0], [0, 0, np.inf]]
-    assert _kernels.accumulate_cells_f32(f32, pix, start, w)[1] == 3
+    assert _kernels.accumulate_cells_f32(f32, pix, cell, w, 7)[1] == 3
 
 
 def test_sh_basis_matches_reference():
