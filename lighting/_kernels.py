@@ -771,48 +771,69 @@ def accumulate_cells_f32(frame, pix, cell, weight, n_cells):
     return out, n
 
 
-@nb.njit(cache=True)
-def detection_gray_hdr(frame, y0, x0, scale_stride, out):
+@nb.njit(cache=True, inline="always")
+def _luminance(px):
+    """Rec. 709 luminance of a float32 RGB pixel; NaN, Inf and negative values as 0."""
+    y = np.float32(0.2126) * px[0] + np.float32(0.7152) * px[1] + np.float32(0.0722) * px[2]
+    # NaN fails the comparison: it becomes 0 with the negative values
+    return y if (y > 0 and y < np.inf) else np.float32(0.0)
+
+
+@nb.njit(cache=True, nogil=True)
+def detection_gray_hdr(frame, y0, x0, scale_stride, cx, cy, r_lo, r_hi, out):
     """The gray image edge finding sees in a linear HDR frame, tone-mapped into [0, 1).
 
     Rec. 709 luminance ``Y`` (NaN, Inf and negative values as 0), ``x = Y / s`` with ``s``
-    the median of the positive ``Y`` over every ``scale_stride``-th row and column (1 when
-    there are none), then ``x / (1 + x)``.
+    the median of the positive ``Y`` over every ``scale_stride``-th row and column of the
+    window (1 when there are none), then ``x / (1 + x)``; only within the ring
+    ``r_lo <= |p - (cx, cy)| <= r_hi`` (window coordinates; at least those pixels), 0
+    elsewhere: a tracker's edge probes read a ring, and the rest of the window need not
+    be converted (``r_lo < 0``, ``r_hi = inf``: every pixel).
 
     Parameters
     ----------
     frame : (H, W, 3) float32, C-contiguous, linear RGB
     y0, x0 : int, the top left corner of the window read
     scale_stride : int >= 1
+    cx, cy, r_lo, r_hi : float, the ring, pixels
     out : (h, w) float32, written: the window ``frame[y0:y0 + h, x0:x0 + w]``
     """
     h, w = out.shape
-    for i in range(h):
-        src = frame[y0 + i]
-        dst = out[i]
-        for j in range(w):
-            c = x0 + j
-            y = (
-                np.float32(0.2126) * src[c, 0]
-                + np.float32(0.7152) * src[c, 1]
-                + np.float32(0.0722) * src[c, 2]
-            )
-            # NaN fails the comparison: it becomes 0 with the negative values
-            dst[j] = y if (y > 0 and y < np.inf) else np.float32(0.0)
     s = scale_stride
     pos = np.empty(((h + s - 1) // s) * ((w + s - 1) // s), np.float32)
     n_pos = 0
     for i in range(0, h, s):
+        src = frame[y0 + i]
         for j in range(0, w, s):
-            y = out[i, j]
+            y = _luminance(src[x0 + j])
             pos[n_pos] = y
             n_pos += y > 0
     scale = max(float(np.median(pos[:n_pos])), 1e-12) if n_pos else 1.0
     inv = np.float32(1.0 / scale)
+    out[:] = 0.0
     for i in range(h):
-        for j in range(w):
-            x = out[i, j] * inv
-            out[i, j] = x / (np.float32(1.0) + x)
+        src = frame[y0 + i]
+        dst = out[i]
+        dy2 = (i - cy) * (i - cy)
+        if dy2 > r_hi * r_hi:
+            continue
+        # the row's columns in the ring: [cx - outer, cx - inner] and [cx + inner, cx + outer]
+        # (one span where the row misses the inner disc), widened by a pixel for rounding
+        outer = np.sqrt(r_hi * r_hi - dy2) if r_hi < np.inf else np.inf
+        inner = np.sqrt(r_lo * r_lo - dy2) if (r_lo > 0 and dy2 < r_lo * r_lo) else 0.0
+        a0 = max(int(np.floor(cx - outer)) - 1, 0) if outer < np.inf else 0
+        b1 = min(int(np.ceil(cx + outer)) + 1, w - 1) if outer < np.inf else w - 1
+        if inner > 1.0:
+            spans = (
+                (a0, min(int(np.ceil(cx - inner)) + 1, b1)),
+                (max(int(np.floor(cx + inner)) - 1, a0), b1),
+            )
+        else:
+            spans = ((a0, b1), (1, 0))
+        for lo, hi in spans:
+            for j in range(lo, hi + 1):
+                x = _luminance(src[x0 + j]) * inv
+                dst[j] = x / (np.float32(1.0) + x)
     return out
 
 

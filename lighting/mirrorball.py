@@ -183,11 +183,12 @@ def frame_to_linear(frame, *, clip_level: int = 250, name: str = "frame"):
     return check_radiance(arr, name), np.zeros(arr.shape[:2], bool)
 
 
-def _detection_gray(frame, box=None) -> np.ndarray:
+def _detection_gray(frame, box=None, ring=None) -> np.ndarray:
     """Float32 gray image in [0, 1] for edge finding, of the whole frame or of the window
     ``box = (x0, y0, x1, y1)``: 8-bit as is, HDR tone-mapped by ``x / (1 + x)`` of the
     luminance over its median (taken over every 4th row and column of a window above 64k
-    pixels: the scale needs no more)."""
+    pixels: the scale needs no more). An HDR frame's ``ring = (cx, cy, r_lo, r_hi)``
+    (window coordinates) converts only the ring's pixels (0 elsewhere)."""
     import cv2
 
     arr = np.asarray(frame)
@@ -200,7 +201,14 @@ def _detection_gray(frame, box=None) -> np.ndarray:
     out = np.empty((y1 - y0, x1 - x0), np.float32)
     stride = 4 if out.size > 65536 else 1
     full = np.ascontiguousarray(arr, np.float32)
-    return _kernels.detection_gray_hdr(full, y0, x0, stride, out)
+    cx, cy, r_lo, r_hi = (0.0, 0.0, -1.0, np.inf) if ring is None else ring
+    return _kernels.detection_gray_hdr(full, y0, x0, stride, cx, cy, r_lo, r_hi, out)
+
+
+def _blur_radius(sigma: float) -> int:
+    """Half the size of OpenCV's Gaussian kernel for a float image and ``sigma``
+    (``GaussianBlur`` with ``ksize=(0, 0)``)."""
+    return (int(round(sigma * 8 + 1)) | 1) // 2 if sigma > 0 else 0
 
 
 # =============================================================================================
@@ -518,7 +526,16 @@ class BallTracker:
             x1 = min(int(np.ceil(last.cx + m)) + 1, arr.shape[1])
             y1 = min(int(np.ceil(last.cy + m)) + 1, arr.shape[0])
             if x1 - x0 > 8 and y1 - y0 > 8:
-                gray = _blur(_detection_gray(arr, (x0, y0, x1, y1)), cfg.blur_sigma)
+                ring = None
+                if x0 > 0 and y0 > 0 and x1 < arr.shape[1] and y1 < arr.shape[0]:
+                    # The probes read radii r +- search_px bilinearly (1.5 px more), and the
+                    # blur each of those pixels from a square of its kernel's half size
+                    # (border reflections only come nearer): only that ring is converted.
+                    # (A window cut by the frame's border is converted whole: the probes'
+                    # reflections there may leave the ring.)
+                    reach = cfg.search_px + 1.5 + _blur_radius(cfg.blur_sigma) * np.sqrt(2) + 1
+                    ring = (last.cx - x0, last.cy - y0, last.radius - reach, last.radius + reach)
+                gray = _blur(_detection_gray(arr, (x0, y0, x1, y1), ring), cfg.blur_sigma)
                 fixed = self.steady_radius if cfg.steady_radius and len(self._radii) >= 3 else None
                 local = BallCircle(last.cx - x0, last.cy - y0, last.radius)
                 c = refine_circle(gray, local, cfg, fixed_radius=fixed, n_hypotheses=32)

@@ -184,13 +184,24 @@ def test_hdr_detection_gray_matches_its_reference(stride):
     frame[5, 6, 1] = np.inf
     y0, x0, h, w = 7, 11, 60, 75  # a window, as the tracker reads
     out = np.empty((h, w), np.float32)
-    got = _kernels.detection_gray_hdr(frame, y0, x0, stride, out)
+    every = (0.0, 0.0, -1.0, np.inf)
+    got = _kernels.detection_gray_hdr(frame, y0, x0, stride, *every, out).copy()
     want = detection_gray_hdr_reference(frame[y0 : y0 + h, x0 : x0 + w], stride)
     # float32 luminance against float64: a few ulps of values in [0, 1)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
-    whole = _kernels.detection_gray_hdr(frame, 0, 0, stride, np.empty((90, 120), np.float32))
+    whole = np.empty((90, 120), np.float32)
+    whole = _kernels.detection_gray_hdr(frame, 0, 0, stride, *every, whole)
     assert whole[3, 4] == 0.0 and whole[5, 6] == 0.0  # NaN and Inf count as black
     assert np.all((whole >= 0) & (whole < 1))
+    # a ring (as the tracker converts): the same values in it, 0 well outside it
+    cx, cy, r_lo, r_hi = 36.3, 29.8, 14.2, 25.6
+    ring = _kernels.detection_gray_hdr(frame, y0, x0, stride, cx, cy, r_lo, r_hi, out)
+    yy, xx = np.mgrid[0:h, 0:w]
+    dist = np.hypot(xx - cx, yy - cy)
+    inside = (dist >= r_lo) & (dist <= r_hi)
+    np.testing.assert_array_equal(ring[inside], got[inside])
+    far = (dist < r_lo - 3) | (dist > r_hi + 3)
+    assert far.any() and not ring[far].any()
 
 
 @pytest.mark.parametrize("fixed", [False, True])
