@@ -205,6 +205,7 @@ def render_surfels(
     ambient=None,
     cfg: RenderConfig | None = None,
     shadows=None,
+    out: np.ndarray | None = None,
 ) -> RenderResult:
     """Splat ``surfels`` into ``camera`` and shade them with ``lights``.
 
@@ -224,10 +225,14 @@ def render_surfels(
     shadows : lighting.shadows.ShadowScene, optional
         Occluders (world space): every shaded pixel traces one shadow ray per light and
         lights it blocks do not reach it (the ambient and SH terms are not shadowed).
+    out : (H, W, 3) float32, C-contiguous, optional
+        Where to write the image (for example shared memory another process reads);
+        default: a new array.
 
     Returns
     -------
     RenderResult
+        Its ``image`` is ``out`` where given.
     """
     cfg = RenderConfig() if cfg is None else cfg
     material = Material() if material is None else material
@@ -312,7 +317,14 @@ def render_surfels(
     g_a = np.empty((m, 3), np.float32)
     g_d = np.empty(m, np.float32)
     g_i = np.empty(m, np.int64)
-    image = np.empty((h, w, 3), np.float32)
+    if out is None:
+        image = np.empty((h, w, 3), np.float32)
+    elif out.shape != (h, w, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(
+            f"out: expected a C-contiguous float32 array of shape {(h, w, 3)} to match the camera, got {out.dtype} {out.shape}"
+        )
+    else:
+        image = out
     _kernels.fill_uncovered(image, bg)
     if ewa:
         _kernels.resolve_ewa(acc, kinv, rows, g_n, g_v, g_a, g_d, g_i)

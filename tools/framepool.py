@@ -124,7 +124,11 @@ def _worker(root: str, virtual, preload: tuple, tasks, results, slots_name: str)
                 frame = frames.get(index)
                 if frame is None:
                     frame = next(iter(dataset_frames(ds, _NoProbe(), [index])))
-                r = pipe.process(frame, cfg, lights=lights)
+                # the image is rendered straight into the slot the caller reads
+                view = slots.view(slot)
+                r = pipe.process(frame, cfg, lights=lights, out=view)
+                if r.image is not view:  # a stage that made an image of its own
+                    np.copyto(view, r.image)
                 maps = (r.depth, r.normals, r.color) if want_maps else (None, None, None)
                 capture = frame.images[0] if want_capture else None
                 reference = None
@@ -132,9 +136,8 @@ def _worker(root: str, virtual, preload: tuple, tasks, results, slots_name: str)
                     from datasets_synth.evaluate import reference_relit
 
                     reference = reference_relit(ds, index, cfg.material)
-                # the image waits in its slot (None here) unless it does not fit one
-                image = None if slots.put(slot, r.image) else r.image
-                out = (r.mode, image, r.timings, r.stats, capture, *maps, reference)
+                out = (r.mode, None, r.timings, r.stats, capture, *maps, reference)
+                del r, view  # no view into the slots outlives the frame
                 results.put((seq, out, None))
             except Exception as e:  # reported in the caller, with the frame it belongs to
                 if isinstance(e, ValueError | OSError):  # bad input: one line, naming the file
@@ -152,7 +155,7 @@ _IN_FLIGHT = 2  # frames per worker handed out ahead of the results
 class _ImageSlots:
     """Room in shared memory for ``_IN_FLIGHT`` relit images of each worker.
 
-    A worker writes a frame's float32 image into the slot its task names and the caller
+    A worker renders a frame's float32 image into the slot its task names and the caller
     copies it out: 3 MB a frame through the results queue's pipe took the caller about
     9 ms of CPU a frame (pickled, then read 64 KiB at a time), a copy out of a slot 0.3 ms.
     A task reuses a slot only after the caller has read the frame before it there (tasks
@@ -180,21 +183,15 @@ class _ImageSlots:
     def name(self) -> str:
         return self._shm.name
 
-    def _view(self, slot: int) -> np.ndarray:
+    def view(self, slot: int) -> np.ndarray:
+        """The image in ``slot``, (H, W, 3) float32, in the shared memory itself."""
         return np.ndarray(
             self.shape, np.float32, buffer=self._shm.buf, offset=slot * self._size * 4
         )
 
-    def put(self, slot: int, image: np.ndarray) -> bool:
-        """Write ``image`` into ``slot``; False (nothing written) where it does not fit."""
-        if image.shape != self.shape or image.dtype != np.float32:
-            return False
-        np.copyto(self._view(slot), image)
-        return True
-
     def get(self, slot: int) -> np.ndarray:
         """A copy of the image in ``slot``."""
-        return self._view(slot).copy()
+        return self.view(slot).copy()
 
     def close(self) -> None:
         """Let go of the memory (and, on the caller's side, free it)."""
@@ -401,8 +398,7 @@ class FramePool:
                 kind, message = error
                 raise (ValueError if kind == "input" else RuntimeError)(f"frame {index}: {message}")
             mode, image, timings, stats, capture_image, depth, normals, color, ref = out
-            if image is None:
-                image = self._slots[worker].get(slot)
+            image = self._slots[worker].get(slot)  # the worker's image is in its slot
             # in the order Pipeline.process times them (the lights between surfels and shadows)
             worker = dict(timings, lights=lights_ms)
             timings = {k: worker[k] for k in STAGES if k in worker}

@@ -207,7 +207,11 @@ class Pipeline:
         return source(probe, name=f"probe frame {index}")
 
     def process(
-        self, frame: FrameInput, config: PipelineConfig | None = None, lights=None
+        self,
+        frame: FrameInput,
+        config: PipelineConfig | None = None,
+        lights=None,
+        out: np.ndarray | None = None,
     ) -> FrameResult:
         """Relight one frame (with ``config`` for this frame only, if given).
 
@@ -215,6 +219,7 @@ class Pipeline:
         ``frame.probe``: a caller that relights frames out of order on several processes
         samples them in frame order itself (:class:`tools.framepool.FramePool`), since the
         ball tracker and the temporal sampler carry state from one frame to the next.
+        ``out`` ((H, W, 3) float32) receives the relit image (the result's ``image``).
         """
         from hull.texture import texture
         from hull.visual_hull import hull_depth, prepare_frame
@@ -270,7 +275,7 @@ class Pipeline:
             )
             clock.lap("shadows")
         render = render_surfels(
-            surfels, self.virtual, lights, cfg.material, cfg=cfg.render, shadows=occluders
+            surfels, self.virtual, lights, cfg.material, cfg=cfg.render, shadows=occluders, out=out
         )
         image = feather_outline(
             render.image, render.mask, cfg.feather_px, cfg.render.background, in_place=True

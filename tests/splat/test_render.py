@@ -217,6 +217,15 @@ def test_image_is_shaded_in_camera_space_with_world_lights():
     lc = LightSet(lights.directions @ sc.camera.R.T, lights.colors)
     want = shade(r.normal[m], v.astype(np.float32), r.albedo[m], lc, MATERIAL, AMBIENT)
     np.testing.assert_allclose(r.image[m], want, rtol=1e-5, atol=1e-6)
+    # into a buffer of the caller's (every pixel written, the old contents gone)
+    buf = np.full((sc.camera.height, sc.camera.width, 3), np.nan, np.float32)
+    into = render_surfels(
+        s, sc.camera, lights, MATERIAL, AMBIENT, RenderConfig(mode="ewa"), out=buf
+    )
+    assert into.image is buf
+    np.testing.assert_array_equal(buf, r.image)
+    with pytest.raises(ValueError, match=r"out: expected a C-contiguous float32 array of shape"):
+        render_surfels(s, sc.camera, lights, out=buf[:, :-1])
 
 
 @pytest.fixture(scope="module")
