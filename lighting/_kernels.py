@@ -704,17 +704,102 @@ def _region_priority(sat, r0, r1, c0, c1, row_sin, dtheta, dphi, by_extent):
 # Ball frames: per-pixel cell sums (LL / CA sampling straight from the probe image).
 
 
-@nb.njit(cache=True, nogil=True)
-def accumulate_cells_u8(frame, pix, cell, weight, n_cells, lut, clip_level):
+@nb.njit(cache=True, parallel=True)
+def accumulate_cells_u8(frame, pix, start, weight, lut, clip_level):
     """Weighted sums of linear radiance per cell from an 8-bit sRGB frame.
 
     Parameters
     ----------
     frame : (H, W, 3) uint8
     pix : (P,) int64
-        Flat pixel indices (row * W + col), in image order (ascending): one pass reads the
-        frame front to back, which the memory prefetcher follows (grouped by cell, the
-        same sums took 1.5 times as long).
+        Flat pixel indices (row * W + col), grouped by cell: cell ``c`` holds
+        ``pix[start[c]:start[c + 1]]``.
+    start : (n_cells + 1,) int64
+        Where each cell's pixels begin in ``pix`` (and ``weight``).
+    weight : (P,) float32
+        Weight of each pixel (its solid angle).
+    lut : (256,) float32
+        sRGB code -> linear value.
+    clip_level : int
+        Codes at or above it count as clipped.
+
+    Returns
+    -------
+    sums : (n_cells, 3) float64
+        Each cell's sum runs over its pixels in the order given (a cell's sum does not
+        depend on the number of threads).
+    n_clipped : int
+        Pixels with a clipped channel.
+    """
+    flat = frame.reshape(-1, 3)
+    n_cells = start.shape[0] - 1
+    out = np.empty((n_cells, 3))
+    clipped = np.zeros(n_cells, np.int64)
+    for c in prange(n_cells):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        n = 0
+        for p in range(start[c], start[c + 1]):
+            q = pix[p]
+            wgt = weight[p]
+            a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+            n += (a >= clip_level) | (b >= clip_level) | (d >= clip_level)
+            s0 += wgt * lut[a]
+            s1 += wgt * lut[b]
+            s2 += wgt * lut[d]
+        out[c, 0] = s0
+        out[c, 1] = s1
+        out[c, 2] = s2
+        clipped[c] = n
+    return out, clipped.sum()
+
+
+@nb.njit(cache=True, parallel=True)
+def accumulate_cells_f32(frame, pix, start, weight):
+    """As :func:`accumulate_cells_u8` for a linear float32 frame (H, W, 3).
+
+    Returns the sums and the number of pixels with a negative or non-finite channel.
+    """
+    flat = frame.reshape(-1, 3)
+    n_cells = start.shape[0] - 1
+    out = np.empty((n_cells, 3))
+    bad = np.zeros(n_cells, np.int64)
+    for c in prange(n_cells):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        n = 0
+        for p in range(start[c], start[c + 1]):
+            q = pix[p]
+            wgt = weight[p]
+            a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+            # Written so that NaN fails every comparison: a pixel is good only if all hold.
+            if not (a >= 0 and b >= 0 and d >= 0 and a < np.inf and b < np.inf and d < np.inf):
+                n += 1
+            s0 += wgt * a
+            s1 += wgt * b
+            s2 += wgt * d
+        out[c, 0] = s0
+        out[c, 1] = s1
+        out[c, 2] = s2
+        bad[c] = n
+    return out, bad.sum()
+
+
+@nb.njit(cache=True, nogil=True)
+def accumulate_pixels_u8(frame, pix, cell, weight, n_cells, lut, clip_level):
+    """:func:`accumulate_cells_u8` on one thread, the pixels in image order.
+
+    The same sums, bit for bit (each cell's pixels in the same order), in 0.6 - 0.7 times
+    the time of :func:`accumulate_cells_u8` on one thread (the frame is read front to
+    back); on two threads that one is faster.
+
+    Parameters
+    ----------
+    frame : (H, W, 3) uint8
+    pix : (P,) int64
+        Flat pixel indices (row * W + col), in image order (ascending).
     cell : (P,) int32
         The cell of each pixel, in ``0 .. n_cells - 1``.
     weight : (P,) float32
@@ -749,8 +834,8 @@ def accumulate_cells_u8(frame, pix, cell, weight, n_cells, lut, clip_level):
 
 
 @nb.njit(cache=True, nogil=True)
-def accumulate_cells_f32(frame, pix, cell, weight, n_cells):
-    """As :func:`accumulate_cells_u8` for a linear float32 frame (H, W, 3).
+def accumulate_pixels_f32(frame, pix, cell, weight, n_cells):
+    """As :func:`accumulate_pixels_u8` for a linear float32 frame (H, W, 3).
 
     Returns the sums and the number of pixels with a negative or non-finite channel.
     """

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import _kernels
@@ -755,10 +756,17 @@ class BallLightSampler:
             centers = cen / np.maximum(np.linalg.norm(cen, axis=1, keepdims=True), 1e-12)
         self.cell_solid_angle = np.bincount(fine_cell, fo, self.k)
         self.directions = centers.astype(np.float64)
-        # the ball's pixels in image order (a frame's pass reads it front to back)
+        # the ball's pixels in image order (one thread reads the frame front to back), and
+        # grouped by cell in that order (threads sum whole cells): the same sums either way
         self._pix = np.ascontiguousarray((ys.astype(np.int64) * w + xs.astype(np.int64))[ok])
         self._cell = np.ascontiguousarray(pix_cell[ok], np.int32)
         self._w = np.ascontiguousarray(omega[ok], np.float32)
+        order = np.argsort(self._cell, kind="stable")
+        self._by_cell = (
+            np.ascontiguousarray(self._pix[order]),
+            np.searchsorted(self._cell[order], np.arange(self.k + 1)).astype(np.int64),
+            np.ascontiguousarray(self._w[order]),
+        )
         self._wsum = np.bincount(self._cell, self._w.astype(np.float64), self.k)
         self._lut = None
         # the lights' directions, checked once (every frame's lights share them)
@@ -784,15 +792,21 @@ class BallLightSampler:
         if arr.dtype == np.uint8:
             if self._lut is None:
                 self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
-            sums, n_clip = _kernels.accumulate_cells_u8(
-                np.ascontiguousarray(arr),
-                self._pix,
-                self._cell,
-                self._w,
-                self.k,
-                self._lut,
-                self.unwrap_cfg.clip_level,
-            )
+            level = self.unwrap_cfg.clip_level
+            if numba.get_num_threads() > 1:
+                sums, n_clip = _kernels.accumulate_cells_u8(
+                    np.ascontiguousarray(arr), *self._by_cell, self._lut, level
+                )
+            else:
+                sums, n_clip = _kernels.accumulate_pixels_u8(
+                    np.ascontiguousarray(arr),
+                    self._pix,
+                    self._cell,
+                    self._w,
+                    self.k,
+                    self._lut,
+                    level,
+                )
             frac = n_clip / max(len(self._pix), 1)
             if frac > self.unwrap_cfg.max_clipped_fraction:
                 raise ValueError(
@@ -804,8 +818,10 @@ class BallLightSampler:
                     f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}"
                 )
             arr32 = np.ascontiguousarray(arr, np.float32)
-            sums, n_bad = _kernels.accumulate_cells_f32(
-                arr32, self._pix, self._cell, self._w, self.k
+            sums, n_bad = (
+                _kernels.accumulate_cells_f32(arr32, *self._by_cell)
+                if numba.get_num_threads() > 1
+                else _kernels.accumulate_pixels_f32(arr32, self._pix, self._cell, self._w, self.k)
             )
             if n_bad:
                 from .envmap import check_radiance

@@ -69,20 +69,31 @@ def test_cell_accumulation_kernels_match_reference():
     cell = rng.integers(0, 7, 400).astype(np.int32)
     cell[cell == 3] = 4  # a cell without pixels sums to 0
     w = rng.random(400).astype(np.float32)
+    # the same pixels grouped by cell (image order within a cell)
+    order = np.argsort(cell, kind="stable")
+    by_cell = (pix[order], np.searchsorted(cell[order], np.arange(8)).astype(np.int64), w[order])
     lut = np.ascontiguousarray(srgb8_to_linear_lut())
-    got, n_clip = _kernels.accumulate_cells_u8(frame, pix, cell, w, 7, lut, 250)
     lin = lut[frame.reshape(-1, 3)[pix]]
-    # The kernel multiplies weight and radiance in float32 (2^-24 relative), sums in float64.
-    np.testing.assert_allclose(got, accumulate_cells_reference(lin, cell, w, 7), rtol=1e-6)
-    assert not got[3].any()
-    assert n_clip == int((frame.reshape(-1, 3)[pix] >= 250).any(axis=1).sum())
+    want = accumulate_cells_reference(lin, cell, w, 7)
+    n_clipped = int((frame.reshape(-1, 3)[pix] >= 250).any(axis=1).sum())
+    grouped, n_clip = _kernels.accumulate_cells_u8(frame, *by_cell, lut, 250)
+    # The kernels multiply weight and radiance in float32 (2^-24 relative), sum in float64.
+    np.testing.assert_allclose(grouped, want, rtol=1e-6)
+    assert n_clip == n_clipped and not grouped[3].any()
+    in_order, n_clip = _kernels.accumulate_pixels_u8(frame, pix, cell, w, 7, lut, 250)
+    np.testing.assert_array_equal(in_order, grouped)  # each cell summed in the same order
+    assert n_clip == n_clipped
     f32 = rng.random((20, 30, 3)).astype(np.float32)
-    got, n_bad = _kernels.accumulate_cells_f32(f32, pix, cell, w, 7)
     want = accumulate_cells_reference(f32.reshape(-1, 3)[pix], cell, w, 7)
-    np.testing.assert_allclose(got, want, rtol=1e-6)
+    grouped, n_bad = _kernels.accumulate_cells_f32(f32, *by_cell)
+    np.testing.assert_allclose(grouped, want, rtol=1e-6)
+    assert n_bad == 0
+    in_order, n_bad = _kernels.accumulate_pixels_f32(f32, pix, cell, w, 7)
+    np.testing.assert_array_equal(in_order, grouped)
     assert n_bad == 0
     f32.reshape(-1, 3)[pix[:3]] = [[np.nan, 0, 0], [0, -1, 0], [0, 0, np.inf]]
-    assert _kernels.accumulate_cells_f32(f32, pix, cell, w, 7)[1] == 3
+    assert _kernels.accumulate_cells_f32(f32, *by_cell)[1] == 3
+    assert _kernels.accumulate_pixels_f32(f32, pix, cell, w, 7)[1] == 3
 
 
 def test_sh_basis_matches_reference():
