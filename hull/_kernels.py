@@ -121,6 +121,58 @@ def unit_mask(src, scale, thr, out):
     return i0, i1, j0, j1, n_bad
 
 
+@njit(cache=True, error_model="numpy", nogil=True)
+def unit_mask_bool(src, out):
+    """:func:`unit_mask` of a bool silhouette whose width is a multiple of 8 (its level in
+    (0, 1]): the same values and box, without a pass per pixel.
+
+    The rows are read as uint64 words (eight pixels each): a row holds the object where
+    its words OR to non-zero, and the columns that do are those of the bytes set in the
+    OR of every row's words. Only the box is converted; the rest of ``out`` is 0 (a bool
+    mask has no other value there).
+
+    Parameters
+    ----------
+    src : (H, W) uint8, C-contiguous, 0 or 1 (a bool array's bytes), W % 8 == 0
+    out : (H, W) float32, written
+
+    Returns
+    -------
+    i0, i1, j0, j1 : int, the inclusive box of ``src != 0`` (i0 > i1 when empty)
+    """
+    H, W = src.shape
+    nw = W // 8
+    words = src.reshape(-1).view(np.uint64)
+    cols = np.zeros(nw, np.uint64)
+    i0, i1 = H, -1
+    for i in range(H):
+        acc = np.uint64(0)
+        for k in range(nw):  # no branch: vectorised
+            wd = words[i * nw + k]
+            cols[k] |= wd
+            acc |= wd
+        if acc != 0:
+            i0 = min(i0, i)
+            i1 = i
+    out[:] = 0.0
+    if i1 < 0:
+        return H, -1, W, -1
+    # the first and last set bytes of the columns' OR (bytes in memory order)
+    any_col = cols.view(np.uint8)
+    j0 = 0
+    while any_col[j0] == 0:
+        j0 += 1
+    j1 = W - 1
+    while any_col[j1] == 0:
+        j1 -= 1
+    for i in range(i0, i1 + 1):
+        s_row = src[i]
+        o_row = out[i]
+        for j in range(j0, j1 + 1):
+            o_row[j] = np.float32(s_row[j])
+    return i0, i1, j0, j1
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _val(mask, i, j):
     H, W = mask.shape

@@ -278,8 +278,12 @@ def _checked_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
 def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.ndarray:
     """Write a mask as 0..1 float32 values (bool as 0/1, uint8 / 255, uint16 / 65535, other
     integers and floats as given) and return the (4,) int64 box of ``out >= thr``
-    (:func:`hull._kernels.unit_mask`). A float mask with NaN or Inf raises ValueError
+    (:func:`hull._kernels.unit_mask`; a bool mask of a width that is a multiple of 8,
+    :func:`hull._kernels.unit_mask_bool`). A float mask with NaN or Inf raises ValueError
     naming ``where``."""
+    if arr.dtype == np.bool_ and arr.shape[1] % 8 == 0 and 0.0 < thr <= 1.0:
+        src = np.ascontiguousarray(arr).view(np.uint8)
+        return np.array(K.unit_mask_bool(src, out), np.int64)
     scale = {np.dtype(np.uint8): 1.0 / 255.0, np.dtype(np.uint16): 1.0 / 65535.0}.get(
         arr.dtype, 1.0
     )

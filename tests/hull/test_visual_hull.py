@@ -271,6 +271,22 @@ def test_unit_mask_matches_reference(dtype):
     assert K.unit_mask(empty, scale, 0.5, np.empty((6, 9), np.float32)) == (6, -1, 9, -1, 0)
 
 
+@pytest.mark.parametrize("shape", [(40, 56), (9, 8)])
+def test_bool_unit_mask_matches_reference(shape):
+    rng = np.random.default_rng(11)
+    src = rng.random(shape) < 0.2
+    src[:2] = False  # rows and columns outside the box
+    src[:, -3:] = False
+    one = np.zeros(shape, bool)
+    one[4, 5] = True
+    for mask in (src, one, np.zeros(shape, bool), np.ones(shape, bool)):
+        out = np.full(shape, np.nan, np.float32)  # every value written
+        box = K.unit_mask_bool(mask.view(np.uint8), out)
+        want, want_box, _ = ref.unit_mask_reference(mask, 1.0, 0.5)
+        np.testing.assert_array_equal(out, want)
+        assert tuple(box) == want_box
+
+
 def test_mask_with_nan_names_the_mask():
     cams = ring(4)
     masks = sphere_masks(cams)
