@@ -190,7 +190,7 @@ def estimate_normals(depth, mask, camera, cfg: NormalConfig | None = None) -> No
             out,
         )
     elif cfg.method == "fals":
-        out = _fals(d, m, K, cfg.window)
+        out = _fals(d, m, K, cfg.window, cfg.discontinuity)
     else:
         out = _pca(d, m, K, cfg.knn)
     return NormalMap(out, m, cfg.method)
@@ -206,7 +206,7 @@ def _fals_object(h: int, w: int, k_bytes: bytes, window: int):
     )
 
 
-def _fals(d, m, K, window):
+def _fals(d, m, K, window, discontinuity):
     """OpenCV FALS (Badino et al. 2011) through ``cv2.RgbdNormals`` and ``cv2.depthTo3d``.
 
     Outside pixels are NaN, so they take no part; any pixel FALS leaves undefined (NaN) gets
@@ -218,6 +218,20 @@ def _fals(d, m, K, window):
     pts = cv2.depthTo3d(np.where(m, d, np.float32(np.nan)), K.astype(np.float32))
     est = _fals_object(h, w, K.tobytes(), window)
     n = est.apply(pts)[..., :3]
+    # FALS fits one plane to the whole window: empty pixels are not left out (on a plane cut
+    # by a square mask, 16 deg mean within the window's reach of the cut, 0.13 deg inside),
+    # nor is a depth edge (one limb before another). Where the window is not all inside the
+    # mask, or holds a depth edge (a second difference of more than ``discontinuity``
+    # footprints, as the cross product's test), the cross product's normal.
+    ok = m.copy()
+    dd = np.where(m, d, np.float32(np.nan))
+    foot = discontinuity * np.abs(dd) / (0.5 * (abs(K[0, 0]) + abs(K[1, 1])))
+    with np.errstate(invalid="ignore"):
+        ok[:, 1:-1] &= ~(np.abs(dd[:, 2:] - 2 * dd[:, 1:-1] + dd[:, :-2]) > foot[:, 1:-1])
+        ok[1:-1, :] &= ~(np.abs(dd[2:, :] - 2 * dd[1:-1, :] + dd[:-2, :]) > foot[1:-1, :])
+    box = np.ones((window, window), np.uint8)
+    ok = cv2.erode(ok.astype(np.uint8), box, borderValue=0).astype(bool)
+    n[~ok] = np.nan
     return _finish(n, d, m, K)
 
 

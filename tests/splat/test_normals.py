@@ -166,6 +166,21 @@ def test_depth_edge_uses_the_near_side(method):
     assert err.max() < 0.5
 
 
+def test_fals_leaves_windows_across_the_outline_and_depth_edges_to_the_cross_product():
+    """OpenCV's FALS fits one plane to the whole window, empty pixels and depth edges
+    included; those windows take the cross product's normal (exact on a plane)."""
+    cam, front, _, n = _plane(size=48, f=40.0, n=(0.2, 0.1, -1.0))
+    _, back, _, _ = _plane(size=48, f=40.0, n=(0.2, 0.1, -1.0), z0=2.4)
+    depth = np.where(np.arange(48) < 24, front, back)
+    mask = np.zeros((48, 48), bool)
+    mask[6:42, 4:44] = True  # an outline inside the view
+    nm = estimate_normals(depth, mask, cam, NormalConfig(method="fals"))
+    err = angular_error_deg(nm.normals, np.tile(n, (48, 48, 1)), mask)
+    # whole windows on a plane: FALS's own float32 error (0.005 deg at most here, 0.8 deg
+    # on a 300 x 300 plane at f = 1000); without the test, 73 deg beside the cut
+    assert err.max() < 1.0
+
+
 def test_camera_of_another_size_rejected(sphere):
     small = sphere.camera.scaled(0.5)
     with pytest.raises(
