@@ -262,23 +262,32 @@ def _pca(d, m, K, knn):
     return _finish(n, d, m, K)
 
 
+def _length(n):
+    """(H, W) float32 length of (H, W, 3) vectors, summed in the order np.linalg.norm sums."""
+    return np.sqrt(n[..., 0] * n[..., 0] + n[..., 1] * n[..., 1] + n[..., 2] * n[..., 2])
+
+
 def _finish(n, d, m, K):
-    """Unit, camera-facing normals inside ``m``, zeros outside; undefined ones by cross product."""
-    n = np.where(m[..., None], n, np.float32(0.0)).astype(np.float32)
-    length = np.linalg.norm(n, axis=2)
+    """Unit, camera-facing normals inside ``m``, zeros outside; undefined ones by cross product.
+
+    Whole-image array operations (no boolean indexing: on a 512x512 view it took 60 ms)."""
+    inside = m[..., None]
+    n = np.where(inside, n, np.float32(0.0)).astype(np.float32)
+    length = _length(n)
     bad = m & ~(np.isfinite(length) & (length > 1e-6))
     if bad.any():
         fallback = estimate_normals(d, m, _SizedK(K, d.shape), NormalConfig(method="cross")).normals
-        n[bad] = fallback[bad]
-        length = np.linalg.norm(n, axis=2)
-    n[m] /= length[m][:, None]
+        n = np.where(bad[..., None], fallback, n)
+        length = _length(n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.where(inside, n / length[..., None], np.float32(0.0))
     Kinv = np.linalg.inv(K)
-    ys, xs = np.mgrid[0 : d.shape[0], 0 : d.shape[1]]
+    ys = np.arange(d.shape[0], dtype=np.float64)[:, None]
+    xs = np.arange(d.shape[1], dtype=np.float64)[None, :]
     rx = Kinv[0, 0] * xs + Kinv[0, 1] * ys + Kinv[0, 2]
     ry = Kinv[1, 1] * ys + Kinv[1, 2]
     away = m & (n[..., 0] * rx + n[..., 1] * ry + n[..., 2] > 0)
-    n[away] *= -1
-    return np.ascontiguousarray(n)
+    return np.ascontiguousarray(np.where(away[..., None], -n, n), dtype=np.float32)
 
 
 @dataclass(frozen=True, eq=False)
