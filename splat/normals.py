@@ -223,12 +223,15 @@ def _fals(d, m, K, window, discontinuity):
     # nor is a depth edge (one limb before another). Where the window is not all inside the
     # mask, or holds a depth edge (a second difference of more than ``discontinuity``
     # footprints, as the cross product's test), the cross product's normal.
+    # (each axis's footprint as normals_grid takes it: depth over that axis's focal length)
     ok = m.copy()
     dd = np.where(m, d, np.float32(np.nan))
-    foot = discontinuity * np.abs(dd) / (0.5 * (abs(K[0, 0]) + abs(K[1, 1])))
+    thr = discontinuity * np.abs(dd)
     with np.errstate(invalid="ignore"):
-        ok[:, 1:-1] &= ~(np.abs(dd[:, 2:] - 2 * dd[:, 1:-1] + dd[:, :-2]) > foot[:, 1:-1])
-        ok[1:-1, :] &= ~(np.abs(dd[2:, :] - 2 * dd[1:-1, :] + dd[:-2, :]) > foot[1:-1, :])
+        sx = np.abs(dd[:, 2:] - 2 * dd[:, 1:-1] + dd[:, :-2])
+        sy = np.abs(dd[2:, :] - 2 * dd[1:-1, :] + dd[:-2, :])
+        ok[:, 1:-1] &= ~(sx > thr[:, 1:-1] / abs(K[0, 0]))
+        ok[1:-1, :] &= ~(sy > thr[1:-1, :] / abs(K[1, 1]))
     box = np.ones((window, window), np.uint8)
     ok = cv2.erode(ok.astype(np.uint8), box, borderValue=0).astype(bool)
     n[~ok] = np.nan
