@@ -518,11 +518,79 @@ def chain_loops(verts, edges):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def contour_loops(mask, thr, subpixel, bbox):
+def merge_collinear(slots, is_edge):
+    """Loops of :func:`chain_loops` without the vertices that sit inside a straight run.
+
+    A vertex goes where its two edges are collinear and point the same way (their cross
+    product exactly 0, their dot product positive): the outline is the same point set,
+    with fewer edges. A binary silhouette's contour runs straight for many pixels (rows,
+    columns and diagonals), so most of its vertices go. A loop may start at another of its
+    vertices than before; a loop with no vertex left to keep is kept as it was.
+
+    Parameters
+    ----------
+    slots : (S, 2) float64 and is_edge : (S,) bool, as :func:`chain_loops` returns them
+
+    Returns
+    -------
+    slots : (S', 2) float64 and is_edge : (S',) bool, in the same form, S' <= S
+    """
+    ns = slots.shape[0]
+    out = np.empty((ns, 2))
+    out_edge = np.zeros(ns, np.bool_)
+    keep = np.empty(ns, np.bool_)
+    no = 0
+    a = 0
+    while a < ns:
+        b = a  # the loop is slots a .. b, slot b closing it (a copy of slot a)
+        while b < ns and is_edge[b]:
+            b += 1
+        m = b - a  # vertices (and edges) of the loop
+        if b == ns:  # an open end (never from chain_loops): as it is
+            for k in range(a, ns):
+                out[no, 0] = slots[k, 0]
+                out[no, 1] = slots[k, 1]
+                out_edge[no] = is_edge[k]
+                no += 1
+            break
+        first = -1
+        for k in range(m):
+            kp = a + (k - 1 if k > 0 else m - 1)
+            kk = a + k
+            kn = a + k + 1  # slot b when k = m - 1: the loop's first vertex again
+            ux = slots[kk, 0] - slots[kp, 0]
+            uy = slots[kk, 1] - slots[kp, 1]
+            vx = slots[kn, 0] - slots[kk, 0]
+            vy = slots[kn, 1] - slots[kk, 1]
+            keep[k] = not (ux * vy - uy * vx == 0.0 and ux * vx + uy * vy > 0.0)
+            if keep[k] and first < 0:
+                first = k
+        if first < 0 or m < 3:
+            first = 0
+            for k in range(m):
+                keep[k] = True
+        for r in range(m):
+            k = (first + r) % m
+            if keep[k]:
+                out[no, 0] = slots[a + k, 0]
+                out[no, 1] = slots[a + k, 1]
+                out_edge[no] = True
+                no += 1
+        out[no, 0] = slots[a + first, 0]
+        out[no, 1] = slots[a + first, 1]
+        out_edge[no] = False
+        no += 1
+        a = b + 1
+    return out[:no].copy(), out_edge[:no].copy()
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def contour_loops(mask, thr, subpixel, bbox, merge=True):
     """A silhouette's contour as closed loops, ready for the epipolar bins.
 
-    :func:`contour_linear` (or :func:`contour_pixel`), :func:`chain_loops`, then per edge
-    its homogeneous line and the contour's extents, in one call that holds no GIL.
+    :func:`contour_linear` (or :func:`contour_pixel`), :func:`chain_loops`,
+    :func:`merge_collinear` (unless ``merge`` is False), then per edge its homogeneous line
+    and the contour's extents, in one call that holds no GIL.
 
     Parameters
     ----------
@@ -530,6 +598,7 @@ def contour_loops(mask, thr, subpixel, bbox):
     thr : float, the silhouette's level
     subpixel : bool, the interpolated isoline (True) or the pixel squares' outline
     bbox : (4,) int64, the box (i0, i1, j0, j1) of ``mask >= thr`` (:func:`unit_mask`)
+    merge : bool, join the edges of straight runs (the same outline, fewer edges)
 
     Returns
     -------
@@ -546,6 +615,8 @@ def contour_loops(mask, thr, subpixel, bbox):
     else:
         verts, edges, bbox = contour_pixel_in(mask, thr, bbox)
     slots, is_edge = chain_loops(verts, edges)
+    if merge:
+        slots, is_edge = merge_collinear(slots, is_edge)
     H, W = mask.shape
     cx = (W - 1) / 2.0
     cy = (H - 1) / 2.0

@@ -589,3 +589,31 @@ def fill_between_rays_reference(depth: np.ndarray, starts: np.ndarray, rel_tol: 
             else:
                 exact[y, x] = True
     return depth, starts, exact
+
+
+def merge_collinear_reference(slots: np.ndarray, is_edge: np.ndarray):
+    """Loop twin of :func:`hull._kernels.merge_collinear`: (slots, is_edge), new arrays.
+
+    Each loop is cut out as its list of vertices; a vertex goes where the edges before and
+    after it (cyclically) are parallel and point the same way; the loop restarts at its
+    first vertex kept (as it was where none or fewer than three are)."""
+    out, out_edge = [], []
+    ends = np.flatnonzero(~np.asarray(is_edge, bool))
+    start = 0
+    for end in ends:
+        loop = [np.asarray(p, np.float64) for p in slots[start:end]]
+        m = len(loop)
+        keep = []
+        for k in range(m):
+            u = loop[k] - loop[k - 1]
+            v = loop[(k + 1) % m] - loop[k]
+            straight = u[0] * v[1] - u[1] * v[0] == 0.0 and float(u @ v) > 0.0
+            keep.append(not straight)
+        if m < 3 or not any(keep):
+            keep = [True] * m
+        first = keep.index(True)
+        kept = [loop[(first + r) % m] for r in range(m) if keep[(first + r) % m]]
+        out.extend(kept + [loop[first]])
+        out_edge.extend([True] * len(kept) + [False])
+        start = end + 1
+    return np.array(out, np.float64).reshape(-1, 2), np.array(out_edge, bool)

@@ -192,6 +192,78 @@ def test_contours_are_oriented_with_the_inside_on_the_left():
         np.testing.assert_array_equal(slots[starts], slots[ends])
 
 
+@pytest.mark.parametrize("model", ["linear", "pixel"])
+def test_straight_runs_merge_into_single_edges_as_the_reference_does(model):
+    rng = np.random.default_rng(3)
+    mask = np.zeros((60, 72), np.float32)
+    mask[8:30, 10:50] = 1.0  # straight rows and columns
+    yy, xx = np.mgrid[:60, :72]
+    mask[((yy - 40) / 14.0) ** 2 + ((xx - 36) / 22.0) ** 2 <= 1.0] = 1.0  # other slopes
+    mask[np.abs((yy - 20) - (xx - 55)) <= 3] = 1.0  # a 45-degree band
+    mask[50:53, 60:63] = 1.0  # a second loop
+    mask[44, 30] = 0.0  # a hole
+    fn = K.contour_linear if model == "linear" else K.contour_pixel
+    verts, edges, _ = fn(mask, 0.5)
+    slots, is_edge = K.chain_loops(verts, edges)
+    got_s, got_e = K.merge_collinear(slots, is_edge)
+    want_s, want_e = ref.merge_collinear_reference(slots, is_edge)
+    np.testing.assert_array_equal(got_e, want_e)
+    np.testing.assert_array_equal(got_s, want_s)
+    assert (~got_e).sum() == (~is_edge).sum()  # as many loops
+    # most vertices sat in straight runs (measured: a third of the edges left of the
+    # isoline, whose diagonals are straight too; 200 of 338 of the pixel squares' outline)
+    assert got_e.sum() < (0.5 if model == "linear" else 0.7) * is_edge.sum()
+    # the same outline: every vertex dropped lies on an edge of the merged loops
+    a, b = got_s[:-1][got_e[:-1]], got_s[1:][got_e[:-1]]
+    dropped = {tuple(p) for p in slots} - {tuple(p) for p in got_s}
+    for p in rng.permutation(np.array(sorted(dropped)))[:200]:
+        t = b - a
+        cross = t[:, 0] * (p[1] - a[:, 1]) - t[:, 1] * (p[0] - a[:, 0])
+        along = ((p - a) * t).sum(axis=1) / (t * t).sum(axis=1)
+        assert np.any((np.abs(cross) < 1e-12) & (along > 0) & (along < 1))
+    # a soft mask's isoline is rarely straight: the kernel keeps what is not exactly so
+    soft = np.clip(mask + rng.uniform(-0.2, 0.2, mask.shape).astype(np.float32), 0, 1)
+    verts, edges, _ = K.contour_linear(soft, 0.5)
+    slots, is_edge = K.chain_loops(verts, edges)
+    got_s, got_e = K.merge_collinear(slots, is_edge)
+    want_s, want_e = ref.merge_collinear_reference(slots, is_edge)
+    np.testing.assert_array_equal(got_s, want_s)
+    np.testing.assert_array_equal(got_e, want_e)
+
+
+def test_merged_contours_give_the_hull_of_the_unmerged_ones(monkeypatch):
+    import hull.visual_hull as vh
+
+    parts = ref.humanoid_ellipsoids()
+    cams = [
+        Camera.look_at(
+            [3.0 * np.sin(a), 1.0 + 0.6 * (k % 2), 3.0 * np.cos(a)],
+            [0, 0.9, 0],
+            width=160,
+            height=160,
+            fov_y_deg=40,
+        )
+        for k, a in enumerate(np.linspace(0, 2 * np.pi, 8, endpoint=False))
+    ]
+    masks = [ref.ellipsoid_outline_masks(c, *parts, factor=1) > 0.5 for c in cams]
+    virtual = Camera.look_at([1.1, 1.3, 3.0], [0, 0.9, 0], width=192, height=192, fov_y_deg=40)
+    merged = prepare_frame(cams, masks)
+    got = hull_depth(merged, virtual)
+
+    def unmerged(mask, thr, subpixel, box):
+        sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel, box, False)
+        return sl, ie, ln, tuple(int(b) for b in bbox), ext, mask.shape
+
+    monkeypatch.setattr(vh, "_contour_loops", unmerged)
+    whole = prepare_frame(cams, masks)
+    want = hull_depth(whole, virtual)
+    assert sum(len(s) for s in merged.slots) < 0.5 * sum(len(s) for s in whole.slots)
+    np.testing.assert_array_equal(got.mask, want.mask)
+    # the crossings of one line computed from other points on it: float32 rounding (the
+    # demo frame's largest difference was 1.4e-7 of the depth)
+    np.testing.assert_allclose(got.depth[got.mask], want.depth[want.mask], rtol=1e-6)
+
+
 def test_bounding_polyhedron_of_a_cube_cut_by_a_plane():
     box = np.array([0.0, 1.0, 0.0, 1.0, 0.0, 1.0])
     verts = K.clip_polyhedron(box, np.array([[-1.0, -1.0, -1.0, 1.5]]))  # x + y + z <= 1.5
