@@ -59,12 +59,12 @@ def _demo_dataset(tmp: Path) -> Path:
     return root
 
 
-def _stage_medians(bench, mode: str, results) -> None:
-    stages = sorted({k for r in results for k in r.timings if k != "total"})
+def _stage_medians(bench, mode: str, timings: list[dict]) -> None:
+    stages = sorted({k for t in timings for k in t if k != "total"})
     for stage in stages:
         bench.metric(
             f"pipeline/stage_{mode}/{stage}_ms",
-            float(np.median([r.timings.get(stage, 0.0) for r in results])),
+            float(np.median([t.get(stage, 0.0) for t in timings])),
             "ms",
         )
 
@@ -124,11 +124,13 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
     with FramePool(root, "fast", workers=2, preload=range(cycle)) as pool:
         list(pool.run(range(4)))  # warm-up: the workers compile (or load) their kernels
         order = list(itertools.islice(itertools.cycle(range(cycle)), n))
-        stamps, results = [], []
+        stamps, timings = [], []
         t0 = time.perf_counter()
+        # a stream's consumer takes each image and lets it go: only the timings are kept
+        # (holding every image would add fresh pages, ~3 ms of system time a frame here)
         for r in pool.run(order):
             stamps.append(time.perf_counter())
-            results.append(r)
+            timings.append(r.timings)
     # The pool hands each worker its next frame ahead, so results come in pairs: the time
     # per frame is half the gap between frames two apart (the gap to the next frame alone
     # would count the short gaps within a pair)
@@ -136,16 +138,16 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
     per_frame = (times[2:] - times[:-2]) * 1e3 / 2
     bench.echo(
         f"   frame pool, 2 workers: {n} frames, median time per frame {np.median(per_frame):.1f} ms, "
-        f"median latency {np.median([r.timings['total'] for r in results]):.1f} ms"
+        f"median latency {np.median([t['total'] for t in timings]):.1f} ms"
     )
     bench.metric("pipeline/fps_fast", 1000.0 / float(np.median(per_frame)), "frames/s")
     bench.metric("pipeline/fps_fast_mean", n / float(stamps[-1] - t0), "frames/s")
     bench.metric(
         "pipeline/latency_fast_ms",
-        float(np.median([r.timings["total"] for r in results])),
+        float(np.median([t["total"] for t in timings])),
         "ms",
     )
-    _stage_medians(bench, "fast", results)
+    _stage_medians(bench, "fast", timings)
 
 
 def _true_outline_psnr(image, ref, hull, truth) -> float:
@@ -228,7 +230,7 @@ def run(bench, quick: bool) -> None:
             # fast mode: the one-process figures; fps_fast is the frame pool's (below)
             key = f"{mode}_one_process" if mode == "fast" else mode
             bench.metric(f"pipeline/fps_{key}", 1000.0 / entry["median_ms"], "frames/s")
-            _stage_medians(bench, key, results[2:])
+            _stage_medians(bench, key, [r.timings for r in results[2:]])
         _pooled_fast(bench, root, quick)
 
         pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
