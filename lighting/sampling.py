@@ -560,7 +560,9 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
 # Irradiance: exact and from a light set.
 
 
-def exact_irradiance(env: EnvironmentMap, normals: np.ndarray, *, chunk: int = 4096) -> np.ndarray:
+def exact_irradiance(
+    env: EnvironmentMap, normals: np.ndarray, *, chunk_elements: int = 1 << 21
+) -> np.ndarray:
     """E(n) = sum over every texel of max(0, n . d) L Omega (the brute-force reference).
 
     Parameters
@@ -568,6 +570,10 @@ def exact_irradiance(env: EnvironmentMap, normals: np.ndarray, *, chunk: int = 4
     env : EnvironmentMap
     normals : (N, 3) float
         Unit normals.
+    chunk_elements : int
+        Normals are taken in chunks whose (normals x texels) cosine table has at most this
+        many float64 entries (the default, 16 MB, keeps a 2000-normal check of a 64 x 128
+        map from holding 260 MB at once).
 
     Returns
     -------
@@ -577,8 +583,10 @@ def exact_irradiance(env: EnvironmentMap, normals: np.ndarray, *, chunk: int = 4
     lw = env.data.reshape(-1, 3).astype(np.float64) * env.solid_angles().reshape(-1, 1)
     normals = np.asarray(normals, np.float64).reshape(-1, 3)
     out = np.empty((len(normals), 3))
+    chunk = max(1, chunk_elements // len(d))
     for i in range(0, len(normals), chunk):
-        out[i : i + chunk] = np.maximum(normals[i : i + chunk] @ d.T, 0) @ lw
+        cos = normals[i : i + chunk] @ d.T
+        out[i : i + chunk] = np.maximum(cos, 0, out=cos) @ lw
     return out
 
 
@@ -611,11 +619,20 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), y, r * np.sin(phi)], axis=1)
 
 
-def irradiance_error(env: EnvironmentMap, lights: LightSet, n_normals: int = 2000) -> float:
+def irradiance_error(
+    env: EnvironmentMap, lights: LightSet, n_normals: int = 2000, *, exact: np.ndarray | None = None
+) -> float:
     """Relative RMS of a light set's irradiance against the exact irradiance of ``env``
-    over ``n_normals`` normals spread evenly on the sphere."""
+    over ``n_normals`` normals spread evenly on the sphere (:func:`fibonacci_sphere`).
+
+    ``exact``: that exact irradiance, (n_normals, 3) float64, where the caller has it from
+    :func:`exact_irradiance` already (when it scores several light sets on one map)."""
     normals = fibonacci_sphere(n_normals)
-    return relative_rms(light_irradiance(lights, normals), exact_irradiance(env, normals))
+    if exact is None:
+        exact = exact_irradiance(env, normals)
+    elif exact.shape != (n_normals, 3):
+        raise ValueError(f"exact: expected shape ({n_normals}, 3), got {exact.shape}")
+    return relative_rms(light_irradiance(lights, normals), exact)
 
 
 def brute_force_lights(env: EnvironmentMap, height: int | None = None) -> LightSet:

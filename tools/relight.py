@@ -608,26 +608,34 @@ def frame_zero_env(ds: Dataset):
 
 
 def _sampler_table(env) -> tuple[list[str], list[list]]:
-    from lighting.sampling import irradiance_error, sample_lights
+    from lighting.sampling import (
+        exact_irradiance,
+        fibonacci_sphere,
+        irradiance_error,
+        sample_lights,
+    )
 
     if env.height > 64:
         # A 64 x 128 copy (solid-angle weighted) keeps the exact integrals small in memory;
         # the samplers' ranking does not change with it.
         env = env.downsampled(64)
+    exact = exact_irradiance(env, fibonacci_sphere(2000))  # once for every sampler below
     header = ["sampler", "K = 16", "K = 64"]
     rows = []
     for method in ("ll", "ca", "median_cut", "hybrid"):
         row = [method]
         for k in (16, 64):
             try:
-                row.append(f"{100 * irradiance_error(env, sample_lights(env, k, method)):.2f} %")
+                row.append(
+                    f"{100 * irradiance_error(env, sample_lights(env, k, method), exact=exact):.2f} %"
+                )
             except ValueError as e:
                 row.append(f"n/a ({e})")
         rows.append(row)
     rows.append(
         [
             "sh (9 coefficients)",
-            f"{100 * irradiance_error(env, sample_lights(env, 1, 'sh')):.2f} %",
+            f"{100 * irradiance_error(env, sample_lights(env, 1, 'sh'), exact=exact):.2f} %",
             "",
         ]
     )

@@ -119,6 +119,25 @@ def test_brute_force_is_exact_irradiance():
     )  # float32 light colours
 
 
+def test_exact_irradiance_in_chunks_is_the_same_sum():
+    env = sun_sky_env(16)
+    n = fibonacci_sphere(30)
+    whole = exact_irradiance(env, n)
+    # 16 x 32 texels: 600 elements a chunk takes the normals one at a time, 16 x 32 x 7 in
+    # chunks of seven (the last one short)
+    for elements in (600, 7 * 16 * 32):
+        np.testing.assert_allclose(
+            exact_irradiance(env, n, chunk_elements=elements), whole, rtol=1e-12
+        )
+    lights = sample_lights(env, 16, "ll")
+    n2000 = fibonacci_sphere(2000)
+    assert irradiance_error(env, lights, exact=exact_irradiance(env, n2000)) == pytest.approx(
+        irradiance_error(env, lights), rel=1e-12
+    )
+    with pytest.raises(ValueError, match=r"exact: expected shape \(2000, 3\)"):
+        irradiance_error(env, lights, exact=whole)
+
+
 def test_ll_grid_shapes():
     assert ll_grid(64) in ((4, 16), (8, 8))
     assert ll_grid(32) == (4, 8)
