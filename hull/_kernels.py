@@ -2023,7 +2023,7 @@ def march_grid(H, W, origin, dmat, lo, step, occ, depth_out):
     Parameters
     ----------
     origin, dmat : the virtual camera's rays ``origin + s * dmat @ (x, y, 1)``
-    lo, step : (3,) float64, the grid (cell (i, j, k) spans lo + [i, i + 1) * step)
+    lo, step : (3,) float64, the cells: cell (i, j, k) spans lo + [i, i + 1) * step
     occ : (nx, ny, nz) float32, occupied where > 0
     depth_out : (H, W) float32, written: depth along the camera's z of the entry into the
         first occupied cell, NaN where none

@@ -943,14 +943,16 @@ def carve_voxels(frame: HullFrame, voxel_size: float, *, smooth: bool = False) -
 def render_voxels(grid: VoxelGrid, virtual) -> np.ndarray:
     """(H, W) float32 depth of the first occupied voxel along each pixel ray (NaN: none).
 
-    The carving baseline's renderer: a 3-D DDA through the grid's cells (cell (i, j, k)
-    spans ``lo + [i, i + 1) * step`` and is occupied when ``values[i, j, k] > 0``).
+    The carving baseline's renderer: a 3-D DDA through the grid's cells. Cell (i, j, k) is
+    the box centred on its grid point, ``lo + [i - 1/2, i + 1/2) * step``, occupied when
+    ``values[i, j, k] > 0``; the depth is where the ray enters it.
     """
     _check_camera(virtual, "virtual")
     H, W = int(virtual.height), int(virtual.width)
     dmat = np.asarray(virtual.R, np.float64).T @ np.linalg.inv(np.asarray(virtual.K, np.float64))
     depth = np.empty((H, W), np.float32)
-    K.march_grid(H, W, _centre(virtual), dmat, grid.lo, grid.step, grid.values, depth)
+    corner = np.asarray(grid.lo, np.float64) - 0.5 * np.asarray(grid.step, np.float64)
+    K.march_grid(H, W, _centre(virtual), dmat, corner, grid.step, grid.values, depth)
     return depth
 
 

@@ -14,7 +14,11 @@ Speed (medians after warm-up, on whatever cores numba is given):
 - ``hull/refdepth_{S}_{N}cams``: building the per-frame visibility maps (each camera's own
   hull depth at the texture's ``visibility_scale``).
 - ``hull/carving_baseline``: voxel carving at the output's pixel footprint plus a DDA render
-  of the voxels into the same view; metric ``hull/speedup_vs_carving``.
+  of the voxels into the same view; metric ``hull/speedup_vs_carving``. The carving samples
+  the silhouettes interpolated, as the hull's sub-pixel contours do (nearer its accuracy:
+  ``hull/carving_depth_err_median_mm`` beside ``hull/humanoid_depth_err_median_mm``);
+  ``hull/carving_binary`` / ``hull/speedup_vs_carving_binary`` with nearest-pixel lookups
+  (faster, coarser).
 
 Accuracy: the humanoid's depth error against its exact ray-cast depth, the TUM bunny's
 leave-one-out mask IoU (``hull/tum_bunny_loo_iou_mean``, full resolution; quarter resolution
@@ -201,22 +205,25 @@ def run(bench, quick: bool) -> None:
     # ---- the carving baseline: voxels as fine as the output's pixel footprint
     footprint = float(np.nanmedian(hd.depth)) / virtual.fx
     bench.echo(f"   carving voxel size {footprint * 1e3:.2f} mm (the 512 view's pixel footprint)")
-
-    def carving():
-        fr = prepare_frame(cams, masks, cfg)
-        grid = carve_voxels(fr, footprint)
-        return render_voxels(grid, virtual)
-
-    base = bench.measure("hull/carving_baseline", carving, repeats=3, warmup=1)
     ours = bench.results["hull/depth_512_8cams"]["median_ms"]
-    bench.metric("hull/speedup_vs_carving", base["median_ms"] / ours, "x")
-    vox = carving()
-    both = hd.mask & np.isfinite(vox) & np.isfinite(truth)
-    bench.metric(
-        "hull/carving_depth_err_median_mm",
-        float(np.median(np.abs(vox[both] - truth[both]))) * 1e3,
-        "mm",
-    )
+    ours_err = float(np.median(err)) * 1e3
+    for key, smooth in (("carving_baseline", True), ("carving_binary", False)):
+
+        def carving(smooth=smooth):
+            fr = prepare_frame(cams, masks, cfg)
+            return render_voxels(carve_voxels(fr, footprint, smooth=smooth), virtual)
+
+        base = bench.measure(f"hull/{key}", carving, repeats=3, warmup=1)
+        vox = carving()
+        both = hd.mask & np.isfinite(vox) & np.isfinite(truth)
+        vox_err = float(np.median(np.abs(vox[both] - truth[both]))) * 1e3
+        suffix = "" if smooth else "_binary"
+        bench.metric(f"hull/speedup_vs_carving{suffix}", base["median_ms"] / ours, "x")
+        bench.metric(f"hull/carving{suffix}_depth_err_median_mm", vox_err, "mm")
+        bench.echo(
+            f"   {'interpolated' if smooth else 'nearest-pixel'} carving: median depth error "
+            f"{vox_err:.2f} mm against the hull's {ours_err:.2f} mm"
+        )
     # ---- real data
     ious = _bunny_loo(0.25 if quick else 1.0)
     if ious is None:

@@ -551,6 +551,38 @@ def test_voxel_carving_matches_point_reference():
     assert want.sum() > 100
 
 
+def test_voxel_render_enters_the_cell_centred_on_each_grid_point():
+    from hull.visual_hull import VoxelGrid, render_voxels
+
+    rng = np.random.default_rng(3)
+    values = (rng.random((6, 5, 4)) < 0.15).astype(np.float32)
+    grid = VoxelGrid(
+        values=values, lo=np.array([-0.3, -0.25, -0.2]), step=np.array([0.1, 0.1, 0.1])
+    )
+    cam = Camera.look_at([0.4, 0.7, 2.0], [0.0, 0.0, 0.0], width=40, height=32, fov_y_deg=30)
+    depth = render_voxels(grid, cam)
+    # reference: each occupied point's box [p - step/2, p + step/2] met by slab tests, the
+    # nearest entry in front of the camera
+    ys, xs = np.mgrid[0 : cam.height, 0 : cam.width].astype(np.float64)
+    dirs = np.stack([xs, ys, np.ones_like(xs)], -1) @ np.linalg.inv(cam.K).T @ np.asarray(cam.R)
+    eye = -np.asarray(cam.R).T @ np.asarray(cam.t)
+    want = np.full(xs.shape, np.inf)
+    for idx in np.argwhere(values > 0):
+        centre = grid.lo + idx * grid.step
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = (centre - grid.step / 2 - eye) / dirs
+            tb = (centre + grid.step / 2 - eye) / dirs
+        t0 = np.minimum(ta, tb).max(-1)
+        t1 = np.maximum(ta, tb).min(-1)
+        hit = (t0 < t1) & (t1 > 0)
+        want[hit] = np.minimum(want[hit], np.maximum(t0[hit], 0.0))
+    want[np.isinf(want)] = np.nan
+    assert np.isfinite(want).sum() > 50
+    np.testing.assert_array_equal(np.isnan(depth), np.isnan(want))
+    # float32 output of float64 steps: 1e-6 relative
+    np.testing.assert_allclose(depth, want, rtol=1e-6, equal_nan=True)
+
+
 def test_hull_mesh_is_closed_and_on_the_sphere():
     import trimesh
 
