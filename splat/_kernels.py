@@ -147,6 +147,50 @@ def masked_median_at(depth, mask, where, radius, out):
                 out[i, j] = np.float32(0.5) * (buf[n // 2 - 1] + buf[n // 2])
 
 
+@nb.njit(parallel=True, cache=True)
+def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
+    """Bilateral mean over pairs of opposite neighbours, both inside the mask.
+
+    Pixel (i, j) averages itself (weight 1) with every pair (i + di, j + dj), (i - di,
+    j - dj) of the (2 radius + 1)^2 window whose two pixels lie in ``mask``, each pair
+    weighted ``exp(-(di^2 + dj^2) / (2 sigma_space^2) - (dz+^2 + dz-^2) / (2 sigma_depth^2))``
+    (dz: the two depths less the centre's). The pairs are point-symmetric, so a plane comes
+    out unchanged wherever the window is cut by the silhouette.
+
+    Parameters
+    ----------
+    depth : (H, W) float32, metres (read inside ``mask`` only)
+    mask : (H, W) bool
+    radius : int; sigma_space : float, pixels; sigma_depth : float, metres
+    out : (H, W) float32, written at the pixels of ``mask`` (the others are left untouched)
+    """
+    h, w = depth.shape
+    inv_s = 1.0 / (2.0 * sigma_space * sigma_space)
+    inv_r = 1.0 / (2.0 * sigma_depth * sigma_depth)
+    for i in prange(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            z0 = np.float64(depth[i, j])
+            num = 0.0  # sum of weight * (dz+ + dz-)
+            den = 1.0  # the centre's weight, then 2 weight a pair
+            for di in range(0, radius + 1):
+                for dj in range(-radius, radius + 1):
+                    if di == 0 and dj <= 0:
+                        continue  # each pair once
+                    ip, jp, im, jm = i + di, j + dj, i - di, j - dj
+                    if ip >= h or im < 0 or jp < 0 or jp >= w or jm < 0 or jm >= w:
+                        continue
+                    if not (mask[ip, jp] and mask[im, jm]):
+                        continue
+                    dp = np.float64(depth[ip, jp]) - z0
+                    dm = np.float64(depth[im, jm]) - z0
+                    wt = math.exp(-(di * di + dj * dj) * inv_s - (dp * dp + dm * dm) * inv_r)
+                    num += wt * (dp + dm)
+                    den += 2.0 * wt
+            out[i, j] = np.float32(z0 + num / den)
+
+
 # ------------------------------------------------------------------------------------ normals
 @nb.njit(inline="always", cache=True)
 def _pick(z5, zl, okl, zr, okr, thr):

@@ -55,6 +55,36 @@ def masked_bilateral_reference(depth, mask, radius, sigma_space, sigma_depth):
     return out
 
 
+def symmetric_bilateral_reference(depth, mask, radius, sigma_space, sigma_depth):
+    """Twin of the ``symmetric`` low-pass: every point-symmetric pair of window pixels that
+    are both in the mask, weighted by space and by both range terms, with the centre."""
+    h, w = depth.shape
+    out = np.full((h, w), np.nan, np.float64)
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            z0 = float(depth[i, j])
+            num, den = z0, 1.0
+            for di in range(-radius, radius + 1):
+                for dj in range(-radius, radius + 1):
+                    if (di, dj) == (0, 0):
+                        continue
+                    a, b = (i + di, j + dj), (i - di, j - dj)
+                    if not all(0 <= p < h and 0 <= q < w and mask[p, q] for p, q in (a, b)):
+                        continue
+                    za, zb = float(depth[a]), float(depth[b])
+                    # each pair is met from either end, adding one of its two pixels each time
+                    wt = math.exp(
+                        -(di * di + dj * dj) / (2 * sigma_space**2)
+                        - ((za - z0) ** 2 + (zb - z0) ** 2) / (2 * sigma_depth**2)
+                    )
+                    num += wt * za
+                    den += wt
+            out[i, j] = num / den
+    return out
+
+
 def masked_guided_reference(depth, mask, radius, eps):
     """Twin of the ``guided`` low-pass: the self-guided filter whose window statistics run
     over in-mask pixels only, averaged over the windows centred at in-mask pixels."""

@@ -9,6 +9,12 @@ output (NaN elsewhere).
 - ``bilateral``: ``cv2.bilateralFilter``. Outside pixels (and a border of ``radius``) are
   filled with a depth 40 ``sigma_depth`` beyond the farthest valid one, whose range weight
   ``exp(-40^2 / 2)`` underflows to exactly zero, so they take no part.
+- ``symmetric``: a bilateral mean over *pairs* of opposite neighbours, a pair counting
+  only where both of its pixels are inside (numba). Along the silhouette a window holds
+  the inside half only, and a plain mean of it pulls the rim toward the interior: on a
+  surface turning away from the camera, by most of a pixel footprint, which tilts the rim's
+  normals toward the camera. Point-symmetric pairs keep any plane as it is, cut window or
+  not; steps of more than ``sigma_depth`` still take no part.
 - ``guided``: a self-guided filter (He et al.) written with masked box sums
   (``cv2.boxFilter``): every window mean runs over the window's valid pixels only. (The
   unmasked ``cv2.ximgproc.guidedFilter`` has no mask and would blend the fill value into
@@ -28,7 +34,7 @@ import numpy as np
 
 from . import _kernels
 
-LOWPASS_METHODS = ("bilateral", "guided", "median", "none")
+LOWPASS_METHODS = ("bilateral", "symmetric", "guided", "median", "none")
 
 
 def check_depth_mask(depth, mask, camera=None) -> tuple[np.ndarray, np.ndarray]:
@@ -109,19 +115,21 @@ class LowpassConfig:
     Attributes
     ----------
     method : str
-        ``"bilateral"`` (default), ``"guided"``, ``"median"`` or ``"none"``.
+        ``"symmetric"`` (default: the bilateral's weights over point-symmetric pairs, true
+        to the surface along the silhouette), ``"bilateral"``, ``"guided"``, ``"median"``
+        or ``"none"``.
     radius : int
         Window half-size in pixels (window ``2 radius + 1``); default 2. Median: 1 or 2.
     sigma_space : float
-        Bilateral spatial Gaussian sigma, pixels; default 1.5.
+        Bilateral and symmetric: spatial Gaussian sigma, pixels; default 1.5.
     sigma_depth : float
-        Metres. Bilateral range sigma; guided ``eps = sigma_depth^2``. Depth steps well
+        Metres. Bilateral and symmetric range sigma; guided ``eps = sigma_depth^2``. Depth steps well
         above it are kept (silhouettes, one limb in front of another). Default 0.03: many
         times the sub-millimetre-to-millimetre noise of a 512x512 hull at 3 m, yet a tenth
         of the depth step between a limb and the body behind it.
     """
 
-    method: str = "bilateral"
+    method: str = "symmetric"
     radius: int = 2
     sigma_space: float = 1.5
     sigma_depth: float = 0.03
@@ -167,6 +175,9 @@ def lowpass_depth(depth, mask, cfg: LowpassConfig | None = None) -> np.ndarray:
     r = int(cfg.radius)
     if cfg.method == "bilateral":
         out = _bilateral(d, m, r, cfg, zmax)
+    elif cfg.method == "symmetric":
+        out = np.empty_like(d)
+        _kernels.symmetric_bilateral(d, m, r, float(cfg.sigma_space), float(cfg.sigma_depth), out)
     elif cfg.method == "guided":
         out = _guided(d, m, r, cfg, 0.5 * (zmin + zmax))
     else:

@@ -4,24 +4,24 @@ The input is analytic, so no data set is needed: a sphere of radius 0.5 m ray-ca
 512x512 camera 3 m away (27 deg field of view: ~100k pixels), with a smooth albedo pattern,
 lit by 64 world-space lights. Timings (medians after warm-up, numba compiled):
 
-- ``splat/lowpass_512_<method>``: bilateral, guided, median (masked, edge-preserving).
+- ``splat/lowpass_512_<method>``: bilateral, symmetric, guided, median (masked, edge-preserving).
 - ``splat/normals_512_<method>``: height, angle (the paper's), cross, fals, pca; their
   errors on the sphere (``normals_err_*``) and on the synthetic humanoid, the demo
   recipe's first frame (``humanoid_normals_err_*``), clean and noisy after the low-pass.
-- ``splat/lowpass_normals_512``: bilateral + cross, the fast mode's pair.
+- ``splat/lowpass_normals_512``: the default low-pass (symmetric) + cross, the fast mode's pair.
 - ``splat/surfels_512``: one surfel per pixel, world space.
 - ``splat/simplify_512_30pct`` (quadtree) and ``splat/simplify_512_30pct_quadric``.
 - ``splat/render_{disc,ewa}_512_64``: all surfels, 512x512, 64 lights, shading included;
   ``..._512_0``: the same without lights (rasterisation only);
   ``..._512_64_simplified``: the 30% quadtree surfels.
 - ``splat/fast_frame_512_64``: the fast mode's chain from the noisy depth to the shaded
-  image: bilateral low-pass, cross normals, quadtree simplification to 30%, disc splats.
+  image: the default low-pass, cross normals, quadtree simplification to 30%, disc splats.
 - ``splat/baseline_pyvista_{points,points_gaussian}``: the same surfels, pre-lit per surfel
   by the same shade, drawn by VTK off screen and read back.
 
 Metrics: the normals' angular error (mean and 90th percentile, degrees) for every method on
 the clean and the noisy depth (Gaussian noise of a quarter pixel footprint, then the
-bilateral low-pass); relit PSNR against the exactly shaded ground truth from the same view
+default low-pass); relit PSNR against the exactly shaded ground truth from the same view
 and from a view 20 deg away, holes in the ground-truth mask, and the simplification's cost
 in PSNR. From 20 deg away the ground truth is restricted to what the depth camera saw
 (``_seen``: the sphere facing it, up to its silhouette; ``_well_seen``: at ``|cos| >= 0.2``).
@@ -164,7 +164,7 @@ def run(bench, quick: bool) -> None:
     noisy = (depth + rng.normal(0, NOISE_FOOTPRINTS * foot, depth.shape)).astype(np.float32)
 
     # -------------------------------------------------------------------- low-pass
-    for method in ("bilateral", "guided", "median"):
+    for method in ("bilateral", "symmetric", "guided", "median"):
         cfg = LowpassConfig(method=method)
         _measure(
             bench, f"splat/lowpass_512_{method}", lambda c=cfg: lowpass_depth(noisy, mask, c), reps
@@ -253,7 +253,7 @@ def run(bench, quick: bool) -> None:
             reps,
         )
 
-    # the fast mode's chain on the noisy depth: bilateral, cross, quadtree 30%, disc, 64 lights
+    # the fast mode's chain on the noisy depth: default low-pass, cross, quadtree 30%, disc, 64 lights
     def fast_frame():
         smooth = lowpass_depth(noisy, mask, lp)
         nrm = estimate_normals(smooth, mask, cam)

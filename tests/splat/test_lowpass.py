@@ -8,7 +8,7 @@ import pytest
 from splat import _reference as ref
 from splat.lowpass import LowpassConfig, check_depth_mask, lowpass_depth
 
-METHODS = ("bilateral", "guided", "median")
+METHODS = ("bilateral", "symmetric", "guided", "median")
 
 
 def _small_scene(seed: int = 0, size: int = 16):
@@ -44,6 +44,31 @@ def test_bilateral_matches_reference():
     # fill (~0.9 m here: 0.2 mm bins, 0.02 sigma); measured error 7e-7 m, bound 1e-5 m
     np.testing.assert_allclose(out[mask], want[mask], rtol=0, atol=1e-5)
     assert np.all(np.isnan(out[~mask]))
+
+
+def test_symmetric_matches_reference():
+    depth, mask = _small_scene(1)
+    cfg = LowpassConfig(method="symmetric", radius=2, sigma_space=1.5, sigma_depth=0.01)
+    out = lowpass_depth(depth, mask, cfg)
+    want = ref.symmetric_bilateral_reference(depth, mask, 2, 1.5, 0.01)
+    # float64 sums rounded to float32 at ~2 m: half an ulp is 1.2e-7 m
+    np.testing.assert_allclose(out[mask], want[mask], rtol=0, atol=3e-7)
+    assert np.all(np.isnan(out[~mask]))
+
+
+def test_symmetric_keeps_a_plane_where_the_silhouette_cuts_the_window():
+    """A slanted plane seen through a disc: the symmetric pairs give it back at the rim,
+    where the plain bilateral's half windows pull it toward the inside."""
+    size = 40
+    ys, xs = np.mgrid[0:size, 0:size]
+    depth = (2.0 + 0.006 * xs + 0.004 * ys).astype(np.float32)  # 6 mm a pixel: a steep slant
+    mask = (xs - 19.5) ** 2 + (ys - 19.5) ** 2 < 15.0**2
+    out = lowpass_depth(depth, mask, LowpassConfig(method="symmetric"))
+    # exact up to float32 rounding of ~2 m depths (2.4e-7 m an ulp)
+    assert np.abs(out - depth)[mask].max() < 1e-6
+    rim = lowpass_depth(depth, mask, LowpassConfig(method="bilateral")) - depth
+    # the bilateral's error at the rim, for contrast: a good part of a millimetre
+    assert np.abs(rim[mask]).max() > 1e-3
 
 
 def test_guided_matches_reference():

@@ -40,7 +40,7 @@ def sphere():
 def noisy_sphere(sphere):
     """The sphere's depth plus Gaussian noise of a quarter of the pixel footprint (the
     sub-pixel jitter of a visual hull whose silhouettes are accurate to ~1/4 pixel),
-    then the default bilateral low-pass."""
+    then the default low-pass."""
     rng = np.random.default_rng(11)
     foot = np.nanmean(sphere.depth) / sphere.camera.fx
     noisy = sphere.depth + rng.normal(0, 0.25 * foot, sphere.depth.shape).astype(np.float32)
