@@ -122,6 +122,36 @@ def unit_mask(src, scale, thr, out):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
+def inside_cells(mask, thr, bbox, out):
+    """Which cells of a silhouette lie wholly inside it, for the hull's lazy point tests.
+
+    Cell (i, j) is the square between pixel centres (i, j) and (i + 1, j + 1); it is inside
+    where all four of its corners are above ``thr`` (strictly): the linear model's contour
+    then comes nowhere near the cell, whichever way its diagonal is cut.
+
+    Parameters
+    ----------
+    mask : (H, W) float32, 0..1
+    thr : float
+    bbox : (4,) int64, the box (i0, i1, j0, j1) of ``mask >= thr`` (:func:`unit_mask`)
+    out : (H, W) uint8, written: 1 for an inside cell, 0 elsewhere (the last row and
+        column, which start no cell, are 0)
+    """
+    out[:] = 0
+    i0, i1, j0, j1 = bbox[0], bbox[1], bbox[2], bbox[3]
+    # v > thr exactly when v > t for every float32 v: t the largest float32 <= thr
+    t = np.float32(thr)
+    if np.float64(t) > thr:
+        t = np.nextafter(t, np.float32(-np.inf))
+    for i in range(i0, i1):  # a cell's four corners lie in the box
+        a = mask[i]
+        b = mask[i + 1]
+        o = out[i]
+        for j in range(j0, j1):
+            o[j] = np.uint8(min(min(a[j], a[j + 1]), min(b[j], b[j + 1])) > t)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
 def unit_mask_bool(src, out):
     """:func:`unit_mask` of a bool silhouette whose width is a multiple of 8 (its level in
     (0, 1]): the same values and box, without a pass per pixel.
@@ -1037,10 +1067,12 @@ def ibvh_depth(
     recs,
     max_items,
     masks,
+    cells,
     mask_off,
     mask_hw,
     model,
     thr,
+    lazy_ok,
     extra_cov,
     pre_ok,
     min_views,
@@ -1057,6 +1089,17 @@ def ibvh_depth(
     A row is done camera by camera: every live pixel of the row intersects its interval list
     with camera k's, then the pixels left empty drop out. Along a row the epipolar lines of
     camera k turn steadily, so its bins are read in order.
+
+    Lazy order (``lazy_ok``, where every camera sees the whole box, ``cam_full``, and no
+    coincident camera adds views): only the start of a ray's first interval can be its
+    depth, and a camera whose silhouette holds that point strictly inside would leave it
+    where it is. So camera 0 cuts every ray, and a later camera k cuts a ray only where the
+    candidate does not lie in one of its cells wholly inside the silhouette (``cells``,
+    :func:`inside_cells`: one byte read, where a full cut costs the epipolar line's bin of
+    edges). A cut moves the candidate, so the cameras that passed it before are asked
+    again in another pass; a ray that no camera cuts in a whole pass is done. The depths
+    are those of cutting every ray by every camera, but for rays that graze a cone, whose
+    crossings come out a little apart when cut in another order.
 
     Parameters
     ----------
@@ -1075,6 +1118,9 @@ def ibvh_depth(
     recs : (S, 10) float32 edge records; max_items : int, the largest bin
     masks : (sum H_k W_k,) float32 silhouettes (0..1), in processing order; mask_off (n,)
         int64; mask_hw (n, 2) int64; model : int (MODEL_PIXEL or MODEL_LINEAR); thr : float
+    cells : (sum H_k W_k,) uint8, the masks' :func:`inside_cells` in the same layout (read
+        only in the lazy order)
+    lazy_ok : bool, the lazy order may be used (MODEL_LINEAR only)
     extra_cov : (H, W) int32, silhouettes that hold a pixel's whole ray (cameras whose
         centre is the virtual one's), or shape (0, 0) for none
     pre_ok : (H, W) bool, False where such a camera empties the whole ray; or (0, 0)
@@ -1086,6 +1132,11 @@ def ibvh_depth(
     have_extra = extra_cov.shape[0] > 0
     have_pre = pre_ok.shape[0] > 0
     MI = MAX_INTERVALS
+    # lazy order: where every camera sees the whole bounding box (none has an outside that
+    # keeps points) and the first point inside all of them is the answer
+    lazy = lazy_ok and not have_extra and min_views <= ncam
+    for k in range(ncam):
+        lazy = lazy and cam_full[k]
     for ii in prange(H):
         y = row_order[ii]
         fy = np.float64(y)
@@ -1103,6 +1154,12 @@ def ibvh_depth(
         mxb = np.empty(W)
         myb = np.empty(W)
         mwb = np.empty(W)
+        sub = np.empty(W, np.int64)
+        fin = np.empty(W, np.int64)
+        moved = np.empty(W, np.bool_)
+        lim = np.empty(W, np.int64)
+        last = np.empty(W, np.int64)
+        cut = np.empty((W, ncam), np.bool_)
         for x in range(W):
             depth_out[y, x] = np.nan
             start_inside[y, x] = False
@@ -1135,203 +1192,263 @@ def ibvh_depth(
                 nLs[x] = 1
                 live[nlive] = x
                 nlive += 1
-        for k in range(ncam):
-            if nlive == 0:
-                break
-            h00, h01, h02 = cam_h[k, 0, 0], cam_h[k, 0, 1], cam_h[k, 0, 2]
-            h10, h11, h12 = cam_h[k, 1, 0], cam_h[k, 1, 1], cam_h[k, 1, 2]
-            h20, h21, h22 = cam_h[k, 2, 0], cam_h[k, 2, 1], cam_h[k, 2, 2]
-            ex = cam_e[k, 0]
-            ey = cam_e[k, 1]
-            ew = cam_e[k, 2]
-            rfx = cam_ref[k, 0]
-            rfy = cam_ref[k, 1]
-            pmin = cam_pmin[k]
-            pscale = cam_scale[k]
-            nbin = cam_nbins[k]
-            boff = cam_bin_off[k]
-            unknown = cam_unknown[k]
-            full = cam_full[k]
-            xlo, xhi, ylo, yhi = cam_rect[k, 0], cam_rect[k, 1], cam_rect[k, 2], cam_rect[k, 3]
-            # first, without branches (so the compiler can vectorise it), each live pixel's
-            # epipolar line: its bin and the image of its extent along the bin's direction
+        # The cameras cut the rays' interval lists, in passes in the lazy order (see the
+        # docstring); a ray no camera cut in a whole pass is done.
+        nfin = 0
+        if lazy:
             for li in range(nlive):
-                x = live[li]
-                fx = np.float64(x)
-                mx = h00 * fx + h01 * fy + h02
-                my = h10 * fx + h11 * fy + h12
-                mw = h20 * fx + h21 * fy + h22
-                gx = mx * ew - ex * mw
-                gy = my * ew - ey * mw
-                ddx = gx * rfx + gy * rfy
-                ddy = rfx * gy - rfy * gx
-                sg = 1.0 if ddx >= 0.0 else -1.0
-                ddx *= sg
-                ddy *= sg
-                pp = ddy / max(ddx + abs(ddy), 1e-300)
-                qf = min(max(np.floor((pp - pmin) * pscale), -2.0), nbin + 1.0)
-                q = int(qf)
-                q = 0 if q == -1 else (nbin - 1 if q == nbin else q)
-                qb[li] = q
-                mxb[li] = mx
-                myb[li] = my
-                mwb[li] = mw
+                lim[live[li]] = ncam
+                for k in range(ncam):
+                    cut[live[li], k] = False
+        first = True
+        while nlive > 0:
+            for li in range(nlive):
+                moved[live[li]] = False
+            for k in range(ncam):
+                if nlive == 0:
+                    break
+                h00, h01, h02 = cam_h[k, 0, 0], cam_h[k, 0, 1], cam_h[k, 0, 2]
+                h10, h11, h12 = cam_h[k, 1, 0], cam_h[k, 1, 1], cam_h[k, 1, 2]
+                h20, h21, h22 = cam_h[k, 2, 0], cam_h[k, 2, 1], cam_h[k, 2, 2]
+                ex = cam_e[k, 0]
+                ey = cam_e[k, 1]
+                ew = cam_e[k, 2]
+                rfx = cam_ref[k, 0]
+                rfy = cam_ref[k, 1]
+                pmin = cam_pmin[k]
+                pscale = cam_scale[k]
+                nbin = cam_nbins[k]
+                boff = cam_bin_off[k]
+                unknown = cam_unknown[k]
+                full = cam_full[k]
+                xlo, xhi, ylo, yhi = cam_rect[k, 0], cam_rect[k, 1], cam_rect[k, 2], cam_rect[k, 3]
+                # the rays camera k cuts now: all of them, or (lazy) those not cut by it yet
+                # whose candidate, the start of what is left, lies outside its silhouette
+                nsub = 0
+                for li in range(nlive):
+                    x = live[li]
+                    if lazy and first and k == 0:
+                        cut[x, k] = True  # every ray's box entry is cut by camera 0 first
+                    elif lazy:
+                        # tested at the candidate already: the cameras from lim[x] on,
+                        # unless a camera before k moved the candidate in this pass
+                        if cut[x, k] or (k >= lim[x] and not moved[x]):
+                            continue
+                        fx = np.float64(x)
+                        sc = Llo[x, 0]
+                        mx = h00 * fx + h01 * fy + h02
+                        my = h10 * fx + h11 * fy + h12
+                        mw = h20 * fx + h21 * fy + h22
+                        wc = ew + sc * mw
+                        jc = int(np.floor((ex + sc * mx) / wc - xlo - 0.5))
+                        ic = int(np.floor((ey + sc * my) / wc - ylo - 0.5))
+                        hk = mask_hw[k, 0]
+                        wk = mask_hw[k, 1]
+                        if ic >= 0 and jc >= 0 and ic < hk - 1 and jc < wk - 1:
+                            if cells[mask_off[k] + ic * wk + jc]:
+                                continue  # in a cell wholly inside the silhouette
+                        cut[x, k] = True
+                        moved[x] = True
+                        last[x] = k
+                    sub[nsub] = x
+                    nsub += 1
+                # first, without branches (so the compiler can vectorise it), each live pixel's
+                # epipolar line: its bin and the image of its extent along the bin's direction
+                for li in range(nsub):
+                    x = sub[li]
+                    fx = np.float64(x)
+                    mx = h00 * fx + h01 * fy + h02
+                    my = h10 * fx + h11 * fy + h12
+                    mw = h20 * fx + h21 * fy + h22
+                    gx = mx * ew - ex * mw
+                    gy = my * ew - ey * mw
+                    ddx = gx * rfx + gy * rfy
+                    ddy = rfx * gy - rfy * gx
+                    sg = 1.0 if ddx >= 0.0 else -1.0
+                    ddx *= sg
+                    ddy *= sg
+                    pp = ddy / max(ddx + abs(ddy), 1e-300)
+                    qf = min(max(np.floor((pp - pmin) * pscale), -2.0), nbin + 1.0)
+                    q = int(qf)
+                    q = 0 if q == -1 else (nbin - 1 if q == nbin else q)
+                    qb[li] = q
+                    mxb[li] = mx
+                    myb[li] = my
+                    mwb[li] = mw
+                for li in range(nsub):
+                    x = sub[li]
+                    nL = nLs[x]
+                    mx = mxb[li]
+                    my = myb[li]
+                    mw = mwb[li]
+                    # the ray's depth range in front of camera k and inside its image rectangle
+                    a = -_INF
+                    b = _INF
+                    if not full:
+                        for c in range(5):
+                            if c == 0:
+                                al = ew
+                                be = mw
+                            elif c == 1:
+                                al = ex - xlo * ew
+                                be = mx - xlo * mw
+                            elif c == 2:
+                                al = xhi * ew - ex
+                                be = xhi * mw - mx
+                            elif c == 3:
+                                al = ey - ylo * ew
+                                be = my - ylo * mw
+                            else:
+                                al = yhi * ew - ey
+                                be = yhi * mw - my
+                            if be > 0.0:
+                                a = max(a, -al / be)
+                            elif be < 0.0:
+                                b = min(b, -al / be)
+                            elif al < 0.0 or (c == 0 and al <= 0.0):
+                                a = _INF
+                                b = -_INF
+                    ext_lo = Llo[x, 0]
+                    ext_hi = Lhi[x, nL - 1]
+                    if unknown and (b <= ext_lo or a >= ext_hi):
+                        continue  # camera k does not see what is left of the ray
+                    # crossings of the epipolar line with the contour, in front of camera k and
+                    # inside the extent of what is left of the ray
+                    nc = 0
+                    q = qb[li]  # a line just past either end of the range reads the end bin
+                    if q >= 0 and q < nbin:
+                        qq = boff + q
+                        # the extent's image, as the coordinate along the bin's direction: only
+                        # edges whose range meets it can hold a crossing inside the extent
+                        r_lo = -_INF
+                        r_hi = _INF
+                        w0 = ew + ext_lo * mw
+                        w1 = ew + ext_hi * mw
+                        if w0 > 0.0 and w1 > 0.0 and w1 < _INF:
+                            dqx = bin_dir[qq, 0]
+                            dqy = bin_dir[qq, 1]
+                            ra = ((ex + ext_lo * mx) * dqx + (ey + ext_lo * my) * dqy) / w0
+                            rb = ((ex + ext_hi * mx) * dqx + (ey + ext_hi * my) * dqy) / w1
+                            slack = 1e-9 * (abs(ra) + abs(rb) + 1.0)
+                            r_lo = min(ra, rb) - slack
+                            r_hi = max(ra, rb) + slack
+                        for it in range(bin_start[qq], bin_start[qq + 1]):
+                            if item_r[it, 0] > r_hi:
+                                break
+                            if item_r[it, 1] < r_lo:
+                                continue
+                            j = bin_items[it]
+                            sa = mx * recs[j, 0] + my * recs[j, 1] + mw * recs[j, 2]
+                            sb = mx * recs[j, 3] + my * recs[j, 4] + mw * recs[j, 5]
+                            den = mx * recs[j, 6] + my * recs[j, 7] + mw * recs[j, 8]
+                            s = -recs[j, 9] / den
+                            pb = sb >= 0.0
+                            # den == 0 cannot cross; pb: the edge ends on the line's left, the
+                            # ray leaves the silhouette
+                            cs[nc] = s
+                            cx[nc] = pb
+                            nc += (
+                                ((sa >= 0.0) != pb)
+                                and s > ext_lo
+                                and s < ext_hi
+                                and (ew + s * mw > 0.0)
+                            )
+                    # the state just after ext_lo: before the first crossing, the opposite of
+                    # what that crossing does; with none, the silhouette's value at a point of
+                    # the extent inside the image
+                    if nc > 0:
+                        c0 = 0
+                        for w in range(1, nc):
+                            if cs[w] < cs[c0]:
+                                c0 = w
+                        inside0 = cx[c0]
+                    else:
+                        lo_ = max(ext_lo, a)
+                        hi_ = min(ext_hi, b)
+                        inside0 = False
+                        if lo_ < hi_:
+                            sm = 0.5 * (lo_ + hi_) if hi_ < _INF else 2.0 * lo_ + 1.0
+                            wm = ew + sm * mw
+                            if wm > 0.0:
+                                um = (ex + sm * mx) / wm - xlo - 0.5
+                                vm = (ey + sm * my) / wm - ylo - 0.5
+                                inside0 = (
+                                    _mask_value(
+                                        masks,
+                                        mask_off[k],
+                                        mask_hw[k, 0],
+                                        mask_hw[k, 1],
+                                        um,
+                                        vm,
+                                        model,
+                                    )
+                                    >= thr
+                                )
+                    if nc == 0 and a <= ext_lo and b >= ext_hi:
+                        if not inside0:
+                            nLs[x] = 0  # it holds none of it (else all that is left)
+                        continue
+                    # insertion sort by depth
+                    for w in range(1, nc):
+                        sv = cs[w]
+                        xv = cx[w]
+                        u = w
+                        while u > 0 and cs[u - 1] > sv:
+                            cs[u] = cs[u - 1]
+                            cx[u] = cx[u - 1]
+                            u -= 1
+                        cs[u] = sv
+                        cx[u] = xv
+                    # keep-set of camera k over the extent: inside the silhouette within [a, b],
+                    # and (unknown policy) everything outside [a, b]
+                    nK = 0
+                    if unknown and a > -_INF:
+                        nK = _push(Klo, Khi, nK, -_INF, a)
+                    inside = inside0
+                    start = ext_lo
+                    for w in range(nc):
+                        if cx[w]:
+                            if inside:
+                                nK = _push(Klo, Khi, nK, max(start, a), min(cs[w], b))
+                            inside = False
+                        else:
+                            if not inside:
+                                start = cs[w]
+                            inside = True
+                    if inside:
+                        nK = _push(Klo, Khi, nK, max(start, a), b)
+                    if unknown and b < _INF:
+                        nK = _push(Klo, Khi, nK, b, _INF)
+                    nL = _intersect(Llo[x], Lhi[x], nL, Klo, Khi, nK, Tlo, Thi)
+                    for w in range(nL):
+                        Llo[x, w] = Tlo[w]
+                        Lhi[x, w] = Thi[w]
+                    nLs[x] = nL
+                # the rays left empty drop out
+                kept = 0
+                for li in range(nlive):
+                    x = live[li]
+                    if nLs[x] > 0:
+                        live[kept] = x
+                        kept += 1
+                nlive = kept
+            # done: every ray (all cameras cut them), or the rays none cut in this pass (the
+            # start of what is left lies inside every silhouette not cut by)
+            first = False
             kept = 0
             for li in range(nlive):
                 x = live[li]
-                nL = nLs[x]
-                mx = mxb[li]
-                my = myb[li]
-                mw = mwb[li]
-                # the ray's depth range in front of camera k and inside its image rectangle
-                a = -_INF
-                b = _INF
-                if not full:
-                    for c in range(5):
-                        if c == 0:
-                            al = ew
-                            be = mw
-                        elif c == 1:
-                            al = ex - xlo * ew
-                            be = mx - xlo * mw
-                        elif c == 2:
-                            al = xhi * ew - ex
-                            be = xhi * mw - mx
-                        elif c == 3:
-                            al = ey - ylo * ew
-                            be = my - ylo * mw
-                        else:
-                            al = yhi * ew - ey
-                            be = yhi * mw - my
-                        if be > 0.0:
-                            a = max(a, -al / be)
-                        elif be < 0.0:
-                            b = min(b, -al / be)
-                        elif al < 0.0 or (c == 0 and al <= 0.0):
-                            a = _INF
-                            b = -_INF
-                ext_lo = Llo[x, 0]
-                ext_hi = Lhi[x, nL - 1]
-                if unknown and (b <= ext_lo or a >= ext_hi):
-                    live[kept] = x  # camera k does not see what is left of the ray
-                    kept += 1
-                    continue
-                # crossings of the epipolar line with the contour, in front of camera k and
-                # inside the extent of what is left of the ray
-                nc = 0
-                q = qb[li]  # a line just past either end of the range reads the end bin
-                if q >= 0 and q < nbin:
-                    qq = boff + q
-                    # the extent's image, as the coordinate along the bin's direction: only
-                    # edges whose range meets it can hold a crossing inside the extent
-                    r_lo = -_INF
-                    r_hi = _INF
-                    w0 = ew + ext_lo * mw
-                    w1 = ew + ext_hi * mw
-                    if w0 > 0.0 and w1 > 0.0 and w1 < _INF:
-                        dqx = bin_dir[qq, 0]
-                        dqy = bin_dir[qq, 1]
-                        ra = ((ex + ext_lo * mx) * dqx + (ey + ext_lo * my) * dqy) / w0
-                        rb = ((ex + ext_hi * mx) * dqx + (ey + ext_hi * my) * dqy) / w1
-                        slack = 1e-9 * (abs(ra) + abs(rb) + 1.0)
-                        r_lo = min(ra, rb) - slack
-                        r_hi = max(ra, rb) + slack
-                    for it in range(bin_start[qq], bin_start[qq + 1]):
-                        if item_r[it, 0] > r_hi:
-                            break
-                        if item_r[it, 1] < r_lo:
-                            continue
-                        j = bin_items[it]
-                        sa = mx * recs[j, 0] + my * recs[j, 1] + mw * recs[j, 2]
-                        sb = mx * recs[j, 3] + my * recs[j, 4] + mw * recs[j, 5]
-                        den = mx * recs[j, 6] + my * recs[j, 7] + mw * recs[j, 8]
-                        s = -recs[j, 9] / den
-                        pb = sb >= 0.0
-                        # den == 0 cannot cross; pb: the edge ends on the line's left, the
-                        # ray leaves the silhouette
-                        cs[nc] = s
-                        cx[nc] = pb
-                        nc += (
-                            ((sa >= 0.0) != pb)
-                            and s > ext_lo
-                            and s < ext_hi
-                            and (ew + s * mw > 0.0)
-                        )
-                # the state just after ext_lo: before the first crossing, the opposite of
-                # what that crossing does; with none, the silhouette's value at a point of
-                # the extent inside the image
-                if nc > 0:
-                    c0 = 0
-                    for w in range(1, nc):
-                        if cs[w] < cs[c0]:
-                            c0 = w
-                    inside0 = cx[c0]
-                else:
-                    lo_ = max(ext_lo, a)
-                    hi_ = min(ext_hi, b)
-                    inside0 = False
-                    if lo_ < hi_:
-                        sm = 0.5 * (lo_ + hi_) if hi_ < _INF else 2.0 * lo_ + 1.0
-                        wm = ew + sm * mw
-                        if wm > 0.0:
-                            um = (ex + sm * mx) / wm - xlo - 0.5
-                            vm = (ey + sm * my) / wm - ylo - 0.5
-                            inside0 = (
-                                _mask_value(
-                                    masks, mask_off[k], mask_hw[k, 0], mask_hw[k, 1], um, vm, model
-                                )
-                                >= thr
-                            )
-                if nc == 0 and a <= ext_lo and b >= ext_hi:
-                    if inside0:
-                        live[kept] = x  # the silhouette holds all that is left
-                        kept += 1
-                    else:
-                        nLs[x] = 0  # it holds none of it
-                    continue
-                # insertion sort by depth
-                for w in range(1, nc):
-                    sv = cs[w]
-                    xv = cx[w]
-                    u = w
-                    while u > 0 and cs[u - 1] > sv:
-                        cs[u] = cs[u - 1]
-                        cx[u] = cx[u - 1]
-                        u -= 1
-                    cs[u] = sv
-                    cx[u] = xv
-                # keep-set of camera k over the extent: inside the silhouette within [a, b],
-                # and (unknown policy) everything outside [a, b]
-                nK = 0
-                if unknown and a > -_INF:
-                    nK = _push(Klo, Khi, nK, -_INF, a)
-                inside = inside0
-                start = ext_lo
-                for w in range(nc):
-                    if cx[w]:
-                        if inside:
-                            nK = _push(Klo, Khi, nK, max(start, a), min(cs[w], b))
-                        inside = False
-                    else:
-                        if not inside:
-                            start = cs[w]
-                        inside = True
-                if inside:
-                    nK = _push(Klo, Khi, nK, max(start, a), b)
-                if unknown and b < _INF:
-                    nK = _push(Klo, Khi, nK, b, _INF)
-                nL = _intersect(Llo[x], Lhi[x], nL, Klo, Khi, nK, Tlo, Thi)
-                for w in range(nL):
-                    Llo[x, w] = Tlo[w]
-                    Lhi[x, w] = Thi[w]
-                nLs[x] = nL
-                if nL > 0:
+                if lazy and moved[x]:
+                    lim[x] = last[x]  # the cameras before its last cut see an old candidate
                     live[kept] = x
                     kept += 1
+                else:
+                    fin[nfin] = x
+                    nfin += 1
             nlive = kept
         # the first depth inside at least min_views silhouettes
-        for li in range(nlive):
-            x = live[li]
+        for li in range(nfin):
+            x = fin[li]
             fx = np.float64(x)
             extra = extra_cov[y, x] if have_extra else 0
             found = False

@@ -398,6 +398,15 @@ def zbuffer_points_reference(points, normals, eye, P, shape: tuple[int, int]) ->
     return zb.reshape(h, w).astype(np.float32)
 
 
+def inside_cells_reference(mask: np.ndarray, thr: float) -> np.ndarray:
+    """Twin of :func:`hull._kernels.inside_cells`: (H, W) uint8, 1 where the cell between
+    pixel centres (i, j) and (i + 1, j + 1) has all four corners strictly above ``thr``."""
+    m = np.asarray(mask, np.float64) > thr
+    out = np.zeros(m.shape, np.uint8)
+    out[:-1, :-1] = m[:-1, :-1] & m[:-1, 1:] & m[1:, :-1] & m[1:, 1:]
+    return out
+
+
 def convex_hull_2d_reference(pts: np.ndarray) -> np.ndarray:
     """Convex hull of (n, 2) points: Andrew's monotone chain over Python lists.
 

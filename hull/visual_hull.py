@@ -354,10 +354,19 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
     """
     cameras, arrs, fmasks, flat_masks = _check_inputs(cameras, masks)
     thr = float(cfg.threshold)
+    flat, off, hw = flat_masks
+    cells = np.empty(flat.size, np.uint8) if cfg.subpixel else None
 
     def contour(i):
         box = _mask_into(arrs[i], fmasks[i], thr, f"masks[{i}]")
+        if cells is not None:
+            K.inside_cells(
+                fmasks[i], thr, box, cells[off[i] :][: flat_size(i)].reshape(fmasks[i].shape)
+            )
         return _contour_loops(fmasks[i], thr, cfg.subpixel, box)
+
+    def flat_size(i):
+        return int(hw[i, 0] * hw[i, 1])
 
     slots, is_edge, lines, extents, fully, nonempty = [], [], [], [], [], []
     for sl, ie, ln, bbox, ext, shape in _map_cameras(contour, range(len(cameras))):
@@ -417,6 +426,8 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
         empty=empty,
     )
     frame._cache["flat_masks"] = flat_masks
+    if cells is not None:
+        frame._cache["flat_cells"] = cells
     return frame
 
 
@@ -582,6 +593,21 @@ def _flat_masks(frame: HullFrame):
     return frame._cache["flat_masks"]
 
 
+def _flat_cells(frame: HullFrame) -> np.ndarray:
+    """The frame's :func:`hull._kernels.inside_cells` maps, flat uint8 in the layout of
+    :func:`_flat_masks` (made by :func:`prepare_frame`; here where a frame lacks them)."""
+    if "flat_cells" not in frame._cache:
+        flat, off, hw = _flat_masks(frame)
+        cells = np.empty(flat.size, np.uint8)
+        thr = float(frame.cfg.threshold)
+        for o, (h, w) in zip(off, hw, strict=True):
+            m = flat[o : o + h * w].reshape(h, w)
+            box = np.array(K.mask_bbox(m, thr), np.int64)
+            K.inside_cells(m, thr, box, cells[o : o + h * w].reshape(h, w))
+        frame._cache["flat_cells"] = cells
+    return frame._cache["flat_cells"]
+
+
 def _flat_contours(frame: HullFrame):
     """The frame's contours concatenated (cached): slots (S, 2), is_edge (S,), lines (S, 3),
     slot offsets (N + 1,) int64, each contour's mean slot (N, 2) and edge count (N,)."""
@@ -591,8 +617,16 @@ def _flat_contours(frame: HullFrame):
         slots = np.ascontiguousarray(np.concatenate(frame.slots).reshape(-1, 2))
         is_edge = np.ascontiguousarray(np.concatenate(frame.is_edge).astype(bool))
         lines = np.ascontiguousarray(np.concatenate(frame.lines).reshape(-1, 3))
-        means = np.array([s.mean(axis=0) if len(s) else (0.0, 0.0) for s in frame.slots])
-        edges = np.array([int(ie.sum()) for ie in frame.is_edge], np.int64)
+        # per contour: sums as differences of running sums (one pass for all cameras)
+        run = np.zeros((len(slots) + 1, 3))
+        np.cumsum(slots, axis=0, out=run[1:, :2])
+        np.cumsum(is_edge, out=run[1:, 2])
+        sums = run[off[1:]] - run[off[:-1]]
+        counts = np.diff(off)
+        means = np.divide(
+            sums[:, :2], counts[:, None], out=np.zeros((len(counts), 2)), where=counts[:, None] > 0
+        )
+        edges = np.rint(sums[:, 2]).astype(np.int64)
         frame._cache["flat_contours"] = (slots, is_edge, lines, off, means, edges)
     return frame._cache["flat_contours"]
 
@@ -698,6 +732,12 @@ def _empty_depth(virtual) -> HullDepth:
     )
 
 
+# Where every camera sees the whole bounding box, a camera cuts a ray only where the ray's
+# first candidate point lies outside its silhouette (:func:`hull._kernels.ibvh_depth`, the
+# same depths); the tests switch it off to compare.
+_LAZY = True
+
+
 def _run_kernel(frame: HullFrame, virtual):
     """(depth, starts_inside) of ``virtual``: every ray traced, or with ``cfg.ray_step == 2``
     the grid of every other row and column first, then the pixels between that
@@ -794,6 +834,7 @@ def _tracer(frame: HullFrame, virtual):
         )
     )
     masks, all_off, all_hw = _flat_masks(frame)
+    cells = _flat_cells(frame) if model == K.MODEL_LINEAR else np.zeros(1, np.uint8)
     mask_hw = np.ascontiguousarray(all_hw[keep]) if n else np.zeros((0, 2), np.int64)
     mask_off = np.ascontiguousarray(all_off[keep]) if n else np.zeros(0, np.int64)
     spans = _spans(frame.polyhedron, virtual, H, W)
@@ -836,10 +877,12 @@ def _tracer(frame: HullFrame, virtual):
             recs,
             max_items,
             masks,
+            cells,
             mask_off,
             mask_hw,
             model,
             thr,
+            _LAZY and model == K.MODEL_LINEAR,
             extra,
             ok,
             min_views,

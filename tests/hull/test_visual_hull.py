@@ -534,6 +534,69 @@ def test_tum_bunny_leave_one_out_iou(real_data):
     assert np.min(ious) >= 0.92
 
 
+# ----------------------------------------------------------------- lazy point tests
+def test_inside_cells_match_reference():
+    rng = np.random.default_rng(5)
+    # 0.3 has no float32 of its own: the kernel compares against the float32 below it
+    for thr in (0.5, 0.25, 0.3, 1.0):
+        m = (rng.random((23, 31)) < 0.8).astype(np.float32) * rng.choice([0.6, 1.0], (23, 31))
+        m[rng.random(m.shape) < 0.1] = np.float32(0.3)  # values at the threshold are not above
+        m[:3] = 0.0  # a box that does not reach the top rows
+        out = np.full(m.shape, 7, np.uint8)
+        K.inside_cells(m, thr, np.array(K.mask_bbox(m, thr), np.int64), out)
+        np.testing.assert_array_equal(out, ref.inside_cells_reference(m, thr))
+    empty = np.zeros((5, 6), np.float32)
+    out = np.ones((5, 6), np.uint8)
+    K.inside_cells(empty, 0.5, np.array(K.mask_bbox(empty, 0.5), np.int64), out)
+    assert not out.any()
+
+
+def _humanoid(n, size):
+    parts = ref.humanoid_ellipsoids()
+    cams = [
+        Camera.look_at(
+            [3.0 * np.sin(2 * np.pi * k / n), 1.0 + 0.6 * (k % 2), 3.0 * np.cos(2 * np.pi * k / n)],
+            [0, 0.9, 0],
+            width=size,
+            height=size,
+            fov_y_deg=40,
+        )
+        for k in range(n)
+    ]
+    masks = [ref.ellipsoid_outline_masks(c, *parts, factor=2) for c in cams]
+    virtual = Camera.look_at([1.1, 1.3, 3.0], [0, 0.9, 0], width=size, height=size, fov_y_deg=40)
+    return cams, masks, virtual
+
+
+@pytest.mark.parametrize("scene", ["sphere", "box", "humanoid8", "humanoid16"])
+def test_lazy_point_tests_give_the_depths_of_cutting_every_ray(monkeypatch, scene):
+    """Where every camera sees the whole box, a camera cuts a ray only where the ray's
+    candidate point is not in a cell wholly inside its silhouette: the same hull."""
+    import hull.visual_hull as vh
+
+    if scene == "sphere":
+        cams, virtual = ring(8), virtual_cam()
+        masks = sphere_masks(cams)
+    elif scene == "box":
+        cams, virtual = ring(8), virtual_cam()
+        masks = box_masks(cams, box_corners())
+    else:
+        cams, masks, virtual = _humanoid(int(scene[8:]), 192)
+    frame = prepare_frame(cams, masks)
+    lazy = hull_depth(frame, virtual).depth
+    monkeypatch.setattr(vh, "_LAZY", False)
+    full = hull_depth(frame, virtual).depth
+    np.testing.assert_array_equal(np.isnan(lazy), np.isnan(full))
+    assert np.isfinite(full).sum() > 500
+    both = np.isfinite(full)
+    differ = (lazy[both] != full[both]).sum()
+    # bit for bit but for rays grazing a silhouette's cone, whose crossings cutting them in
+    # another order finds a little apart: 1 pixel of 29k at 512 x 512 from 16 cameras,
+    # 0.06 % of its depth (measured); none here
+    assert differ <= max(1, both.sum() // 2000)
+    np.testing.assert_allclose(lazy[both], full[both], rtol=1e-3)
+
+
 # ------------------------------------------------------------------- voxels and meshes
 def test_voxel_carving_matches_point_reference():
     from hull.visual_hull import carve_voxels
