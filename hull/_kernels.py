@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+from numba.typed import List
 
 MODEL_PIXEL = 0
 MODEL_LINEAR = 1
@@ -163,7 +164,7 @@ def unit_mask_bool(src, out):
 
     Parameters
     ----------
-    src : (H, W) uint8, C-contiguous, 0 or 1 (a bool array's bytes), W % 8 == 0
+    src : (H, W) uint8 or bool, C-contiguous, 0 or 1 (a bool array's bytes), W % 8 == 0
     out : (H, W) float32, written
 
     Returns
@@ -675,6 +676,60 @@ def contour_loops(mask, thr, subpixel, bbox, merge=True):
             lines[k, 1] = x1 - x0
             lines[k, 2] = x0 * y1 - y0 * x1
     return slots, is_edge, lines, bbox, extents
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def prepare_masks(src, is_bool, scale, thr, subpixel, merge, out, cells):
+    """Every camera's silhouette made ready for the hull, the cameras in parallel.
+
+    Per camera ``c``: :func:`unit_mask` (:func:`unit_mask_bool` for a bool mask whose width
+    is a multiple of 8) into ``out[c]``, :func:`inside_cells` into ``cells[c]`` (with
+    ``subpixel``) and :func:`contour_loops`.
+
+    Parameters
+    ----------
+    src : typed List of (H_c, W_c) C-contiguous arrays, one dtype (bool, integer or float)
+    is_bool : bool, the dtype is bool
+    scale : float, as :func:`unit_mask`'s (ignored for bool masks)
+    thr : float; subpixel, merge : bool, as :func:`contour_loops`'s
+    out : typed List of (H_c, W_c) float32 (or one (C, H, W) array), written; cells : the
+        same in uint8, written with ``subpixel``
+
+    Returns
+    -------
+    contours : typed List of :func:`contour_loops`' results, one per camera
+    n_bad : (C,) int64, each mask's NaN or infinite values (its contour is then empty)
+    """
+    n = len(src)
+    n_bad = np.zeros(n, np.int64)
+    contours = List()
+    for _ in range(n):  # a slot per camera, replaced below: the list is never resized
+        contours.append(
+            (
+                np.zeros((0, 2)),
+                np.zeros(0, np.bool_),
+                np.zeros((0, 3)),
+                np.zeros(4, np.int64),
+                np.zeros((4, 2)),
+            )
+        )
+    for pc in prange(n):
+        c = np.int64(pc)
+        m = src[c]
+        o = out[c]
+        if is_bool and m.shape[1] % 8 == 0:
+            i0, i1, j0, j1 = unit_mask_bool(m, o)  # its bytes, eight at a time
+        else:
+            i0, i1, j0, j1, bad = unit_mask(m, scale, thr, o)
+            n_bad[c] = bad
+        if n_bad[c] > 0:
+            i0, i1, j0, j1 = o.shape[0], -1, o.shape[1], -1  # no contour: the caller raises
+        box = np.array([i0, i1, j0, j1], np.int64)
+        if subpixel:
+            inside_cells(o, thr, box, cells[c])
+        # each iteration replaces its own item: the list's storage is not shared otherwise
+        contours[c] = contour_loops(o, thr, subpixel, box, merge)
+    return contours, n_bad
 
 
 # ------------------------------------------------------------------ epipolar binning

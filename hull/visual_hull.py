@@ -275,6 +275,9 @@ def _checked_mask(m, where: str, shape: tuple[int, int]) -> np.ndarray:
     return arr
 
 
+_MASK_SCALE = {np.dtype(np.uint8): 1.0 / 255.0, np.dtype(np.uint16): 1.0 / 65535.0}
+
+
 def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.ndarray:
     """Write a mask as 0..1 float32 values (bool as 0/1, uint8 / 255, uint16 / 65535, other
     integers and floats as given) and return the (4,) int64 box of ``out >= thr``
@@ -284,9 +287,7 @@ def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.n
     if arr.dtype == np.bool_ and arr.shape[1] % 8 == 0 and 0.0 < thr <= 1.0:
         src = np.ascontiguousarray(arr).view(np.uint8)
         return np.array(K.unit_mask_bool(src, out), np.int64)
-    scale = {np.dtype(np.uint8): 1.0 / 255.0, np.dtype(np.uint16): 1.0 / 65535.0}.get(
-        arr.dtype, 1.0
-    )
+    scale = _MASK_SCALE.get(arr.dtype, 1.0)
     i0, i1, j0, j1, n_bad = K.unit_mask(arr, scale, thr, out)
     if n_bad:
         raise ValueError(f"{where}: expected finite mask values, got {n_bad} NaN or Inf")
@@ -354,22 +355,10 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
     """
     cameras, arrs, fmasks, flat_masks = _check_inputs(cameras, masks)
     thr = float(cfg.threshold)
-    flat, off, hw = flat_masks
-    cells = np.empty(flat.size, np.uint8) if cfg.subpixel else None
-
-    def contour(i):
-        box = _mask_into(arrs[i], fmasks[i], thr, f"masks[{i}]")
-        if cells is not None:
-            K.inside_cells(
-                fmasks[i], thr, box, cells[off[i] :][: flat_size(i)].reshape(fmasks[i].shape)
-            )
-        return _contour_loops(fmasks[i], thr, cfg.subpixel, box)
-
-    def flat_size(i):
-        return int(hw[i, 0] * hw[i, 1])
+    cells = np.empty(flat_masks[0].size, np.uint8) if cfg.subpixel else None
 
     slots, is_edge, lines, extents, fully, nonempty = [], [], [], [], [], []
-    for sl, ie, ln, bbox, ext, shape in _map_cameras(contour, range(len(cameras))):
+    for sl, ie, ln, bbox, ext, shape in _prepared_masks(arrs, fmasks, flat_masks, cells, thr, cfg):
         i0, i1, j0, j1 = bbox
         slots.append(sl)
         is_edge.append(ie)
@@ -431,23 +420,59 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
     return frame
 
 
-def _map_cameras(fn, items):
-    """``[fn(x) for x in items]`` on as many threads as numba is given, at most two (the
-    kernels release the GIL); one thread (a frame pool's worker) maps in place."""
-    import numba
+def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig):
+    """Per camera ``(slots, is_edge, lines, bbox, extents, shape)``: the masks written into
+    ``fmasks`` (views of ``flat_masks``, :func:`_check_inputs`) as 0..1 float32, their
+    inside cells into the flat ``cells`` (where not None), then contoured
+    (:func:`_contour_loops`).
 
-    items = list(items)
-    if len(items) < 4 or numba.get_num_threads() < 2:
-        return [fn(x) for x in items]
-    from concurrent.futures import ThreadPoolExecutor
+    Masks of one dtype go through :func:`hull._kernels.prepare_masks`, the cameras on
+    numba's threads; a mixed set one camera at a time. A mask with NaN or Inf raises
+    ValueError naming it."""
+    from numba.typed import List
 
-    global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="hull")
-    return list(_POOL.map(fn, items))
-
-
-_POOL = None
+    flat, off, hw = flat_masks
+    if cells is None:
+        cell_views = [np.empty((1, 1), np.uint8) for _ in arrs]
+    else:
+        cell_views = [cells[o : o + h * w].reshape(h, w) for o, (h, w) in zip(off, hw, strict=True)]
+    dtypes = {a.dtype for a in arrs}
+    if len(dtypes) == 1:
+        dtype = dtypes.pop()
+        src = List([np.ascontiguousarray(a) for a in arrs])
+        if (hw == hw[0]).all():  # one size: the flat arrays seen as (N, H, W), no lists
+            out = flat.reshape(len(arrs), *hw[0])
+            cell_out = (
+                cells.reshape(len(arrs), *hw[0])
+                if cells is not None
+                else np.empty((len(arrs), 1, 1), np.uint8)
+            )
+        else:
+            out, cell_out = List(fmasks), List(cell_views)
+        contours, n_bad = K.prepare_masks(
+            src,
+            dtype == np.bool_,
+            _MASK_SCALE.get(dtype, 1.0),
+            thr,
+            cfg.subpixel,
+            _MERGE,
+            out,
+            cell_out,
+        )
+        for i, bad in enumerate(n_bad):
+            if bad:
+                raise ValueError(f"masks[{i}]: expected finite mask values, got {bad} NaN or Inf")
+        return [
+            (sl, ie, ln, tuple(int(b) for b in bbox), ext, fmasks[i].shape)
+            for i, (sl, ie, ln, bbox, ext) in enumerate(contours)
+        ]
+    out = []
+    for i, a in enumerate(arrs):
+        box = _mask_into(a, fmasks[i], thr, f"masks[{i}]")
+        if cells is not None:
+            K.inside_cells(fmasks[i], thr, box, cell_views[i])
+        out.append(_contour_loops(fmasks[i], thr, cfg.subpixel, box))
+    return out
 
 
 def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool, box: np.ndarray):
@@ -455,8 +480,13 @@ def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool, box: np.ndarray
     homogeneous line, the silhouette's pixel bounding box (``box``, from
     :func:`_mask_into`), the contour's extents (for the bounding octagon) and the mask's
     shape."""
-    sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel, box)
+    sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel, box, _MERGE)
     return sl, ie, ln, tuple(int(b) for b in bbox), ext, mask.shape
+
+
+# The contours join the edges of straight runs (:func:`hull._kernels.merge_collinear`); the
+# tests switch it off to compare.
+_MERGE = True
 
 
 def _image_centre(shape) -> np.ndarray:

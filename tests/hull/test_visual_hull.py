@@ -250,11 +250,7 @@ def test_merged_contours_give_the_hull_of_the_unmerged_ones(monkeypatch):
     merged = prepare_frame(cams, masks)
     got = hull_depth(merged, virtual)
 
-    def unmerged(mask, thr, subpixel, box):
-        sl, ie, ln, bbox, ext = K.contour_loops(mask, thr, subpixel, box, False)
-        return sl, ie, ln, tuple(int(b) for b in bbox), ext, mask.shape
-
-    monkeypatch.setattr(vh, "_contour_loops", unmerged)
+    monkeypatch.setattr(vh, "_MERGE", False)
     whole = prepare_frame(cams, masks)
     want = hull_depth(whole, virtual)
     assert sum(len(s) for s in merged.slots) < 0.5 * sum(len(s) for s in whole.slots)
@@ -532,6 +528,23 @@ def test_tum_bunny_leave_one_out_iou(real_data):
     # at this resolution
     assert np.mean(ious) >= 0.95
     assert np.min(ious) >= 0.92
+
+
+def test_mask_preparation_is_the_same_on_every_path():
+    """Masks of one dtype are prepared together (one size: as (N, H, W) arrays; several:
+    as lists), a mixed set one camera at a time: the same frame."""
+    cams = ring(6)
+    cams.append(Camera.look_at([0.3, 0.4, 2.6], [0, 0, 0], width=88, height=72, fov_y_deg=40))
+    masks = [m > 0.5 for m in sphere_masks(cams)]
+    virtual = virtual_cam()
+    for cs, ms in ((cams[:6], masks[:6]), (cams, masks)):
+        together = prepare_frame(cs, ms)
+        apart = prepare_frame(cs, [ms[0].astype(np.float32)] + ms[1:])
+        for a, b in zip(together.slots, apart.slots, strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(
+            hull_depth(together, virtual).depth, hull_depth(apart, virtual).depth
+        )
 
 
 # ----------------------------------------------------------------- lazy point tests
