@@ -623,6 +623,13 @@ def _flat_masks(frame: HullFrame):
     return frame._cache["flat_masks"]
 
 
+def _centred_projections(frame: HullFrame) -> np.ndarray:
+    """(N, 3, 4) every camera's :func:`_centred_projection` (cached)."""
+    if "centred_P" not in frame._cache:
+        frame._cache["centred_P"] = np.array([_centred_projection(c) for c in frame.cameras])
+    return frame._cache["centred_P"]
+
+
 def _flat_cells(frame: HullFrame) -> np.ndarray:
     """The frame's :func:`hull._kernels.inside_cells` maps, flat uint8 in the layout of
     :func:`_flat_masks` (made by :func:`prepare_frame`; here where a frame lacks them)."""
@@ -647,16 +654,16 @@ def _flat_contours(frame: HullFrame):
         slots = np.ascontiguousarray(np.concatenate(frame.slots).reshape(-1, 2))
         is_edge = np.ascontiguousarray(np.concatenate(frame.is_edge).astype(bool))
         lines = np.ascontiguousarray(np.concatenate(frame.lines).reshape(-1, 3))
-        # per contour: sums as differences of running sums (one pass for all cameras)
-        run = np.zeros((len(slots) + 1, 3))
-        np.cumsum(slots, axis=0, out=run[1:, :2])
-        np.cumsum(is_edge, out=run[1:, 2])
-        sums = run[off[1:]] - run[off[:-1]]
+        # per contour, in one call for all cameras: the segments between the starts of the
+        # non-empty contours are those contours (the empty ones in between hold nothing)
         counts = np.diff(off)
-        means = np.divide(
-            sums[:, :2], counts[:, None], out=np.zeros((len(counts), 2)), where=counts[:, None] > 0
-        )
-        edges = np.rint(sums[:, 2]).astype(np.int64)
+        full = counts > 0
+        means = np.zeros((len(counts), 2))
+        edges = np.zeros(len(counts), np.int64)
+        if full.any():
+            starts = off[:-1][full]
+            means[full] = np.add.reduceat(slots, starts, axis=0) / counts[full, None]
+            edges[full] = np.add.reduceat(is_edge, starts, dtype=np.int64)
         frame._cache["flat_contours"] = (slots, is_edge, lines, off, means, edges)
     return frame._cache["flat_contours"]
 
@@ -825,29 +832,26 @@ def _tracer(frame: HullFrame, virtual):
             )
     n = len(keep)
     slots, is_edge, lines, slot_off, slot_means, edge_counts = _flat_contours(frame)
-    cam_h = np.empty((n, 3, 3))
-    cam_e = np.empty((n, 3))
-    cam_ref = np.empty((n, 2))
-    cam_rect = np.empty((n, 4))
+    P = _centred_projections(frame)[keep]  # (n, 3, 4)
+    e = P @ np.append(origin, 1.0)
+    h = P[:, :, :3] @ dmat
+    # a common positive scale per camera keeps the numbers near 1 (the signs carry the
+    # meaning)
+    sc = 1.0 / np.maximum(np.abs(e).max(axis=1), np.abs(h).max(axis=(1, 2)))
+    cam_e = e * sc[:, None]
+    cam_h = h * sc[:, None, None]
+    # the pencil's reference direction: from the epipole toward the contour's centre
+    g = slot_means[keep] * cam_e[:, 2:] - cam_e[:, :2]
+    gn = np.linalg.norm(g, axis=1)
+    ok = gn > 1e-300
+    cam_ref = np.where(ok[:, None], g / np.where(ok, gn, 1.0)[:, None], np.array([1.0, 0.0]))
+    cam_nbins = np.clip((cfg.bins_per_edge * edge_counts[keep]).astype(np.int64), 16, None)
+    cam_nbins = np.minimum(cam_nbins, max(16, 4 * max(H, W)))
+    hw = np.array([frame.masks[i].shape for i in keep], np.float64).reshape(n, 2)
+    cx = (hw[:, 1] - 1) / 2.0
+    cy = (hw[:, 0] - 1) / 2.0
+    cam_rect = np.stack([-0.5 - cx, hw[:, 1] - 0.5 - cx, -0.5 - cy, hw[:, 0] - 0.5 - cy], axis=1)
     cam_full = np.zeros(n, bool)
-    cam_nbins = np.empty(n, np.int64)
-    for k, i in enumerate(keep):
-        cam = frame.cameras[i]
-        P = _centred_projection(cam)
-        e = P @ np.append(origin, 1.0)
-        h = P[:, :3] @ dmat
-        # a common positive scale keeps the numbers near 1 (the signs carry the meaning)
-        sc = 1.0 / max(np.abs(e).max(), np.abs(h).max())
-        cam_e[k] = e * sc
-        cam_h[k] = h * sc
-        # the pencil's reference direction: from the epipole toward the contour's centre
-        g = slot_means[i] * cam_e[k, 2] - cam_e[k, :2]
-        gn = np.linalg.norm(g)
-        cam_ref[k] = g / gn if gn > 1e-300 else (1.0, 0.0)
-        cam_nbins[k] = max(16, min(int(cfg.bins_per_edge * edge_counts[i]), 4 * max(H, W)))
-        Hc, Wc = frame.masks[i].shape
-        cx, cy = _image_centre((Hc, Wc))
-        cam_rect[k] = (-0.5 - cx, Wc - 0.5 - cx, -0.5 - cy, Hc - 0.5 - cy)
     cam_full[:] = _boxes_in_view(frame.box, [frame.cameras[i] for i in keep])
     recs = np.zeros((len(slots), 10), np.float32)
     cam_pmin, cam_scale, bin_off, bin_start, bin_items, bin_dir, item_r, max_items = (
