@@ -1276,7 +1276,7 @@ def ibvh_depth(
                 boff = cam_bin_off[k]
                 unknown = cam_unknown[k]
                 full = cam_full[k]
-                xlo, xhi, ylo, yhi = cam_rect[k, 0], cam_rect[k, 1], cam_rect[k, 2], cam_rect[k, 3]
+                xlo, ylo = cam_rect[k, 0], cam_rect[k, 2]
                 # the rays camera k cuts now: all of them, or (lazy) those not cut by it yet
                 # whose candidate, the start of what is left, lies outside its silhouette
                 nsub = 0
@@ -1340,29 +1340,7 @@ def ibvh_depth(
                     a = -_INF
                     b = _INF
                     if not full:
-                        for c in range(5):
-                            if c == 0:
-                                al = ew
-                                be = mw
-                            elif c == 1:
-                                al = ex - xlo * ew
-                                be = mx - xlo * mw
-                            elif c == 2:
-                                al = xhi * ew - ex
-                                be = xhi * mw - mx
-                            elif c == 3:
-                                al = ey - ylo * ew
-                                be = my - ylo * mw
-                            else:
-                                al = yhi * ew - ey
-                                be = yhi * mw - my
-                            if be > 0.0:
-                                a = max(a, -al / be)
-                            elif be < 0.0:
-                                b = min(b, -al / be)
-                            elif al < 0.0 or (c == 0 and al <= 0.0):
-                                a = _INF
-                                b = -_INF
+                        a, b = _in_image(mx, my, mw, cam_e[k], cam_rect[k])
                     ext_lo = Llo[x, 0]
                     ext_hi = Lhi[x, nL - 1]
                     if unknown and (b <= ext_lo or a >= ext_hi):
