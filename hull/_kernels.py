@@ -1145,8 +1145,8 @@ def ibvh_depth(
     with camera k's, then the pixels left empty drop out. Along a row the epipolar lines of
     camera k turn steadily, so its bins are read in order.
 
-    Lazy order (``lazy_ok``, where every camera sees the whole box, ``cam_full``, and no
-    coincident camera adds views): only the start of a ray's first interval can be its
+    Lazy order (``lazy_ok``, where every camera sees the whole box, ``cam_full``): only the
+    start of a ray's first interval can be its
     depth, and a camera whose silhouette holds that point strictly inside would leave it
     where it is. So camera 0 cuts every ray, and a later camera k cuts a ray only where the
     candidate does not lie in one of its cells wholly inside the silhouette (``cells``,
@@ -1188,8 +1188,9 @@ def ibvh_depth(
     have_pre = pre_ok.shape[0] > 0
     MI = MAX_INTERVALS
     # lazy order: where every camera sees the whole bounding box (none has an outside that
-    # keeps points) and the first point inside all of them is the answer
-    lazy = lazy_ok and not have_extra and min_views <= ncam
+    # keeps points) and the first point inside all of them is the answer (a camera at the
+    # virtual one's centre holds a traced ray whole: it only adds to the views)
+    lazy = lazy_ok and min_views <= ncam
     for k in range(ncam):
         lazy = lazy and cam_full[k]
     for ii in prange(H):
