@@ -1146,9 +1146,8 @@ def ibvh_depth(
     camera k turn steadily, so its bins are read in order.
 
     Lazy order (``lazy_ok``, where every camera sees the whole box, ``cam_full``): only the
-    start of a ray's first interval can be its
-    depth, and a camera whose silhouette holds that point strictly inside would leave it
-    where it is. So camera 0 cuts every ray, and a later camera k cuts a ray only where the
+    start of a ray's first interval can be its depth, and a camera whose silhouette holds
+    that point strictly inside would leave it where it is. So camera 0 cuts every ray, and a later camera k cuts a ray only where the
     candidate does not lie in one of its cells wholly inside the silhouette (``cells``,
     :func:`inside_cells`: one byte read, where a full cut costs the epipolar line's bin of
     edges). A cut moves the candidate, so the cameras that passed it before are asked

@@ -285,8 +285,7 @@ def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.n
     :func:`hull._kernels.unit_mask_bool`). A float mask with NaN or Inf raises ValueError
     naming ``where``."""
     if arr.dtype == np.bool_ and arr.shape[1] % 8 == 0 and 0.0 < thr <= 1.0:
-        src = np.ascontiguousarray(arr).view(np.uint8)
-        return np.array(K.unit_mask_bool(src, out), np.int64)
+        return np.array(K.unit_mask_bool(np.ascontiguousarray(arr), out), np.int64)
     scale = _MASK_SCALE.get(arr.dtype, 1.0)
     i0, i1, j0, j1, n_bad = K.unit_mask(arr, scale, thr, out)
     if n_bad:
@@ -432,10 +431,12 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
     from numba.typed import List
 
     flat, off, hw = flat_masks
-    if cells is None:
-        cell_views = [np.empty((1, 1), np.uint8) for _ in arrs]
-    else:
-        cell_views = [cells[o : o + h * w].reshape(h, w) for o, (h, w) in zip(off, hw, strict=True)]
+
+    def cell_views():
+        if cells is None:
+            return [np.empty((1, 1), np.uint8) for _ in arrs]  # not written
+        return [cells[o : o + h * w].reshape(h, w) for o, (h, w) in zip(off, hw, strict=True)]
+
     dtypes = {a.dtype for a in arrs}
     if len(dtypes) == 1:
         dtype = dtypes.pop()
@@ -448,7 +449,7 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
                 else np.empty((len(arrs), 1, 1), np.uint8)
             )
         else:
-            out, cell_out = List(fmasks), List(cell_views)
+            out, cell_out = List(fmasks), List(cell_views())
         contours, n_bad = K.prepare_masks(
             src,
             dtype == np.bool_,
@@ -467,10 +468,11 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
             for i, (sl, ie, ln, bbox, ext) in enumerate(contours)
         ]
     out = []
+    views = cell_views()
     for i, a in enumerate(arrs):
         box = _mask_into(a, fmasks[i], thr, f"masks[{i}]")
         if cells is not None:
-            K.inside_cells(fmasks[i], thr, box, cell_views[i])
+            K.inside_cells(fmasks[i], thr, box, views[i])
         out.append(_contour_loops(fmasks[i], thr, cfg.subpixel, box))
     return out
 

@@ -123,8 +123,8 @@ class LowpassConfig:
     sigma_space : float
         Bilateral and symmetric: spatial Gaussian sigma, pixels; default 1.5.
     sigma_depth : float
-        Metres. Bilateral and symmetric range sigma; guided ``eps = sigma_depth^2``. Depth steps well
-        above it are kept (silhouettes, one limb in front of another). Default 0.03: many
+        Metres. Bilateral and symmetric range sigma; guided ``eps = sigma_depth^2``. Depth
+        steps well above it are kept (silhouettes, one limb in front of another). Default 0.03: many
         times the sub-millimetre-to-millimetre noise of a 512x512 hull at 3 m, yet a tenth
         of the depth step between a limb and the body behind it.
     """

@@ -18,13 +18,6 @@ sets only the priority, by how a process shares the machine's cores:
   process on the cores a small kernel on two threads took 5 ms instead of 1 to 2.
 
 Where OpenMP's library (libgomp) is missing, either order falls through to workqueue.
-
-With OpenMP first, :func:`prefer` also bounds how long an idle OpenMP thread spins before it
-sleeps (``GOMP_SPINCOUNT``, :data:`SPIN_COUNT`, unless the environment sets it): libgomp's
-default, 300000 turns, kept a core busy for a while after every parallel kernel, and the
-Python threads that run next (the hull's per-camera contours) shared the two cores with
-it: a 512x512 hull frame from 8 cameras (``bench hull``'s ``depth_512_8cams``) took
-17.0-17.6 ms against 13.5-14.0 ms with 3000 turns, the view alone 8.5-9.8 either way.
 """
 
 from __future__ import annotations
@@ -37,8 +30,6 @@ LAYER_ENV = "NUMBA_THREADING_LAYER"
 PRIORITY_ENV = "NUMBA_THREADING_LAYER_PRIORITY"
 ALONE = "omp workqueue tbb"
 SHARED = "workqueue omp tbb"
-SPIN_ENV = "GOMP_SPINCOUNT"
-SPIN_COUNT = "3000"
 
 
 def layer_chosen() -> bool:
@@ -49,12 +40,9 @@ def layer_chosen() -> bool:
 
 def prefer(priority: str) -> None:
     """This process (and those it starts) try the layers in ``priority`` (:data:`ALONE`
-    or :data:`SHARED`) order, unless a priority is already set; with :data:`ALONE` the
-    OpenMP threads spin :data:`SPIN_COUNT` turns when idle, unless ``GOMP_SPINCOUNT`` is
-    set. Call it before the first parallel kernel runs."""
+    or :data:`SHARED`) order, unless a priority is already set. Call it before the first
+    parallel kernel runs."""
     os.environ.setdefault(PRIORITY_ENV, priority)
-    if priority == ALONE:
-        os.environ.setdefault(SPIN_ENV, SPIN_COUNT)
 
 
 def worker_environment(threads: int) -> dict[str, str]:

@@ -76,18 +76,3 @@ def test_one_thread_restores_the_count():
     with pytest.raises(KeyError), threads.one_thread():
         raise KeyError("inside")
     assert numba.get_num_threads() == before
-
-
-def test_prefer_alone_bounds_the_openmp_spin(monkeypatch):
-    for name in (threads.PRIORITY_ENV, threads.SPIN_ENV):
-        monkeypatch.delenv(name, raising=False)
-    threads.prefer(threads.SHARED)
-    assert threads.SPIN_ENV not in os.environ  # workqueue first: nothing to spin
-    monkeypatch.delenv(threads.PRIORITY_ENV)
-    threads.prefer(threads.ALONE)
-    assert os.environ[threads.PRIORITY_ENV] == threads.ALONE
-    assert os.environ[threads.SPIN_ENV] == threads.SPIN_COUNT
-    # a spin count the user set is kept
-    monkeypatch.setenv(threads.SPIN_ENV, "123")
-    threads.prefer(threads.ALONE)
-    assert os.environ[threads.SPIN_ENV] == "123"
