@@ -18,6 +18,7 @@ This module wires stages together and times them; the numerical work is in ``hul
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -592,20 +593,26 @@ def follow_frames(
     idle_timeout_s : float
         Give up waiting after this long without a new frame.
     """
-    import json
-
     from hull.dataset import MANIFEST, image_path, mask_path, read_png, srgb_to_linear
     from hull.transforms import read_transforms
 
     root = Path(root)
     deadline = time.monotonic() + idle_timeout_s
-    while not (root / "transforms.json").is_file():
-        if time.monotonic() > deadline:
-            raise ValueError(
-                f"{root / 'transforms.json'}: not there after {idle_timeout_s} s (the rig comes first)"
-            )
+    rig = root / "transforms.json"
+    while True:
+        # A rig file copied in place rather than renamed may be seen half written: it is
+        # read again until it parses or the wait runs out (then its error is raised).
+        try:
+            cameras = read_transforms(rig).cameras
+            break
+        except ValueError as e:
+            if time.monotonic() > deadline:
+                if not rig.is_file():
+                    raise ValueError(
+                        f"{rig}: not there after {idle_timeout_s} s (the rig comes first)"
+                    ) from None
+                raise e from None
         time.sleep(poll_s)
-    cameras = read_transforms(root / "transforms.json").cameras
     f = 0
     while True:
         needed = [root / image_path(f, c) for c in range(len(cameras))]
@@ -621,12 +628,21 @@ def follow_frames(
             f += 1
             deadline = time.monotonic() + idle_timeout_s
             continue
-        manifest = root / MANIFEST
-        if manifest.is_file() and f >= int(json.loads(manifest.read_text()).get("num_frames", 0)):
+        if f >= _manifest_frames(root / MANIFEST):
             return
         if time.monotonic() > deadline:
             return
         time.sleep(poll_s)
+
+
+def _manifest_frames(manifest: Path) -> float:
+    """The frame count of a data set's manifest; infinite while it is absent or half written."""
+    import json
+
+    try:
+        return int(json.loads(manifest.read_text()).get("num_frames", 0))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return math.inf
 
 
 def relight_frame(dataset_root, frame: int, *, probe_root=None, mode: str = "fast") -> np.ndarray:

@@ -164,7 +164,7 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
     import threading
     import time
 
-    from hull.dataset import image_path, mask_path, probe_path
+    from hull.dataset import atomic_write, image_path, mask_path, probe_path
     from tools.pipeline import follow_frames
 
     ds = Dataset(tiny)
@@ -173,7 +173,7 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
     arrived = {}
 
     def capture():  # a capture that writes one frame every 0.6 s, the manifest last
-        shutil.copy(tiny / "transforms.json", live / "transforms.json")
+        atomic_write(live / "transforms.json", lambda p: shutil.copy(tiny / "transforms.json", p))
         for f in range(ds.num_frames):
             time.sleep(0.6)
             rels = [image_path(f, c) for c in range(ds.num_cameras)]
@@ -188,7 +188,7 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
                     # threads are scheduled
                     arrived[f] = time.monotonic()
                 tmp.rename(live / rel)  # whole files only, as hull.dataset.atomic_write does
-        shutil.copy(tiny / "dataset.json", live / "dataset.json")
+        atomic_write(live / "dataset.json", lambda p: shutil.copy(tiny / "dataset.json", p))
 
     probe = ProbeSource(ds.probe.camera, pattern=str(live / "probe" / "{:06d}.exr"))
     done = list(Pipeline(ds.virtual_camera, probe.camera, "fast").run(dataset_frames(ds)))
@@ -208,6 +208,36 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
     # the same pixels as relighting the finished data set
     for a, b in zip(done, images, strict=True):
         np.testing.assert_array_equal(a.image, b)
+
+
+def test_follow_frames_waits_for_a_rig_file_that_is_still_being_written(tiny, tmp_path):
+    """A rig file copied in rather than renamed can be seen empty or cut short; the
+    follower reads it again until it parses, and names the file if it never does."""
+    import threading
+    import time
+
+    from tools.pipeline import follow_frames
+
+    ds = Dataset(tiny)
+    probe = ProbeSource(ds.probe.camera, pattern=str(tmp_path / "probe" / "{:06d}.exr"))
+    live = tmp_path / "live"
+    live.mkdir()
+    rig = (tiny / "transforms.json").read_text()
+    (live / "transforms.json").write_text(rig[: len(rig) // 2])  # half of it, for now
+    (live / "dataset.json").write_text('{"num_frames": 0}')  # no frames: ends once the rig is read
+
+    def finish():
+        time.sleep(0.3)
+        (live / "transforms.json").write_text(rig)
+
+    writer = threading.Thread(target=finish)
+    writer.start()
+    assert list(follow_frames(live, probe, poll_s=0.01, idle_timeout_s=30)) == []
+    writer.join()
+
+    (live / "transforms.json").write_text(rig[: len(rig) // 2])  # and one that stays cut
+    with pytest.raises(ValueError, match=r"transforms\.json: not valid JSON"):
+        list(follow_frames(live, probe, poll_s=0.01, idle_timeout_s=0.2))
 
 
 def test_object_window_is_aligned_with_a_margin_and_clamped():
