@@ -284,6 +284,33 @@ def generate_frame(recipe: Recipe, frame_index: int, writer_or_root) -> dict[str
     return written
 
 
+def virtual_ground_truth(recipe: Recipe, frame_index: int):
+    """The virtual view's ground truth of one frame, rendered without writing anything.
+
+    The same maps :func:`generate_frame` writes to ``gt/<frame>/`` (for experiments that
+    need a frame of a long recipe without its whole data set).
+
+    Returns
+    -------
+    camera : Camera
+        The virtual view.
+    gt : capture.GroundTruth
+        Depth, normals, albedo and mask in that view.
+    """
+    from .capture import ground_truth
+
+    f = int(frame_index)
+    if not 0 <= f < recipe.num_frames:
+        raise ValueError(f"frame_index: expected 0..{recipe.num_frames - 1}, got {frame_index}")
+    with _RENDER_LOCK:
+        s = setup(recipe)
+        poses = s.model.poses(frame_time(recipe, f))
+        scene = _scene_renderer(s.model)
+        scene.set_poses(poses)
+        mask, _ = scene.mask(s.virtual)
+        return s.virtual, ground_truth(s.model, _tracer(s.model), poses, s.virtual, mask)
+
+
 def manifest(recipe: Recipe, s: Setup) -> dict:
     """The ``dataset.json`` body (the writer adds the schema and the file hashes)."""
     from importlib import metadata

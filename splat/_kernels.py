@@ -245,7 +245,7 @@ def _psi(mode, dl, dr, a, method, tab, half):
 
 @nb.njit(parallel=True, fastmath=_FM, cache=True)
 def normals_grid(
-    depth, mask, kinv, method, paper_combine, perspective, disc, atan_tab, sc_tab, out
+    depth, mask, kinv, method, paper_combine, perspective, disc, edge_order, atan_tab, sc_tab, out
 ):
     """Per-pixel unit normals of a depth map, camera space, facing the camera.
 
@@ -267,6 +267,12 @@ def normals_grid(
     disc : float
         Discontinuity threshold: second differences above ``disc`` footprints select a
         one-sided difference.
+    edge_order : int
+        1: a one-sided difference is the chord to the neighbour. 2: where the pixel beyond
+        that neighbour continues the surface (``|(z1 - z2) - (z - z1)|`` within ``disc``
+        footprints and within ``|z - z1|``), the second-order difference
+        ``1.5 (z - z1) - 0.5 (z1 - z2)`` (of the back-projected points for ``cross``;
+        exact for planes as the chord is).
     atan_tab : (T,) float32
         ``atan(u / (1 - |u|))`` at ``u = -1 + 2 k / (T - 1)``.
     sc_tab : (T, 2) float32
@@ -280,6 +286,8 @@ def normals_grid(
     half = np.float32((atan_tab.shape[0] - 1) / 2.0)
     sc_scale = np.float32((sc_tab.shape[0] - 1) / np.pi)
     hpi = np.float32(np.pi / 2)
+    h15 = np.float32(1.5)
+    h05 = np.float32(0.5)
     for i in prange(h):
         for j in range(w):
             if not mask[i, j]:
@@ -302,6 +310,26 @@ def normals_grid(
             ry = np.float32(k11 * i + k12)
             mx, dlx, drx = _pick(z5, zl, okl, zr, okr, disc * ax)
             my, dly, dry = _pick(z5, zu, oku, zd, okd, disc * ay)
+            # second-order one-sided differences: the pixel two steps away, where it
+            # continues the surface (dl2: the difference one step further out; it may
+            # differ from dl by dl at most: the correction 0.5 (dl - dl2) stays a
+            # correction, and a step the discontinuity test let pass is not extrapolated)
+            o2x = False
+            o2y = False
+            dl2x = dr2x = dl2y = dr2y = np.float32(0.0)
+            if edge_order == 2:
+                if mx == _LEFT and j > 1 and mask[i, j - 2]:
+                    dl2x = zl - depth[i, j - 2]
+                    o2x = abs(dl2x - dlx) <= min(disc * ax, abs(dlx))
+                elif mx == _RIGHT and j < w - 2 and mask[i, j + 2]:
+                    dr2x = depth[i, j + 2] - zr
+                    o2x = abs(dr2x - drx) <= min(disc * ax, abs(drx))
+                if my == _LEFT and i > 1 and mask[i - 2, j]:
+                    dl2y = zu - depth[i - 2, j]
+                    o2y = abs(dl2y - dly) <= min(disc * ay, abs(dly))
+                elif my == _RIGHT and i < h - 2 and mask[i + 2, j]:
+                    dr2y = depth[i + 2, j] - zd
+                    o2y = abs(dr2y - dry) <= min(disc * ay, abs(dry))
             if method == METHOD_CROSS:
                 fk00 = np.float32(k00)
                 fk01 = np.float32(k01)
@@ -315,10 +343,20 @@ def normals_grid(
                     tux = z5 * rx - zl * (rx - fk00)
                     tuy = (z5 - zl) * ry
                     tuz = z5 - zl
+                    if o2x:  # 1.5 (p - p1) - 0.5 (p1 - p2)
+                        zl2 = zl - dl2x
+                        tux = h15 * tux - h05 * (zl * (rx - fk00) - zl2 * (rx - fk00 - fk00))
+                        tuy = h15 * tuy - h05 * dl2x * ry
+                        tuz = h15 * tuz - h05 * dl2x
                 elif mx == _RIGHT:
                     tux = zr * (rx + fk00) - z5 * rx
                     tuy = (zr - z5) * ry
                     tuz = zr - z5
+                    if o2x:
+                        zr2 = zr + dr2x
+                        tux = h15 * tux - h05 * (zr2 * (rx + fk00 + fk00) - zr * (rx + fk00))
+                        tuy = h15 * tuy - h05 * dr2x * ry
+                        tuz = h15 * tuz - h05 * dr2x
                 else:
                     tux = z5 * fk00
                     tuy = np.float32(0.0)
@@ -332,10 +370,20 @@ def normals_grid(
                     tvx = z5 * rx - zu * (rx - fk01)
                     tvy = z5 * ry - zu * (ry - fk11)
                     tvz = z5 - zu
+                    if o2y:
+                        zu2 = zu - dl2y
+                        tvx = h15 * tvx - h05 * (zu * (rx - fk01) - zu2 * (rx - fk01 - fk01))
+                        tvy = h15 * tvy - h05 * (zu * (ry - fk11) - zu2 * (ry - fk11 - fk11))
+                        tvz = h15 * tvz - h05 * dl2y
                 elif my == _RIGHT:
                     tvx = zd * (rx + fk01) - z5 * rx
                     tvy = zd * (ry + fk11) - z5 * ry
                     tvz = zd - z5
+                    if o2y:
+                        zd2 = zd + dr2y
+                        tvx = h15 * tvx - h05 * (zd2 * (rx + fk01 + fk01) - zd * (rx + fk01))
+                        tvy = h15 * tvy - h05 * (zd2 * (ry + fk11 + fk11) - zd * (ry + fk11))
+                        tvz = h15 * tvz - h05 * dr2y
                 else:
                     tvx = z5 * fk01
                     tvy = z5 * fk11
@@ -346,6 +394,14 @@ def normals_grid(
                 if nx * rx + ny * ry + nz > 0:  # face the camera: n . p < 0
                     nx, ny, nz = -nx, -ny, -nz
             else:
+                if o2x and mx == _LEFT:
+                    dlx = h15 * dlx - h05 * dl2x
+                elif o2x:
+                    drx = h15 * drx - h05 * dr2x
+                if o2y and my == _LEFT:
+                    dly = h15 * dly - h05 * dl2y
+                elif o2y:
+                    dry = h15 * dry - h05 * dr2y
                 psx = _psi(mx, dlx, drx, ax, method, atan_tab, half)
                 psy = _psi(my, dly, dry, ay, method, atan_tab, half)
                 kx = int((psx + hpi) * sc_scale + np.float32(0.5))
@@ -367,6 +423,87 @@ def normals_grid(
             out[i, j, 0] = nx * inv
             out[i, j, 1] = ny * inv
             out[i, j, 2] = nz * inv
+
+
+# The 3x3 normal mean: Gaussian weights of sigma 1 pixel, for the two axial and the two
+# diagonal pairs of opposite neighbours.
+_W_AXIAL = np.float32(math.exp(-0.5))
+_W_DIAGONAL = np.float32(math.exp(-1.0))
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _pair_weight(depth, mask, ia, ja, ib, jb, z2, step, wt):
+    """``wt`` where both pixels of the pair are inside and on the centre's surface (the
+    pair's second difference ``|z_a + z_b - 2 z0|`` at most ``step``; ``z2 = 2 z0``), else 0."""
+    if mask[ia, ja] and mask[ib, jb] and abs(depth[ia, ja] + depth[ib, jb] - z2) <= step:
+        return wt
+    return np.float32(0.0)
+
+
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _pair_sum(normals, i, j, k, cr, cc, cd, ca, jr, jl, ib, ia):
+    """Component ``k`` of the centre's normal plus the weighted normals of its four pairs."""
+    return (
+        normals[i, j, k]
+        + cr * (normals[i, jr, k] + normals[i, jl, k])
+        + cc * (normals[ib, j, k] + normals[ia, j, k])
+        + cd * (normals[ib, jr, k] + normals[ia, jl, k])
+        + ca * (normals[ib, jl, k] + normals[ia, jr, k])
+    )
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
+def symmetric_normal_mean(normals, depth, mask, step, out):
+    """Unit mean of the normals over the 3x3 window's pairs of opposite neighbours.
+
+    Pixel (i, j) adds the two normals of every pair (i + di, j + dj), (i - di, j - dj),
+    (di, dj) in {(0, 1), (1, 0), (1, 1), (1, -1)}, whose two pixels are inside ``mask`` and
+    on the centre's surface (``|z_a + z_b - 2 z0| <= step``: a depth edge between them and
+    the centre fails it, any plane passes), with weight ``exp(-(di^2 + dj^2) / 2)``, to its
+    own normal (weight 1), and normalises. A normal field that is linear across the window
+    is kept, cut window or not.
+
+    Parameters
+    ----------
+    normals : (H, W, 3) float32, unit where ``mask``
+    depth : (H, W) float32, metres (read inside ``mask`` only)
+    mask : (H, W) bool
+    step : float32, metres
+    out : (H, W, 3) float32, written everywhere: zeros outside ``mask``
+    """
+    h, w = depth.shape
+    zero = np.float32(0.0)
+    for i in prange(h):
+        for j in range(w):
+            if not mask[i, j]:
+                out[i, j, 0] = zero
+                out[i, j, 1] = zero
+                out[i, j, 2] = zero
+                continue
+            z2 = depth[i, j] + depth[i, j]
+            if 0 < i < h - 1 and 0 < j < w - 1:
+                cr = _pair_weight(depth, mask, i, j + 1, i, j - 1, z2, step, _W_AXIAL)
+                cc = _pair_weight(depth, mask, i + 1, j, i - 1, j, z2, step, _W_AXIAL)
+                cd = _pair_weight(depth, mask, i + 1, j + 1, i - 1, j - 1, z2, step, _W_DIAGONAL)
+                ca = _pair_weight(depth, mask, i + 1, j - 1, i - 1, j + 1, z2, step, _W_DIAGONAL)
+            else:  # the image's border: only the pairs inside it
+                rows = 0 < i < h - 1
+                cols = 0 < j < w - 1
+                cr = cc = cd = ca = zero
+                if cols:
+                    cr = _pair_weight(depth, mask, i, j + 1, i, j - 1, z2, step, _W_AXIAL)
+                if rows:
+                    cc = _pair_weight(depth, mask, i + 1, j, i - 1, j, z2, step, _W_AXIAL)
+            # (a pair of weight 0 may name the centre itself, at the image's border)
+            jr, jl = min(j + 1, w - 1), max(j - 1, 0)
+            ib, ia = min(i + 1, h - 1), max(i - 1, 0)
+            sx = _pair_sum(normals, i, j, 0, cr, cc, cd, ca, jr, jl, ib, ia)
+            sy = _pair_sum(normals, i, j, 1, cr, cc, cd, ca, jr, jl, ib, ia)
+            sz = _pair_sum(normals, i, j, 2, cr, cc, cd, ca, jr, jl, ib, ia)
+            inv = np.float32(1.0) / math.sqrt(sx * sx + sy * sy + sz * sz)
+            out[i, j, 0] = sx * inv
+            out[i, j, 1] = sy * inv
+            out[i, j, 2] = sz * inv
 
 
 # ------------------------------------------------------------------------------------ surfels

@@ -162,11 +162,15 @@ def _slope_angle(method, mode, dl, dr, a):
 
 
 def normals_reference(
-    depth, mask, kinv, method, paper_combine=False, perspective=True, disc=4.0
+    depth, mask, kinv, method, paper_combine=False, perspective=True, disc=4.0, edge_order=2
 ) -> np.ndarray:
     """Twin of ``_kernels.normals_grid`` with exact trigonometry (``math.atan``, sin, cos).
 
-    ``method``: "height", "angle" or "cross". Returns (H, W, 3) float64, zeros outside.
+    ``method``: "height", "angle" or "cross". ``edge_order`` 2: a one-sided difference
+    toward neighbour 1, with neighbour 2 beyond it inside the mask and its chord 1-2 within
+    ``disc`` footprints and within ``|z_c - z_1|`` of the chord c-1, is
+    ``1.5 (c - 1) - 0.5 (1 - 2)`` (depths, or back-projected points for "cross").
+    Returns (H, W, 3) float64, zeros outside.
     """
     h, w = depth.shape
     out = np.zeros((h, w, 3))
@@ -191,6 +195,10 @@ def normals_reference(
                 "r": (i, j + 1),
                 "u": (i - 1, j),
                 "d": (i + 1, j),
+                "l2": (i, j - 2),
+                "r2": (i, j + 2),
+                "u2": (i - 2, j),
+                "d2": (i + 2, j),
             }.items():
                 z = float(depth[ii, jj]) if ok(ii, jj) else z5
                 nb[name] = (z, ok(ii, jj), z * ray(ii, jj) if ok(ii, jj) else None)
@@ -203,18 +211,40 @@ def normals_reference(
                 z5, nb["u"][0], nb["u"][1], nb["d"][0], nb["d"][1], disc * ay
             )
             r = ray(i, j)
+            p5 = z5 * r
+            # the second-order difference of one side: (1.5, -0.5) on the centre's chord to
+            # neighbour 1 and on neighbour 1's chord to neighbour 2, if 2 continues the slope
+            second = {}
+            for axis, mode, a in (("x", mx, ax), ("y", my, ay)):
+                side = {"x": {"left": "l", "right": "r"}, "y": {"left": "u", "right": "d"}}[
+                    axis
+                ].get(mode)
+                if edge_order != 2 or side is None or not nb[side + "2"][1]:
+                    continue
+                z1, z2 = nb[side][0], nb[side + "2"][0]
+                if abs((z1 - z2) - (z5 - z1)) <= min(disc * a, abs(z5 - z1)):
+                    sign = 1.0 if mode == "left" else -1.0  # chords point from 1 to c
+                    second[axis] = (
+                        sign * (1.5 * (z5 - z1) - 0.5 * (z1 - z2)),
+                        sign * (1.5 * (p5 - nb[side][2]) - 0.5 * (nb[side][2] - nb[side + "2"][2])),
+                    )
             if method == "cross":
-                p5 = z5 * r
                 tu = _difference(
                     mx, nb["l"][2], p5, nb["r"][2], z5 * np.array([kinv[0, 0], 0.0, 0.0])
                 )
                 tv = _difference(
                     my, nb["u"][2], p5, nb["d"][2], z5 * np.array([kinv[0, 1], kinv[1, 1], 0.0])
                 )
+                tu = second["x"][1] if "x" in second else tu
+                tv = second["y"][1] if "y" in second else tv
                 n = np.cross(tv, tu)
                 if n @ r > 0:
                     n = -n
             else:
+                if "x" in second:
+                    dlx = drx = second["x"][0]  # the one side in use
+                if "y" in second:
+                    dly = dry = second["y"][0]
                 px = _slope_angle(method, mx, dlx, drx, ax)
                 py = _slope_angle(method, my, dly, dry, ay)
                 if paper_combine:
@@ -230,6 +260,33 @@ def normals_reference(
                 if perspective:
                     n[2] -= n[0] * r[0] + n[1] * r[1]
             out[i, j] = n / np.linalg.norm(n)
+    return out
+
+
+def symmetric_normal_mean_reference(normals, depth, mask, step):
+    """Twin of ``_kernels.symmetric_normal_mean``: the centre's normal plus, for every
+    offset of the 3x3 window, the normal there if it and its mirror image are inside and
+    their depths' second difference about the centre is within ``step``, weighted
+    ``exp(-|offset|^2 / 2)``; then unit length. (H, W, 3) float64, zeros outside."""
+    h, w = depth.shape
+    out = np.zeros((h, w, 3))
+    for i in range(h):
+        for j in range(w):
+            if not mask[i, j]:
+                continue
+            z0 = float(depth[i, j])
+            acc = np.asarray(normals[i, j], np.float64).copy()
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    if (di, dj) == (0, 0):
+                        continue
+                    a, b = (i + di, j + dj), (i - di, j - dj)
+                    if not all(0 <= p < h and 0 <= q < w and mask[p, q] for p, q in (a, b)):
+                        continue
+                    if abs(float(depth[a]) + float(depth[b]) - 2 * z0) > step:
+                        continue
+                    acc += math.exp(-(di * di + dj * dj) / 2) * np.asarray(normals[a], np.float64)
+            out[i, j] = acc / np.linalg.norm(acc)
     return out
 
 

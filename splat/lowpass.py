@@ -21,7 +21,8 @@ output (NaN elsewhere).
   the silhouette's pixels.) ``eps = sigma_depth^2``: variations well above ``sigma_depth``
   (edges, discontinuities) are kept, those below smoothed.
 - ``median``: ``cv2.medianBlur`` (float32: 3x3 or 5x5) for pixels whose window lies inside
-  the mask, and a masked median (numba) for the band along the silhouette.
+  the mask, and a masked median (numba) for the band along the silhouette; larger windows
+  by the masked median everywhere.
 - ``none``: a copy (NaN outside).
 """
 
@@ -119,20 +120,25 @@ class LowpassConfig:
         to the surface along the silhouette), ``"bilateral"``, ``"guided"``, ``"median"``
         or ``"none"``.
     radius : int
-        Window half-size in pixels (window ``2 radius + 1``); default 2. Median: 1 or 2.
+        Window half-size in pixels (window ``2 radius + 1``); default 3. The median runs
+        through ``cv2.medianBlur`` at radius 1 and 2 only (its float32 limit), larger
+        windows through the slower masked median at every pixel.
     sigma_space : float
-        Bilateral and symmetric: spatial Gaussian sigma, pixels; default 1.5.
+        Bilateral and symmetric: spatial Gaussian sigma, pixels; default 2.5.
     sigma_depth : float
         Metres. Bilateral and symmetric range sigma; guided ``eps = sigma_depth^2``. Depth
-        steps well above it are kept (silhouettes, one limb in front of another). Default 0.03: many
-        times the sub-millimetre-to-millimetre noise of a 512x512 hull at 3 m, yet a tenth
-        of the depth step between a limb and the body behind it.
+        steps well above it are kept (silhouettes, one limb in front of another). Default
+        0.01: seven times the depth noise the benchmarks give a 512x512 view at 3 m (a
+        quarter of its 5.7 mm footprint), while a pair with one pixel across a 3 cm step
+        weighs exp(-4.5) = 1 % of a pair on the surface. (At 0.03 it kept 61 %, and along
+        every limb before the body the two surfaces were averaged: on the synthetic
+        humanoid's noisy depth, 4.0 deg of mean normal error against 3.0.)
     """
 
     method: str = "symmetric"
-    radius: int = 2
-    sigma_space: float = 1.5
-    sigma_depth: float = 0.03
+    radius: int = 3
+    sigma_space: float = 2.5
+    sigma_depth: float = 0.01
 
     def __post_init__(self):
         if self.method not in LOWPASS_METHODS:
@@ -141,10 +147,6 @@ class LowpassConfig:
             )
         if int(self.radius) != self.radius or self.radius < 0:
             raise ValueError(f"LowpassConfig.radius: expected an integer >= 0, got {self.radius}")
-        if self.method == "median" and self.radius not in (1, 2):
-            raise ValueError(
-                f"LowpassConfig.radius: the float32 median supports radius 1 or 2 (3x3, 5x5), got {self.radius}"
-            )
         for name in ("sigma_space", "sigma_depth"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -213,6 +215,10 @@ def _guided(d, m, r, cfg, zref):
 
 
 def _median(d, m, r, zmax):
+    if r > 2:  # beyond cv2's float32 median
+        out = np.empty_like(d)
+        _kernels.masked_median_at(d, m, m, r, out)
+        return out
     filled = np.where(m, d, np.float32(zmax)).astype(np.float32)
     out = cv2.medianBlur(filled, 2 * r + 1)
     k = np.ones((2 * r + 1, 2 * r + 1), np.uint8)

@@ -32,6 +32,12 @@ precomputed tables (nearest entry; 4097 entries: < 0.03 deg per lookup), as in t
 At the silhouette a missing neighbour gives a one-sided difference; where both neighbours
 of an axis are present but their one-sided differences disagree by more than
 ``discontinuity`` footprints (one surface in front of another), the smaller one is used.
+A one-sided chord is the slope half a pixel inward, and toward a silhouette a surface
+turns fast: on a limb 14 px across, the chord of the outermost pixel is 8 deg flatter than
+its normal. Where the pixel beyond the neighbour continues the surface, the one-sided
+difference is of second order instead (``edge_order=2``, as ``numpy.gradient``'s),
+``1.5 (z - z1) - 0.5 (z1 - z2)``, which halves that error; the chord and this difference
+are both exact on a plane.
 """
 
 from __future__ import annotations
@@ -69,6 +75,20 @@ class NormalConfig:
         height/angle/cross: one-sided differences that disagree by more than this many
         pixel footprints mark a depth edge (default 4: a surface at 76 deg against its
         neighbour).
+    edge_order : int
+        height/angle/cross: order of the one-sided differences at silhouettes and depth
+        edges, 1 (the chord to the neighbour) or 2 (default; where the next pixel
+        continues the surface; see the module doc).
+    smooth : bool
+        Every method: after the estimate, each normal becomes the unit mean of its own and
+        its 3x3 window's point-symmetric pairs that lie inside and on its surface (weights
+        of a Gaussian of 1 pixel). Default True: on the synthetic humanoid's noisy depth
+        the mean error drops by 0.15 deg, most of it along the silhouette, where the
+        depth's low-pass has pairs along the outline only and the one-sided differences
+        keep their noise.
+    smooth_step : float
+        Metres; a pair whose second difference ``|z_a + z_b - 2 z|`` exceeds it lies across
+        a depth edge and is left out. Default 0.01 (a plane passes at any slant).
     window : int
         fals: window size, 3, 5 or 7 (default 5).
     knn : int
@@ -80,6 +100,9 @@ class NormalConfig:
     perspective: bool = True
     table_size: int = 4097
     discontinuity: float = 4.0
+    edge_order: int = 2
+    smooth: bool = True
+    smooth_step: float = 0.01
     window: int = 5
     knn: int = 16
 
@@ -99,6 +122,12 @@ class NormalConfig:
         if not (np.isfinite(self.discontinuity) and self.discontinuity > 0):
             raise ValueError(
                 f"NormalConfig.discontinuity: expected a finite value > 0, got {self.discontinuity}"
+            )
+        if self.edge_order not in (1, 2):
+            raise ValueError(f"NormalConfig.edge_order: expected 1 or 2, got {self.edge_order}")
+        if not (np.isfinite(self.smooth_step) and self.smooth_step > 0):
+            raise ValueError(
+                f"NormalConfig.smooth_step: expected a finite value > 0, got {self.smooth_step}"
             )
         if self.window not in (3, 5, 7):
             raise ValueError(f"NormalConfig.window: expected 3, 5 or 7, got {self.window}")
@@ -185,6 +214,7 @@ def estimate_normals(depth, mask, camera, cfg: NormalConfig | None = None) -> No
             cfg.combine == "paper",
             bool(cfg.perspective),
             np.float32(cfg.discontinuity),
+            int(cfg.edge_order),
             atan_tab,
             sc_tab,
             out,
@@ -193,6 +223,10 @@ def estimate_normals(depth, mask, camera, cfg: NormalConfig | None = None) -> No
         out = _fals(d, m, K, cfg.window, cfg.discontinuity)
     else:
         out = _pca(d, m, K, cfg.knn)
+    if cfg.smooth:
+        smooth = np.empty_like(out)
+        _kernels.symmetric_normal_mean(out, d, m, np.float32(cfg.smooth_step), smooth)
+        out = smooth
     return NormalMap(out, m, cfg.method)
 
 
@@ -279,7 +313,9 @@ def _finish(n, d, m, K):
     length = _length(n)
     bad = m & ~(np.isfinite(length) & (length > 1e-6))
     if bad.any():
-        fallback = estimate_normals(d, m, _SizedK(K, d.shape), NormalConfig(method="cross")).normals
+        fallback = estimate_normals(
+            d, m, _SizedK(K, d.shape), NormalConfig(method="cross", smooth=False)
+        ).normals
         n = np.where(bad[..., None], fallback, n)
         length = _length(n)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -6,8 +6,8 @@ lit by 64 world-space lights. Timings (medians after warm-up, numba compiled):
 
 - ``splat/lowpass_512_<method>``: bilateral, symmetric, guided, median (masked, edge-preserving).
 - ``splat/normals_512_<method>``: height, angle (the paper's), cross, fals, pca; their
-  errors on the sphere (``normals_err_*``) and on the synthetic humanoid, the demo
-  recipe's first frame (``humanoid_normals_err_*``), clean and noisy after the low-pass.
+  errors on the sphere (``normals_err_*``) and on the synthetic humanoid, three frames of
+  the demo recipe (``humanoid_normals_err_*``), clean and noisy after the low-pass.
 - ``splat/lowpass_normals_512``: the default low-pass (symmetric) + cross, the fast mode's pair.
 - ``splat/surfels_512``: one surfel per pixel, world space.
 - ``splat/simplify_512_30pct`` (quadtree) and ``splat/simplify_512_30pct_quadric``.
@@ -165,7 +165,8 @@ def run(bench, quick: bool) -> None:
 
     # -------------------------------------------------------------------- low-pass
     for method in ("bilateral", "symmetric", "guided", "median"):
-        cfg = LowpassConfig(method=method)
+        # (the median at radius 2, the largest cv2's float32 median takes)
+        cfg = LowpassConfig(method=method, radius=2 if method == "median" else 3)
         _measure(
             bench, f"splat/lowpass_512_{method}", lambda c=cfg: lowpass_depth(noisy, mask, c), reps
         )
@@ -304,38 +305,49 @@ def run(bench, quick: bool) -> None:
     bench.metric("splat/loadavg_1min_end", os.getloadavg()[0])
 
 
-def _humanoid_normals(bench, quick: bool) -> None:
-    """The normals table on the synthetic humanoid: the demo recipe's first frame, its exact
-    depth and normals in the virtual view, clean and with the same noise as the sphere's
-    after the default low-pass (``splat/humanoid_normals_err_{mean,p90}_deg_<method>_<case>``)."""
-    import tempfile
-    from pathlib import Path
+HUMANOID_FRAMES = (0, 16, 32)
 
-    from datasets_synth.evaluate import angular_error_deg, read_ground_truth
-    from datasets_synth.generate import generate
+
+def _humanoid_normals(bench, quick: bool) -> None:
+    """The normals table on the synthetic humanoid: frames ``HUMANOID_FRAMES`` of the demo
+    recipe, their exact depth and normals in the virtual view, clean and with the same
+    noise as the sphere's after the default low-pass. The errors of the frames' pixels
+    together (``splat/humanoid_normals_err_{mean,p90}_deg_<method>_<case>``), and per
+    frame for the fast mode's method (``..._cross_noisy_frame<f>``)."""
+    from datasets_synth.evaluate import angular_error_deg
+    from datasets_synth.generate import virtual_ground_truth
     from datasets_synth.recipe import load_recipe
-    from hull.dataset import Dataset
     from splat.lowpass import LowpassConfig, lowpass_depth
     from splat.normals import NormalConfig, estimate_normals
 
-    with tempfile.TemporaryDirectory(prefix="hullsplat-bench-splat-") as tmp:
-        root = Path(tmp) / "humanoid"
-        generate(load_recipe("demo", {"num_frames": 1}), root, progress=False)
-        ds = Dataset(root)
-        gt = read_ground_truth(ds, 0)
-        cam = ds.virtual_camera
-    mask = gt.mask & np.isfinite(gt.depth)
-    depth = np.where(mask, gt.depth, np.nan).astype(np.float32)
-    normals = np.asarray(gt.normal, np.float32)
-    bench.metric("splat/humanoid_pixels", float(mask.sum()), "valid pixels")
+    recipe = load_recipe("demo")
     rng = np.random.default_rng(2)
-    foot = float(np.nanmedian(depth)) / cam.fx
-    noisy = (depth + rng.normal(0, NOISE_FOOTPRINTS * foot, depth.shape)).astype(np.float32)
-    smooth = lowpass_depth(noisy, mask, LowpassConfig())
+    frames = []
+    for f in HUMANOID_FRAMES:
+        cam, gt = virtual_ground_truth(recipe, f)
+        mask = gt.mask & np.isfinite(gt.depth)
+        depth = np.where(mask, gt.depth, np.nan).astype(np.float32)
+        foot = float(np.nanmedian(depth)) / cam.fx
+        noisy = (depth + rng.normal(0, NOISE_FOOTPRINTS * foot, depth.shape)).astype(np.float32)
+        smooth = lowpass_depth(noisy, mask, LowpassConfig())
+        frames.append((f, cam, mask, depth, smooth, np.asarray(gt.normal, np.float32)))
+    bench.metric("splat/humanoid_pixels", float(sum(fr[2].sum() for fr in frames)), "valid pixels")
     for method in ("height", "angle", "cross", "fals") + (() if quick else ("pca",)):
         cfg = NormalConfig(method=method)
-        for case, d in (("clean", depth), ("noisy", smooth)):
-            err = angular_error_deg(estimate_normals(d, mask, cam, cfg).normals, normals, mask)
+        for case in ("clean", "noisy"):
+            errs = []
+            for f, cam, mask, depth, smooth, normals in frames:
+                d = depth if case == "clean" else smooth
+                errs.append(
+                    angular_error_deg(estimate_normals(d, mask, cam, cfg).normals, normals, mask)
+                )
+                if method == "cross" and case == "noisy":
+                    bench.metric(
+                        f"splat/humanoid_normals_err_mean_deg_cross_noisy_frame{f}",
+                        errs[-1].mean(),
+                        "deg",
+                    )
+            err = np.concatenate(errs)
             key = f"splat/humanoid_normals_err_{{}}_deg_{method}_{case}"
             bench.metric(key.format("mean"), err.mean(), "deg")
             bench.metric(key.format("p90"), np.percentile(err, 90), "deg")

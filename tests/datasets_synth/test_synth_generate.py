@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from datasets_synth.generate import GT_FILES, generate, generate_frame, setup
+from datasets_synth.generate import (
+    GT_FILES,
+    generate,
+    generate_frame,
+    setup,
+    virtual_ground_truth,
+)
 from datasets_synth.recipe import RecipeError, load_recipe
 from hull.dataset import (
     MANIFEST,
@@ -249,6 +255,21 @@ def test_sensor_noise_is_seeded_by_recipe_and_frame(tmp_path):
     assert abs(diff[unclipped].std() - 2.0) < 0.3
     with pytest.raises(ValueError, match="frame_index"):
         generate_frame(noisy, 3, tmp_path / "d")
+
+
+def test_virtual_ground_truth_is_what_the_data_set_holds(tiny_root):
+    """The in-memory ground truth of a frame equals the one written to ``gt/<frame>/``."""
+    from datasets_synth.evaluate import read_ground_truth
+
+    ds = Dataset(tiny_root)
+    camera, gt = virtual_ground_truth(load_recipe("tiny"), 1)
+    stored = read_ground_truth(ds, 1)
+    np.testing.assert_array_equal(camera.K, ds.virtual_camera.K)
+    np.testing.assert_array_equal(gt.mask, stored.mask)
+    np.testing.assert_array_equal(gt.depth, stored.depth)  # EXR float32: bit for bit
+    np.testing.assert_array_equal(gt.normal, stored.normal)
+    with pytest.raises(ValueError, match="frame_index"):
+        virtual_ground_truth(load_recipe("tiny"), 99)
 
 
 def test_true_mesh_is_the_frames_object(tiny_root):

@@ -25,7 +25,7 @@ def _small_scene(seed: int = 0, size: int = 16):
     return depth, mask
 
 
-@pytest.mark.parametrize("radius", [1, 2])
+@pytest.mark.parametrize("radius", [1, 2, 3])  # cv2 with a band; 3: the masked median alone
 def test_median_matches_reference(radius):
     depth, mask = _small_scene()
     out = lowpass_depth(depth, mask, LowpassConfig(method="median", radius=radius))
@@ -180,7 +180,7 @@ def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="method"):
         LowpassConfig(method="gaussian")
     with pytest.raises(ValueError, match="radius"):
-        LowpassConfig(method="median", radius=3)
+        LowpassConfig(radius=-1)
     with pytest.raises(ValueError, match="sigma_depth"):
         LowpassConfig(sigma_depth=0.0)
     with pytest.raises(TypeError, match="LowpassConfig"):

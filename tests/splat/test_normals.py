@@ -75,22 +75,80 @@ def test_plane_5x5_paper_methods(method):
     [(m, c, p) for m in ("height", "angle") for c in ("exact", "paper") for p in (True, False)]
     + [("cross", "exact", True)],  # combine and perspective apply to the paper's methods only
 )
-def test_kernel_matches_reference_16x16(method, combine, perspective):
+@pytest.mark.parametrize("edge_order", [1, 2])
+def test_kernel_matches_reference_16x16(method, combine, perspective, edge_order):
     sc = bump_scene(16)
     mask = sc.mask.copy()
     mask[:3, :5] = False  # a silhouette: one-sided differences
     mask[9, 9] = False
     depth = sc.depth.copy()
     depth[:, 12:] += 0.3  # a depth edge: the discontinuity choice
-    cfg = NormalConfig(method=method, combine=combine, perspective=perspective)
+    cfg = NormalConfig(
+        method=method,
+        combine=combine,
+        perspective=perspective,
+        edge_order=edge_order,
+        smooth=False,  # the grid kernel alone (the smoothing has its own twin)
+    )
     out = estimate_normals(depth, mask, sc.camera, cfg).normals
+    kinv = np.linalg.inv(sc.camera.K)
     want = ref.normals_reference(
-        depth, mask, np.linalg.inv(sc.camera.K), method, combine == "paper", perspective, 4.0
+        depth, mask, kinv, method, combine == "paper", perspective, 4.0, edge_order
     )
     err = angular_error_deg(out, want, mask)
     bound = TABLE_DEG if method != "cross" else 1e-3  # cross: float32 rounding only
     assert err.max() <= bound
     assert np.all(out[~mask] == 0)
+
+
+@pytest.mark.parametrize("step", [0.01, 0.1])
+def test_normal_smoothing_matches_reference(step):
+    """The symmetric-pair mean of the normals against its twin, on a bump cut by a
+    silhouette, with a hole and a depth edge (pairs across it are left out)."""
+    sc = bump_scene(16)
+    mask = sc.mask.copy()
+    mask[:3, :5] = False
+    mask[9, 9] = False
+    depth = sc.depth.copy()
+    depth[:, 12:] += 0.3
+    raw = estimate_normals(depth, mask, sc.camera, NormalConfig(smooth=False)).normals
+    got = estimate_normals(depth, mask, sc.camera, NormalConfig(smooth_step=step)).normals
+    want = ref.symmetric_normal_mean_reference(raw, depth, mask, step)
+    err = angular_error_deg(got, want, mask)
+    assert err.max() < 1e-3  # float32 sums only
+    assert angular_error_deg(got, raw, mask).max() > 1.0  # it did smooth
+    assert np.all(got[~mask] == 0)
+
+
+def test_normal_smoothing_takes_off_noise_and_keeps_planes():
+    """A tilted plane cut by a disc-shaped silhouette stays exact (every pair of a plane has
+    the centre's normal); the noisy sphere's normals come closer to the truth."""
+    from scipy import ndimage
+
+    cam, depth, _, n = _plane(size=33, f=30.0)
+    yy, xx = np.mgrid[:33, :33]
+    disc = (yy - 16) ** 2 + (xx - 16) ** 2 <= 14**2
+    # (opened, so that no pixel lacks both neighbours of an axis: such a tip has no
+    # tangent along it and its normal is off before any smoothing)
+    disc = ndimage.binary_opening(disc, np.ones((3, 3), bool))
+    nm = estimate_normals(depth, disc, cam, NormalConfig(smooth=True))
+    err = angular_error_deg(nm.normals, np.tile(n, (33, 33, 1)), disc)
+    assert err.max() < 1e-3  # float32 rounding (measured 3e-4 deg, as without smoothing)
+
+    sc = sphere_scene(128)
+    foot = np.nanmean(sc.depth) / sc.camera.fx
+    rng = np.random.default_rng(5)
+    noisy = sc.depth + rng.normal(0, 0.25 * foot, sc.depth.shape).astype(np.float32)
+    smooth = lowpass_depth(noisy, sc.mask, LowpassConfig())
+    e = {
+        on: angular_error_deg(
+            estimate_normals(smooth, sc.mask, sc.camera, NormalConfig(smooth=on)).normals,
+            sc.normals,
+            sc.mask,
+        ).mean()
+        for on in (False, True)
+    }
+    assert e[True] < 0.95 * e[False]  # measured 1.67 -> 1.01 deg (cross)
 
 
 def test_plane_off_axis_needs_the_perspective_term():
@@ -116,12 +174,29 @@ def test_plane_off_axis_needs_the_perspective_term():
 def test_sphere_clean(sphere, method):
     nm = estimate_normals(sphere.depth, sphere.mask, sphere.camera, NormalConfig(method=method))
     err = angular_error_deg(nm.normals, sphere.normals, sphere.mask)
-    # measured means at 128x128: height 0.38, angle 0.30, cross 0.35, pca 0.29 deg (the
-    # silhouette ring, where the depth is steep, dominates); FALS 2.05 deg (its 5x5 window
-    # straddles the silhouette)
-    bound = 3.0 if method == "fals" else 0.6
-    assert err.mean() <= bound
+    # measured means at 128x128: height 0.30, angle 0.23, cross 0.29, pca 0.25 deg (the
+    # silhouette ring, where the depth is steep, dominates); FALS 0.48 deg
+    assert err.mean() <= 0.6
     assert np.all(nm.normals[~sphere.mask] == 0)
+
+
+@pytest.mark.parametrize("method", GRID_METHODS)
+def test_second_order_differences_at_the_silhouette(method):
+    """The outermost ring of a sphere 64 px across, where the depth turns steeply: the
+    chord to the inner neighbour is the slope half a pixel in, the second-order difference
+    is close to the slope at the pixel."""
+    from scipy import ndimage
+
+    sc = sphere_scene(64)
+    ring = (ndimage.distance_transform_edt(sc.mask) <= 1.0)[sc.mask]
+    err = {}
+    for order in (1, 2):
+        cfg = NormalConfig(method=method, edge_order=order)
+        nm = estimate_normals(sc.depth, sc.mask, sc.camera, cfg)
+        err[order] = angular_error_deg(nm.normals, sc.normals, sc.mask)[ring].mean()
+    # measured over the ring's 112 pixels: 6.0-6.4 deg with chords, 3.4-3.8 with order 2
+    assert err[2] < 0.7 * err[1]
+    assert err[2] < 4.5
 
 
 @pytest.mark.parametrize("method", ALL_METHODS)
@@ -129,7 +204,7 @@ def test_sphere_noisy_after_lowpass(sphere, noisy_sphere, method):
     nm = estimate_normals(noisy_sphere, sphere.mask, sphere.camera, NormalConfig(method=method))
     err = angular_error_deg(nm.normals, sphere.normals, sphere.mask)
     # the goal: <= 3 deg mean on the noisy case for the fast mode's method (cross; measured
-    # 2.4 deg, height and angle alike); FALS and PCA smooth over larger windows (measured 2.7, 1.5)
+    # 1.05 deg, height and angle alike); FALS and PCA fit larger windows (measured 0.90, 0.79)
     assert err.mean() <= 3.0
 
 
@@ -214,3 +289,24 @@ def test_nan_outside_mask_is_fine(sphere):
     a = estimate_normals(d, sphere.mask, sphere.camera).normals
     b = estimate_normals(sphere.depth, sphere.mask, sphere.camera).normals
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_humanoid_noisy_normals_within_the_goal():
+    """The issue's goal on the synthetic humanoid: <= 3 deg mean for the fast mode's
+    normals (the default low-pass, then cross) on the demo's first frame, from its exact
+    depth with Gaussian noise of a quarter footprint (the bench's noise model)."""
+    from datasets_synth.generate import virtual_ground_truth
+    from datasets_synth.recipe import load_recipe
+
+    cam, gt = virtual_ground_truth(load_recipe("demo"), 0)
+    mask = gt.mask & np.isfinite(gt.depth)
+    depth = np.where(mask, gt.depth, np.nan).astype(np.float32)
+    foot = float(np.nanmedian(depth)) / cam.fx
+    rng = np.random.default_rng(2)
+    noisy = (depth + rng.normal(0, 0.25 * foot, depth.shape)).astype(np.float32)
+    nm = estimate_normals(lowpass_depth(noisy, mask, LowpassConfig()), mask, cam)
+    err = angular_error_deg(nm.normals, gt.normal, mask)
+    # measured 2.84 deg (the worst of the bench's three frames; 4.3 deg with the earlier
+    # 5x5 low-pass of 3 cm range and first-order differences at the outline)
+    assert err.mean() <= 3.0
