@@ -147,7 +147,18 @@ def masked_median_at(depth, mask, where, radius, out):
                 out[i, j] = np.float32(0.5) * (buf[n // 2 - 1] + buf[n // 2])
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(inline="always", fastmath=_FM, cache=True)
+def _pair_term(depth, mask, ip, jp, im, jm, z0, ws, inv_r):
+    """The pair's weight and its weighted ``dz+ + dz-``; (0, 0) unless both pixels are inside."""
+    if not (mask[ip, jp] and mask[im, jm]):
+        return np.float32(0.0), np.float32(0.0)
+    dp = depth[ip, jp] - z0
+    dm = depth[im, jm] - z0
+    wt = ws * np.float32(math.exp(-(dp * dp + dm * dm) * inv_r))
+    return wt, wt * (dp + dm)
+
+
+@nb.njit(parallel=True, fastmath=_FM, cache=True)
 def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
     """Bilateral mean over pairs of opposite neighbours, both inside the mask.
 
@@ -155,7 +166,8 @@ def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
     j - dj) of the (2 radius + 1)^2 window whose two pixels lie in ``mask``, each pair
     weighted ``exp(-(di^2 + dj^2) / (2 sigma_space^2) - (dz+^2 + dz-^2) / (2 sigma_depth^2))``
     (dz: the two depths less the centre's). The pairs are point-symmetric, so a plane comes
-    out unchanged wherever the window is cut by the silhouette.
+    out unchanged wherever the window is cut by the silhouette. Float32 sums of the depth
+    differences (a few millimetres each: their rounding is far below the output's).
 
     Parameters
     ----------
@@ -165,30 +177,31 @@ def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
     out : (H, W) float32, written at the pixels of ``mask`` (the others are left untouched)
     """
     h, w = depth.shape
-    inv_s = 1.0 / (2.0 * sigma_space * sigma_space)
-    inv_r = 1.0 / (2.0 * sigma_depth * sigma_depth)
+    inv_r = np.float32(1.0 / (2.0 * sigma_depth * sigma_depth))
+    # the spatial weight of offset (di, dj), di >= 0
+    ws = np.empty((radius + 1, 2 * radius + 1), np.float32)
+    for di in range(radius + 1):
+        for dj in range(-radius, radius + 1):
+            ws[di, dj + radius] = math.exp(-(di * di + dj * dj) / (2.0 * sigma_space**2))
     for i in prange(h):
         for j in range(w):
             if not mask[i, j]:
                 continue
-            z0 = np.float64(depth[i, j])
-            num = 0.0  # sum of weight * (dz+ + dz-)
-            den = 1.0  # the centre's weight, then 2 weight a pair
+            z0 = depth[i, j]
+            num = np.float32(0.0)  # sum of weight * (dz+ + dz-)
+            den = np.float32(0.0)  # sum of the pairs' weights
+            inside = radius <= i < h - radius and radius <= j < w - radius
             for di in range(0, radius + 1):
                 for dj in range(-radius, radius + 1):
                     if di == 0 and dj <= 0:
                         continue  # each pair once
                     ip, jp, im, jm = i + di, j + dj, i - di, j - dj
-                    if ip >= h or im < 0 or jp < 0 or jp >= w or jm < 0 or jm >= w:
+                    if not inside and (ip >= h or im < 0 or jp < 0 or jp >= w or jm < 0 or jm >= w):
                         continue
-                    if not (mask[ip, jp] and mask[im, jm]):
-                        continue
-                    dp = np.float64(depth[ip, jp]) - z0
-                    dm = np.float64(depth[im, jm]) - z0
-                    wt = math.exp(-(di * di + dj * dj) * inv_s - (dp * dp + dm * dm) * inv_r)
-                    num += wt * (dp + dm)
-                    den += 2.0 * wt
-            out[i, j] = np.float32(z0 + num / den)
+                    wt, t = _pair_term(depth, mask, ip, jp, im, jm, z0, ws[di, dj + radius], inv_r)
+                    num += t
+                    den += wt
+            out[i, j] = z0 + num / (np.float32(1.0) + np.float32(2.0) * den)
 
 
 # ------------------------------------------------------------------------------------ normals
