@@ -190,6 +190,7 @@ def run(bench, quick: bool) -> None:
                 f"splat/normals_err_p90_deg_{method}_{case}", np.percentile(err, 90), "deg"
             )
     _humanoid_normals(bench, quick)
+    _normals_table(bench)
     paper = NormalConfig(method="height", combine="paper")
     err = angular_error_deg(estimate_normals(depth, mask, cam, paper).normals, gt_n, mask)
     bench.metric("splat/normals_err_mean_deg_height_paper_combine_clean", err.mean(), "deg")
@@ -351,6 +352,28 @@ def _humanoid_normals(bench, quick: bool) -> None:
             key = f"splat/humanoid_normals_err_{{}}_deg_{method}_{case}"
             bench.metric(key.format("mean"), err.mean(), "deg")
             bench.metric(key.format("p90"), np.percentile(err, 90), "deg")
+
+
+def _normals_table(bench) -> None:
+    """Print the normals' time and errors, a method a row (from the recorded figures)."""
+    r, m = bench.results, bench.metrics
+    bench.echo(
+        "normals, mean / p90 angular error (deg); noisy: after the default low-pass\n"
+        "  method   ms 512 | sphere clean  noisy | humanoid clean       noisy"
+    )
+    for method in ("height", "angle", "cross", "fals", "pca"):
+        key = f"splat/humanoid_normals_err_{{}}_deg_{method}_{{}}"
+        if key.format("mean", "clean") not in m:
+            continue  # (pca is left out of a quick run)
+        hum = [
+            f"{m[key.format('mean', c)]:5.2f} /{m[key.format('p90', c)]:5.2f}"
+            for c in ("clean", "noisy")
+        ]
+        sph = [m[f"splat/normals_err_mean_deg_{method}_{c}"] for c in ("clean", "noisy")]
+        ms = r[f"splat/normals_512_{method}"]["median_ms"]
+        bench.echo(
+            f"  {method:6s} {ms:8.2f} |       {sph[0]:5.2f}  {sph[1]:5.2f} |   {hum[0]}  {hum[1]}"
+        )
 
 
 def _panel_row(result, gt, seen):
