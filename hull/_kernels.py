@@ -1093,7 +1093,8 @@ def _push(Klo, Khi, nK, lo, hi):
 
 
 # ---------------------------------------------------------------------------- the hull
-@njit(cache=True, parallel=True, error_model="numpy")
+# (fused multiply-adds: 3-4 % of the view's time, the same float32 depths on the benchmarks)
+@njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract"})
 def ibvh_depth(
     H,
     W,
