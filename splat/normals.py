@@ -36,8 +36,8 @@ A one-sided chord is the slope half a pixel inward, and toward a silhouette a su
 turns fast: on a limb 14 px across, the chord of the outermost pixel is 8 deg flatter than
 its normal. Where the pixel beyond the neighbour continues the surface, the one-sided
 difference is of second order instead (``edge_order=2``, as ``numpy.gradient``'s),
-``1.5 (z - z1) - 0.5 (z1 - z2)``, which halves that error; the chord and this difference
-are both exact on a plane.
+``1.5 (z - z1) - 0.5 (z1 - z2)``, which takes off about 40 % of that error (a sphere's
+outermost ring: 6.0 -> 3.6 deg); the chord and this difference are both exact on a plane.
 """
 
 from __future__ import annotations
@@ -88,7 +88,9 @@ class NormalConfig:
         keep their noise.
     smooth_step : float
         Metres; a pair whose second difference ``|z_a + z_b - 2 z|`` exceeds it lies across
-        a depth edge and is left out. Default 0.01 (a plane passes at any slant).
+        a depth edge and is left out. Default 0.01: a step between a limb and the body is
+        centimetres, a surface's own second difference over one pixel (zero for a plane in
+        an orthographic view) millimetres or less except near grazing.
     window : int
         fals: window size, 3, 5 or 7 (default 5).
     knn : int
