@@ -240,8 +240,6 @@ def generate_frame(recipe: Recipe, frame_index: int, writer_or_root) -> dict[str
     def put_exr(rel, image):
         jobs.append(pool.submit(lambda: (rel, sink.write_file(rel, _exr_writer(image)))))
 
-    from .capture import ground_truth
-
     try:
         with _RENDER_LOCK:  # one pyrender context per process: one frame at a time
             s = setup(recipe)
@@ -262,8 +260,7 @@ def generate_frame(recipe: Recipe, frame_index: int, writer_or_root) -> dict[str
                 put_png(image_path(f, c), color)
                 put_png(mask_path(f, c), shot.mask.astype(np.uint8) * 255)
 
-            mask, _ = scene.mask(s.virtual)
-            gt = ground_truth(s.model, _tracer(s.model), poses, s.virtual, mask)
+            gt = _virtual_gt(s, scene, poses)
             put_exr(gt_path(f, "depth.exr"), gt.depth)
             put_exr(gt_path(f, "normal.exr"), gt.normal)
             put_exr(gt_path(f, "albedo.exr"), gt.albedo)
@@ -297,8 +294,6 @@ def virtual_ground_truth(recipe: Recipe, frame_index: int):
     gt : capture.GroundTruth
         Depth, normals, albedo and mask in that view.
     """
-    from .capture import ground_truth
-
     f = int(frame_index)
     if not 0 <= f < recipe.num_frames:
         raise ValueError(f"frame_index: expected 0..{recipe.num_frames - 1}, got {frame_index}")
@@ -307,8 +302,15 @@ def virtual_ground_truth(recipe: Recipe, frame_index: int):
         poses = s.model.poses(frame_time(recipe, f))
         scene = _scene_renderer(s.model)
         scene.set_poses(poses)
-        mask, _ = scene.mask(s.virtual)
-        return s.virtual, ground_truth(s.model, _tracer(s.model), poses, s.virtual, mask)
+        return s.virtual, _virtual_gt(s, scene, poses)
+
+
+def _virtual_gt(s: Setup, scene, poses):
+    """The virtual view's ground truth of the posed ``scene`` (under ``_RENDER_LOCK``)."""
+    from .capture import ground_truth
+
+    mask, _ = scene.mask(s.virtual)
+    return ground_truth(s.model, _tracer(s.model), poses, s.virtual, mask)
 
 
 def manifest(recipe: Recipe, s: Setup) -> dict:

@@ -55,6 +55,19 @@ def masked_bilateral_reference(depth, mask, radius, sigma_space, sigma_depth):
     return out
 
 
+def _symmetric_pairs(mask, i, j, radius):
+    """Every offset (di, dj) of the window about (i, j), with its pixel ``a`` and the mirror
+    pixel ``b``, where both lie in the image and in the mask (each pair met from both ends)."""
+    h, w = mask.shape
+    for di in range(-radius, radius + 1):
+        for dj in range(-radius, radius + 1):
+            if (di, dj) == (0, 0):
+                continue
+            a, b = (i + di, j + dj), (i - di, j - dj)
+            if all(0 <= p < h and 0 <= q < w and mask[p, q] for p, q in (a, b)):
+                yield di, dj, a, b
+
+
 def symmetric_bilateral_reference(depth, mask, radius, sigma_space, sigma_depth):
     """Twin of the ``symmetric`` low-pass: every point-symmetric pair of window pixels that
     are both in the mask, weighted by space and by both range terms, with the centre."""
@@ -66,21 +79,15 @@ def symmetric_bilateral_reference(depth, mask, radius, sigma_space, sigma_depth)
                 continue
             z0 = float(depth[i, j])
             num, den = z0, 1.0
-            for di in range(-radius, radius + 1):
-                for dj in range(-radius, radius + 1):
-                    if (di, dj) == (0, 0):
-                        continue
-                    a, b = (i + di, j + dj), (i - di, j - dj)
-                    if not all(0 <= p < h and 0 <= q < w and mask[p, q] for p, q in (a, b)):
-                        continue
-                    za, zb = float(depth[a]), float(depth[b])
-                    # each pair is met from either end, adding one of its two pixels each time
-                    wt = math.exp(
-                        -(di * di + dj * dj) / (2 * sigma_space**2)
-                        - ((za - z0) ** 2 + (zb - z0) ** 2) / (2 * sigma_depth**2)
-                    )
-                    num += wt * za
-                    den += wt
+            for di, dj, a, b in _symmetric_pairs(mask, i, j, radius):
+                za, zb = float(depth[a]), float(depth[b])
+                # each pair is met from either end, adding one of its two pixels each time
+                wt = math.exp(
+                    -(di * di + dj * dj) / (2 * sigma_space**2)
+                    - ((za - z0) ** 2 + (zb - z0) ** 2) / (2 * sigma_depth**2)
+                )
+                num += wt * za
+                den += wt
             out[i, j] = num / den
     return out
 
@@ -215,10 +222,14 @@ def normals_reference(
             # the second-order difference of one side: (1.5, -0.5) on the centre's chord to
             # neighbour 1 and on neighbour 1's chord to neighbour 2, if 2 continues the slope
             second = {}
+            sides = {
+                ("x", "left"): "l",
+                ("x", "right"): "r",
+                ("y", "left"): "u",
+                ("y", "right"): "d",
+            }
             for axis, mode, a in (("x", mx, ax), ("y", my, ay)):
-                side = {"x": {"left": "l", "right": "r"}, "y": {"left": "u", "right": "d"}}[
-                    axis
-                ].get(mode)
+                side = sides.get((axis, mode))
                 if edge_order != 2 or side is None or not nb[side + "2"][1]:
                     continue
                 z1, z2 = nb[side][0], nb[side + "2"][0]
@@ -276,15 +287,8 @@ def symmetric_normal_mean_reference(normals, depth, mask, step):
                 continue
             z0 = float(depth[i, j])
             acc = np.asarray(normals[i, j], np.float64).copy()
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    if (di, dj) == (0, 0):
-                        continue
-                    a, b = (i + di, j + dj), (i - di, j - dj)
-                    if not all(0 <= p < h and 0 <= q < w and mask[p, q] for p, q in (a, b)):
-                        continue
-                    if abs(float(depth[a]) + float(depth[b]) - 2 * z0) > step:
-                        continue
+            for di, dj, a, b in _symmetric_pairs(mask, i, j, 1):
+                if abs(float(depth[a]) + float(depth[b]) - 2 * z0) <= step:
                     acc += math.exp(-(di * di + dj * dj) / 2) * np.asarray(normals[a], np.float64)
             out[i, j] = acc / np.linalg.norm(acc)
     return out

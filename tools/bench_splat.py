@@ -165,8 +165,9 @@ def run(bench, quick: bool) -> None:
 
     # -------------------------------------------------------------------- low-pass
     for method in ("bilateral", "symmetric", "guided", "median"):
-        # (the median at radius 2, the largest cv2's float32 median takes)
-        cfg = LowpassConfig(method=method, radius=2 if method == "median" else 3)
+        cfg = LowpassConfig(method=method)
+        if method == "median":  # at radius 2, the largest cv2's float32 median takes
+            cfg = LowpassConfig(method=method, radius=2)
         _measure(
             bench, f"splat/lowpass_512_{method}", lambda c=cfg: lowpass_depth(noisy, mask, c), reps
         )
