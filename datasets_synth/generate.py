@@ -14,6 +14,7 @@ the virtual view; ``env/f.exr``; ``probe/f.exr`` and ``probe/f_preview.png``.
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -303,6 +304,35 @@ def virtual_ground_truth(recipe: Recipe, frame_index: int):
         scene = _scene_renderer(s.model)
         scene.set_poses(poses)
         return s.virtual, _virtual_gt(s, scene, poses)
+
+
+@contextmanager
+def posed_scene(recipe: Recipe, frame_index: int):
+    """The process's scene renderer of ``recipe``, posed for one frame.
+
+    For writers that render the capture cameras their own way (other cameras, other
+    formats; :mod:`datasets_synth.rigformat`). The render lock is held while the ``with``
+    block runs: render inside it, write files after it.
+
+    Parameters
+    ----------
+    recipe : Recipe
+    frame_index : int
+        0 .. num_frames - 1.
+
+    Yields
+    ------
+    capture.SceneRenderer
+        Posed for the frame; its ``capture`` and ``mask`` render any camera.
+    """
+    f = int(frame_index)
+    if not 0 <= f < recipe.num_frames:
+        raise ValueError(f"frame_index: expected 0..{recipe.num_frames - 1}, got {frame_index}")
+    with _RENDER_LOCK:
+        s = setup(recipe)
+        scene = _scene_renderer(s.model)
+        scene.set_poses(s.model.poses(frame_time(recipe, f)))
+        yield scene
 
 
 def _virtual_gt(s: Setup, scene, poses):

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import _kernels as K
 from .camera import Camera
+from .rig import DEFAULT_FAR_FACTOR, rig_bounds
 
 _OUTSIDE = ("unknown", "empty")
 
@@ -59,7 +60,10 @@ class HullConfig:
     bounds : ((xmin, xmax), (ymin, ymax), (zmin, zmax)) or None
         A world box known to hold the object; cut further by the silhouette cones. Default
         ``None``: the box is found from the cones of the silhouettes that lie wholly inside
-        their images (such a camera is taken to see all of the object).
+        their images (such a camera is taken to see all of the object). Where those cones
+        do not close (every view crops the object), the box of the space that ``min_views``
+        cameras see within ``rig_far_factor`` of the rig (:func:`hull.rig.rig_bounds`) is
+        used instead; a :class:`HullWarning` says so when even that does not exist.
     outside : {"unknown", "empty"}
         What a reference camera says about points outside its image or behind it. "unknown"
         (default): nothing, they are not carved. "empty": they are carved.
@@ -89,6 +93,10 @@ class HullConfig:
         all miss, and is traced otherwise (the outline and the depth edges). A demo view
         takes 30 % less time (one thread: 47 -> 33 ms); a hole or a sliver of the hull
         narrower than two pixels can be missed.
+    rig_far_factor : float
+        With automatic bounds from the rig: how far a camera sees the object, in units of
+        its distance to the point the rig looks at (default
+        :data:`hull.rig.DEFAULT_FAR_FACTOR`).
     ray_step_tolerance_px : float
         With ``ray_step=2``: how far apart, in pixel footprints (depth / focal length), the
         neighbours' depths may be for a pixel between them to be filled (default 8.0: on the
@@ -107,6 +115,7 @@ class HullConfig:
     bins_per_edge: float = 1.0
     ray_step: int = 1
     ray_step_tolerance_px: float = 8.0
+    rig_far_factor: float = DEFAULT_FAR_FACTOR
 
     def __post_init__(self):
         if self.outside not in _OUTSIDE:
@@ -131,6 +140,10 @@ class HullConfig:
                 raise ValueError(
                     f"bounds: expected ((xmin, xmax), (ymin, ymax), (zmin, zmax)) with min < max, got {self.bounds!r}"
                 )
+        if not (np.isfinite(self.rig_far_factor) and self.rig_far_factor > 0):
+            raise ValueError(
+                f"rig_far_factor: expected a positive number, got {self.rig_far_factor!r}"
+            )
         if not self.bounds_margin_px >= 0:
             raise ValueError(f"bounds_margin_px: expected >= 0, got {self.bounds_margin_px!r}")
         if not self.bins_per_edge > 0:
@@ -392,6 +405,29 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
     poly, box = (None, None)
     if not empty:
         poly, box = _bounding_polyhedron(cameras, extents, carve & nonempty, cfg)
+        rig_box = None
+        if poly is None and cfg.bounds is None:
+            # the cones do not close: bound the hull by the space the rig sees
+            rig_box = rig_bounds(cameras, cfg.min_views, cfg.rig_far_factor)
+            if rig_box is not None:
+                rig_box = rig_box.reshape(3, 2)
+                poly, box = _bounding_polyhedron(cameras, extents, carve & nonempty, cfg, rig_box)
+        if poly is not None and len(poly) and carve.any() and cfg.outside == "unknown":
+            if _cuts_a_silhouette(poly, cameras, slots, nonempty, cfg.bounds_margin_px + 2.0):
+                # a camera whose silhouette lies inside its image did not see all of the
+                # object (one of several objects left its view): none carves outside
+                carve[:] = False
+                if rig_box is None and cfg.bounds is None:
+                    rig_box = rig_bounds(cameras, cfg.min_views, cfg.rig_far_factor)
+                    rig_box = None if rig_box is None else rig_box.reshape(3, 2)
+                poly, box = _bounding_polyhedron(cameras, extents, carve, cfg, rig_box)
+        if poly is None and cfg.bounds is None:
+            warnings.warn(
+                f"cameras: the silhouettes leave their images and no space is seen by "
+                f"{cfg.min_views} cameras; the hull has no bounds (give HullConfig(bounds=...))",
+                HullWarning,
+                stacklevel=2,
+            )
         if poly is not None and len(poly) == 0:
             warnings.warn(
                 "masks: the silhouette cones have no common region; the hull is empty",
@@ -518,20 +554,22 @@ def _octagon_lines(extents: np.ndarray, margin: float) -> np.ndarray:
     return lines
 
 
-def _bounding_polyhedron(cameras, extents, use, cfg: HullConfig):
+def _bounding_polyhedron(cameras, extents, use, cfg: HullConfig, bounds=None):
     """Vertices and bounding box of a convex polyhedron holding the hull, or (None, None).
 
     Cut from the cones of the bounding octagons of the silhouettes of the cameras in ``use``
-    (those that carve outside their image), inside ``cfg.bounds`` when given.
+    (those that carve outside their image), inside ``bounds`` (default ``cfg.bounds``) when
+    given.
     """
+    bounds = cfg.bounds if bounds is None else bounds
     planes = []
     for i in np.flatnonzero(use):
         P = _projection(cameras[i])
         planes.extend(_octagon_lines(extents[i], cfg.bounds_margin_px) @ P)
         planes.append(P[2].copy())  # in front of the camera
     centres = np.array([_centre(c) for c in cameras])
-    if cfg.bounds is not None:
-        b = np.asarray(cfg.bounds, dtype=np.float64)
+    if bounds is not None:
+        b = np.asarray(bounds, dtype=np.float64)
         box0 = b.reshape(-1).copy()
         given = True
     else:
@@ -575,6 +613,44 @@ def _bounding_polyhedron(cameras, extents, use, cfg: HullConfig):
     box[0::2] = verts.min(axis=0) - 1e-9 * ext
     box[1::2] = verts.max(axis=0) + 1e-9 * ext
     return verts, box
+
+
+def _cuts_a_silhouette(poly, cameras, slots, nonempty, tol_px: float) -> bool:
+    """True where the polyhedron ``poly`` leaves out part of a silhouette: some camera sees
+    contour points (``slots``, centred image coordinates) more than ``tol_px`` outside the
+    polyhedron's outline in its image, so the cones that made it did not see all of the
+    object. More than 0.5 % of a contour's points must lie outside (a stray pixel of a
+    real mask does not count)."""
+    scale = float(np.ptp(poly, axis=0).max()) + 1e-12
+    for i in np.flatnonzero(nonempty):
+        P = _centred_projection(cameras[i])
+        h = poly @ P[:, :3].T + P[:, 3]
+        eps = 1e-6 * scale * float(np.linalg.norm(P[2, :3]))
+        front = h[:, 2] > eps
+        if not front.any():
+            continue
+        if not front.all():
+            # the part in front of the camera: the vertices there and the points where
+            # every segment to a vertex behind crosses z = eps (the cut's corners among them)
+            a, b = h[front][:, None, :], h[~front][None, :, :]
+            w = (eps - a[..., 2:]) / (b[..., 2:] - a[..., 2:])
+            h = np.concatenate([h[front], (a + w * (b - a)).reshape(-1, 3)])
+        corners = K.convex_hull_2d(np.ascontiguousarray(h[:, :2] / h[:, 2:]))
+        if len(corners) < 3:
+            continue
+        pts = np.asarray(slots[i]).reshape(-1, 2)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not len(pts):
+            continue
+        # counter-clockwise corners: (ey, -ex) is each edge's outward normal
+        edge = np.roll(corners, -1, axis=0) - corners
+        normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        dist = np.einsum("pk,ek->pe", pts, normal) - np.einsum("ek,ek->e", corners, normal)
+        outside = dist.max(axis=1) > tol_px
+        if outside.sum() > 0.005 * len(pts):
+            return True
+    return False
 
 
 # ------------------------------------------------------------------------- per view

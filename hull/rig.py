@@ -1,0 +1,129 @@
+"""What a capture rig's cameras say about the scene before any silhouette: where they look,
+which space enough of them see, which way is up and how large the rig is.
+
+Used where the silhouettes alone cannot bound the hull (every view crops the object), by
+the importers to find a capture's up axis and units, and by the command line to place a
+default virtual camera.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+
+import numpy as np
+
+from .camera import Camera
+
+#: How far a camera is taken to see the object, in units of its distance to the point the
+#: rig looks at (:func:`look_at_point`). 1.5: an object may reach half again as far as the
+#: rig's centre of attention, which holds for rigs around an object (domes, rings) and in
+#: front of one (arcs); beyond it lies the far wall of a dome, where only phantoms are.
+DEFAULT_FAR_FACTOR = 1.5
+
+
+def _arrays(cameras) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) centres and (N, 3, 3) rotations of any objects with K, R, t."""
+    R = np.array([np.asarray(c.R, np.float64) for c in cameras])
+    t = np.array([np.asarray(c.t, np.float64).reshape(3) for c in cameras])
+    return -np.einsum("nji,nj->ni", R, t), R
+
+
+def look_at_point(cameras: Sequence[Camera]) -> np.ndarray:
+    """(3,) float64 — the point nearest to every camera's optical axis (least squares).
+
+    With cameras whose axes are (nearly) parallel the system is singular: the mean of the
+    centres moved along the mean axis by the mean distance between the centres is
+    returned instead (a point in front of the rig).
+    """
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    centres, R = _arrays(cameras)
+    axes = R[:, 2]
+    for c, d in zip(centres, axes, strict=True):
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ c
+    if len(cameras) >= 2 and np.linalg.cond(A) < 1e8:
+        p = np.linalg.solve(A, b)
+        # the axes must meet in front of the cameras, not behind them
+        if np.mean(np.einsum("ij,ij->i", p - centres, axes)) > 0:
+            return p
+    mean_axis = axes.mean(axis=0)
+    n = np.linalg.norm(mean_axis)
+    mean_axis = mean_axis / n if n > 0 else axes[0]
+    spread = float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).mean())
+    return centres.mean(axis=0) + mean_axis * max(spread, 1.0)
+
+
+def image_down(cameras: Sequence[Camera]) -> np.ndarray:
+    """(3,) unit float64 — the mean of the cameras' image-down axes (+y of each camera) in
+    the world: the direction of gravity for a rig of upright cameras."""
+    d = _arrays(cameras)[1][:, 1].mean(axis=0)
+    n = np.linalg.norm(d)
+    return d / n if n > 0 else np.array([0.0, -1.0, 0.0])
+
+
+def _key(cameras) -> tuple:
+    return tuple(
+        tuple(np.asarray(getattr(c, a), np.float64).tobytes() for a in ("K", "R", "t"))
+        + (int(c.width), int(c.height))
+        for c in cameras
+    )
+
+
+def rig_bounds(
+    cameras: Sequence[Camera],
+    min_views: int = 2,
+    far_factor: float = DEFAULT_FAR_FACTOR,
+    samples: int = 64,
+) -> np.ndarray | None:
+    """(6,) float64 box (xmin, xmax, ymin, ymax, zmin, zmax) of the space that at least
+    ``min_views`` cameras see, each no farther than ``far_factor`` times its distance to
+    :func:`look_at_point`; None where no point is seen by so many.
+
+    The space is sampled on a ``samples``-cube grid around the look-at point (the box is
+    widened by one grid step each way, so it holds everything between the samples).
+    Results are cached per rig.
+    """
+    if not (np.isfinite(far_factor) and far_factor > 0):
+        raise ValueError(f"far_factor: expected a positive number, got {far_factor!r}")
+    return _rig_bounds(_key(cameras), tuple(cameras), int(min_views), float(far_factor), samples)
+
+
+@functools.lru_cache(maxsize=8)
+def _rig_bounds(_key_, cameras, min_views, far_factor, samples):
+    p = look_at_point(cameras)
+    centres, _ = _arrays(cameras)
+    far = far_factor * np.linalg.norm(centres - p, axis=1)
+    r = float(far.max())
+    lo, hi = p - r, p + r
+    axes = [np.linspace(lo[k], hi[k], samples) for k in range(3)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    count = np.zeros(len(X), np.int32)
+    for cam, f in zip(cameras, far, strict=True):
+        R = np.asarray(cam.R, np.float64)
+        xc = X @ R.T + np.asarray(cam.t, np.float64).reshape(3)
+        z = xc[:, 2]
+        front = (z > 0) & (z < f)
+        uv = xc[front] @ np.asarray(cam.K, np.float64).T
+        u = uv[:, 0] / uv[:, 2]
+        v = uv[:, 1] / uv[:, 2]
+        w, h = int(cam.width), int(cam.height)
+        seen = (u > -0.5) & (u < w - 0.5) & (v > -0.5) & (v < h - 0.5)
+        count[np.flatnonzero(front)[seen]] += 1
+    sel = X[count >= min_views]
+    if len(sel) == 0:
+        return None
+    step = (hi - lo) / (samples - 1)
+    box = np.empty(6)
+    box[0::2] = sel.min(axis=0) - step
+    box[1::2] = sel.max(axis=0) + step
+    box.setflags(write=False)
+    return box
+
+
+def rig_scale(cameras: Sequence[Camera]) -> float:
+    """Median distance from the cameras to :func:`look_at_point`, in the rig's units."""
+    p = look_at_point(cameras)
+    return float(np.median(np.linalg.norm(_arrays(cameras)[0] - p, axis=1)))
