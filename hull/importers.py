@@ -1,6 +1,16 @@
-"""Importers: real multi-view captures on disk -> a hullsplat data set (one frame).
+"""Importers: real multi-view captures on disk -> a hullsplat data set.
+
+Every import is written in metres with +Y up (:mod:`hull.world`: units and up axis given
+or found from the rig, the similarity recorded in ``dataset.json``), undistorted, with one
+silhouette per camera and frame.
 
 Formats (the ``fmt`` of :func:`import_dataset`, ``hullsplat import SRC --format FMT``):
+
+``d3dgs``
+    The Dynamic-3D-Gaussians layout, a capture over time: ``train_meta.json`` /
+    ``test_meta.json`` (``w``, ``h``; per time step and camera ``k``, ``w2c`` in OpenCV's
+    convention, ``fn``, ``cam_id``), ``ims/<cam>/<t>.jpg``, ``seg/<cam>/<t>.png`` (255 =
+    object). Cameras without ``seg/`` are left out. Cameras must not move.
 
 ``tum``
     The TUM/Bonn layout (Kolev and Cremers' bunny): ``calib/NAME.txt`` (a header line, then
@@ -33,7 +43,11 @@ Formats (the ``fmt`` of :func:`import_dataset`, ``hullsplat import SRC --format 
     or beside the calibration, masks in ``masks/`` or as ``NAME_mask.*`` (white = object).
     **Lens distortion is removed on import**: images (bilinear) and masks (nearest) are
     resampled to the pinhole camera with the same K, so the data set is pure pinhole. The
-    silhouette is made before undistortion, on the image as captured.
+    silhouette is made before undistortion, on the image as captured. A capture over
+    time: one folder per camera (named by it) holding one calibration file, its footage
+    ``video.*`` (anything PyAV decodes) or ``frames/`` (images), and optionally a plate
+    ``background.*`` (image, or video whose median is the plate). Files that hold no
+    calibration are skipped with a note.
 
 Every error is a :class:`ValueError` (a :class:`~hull.dataset.DatasetError` for files) with
 one line naming the file and what was wrong. The data set is written into a temporary folder
@@ -43,10 +57,12 @@ partial data set nor a damaged old one.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import secrets
 import shutil
+import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -56,7 +72,12 @@ import numpy as np
 
 from .camera import Camera
 from .dataset import MANIFEST, DatasetError, DatasetWriter, image_path, mask_path
-from .silhouettes import SilhouetteConfig, dark_backdrop_config, make_silhouette
+from .silhouettes import (
+    SilhouetteConfig,
+    SilhouetteWarning,
+    dark_backdrop_config,
+    make_silhouette,
+)
 from .transforms import transforms_dict
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pnm", ".bmp", ".tif", ".tiff")
@@ -95,6 +116,25 @@ class Capture:
     distortion : tuple[(K,) float64 array or None, ...] or None
         OpenCV distortion coefficients per camera (k1, k2, p1, p2[, k3...]); images and
         masks are undistorted to ``cameras`` on import. None when every camera is pinhole.
+    frame_images : tuple[tuple[Path, ...], ...] or None
+        A capture over time: per frame, the image of each camera (F x N); ``images`` is
+        then its first frame. None for a capture of one frame.
+    frame_masks : tuple[tuple[Path, ...], ...] or None
+        Per frame, the given silhouette of each camera (F x N), or None.
+    frame_numbers : tuple[int, ...] or None
+        The source's number of each frame (for messages and the manifest).
+    fps : float or None
+        The capture's frame rate where the source says it.
+    sequences : tuple[Path, ...] or None
+        Per camera, a video file or a folder of frames (:func:`hull.footage.open_sequence`)
+        holding the capture over time; ``images`` then names them too. None where the
+        frames are single image files.
+    plates : tuple[Path or None, ...] or None
+        Per camera, a background plate (an image, or a video whose median is the plate).
+    frame_range : range or None
+        With ``sequences``: the frames of each sequence to import.
+    notes : tuple[str, ...]
+        What the importer skipped and why (files that are no calibration ...).
     """
 
     format: str
@@ -105,6 +145,30 @@ class Capture:
     masks: tuple[Path, ...] | None
     silhouette: SilhouetteConfig
     distortion: tuple[np.ndarray | None, ...] | None = None
+    frame_images: tuple[tuple[Path, ...], ...] | None = None
+    frame_masks: tuple[tuple[Path, ...], ...] | None = None
+    frame_numbers: tuple[int, ...] | None = None
+    fps: float | None = None
+    sequences: tuple[Path, ...] | None = None
+    plates: tuple[Path | None, ...] | None = None
+    frame_range: range | None = None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def num_frames(self) -> int:
+        if self.frame_range is not None:
+            return len(self.frame_range)
+        return 1 if self.frame_images is None else len(self.frame_images)
+
+    def image(self, frame: int, cam: int) -> Path:
+        """The colour image of camera ``cam`` at ``frame`` (0 .. num_frames - 1)."""
+        return self.images[cam] if self.frame_images is None else self.frame_images[frame][cam]
+
+    def mask(self, frame: int, cam: int) -> Path | None:
+        """The given silhouette of camera ``cam`` at ``frame``, or None."""
+        if self.frame_masks is not None:
+            return self.frame_masks[frame][cam]
+        return None if self.masks is None else self.masks[cam]
 
     def __post_init__(self):
         n = len(self.cameras)
@@ -671,9 +735,141 @@ def _read_cv_file(path: Path) -> list[_CvCamera]:
         fs.release()
 
 
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
+
+
+def _media_in(folder: Path, stems: tuple[str, ...]) -> Path | None:
+    """The first video, image or frame folder in ``folder`` whose stem is one of ``stems``."""
+    for stem in stems:
+        for p in sorted(folder.glob(f"{stem}.*")):
+            if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES + IMAGE_SUFFIXES:
+                return p
+        if (folder / stem).is_dir():
+            return folder / stem
+    return None
+
+
+def _calibrations(files: list[Path]) -> tuple[list[_CvCamera], list[str]]:
+    """The cameras of every file that holds one; the others skipped with a note."""
+    cams, notes = [], []
+    for f in files:
+        try:
+            cams.extend(_read_cv_file(f))
+        except DatasetError as e:
+            notes.append(f"skipped {f.name}: no calibration ({str(e).removeprefix(f'{f}: ')})")
+    return cams, notes
+
+
+def _read_opencv_folders(source: Path, folders: list[Path]) -> Capture:
+    """One folder per camera (named by it): a calibration file, ``video.*`` (or any one
+    video, or a ``frames/`` folder of images) and optionally ``background.*``."""
+    names, cams, seqs, plates, notes = [], [], [], [], []
+    for folder in folders:
+        files = [
+            p
+            for p in sorted(folder.iterdir())
+            if p.is_file() and p.suffix.lower() in OPENCV_SUFFIXES and not p.name.startswith(".")
+        ]
+        found, skipped = _calibrations(files)
+        notes.extend(f"{folder.name}/: {n}" for n in skipped)
+        if len(found) != 1:
+            raise DatasetError(
+                f"{folder}: expected one camera calibration (*.xml, *.yml, *.yaml, *.json), "
+                f"found {len(found)}"
+            )
+        video = _media_in(folder, ("video", "frames", "images"))
+        if video is None:
+            vids = [
+                p
+                for p in sorted(folder.iterdir())
+                if p.is_file()
+                and p.suffix.lower() in VIDEO_SUFFIXES
+                and not p.stem.lower().startswith(("background", "plate"))
+            ]
+            if len(vids) != 1:
+                raise DatasetError(
+                    f"{folder}: expected the camera's footage as video.* (a video file), or "
+                    f"a frames/ folder of images; found {len(vids)} other videos"
+                )
+            video = vids[0]
+        names.append(folder.name)
+        cams.append(found[0])
+        seqs.append(video)
+        plates.append(_media_in(folder, ("background", "plate")))
+    return _cv_capture(source, names, cams, seqs, plates, notes)
+
+
+def _cv_capture(source, names, cams, seqs, plates, notes) -> Capture:
+    """A capture over time from OpenCV calibrations and per-camera footage."""
+    from .footage import open_sequence
+
+    sequences = [open_sequence(p) for p in seqs]
+    try:
+        frames = range(min(len(seq) for seq in sequences))  # checked on import
+        cameras, dists = [], []
+        for c, seq in zip(cams, sequences, strict=True):
+            w, h = seq.size
+            if c.size is not None and c.size != (w, h):
+                raise DatasetError(
+                    f"{seq.path}: frames are {w}x{h}, the calibration ({c.where}) says "
+                    f"{c.size[0]}x{c.size[1]}"
+                )
+            try:
+                cam = Camera(c.K, c.R, c.t, w, h)
+            except ValueError as e:
+                raise DatasetError(f"{c.where}: {e}") from None
+            cameras.append(_without_skew(cam, c.where))
+            dists.append(c.dist)
+        rates = {seq.fps for seq in sequences if seq.fps is not None}
+    finally:
+        for seq in sequences:
+            seq.close()
+    has_plates = any(p is not None for p in plates)
+    if has_plates and not all(p is not None for p in plates):
+        missing = names[next(i for i, p in enumerate(plates) if p is None)]
+        raise DatasetError(
+            f"{source}: background plates for some cameras but none for {missing!r} "
+            "(background.* in its folder)"
+        )
+    return Capture(
+        "opencv",
+        source,
+        tuple(names),
+        tuple(cameras),
+        tuple(Path(p) for p in seqs),
+        None,
+        SilhouetteConfig(method="background") if has_plates else SilhouetteConfig(method="mask"),
+        tuple(dists) if any(d is not None for d in dists) else None,
+        fps=float(rates.pop()) if rates else None,
+        sequences=tuple(Path(p) for p in seqs),
+        plates=tuple(plates) if has_plates else None,
+        frame_range=frames,
+        frame_numbers=tuple(frames),
+        notes=tuple(notes),
+    )
+
+
 def read_opencv(src) -> Capture:
     """OpenCV FileStorage calibration (module docstring); images undistorted on import."""
     source = Path(src)
+    if source.is_dir():
+        folders = [
+            p
+            for p in sorted(source.iterdir())
+            if p.is_dir()
+            and not p.name.startswith(".")
+            and any(q.suffix.lower() in OPENCV_SUFFIXES for q in p.iterdir() if q.is_file())
+        ]
+        if folders:
+            top = [
+                p
+                for p in sorted(source.iterdir())
+                if p.is_file() and p.suffix.lower() in OPENCV_SUFFIXES
+            ]
+            found, skipped = _calibrations(top)
+            if not found:  # one folder per camera; files beside them are no calibration
+                capture = _read_opencv_folders(source, folders)
+                return dataclasses.replace(capture, notes=(*skipped, *capture.notes))
     if source.is_file():
         files = [source]
         base = source.parent
@@ -689,9 +885,13 @@ def read_opencv(src) -> Capture:
             raise DatasetError(f"{calib_dir}: no calibration files (*.yml, *.yaml, *.xml, *.json)")
     else:
         raise DatasetError(f"{source}: no such file or folder")
-    cams: list[_CvCamera] = []
-    for f in files:
-        cams.extend(_read_cv_file(f))
+    cams, notes = _calibrations(files)
+    if not cams:
+        raise DatasetError(
+            f"{source}: no camera calibration found in {len(files)} file(s) ("
+            + "; ".join(notes)[:300]
+            + ")"
+        )
     image_dir = base / "images" if (base / "images").is_dir() else base
     by_stem = _files_by_stem(image_dir, IMAGE_SUFFIXES, "image")
     by_stem = {k: v for k, v in by_stem.items() if not k.endswith("_mask")}
@@ -759,6 +959,145 @@ def read_opencv(src) -> Capture:
         masks,
         SilhouetteConfig(method="mask"),
         tuple(dists) if any(d is not None for d in dists) else None,
+        notes=tuple(notes),
+    )
+
+
+# ---------------------------------------------------------------- Dynamic 3D Gaussians
+def _read_json(path: Path):
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from None
+
+
+def _meta_table(meta: dict, key: str, path: Path, frames: int, cams: int) -> list:
+    table = meta.get(key)
+    if (
+        not isinstance(table, list)
+        or len(table) != frames
+        or any(not isinstance(row, list) or len(row) != cams for row in table)
+    ):
+        raise DatasetError(
+            f"{path}: {key!r}: expected one list of {cams} entries per time step ({frames}), "
+            f"like 'fn'"
+        )
+    return table
+
+
+def read_d3dgs(src) -> Capture:
+    """The Dynamic-3D-Gaussians layout (``train_meta.json``, ``test_meta.json``, ``ims/``,
+    ``seg/``): a capture over time of static cameras.
+
+    The cameras are those of both meta files that have masks (``seg/<cam>/``): the others
+    have no silhouette to carve with. ``w2c`` is world-to-camera in OpenCV's convention.
+    """
+    source = _source_dir(src)
+    metas = [p for p in (source / "train_meta.json", source / "test_meta.json") if p.is_file()]
+    if not metas:
+        raise DatasetError(f"{source}: expected train_meta.json (Dynamic 3D Gaussians layout)")
+    per_cam: dict[int, dict] = {}
+    num_steps = None
+    for path in metas:
+        meta = _read_json(path)
+        if not isinstance(meta, dict) or not isinstance(meta.get("fn"), list) or not meta["fn"]:
+            raise DatasetError(f"{path}: expected an object with a non-empty 'fn' list")
+        fn = meta["fn"]
+        steps = len(fn)
+        if num_steps is not None and steps != num_steps:
+            raise DatasetError(f"{path}: {steps} time steps, but {metas[0].name} has {num_steps}")
+        num_steps = steps
+        if not isinstance(fn[0], list) or not fn[0]:
+            raise DatasetError(f"{path}: 'fn'[0]: expected a list of image paths")
+        ncam = len(fn[0])
+        tables = {k: _meta_table(meta, k, path, steps, ncam) for k in ("fn", "k", "w2c", "cam_id")}
+        try:
+            w, h = int(meta["w"]), int(meta["h"])
+        except (KeyError, TypeError, ValueError):
+            raise DatasetError(f"{path}: expected integer fields 'w' and 'h'") from None
+        for i in range(ncam):
+            cid = tables["cam_id"][0][i]
+            where = f"{path}: camera {cid}"
+            try:
+                K = np.array(tables["k"][0][i], np.float64).reshape(3, 3)
+                w2c = np.array(tables["w2c"][0][i], np.float64).reshape(4, 4)
+                Ks = np.array([tables["k"][t][i] for t in range(steps)], np.float64)
+                w2cs = np.array([tables["w2c"][t][i] for t in range(steps)], np.float64)
+            except (TypeError, ValueError):
+                raise DatasetError(f"{where}: 'k' / 'w2c' are not 3x3 / 4x4 matrices") from None
+            if not (np.allclose(Ks, K) and np.allclose(w2cs, w2c, atol=1e-9)):
+                raise DatasetError(
+                    f"{where}: the camera moves between time steps; hullsplat's data sets "
+                    "hold one rig for all frames"
+                )
+            if any(tables["cam_id"][t][i] != cid for t in range(steps)):
+                raise DatasetError(f"{where}: 'cam_id' changes between time steps")
+            R = _nearest_rotation(w2c[:3, :3], f"{where}: w2c")
+            try:
+                cam = Camera(K, R, w2c[:3, 3], w, h)
+            except ValueError as e:
+                raise DatasetError(f"{where}: {e}") from None
+            per_cam[int(cid)] = {
+                "camera": _without_skew(cam, where),
+                "images": [source / "ims" / tables["fn"][t][i] for t in range(steps)],
+            }
+    with_masks = sorted(c for c in per_cam if (source / "seg" / str(c)).is_dir())
+    if not with_masks:
+        raise DatasetError(
+            f"{source}: no camera has masks (seg/<cam>/); give silhouette settings to make them"
+        )
+    names = tuple(f"cam_{c:02d}" for c in with_masks)
+
+    def seg(path: Path) -> Path:
+        rel = path.relative_to(source / "ims")
+        stem = source / "seg" / rel.with_suffix("")
+        for suffix in (".png", ".jpg", ".jpeg"):
+            if stem.with_suffix(suffix).is_file():
+                return stem.with_suffix(suffix)
+        return stem.with_suffix(".png")  # missing: named when read
+
+    frame_images = tuple(
+        tuple(per_cam[c]["images"][t] for c in with_masks) for t in range(num_steps)
+    )
+    frame_masks = tuple(tuple(seg(p) for p in row) for row in frame_images)
+    return Capture(
+        "d3dgs",
+        source,
+        names,
+        tuple(per_cam[c]["camera"] for c in with_masks),
+        frame_images[0],
+        frame_masks[0],
+        SilhouetteConfig(method="mask"),
+        frame_images=frame_images,
+        frame_masks=frame_masks,
+        frame_numbers=tuple(range(num_steps)),
+    )
+
+
+def select_frames(capture: Capture, frames: range) -> Capture:
+    """The capture restricted to the frames ``frames`` (indices into its frames)."""
+    import dataclasses
+
+    if capture.sequences is not None:
+        return dataclasses.replace(capture, frame_range=frames, frame_numbers=tuple(frames))
+    if capture.frame_images is None:
+        if list(frames) != [0]:
+            raise ValueError(f"--frames: {capture.source} holds one frame, got {frames}")
+        return capture
+    numbers = capture.frame_numbers or tuple(range(capture.num_frames))
+    fi = tuple(capture.frame_images[f] for f in frames)
+    fm = None if capture.frame_masks is None else tuple(capture.frame_masks[f] for f in frames)
+    return dataclasses.replace(
+        capture,
+        images=fi[0],
+        masks=None if fm is None else fm[0],
+        frame_images=fi,
+        frame_masks=fm,
+        frame_numbers=tuple(numbers[f] for f in frames),
     )
 
 
@@ -768,6 +1107,7 @@ IMPORTERS: dict[str, Callable[[str | os.PathLike], Capture]] = {
     "middlebury": read_middlebury,
     "pmatrix": read_pmatrix,
     "opencv": read_opencv,
+    "d3dgs": read_d3dgs,
 }
 
 
@@ -812,40 +1152,80 @@ def _undistort_maps(camera: Camera, dist: np.ndarray):
     )
 
 
-def _write_view(writer: DatasetWriter, capture: Capture, cfg: SilhouetteConfig, c: int) -> None:
+def _write_frame(
+    writer: DatasetWriter,
+    capture: Capture,
+    cfg: SilhouetteConfig,
+    f: int,
+    c: int,
+    img: np.ndarray,
+    mask: np.ndarray | None,
+    plate: np.ndarray | None,
+    maps: dict,
+    where: Path | str,
+) -> float:
+    """Write frame ``f`` of camera ``c``: the silhouette made (on the image as captured),
+    both undistorted through ``maps[c]`` where the camera has distortion. Returns the
+    share of the image the silhouette covers."""
     import cv2
 
     cam = capture.cameras[c]
-    img = read_image(capture.images[c])
     if img.shape[:2] != cam.shape:
         raise DatasetError(
-            f"{capture.images[c]}: image is {img.shape[1]}x{img.shape[0]}, "
-            f"expected {cam.width}x{cam.height}"
+            f"{where}: image is {img.shape[1]}x{img.shape[0]}, expected {cam.width}x{cam.height}"
         )
-    mask = None
-    if capture.masks is not None:
-        mask = read_image(capture.masks[c], grey=True)
-        if mask.shape != img.shape[:2]:
-            raise DatasetError(
-                f"{capture.masks[c]}: mask is {mask.shape[1]}x{mask.shape[0]}, "
-                f"expected {img.shape[1]}x{img.shape[0]} like its image"
-            )
     if cfg.method == "mask" and mask is None:
+        raise DatasetError(f"{where}: no mask for this image, and the silhouette method is 'mask'")
+    if cfg.method == "background" and plate is None:
         raise DatasetError(
-            f"{capture.images[c]}: no mask for this image, and the silhouette method is 'mask'"
+            f"{where}: the silhouette method is 'background' but the camera has no background "
+            "plate (--background FOLDER, or background.* beside its footage)"
         )
     try:
-        sil = make_silhouette(cfg, image=img, mask=mask)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SilhouetteWarning)  # checked per camera after
+            sil = make_silhouette(cfg, image=img, mask=mask, background=plate, name=str(where))
     except ValueError as e:
-        raise DatasetError(f"{capture.images[c]}: {e}") from None
+        raise DatasetError(f"{where}: {e}") from None
     sil = sil.astype(np.uint8) * np.uint8(255)
-    dist = None if capture.distortion is None else capture.distortion[c]
-    if dist is not None:
-        mx, my = _undistort_maps(cam, dist)
+    if c in maps:
+        mx, my = maps[c]
         img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         sil = cv2.remap(sil, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
-    writer.write_png(image_path(0, c), img)
-    writer.write_png(mask_path(0, c), sil)
+    writer.write_png(image_path(f, c), img)
+    writer.write_png(mask_path(f, c), sil)
+    return float(np.count_nonzero(sil)) / sil.size
+
+
+def _write_view(writer, capture: Capture, cfg, f: int, c: int, maps: dict, plates) -> float:
+    """Frame ``f`` of camera ``c`` from its image file (and mask file)."""
+    image_file = capture.image(f, c)
+    img = read_image(image_file)
+    mask = None
+    mask_file = capture.mask(f, c)
+    if mask_file is not None:
+        mask = read_image(mask_file, grey=True)
+        if mask.shape != img.shape[:2]:
+            raise DatasetError(
+                f"{mask_file}: mask is {mask.shape[1]}x{mask.shape[0]}, "
+                f"expected {img.shape[1]}x{img.shape[0]} like its image"
+            )
+    plate = None if plates is None else plates[c]
+    return _write_frame(writer, capture, cfg, f, c, img, mask, plate, maps, image_file)
+
+
+def _write_sequence(writer, capture: Capture, cfg, c: int, maps: dict, plates, tick) -> list:
+    """Every chosen frame of camera ``c``'s footage, decoded once front to back."""
+    from .footage import open_sequence
+
+    shares = []
+    plate = None if plates is None else plates[c]
+    with open_sequence(capture.sequences[c]) as seq:
+        for k, (i, img) in enumerate(seq.frames(capture.frame_range)):
+            where = f"{seq.path}: frame {i}"
+            shares.append(_write_frame(writer, capture, cfg, k, c, img, None, plate, maps, where))
+            tick()
+    return shares
 
 
 def _make_temp_folder(out: Path) -> tuple[Path, Path | None]:
@@ -898,32 +1278,62 @@ def import_dataset(
     out: str | os.PathLike,
     *,
     overwrite: bool = False,
-    silhouette: SilhouetteConfig | None = None,
+    silhouette: SilhouetteConfig | dict | None = None,
     workers: int | None = None,
+    frames: str | range | None = None,
+    units: str | float = "auto",
+    up: str = "auto",
+    fps: float | None = None,
+    progress: bool = False,
+    report: Callable[[str], None] | None = None,
+    background: str | os.PathLike | None = None,
+    strict: bool = False,
 ) -> Path:
-    """Import a real capture as a hullsplat data set of one frame (frame 0).
+    """Import a real capture as a hullsplat data set, in metres with +Y up.
 
-    Writes ``frames/000000/cam_XX.png`` (8-bit sRGB RGB, undistorted when the calibration
+    Writes ``frames/NNNNNN/cam_XX.png`` (8-bit sRGB RGB, undistorted when the calibration
     has distortion), ``cam_XX_mask.png`` (0/255, 255 = object), ``transforms.json`` and, last,
-    ``dataset.json`` with the counts, the image size, the source (format and folder name,
-    never an absolute path) and the silhouette settings.
+    ``dataset.json`` with the counts, the image size, the frame rate, the source (format and
+    folder name, never an absolute path), the silhouette settings and the world transform
+    applied (:class:`hull.world.WorldTransform`).
 
     Parameters
     ----------
     src : path
         Source folder (or file: a ``*_par.txt``, an OpenCV calibration file).
     fmt : str
-        ``"tum"``, ``"middlebury"``, ``"pmatrix"`` or ``"opencv"`` (module docstring).
+        A key of :data:`IMPORTERS` (module docstring).
     out : path
         The data-set folder to create. One holding a data set is replaced only with
         ``overwrite``; a folder holding other files is never written into.
     overwrite : bool
         Replace a data set already at ``out``.
-    silhouette : SilhouetteConfig, optional
-        Overrides the format's default (given masks for ``tum``, ``pmatrix`` and
-        ``opencv``; :func:`~hull.silhouettes.dark_backdrop_config` for ``middlebury``).
+    silhouette : SilhouetteConfig, dict or callable, optional
+        A whole config, or settings (``{"threshold": 0.1}``, or a function of the default
+        config returning the config) applied over the format's own default (given masks for most formats; a dark-backdrop threshold for
+        ``middlebury``, whose masks are inverted for ``tum``).
     workers : int, optional
         Threads decoding and encoding images (default: the CPU count, at most 4).
+    frames : str or range, optional
+        ``START:STOP:STEP`` of the source's frames (default: all).
+    units : {"auto", "m", "cm", "mm"} or float
+        The calibration's unit (:func:`hull.world.find_world`).
+    up : {"auto", "+x", "-x", "+y", "-y", "+z", "-z"}
+        The calibration's up axis.
+    fps : float, optional
+        The frame rate, where the source does not say it (default 30).
+    progress : bool
+        A progress bar on stderr.
+    report : callable, optional
+        Called with one-line notes (the world found, skipped files); default: none.
+    background : path, optional
+        A folder of background plates, ``NAME.*`` per camera (an image, or a video whose
+        per-pixel median is the plate); silhouettes are then made by background
+        subtraction unless ``silhouette`` says otherwise. Plates beside per-camera footage
+        (``background.*``) are found without it.
+    strict : bool
+        A silhouette covering more than 60 % or less than 0.05 % of its image is an error
+        rather than a :class:`~hull.silhouettes.SilhouetteWarning`.
 
     Returns
     -------
@@ -938,15 +1348,36 @@ def import_dataset(
         size differs from its image, counts of images and calibrations that differ, an
         output that may not be written. Nothing is left at ``out`` on error.
     """
+    from .world import find_world
+
     if not isinstance(fmt, str) or fmt not in IMPORTERS:
         raise ValueError(f"format: expected one of {', '.join(IMPORTERS)}, got {fmt!r}")
-    if silhouette is not None and not isinstance(silhouette, SilhouetteConfig):
-        raise TypeError(f"silhouette: expected a SilhouetteConfig, got {type(silhouette).__name__}")
+    if silhouette is not None and not (
+        isinstance(silhouette, SilhouetteConfig | dict) or callable(silhouette)
+    ):
+        raise TypeError(
+            f"silhouette: expected a SilhouetteConfig or a dict, got {type(silhouette).__name__}"
+        )
+    if fps is not None and not (
+        isinstance(fps, int | float) and not isinstance(fps, bool) and np.isfinite(fps) and fps > 0
+    ):
+        raise ValueError(f"--fps: expected a positive frame rate, got {fps!r}")
+    note = report or (lambda line: None)
     given_out = Path(out)
     out = given_out.absolute()
     _check_output(out, overwrite)
     capture = read_capture(src, fmt)
-    cfg = silhouette if silhouette is not None else capture.silhouette
+    if frames is not None:
+        from .footage import parse_frame_range
+
+        chosen = (
+            frames if isinstance(frames, range) else parse_frame_range(frames, capture.num_frames)
+        )
+        capture = select_frames(capture, chosen)
+    default = capture.silhouette
+    if background is not None and default.method == "mask" and capture.masks is None:
+        default = SilhouetteConfig(method="background")
+    cfg = _silhouette_config(default, silhouette)
     sizes = {c.shape for c in capture.cameras}
     if len(sizes) > 1:
         first = capture.cameras[0]
@@ -956,57 +1387,105 @@ def import_dataset(
             f"{capture.cameras[odd].height}, expected {first.width}x{first.height} like "
             f"{capture.images[0].name} (one image size per data set)"
         )
-    if cfg.method == "mask" and capture.masks is None:
+    if cfg.method == "mask" and capture.masks is None and capture.frame_masks is None:
         raise DatasetError(
             f"{capture.source}: no masks found (for {fmt}: "
             + (
                 "masks/NAME.* or NAME_mask.*"
                 if fmt in ("pmatrix", "opencv")
+                else "seg/<cam>/"
+                if fmt == "d3dgs"
                 else "silhouettes/NAME.*"
             )
             + "); give silhouette settings to make them from the images"
         )
+    for line in capture.notes:
+        note(line)
+    if capture.sequences is not None:
+        from .footage import check_sequences, open_sequence
+
+        seqs = [open_sequence(p) for p in capture.sequences]
+        try:
+            check_sequences(seqs, list(capture.names), capture.frame_range if frames else None)
+        finally:
+            for seq in seqs:
+                seq.close()
+    plates = _plates(capture, background, cfg)
+    world = find_world(capture.cameras, units, up)
+    note(world.summary())
+    cameras = [world.apply(c) for c in capture.cameras]
+    rate = capture.fps if capture.fps is not None else (fps if fps is not None else 30.0)
 
     tmp, created = _make_temp_folder(out)
     try:
         writer = DatasetWriter(tmp)
-        n = len(capture.cameras)
-        threads = workers if workers is not None else min(4, os.cpu_count() or 1)
-        if threads > 1:
-            with ThreadPoolExecutor(max_workers=threads) as pool:
-                for _ in pool.map(lambda c: _write_view(writer, capture, cfg, c), range(n)):
-                    pass
-        else:
-            for c in range(n):
-                _write_view(writer, capture, cfg, c)
-        writer.write_json(
-            "transforms.json", transforms_dict(list(capture.cameras), 1, image_path, mask_path)
-        )
-        root = capture.source if capture.source.is_dir() else capture.source.parent
-        source = {
-            "format": fmt,
-            "path": root.resolve().name,
-            "views": [
-                {
-                    "name": capture.names[c],
-                    "image": _rel(capture.images[c], root),
-                    **({"mask": _rel(capture.masks[c], root)} if capture.masks else {}),
-                }
-                for c in range(n)
-            ],
+        n, nf = len(cameras), capture.num_frames
+        maps = {
+            c: _undistort_maps(capture.cameras[c], d)
+            for c, d in enumerate(capture.distortion or ())
+            if d is not None
         }
+        threads = workers if workers is not None else min(4, os.cpu_count() or 1)
+        bar = None
+        if progress and nf * n > 1:
+            from tqdm import tqdm
+
+            bar = tqdm(total=nf * n, desc="importing images", unit="image", leave=False)
+
+        def tick():
+            if bar is not None:
+                bar.update(1)
+
+        def write(job):
+            share = _write_view(writer, capture, cfg, *job, maps, plates)
+            tick()
+            return share
+
+        def write_camera(c):
+            return _write_sequence(writer, capture, cfg, c, maps, plates, tick)
+
+        try:
+            with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+                if capture.sequences is not None:
+                    shares = np.array(list(pool.map(write_camera, range(n)))).T
+                else:
+                    jobs = [(f, c) for f in range(nf) for c in range(n)]
+                    shares = list(pool.map(write, jobs))
+        finally:
+            if bar is not None:
+                bar.close()
+        coverage = np.array(shares).reshape(nf, n)
+        _check_coverage(coverage, capture.names, strict, note)
+        writer.write_json("transforms.json", transforms_dict(cameras, nf, image_path, mask_path))
+        root = capture.source if capture.source.is_dir() else capture.source.parent
+        views = []
+        for c in range(n):
+            view = {"name": capture.names[c], "image": _rel(capture.image(0, c), root)}
+            if capture.mask(0, c) is not None:
+                view["mask"] = _rel(capture.mask(0, c), root)
+            views.append(view)
+        source = {"format": fmt, "path": root.resolve().name, "views": views}
+        if capture.frame_numbers is not None:
+            source["frames"] = list(capture.frame_numbers)
         if capture.source.is_file():
             source["file"] = capture.source.name
-        first = capture.cameras[0]
+        first = cameras[0]
         writer.finalize(
             {
                 "num_cameras": n,
-                "num_frames": 1,
+                "num_frames": nf,
+                "fps": float(rate),
                 "width": first.width,
                 "height": first.height,
                 "source": source,
                 "silhouette": cfg.to_dict(),
                 "undistorted": capture.distortion is not None,
+                "world": world.to_dict(),
+                "mask_coverage": {
+                    "min": float(coverage.min()),
+                    "max": float(coverage.max()),
+                    "per_camera_mean": [float(v) for v in coverage.mean(axis=0)],
+                },
             }
         )
         _swap_into_place(tmp, out)
@@ -1014,3 +1493,80 @@ def import_dataset(
         shutil.rmtree(created if created is not None else tmp, ignore_errors=True)
         raise
     return given_out
+
+
+def _plates(capture: Capture, background, cfg: SilhouetteConfig):
+    """Per camera the background plate as (H, W, 3) uint8 RGB, or None where the
+    silhouettes are not made by background subtraction."""
+    from .footage import median_plate
+
+    if cfg.method != "background":
+        return None
+    if background is not None:
+        folder = Path(background)
+        if not folder.is_dir():
+            raise DatasetError(f"--background: {folder}: expected a folder of plates (NAME.*)")
+        paths = []
+        for name in capture.names:
+            found = _media_in(folder, (name,))
+            if found is None:
+                raise DatasetError(
+                    f"--background: {folder}: no plate for camera {name!r} (expected {name}.*)"
+                )
+            paths.append(found)
+    elif capture.plates is not None:
+        paths = list(capture.plates)
+    else:
+        raise DatasetError(
+            f"{capture.source}: the silhouette method is 'background' but no plates were "
+            "given (--background FOLDER)"
+        )
+    plates = []
+    for name, cam, path in zip(capture.names, capture.cameras, paths, strict=True):
+        plate = median_plate(path)
+        if plate.shape[:2] != cam.shape:
+            raise DatasetError(
+                f"{path}: plate is {plate.shape[1]}x{plate.shape[0]}, expected "
+                f"{cam.width}x{cam.height} like camera {name!r}'s footage"
+            )
+        plates.append(plate)
+    return plates
+
+
+def _check_coverage(coverage: np.ndarray, names, strict: bool, note) -> None:
+    """Warn (raise with ``strict``) for each camera whose silhouettes cover more than
+    60 % or less than 0.05 % of the image in some frame: a mask inverted, keyed on the
+    wrong colour, or a camera that sees nothing of the object."""
+    for c, name in enumerate(names):
+        hi, lo = float(coverage[:, c].max()), float(coverage[:, c].min())
+        what = None
+        if hi > 0.60:
+            what = f"covers up to {hi:.1%} of the image (inverted? wrong key colour?)"
+        elif lo < 0.0005:
+            what = f"covers as little as {lo:.3%} of the image (object out of view? plate wrong?)"
+        if what is not None:
+            line = f"camera {name!r}: its silhouette {what}"
+            if strict:
+                raise DatasetError(f"{line} (--strict)")
+            warnings.warn(line, SilhouetteWarning, stacklevel=3)
+
+
+def _silhouette_config(default: SilhouetteConfig, given) -> SilhouetteConfig:
+    """The format's silhouette config with ``given`` applied: a whole config replaces it,
+    a dict of settings changes it (so ``threshold=`` on a ``tum`` import keeps its
+    inverted masks)."""
+    import dataclasses
+
+    if given is None:
+        return default
+    if isinstance(given, SilhouetteConfig):
+        return given
+    if callable(given):
+        return given(default)
+    names = {f.name for f in dataclasses.fields(SilhouetteConfig)}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise ValueError(
+            f"--silhouette: unknown setting {unknown[0]!r}; expected one of {', '.join(sorted(names))}"
+        )
+    return dataclasses.replace(default, **given)

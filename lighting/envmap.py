@@ -8,6 +8,7 @@ integers (texel ``(i, j)`` covers ``[j, j+1) x [i, i+1)``, so its centre is at `
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,6 +140,29 @@ class EnvironmentMap:
         # Sample the source at the direction rotated back.
         rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
         return EnvironmentMap(self.lookup(d @ rot.T))
+
+    def turned_y(self, angle_rad: float) -> EnvironmentMap:
+        """The map turned about +Y by ``angle_rad``, right-handed: as :meth:`rotated_y`, by
+        shifting whole columns.
+
+        A turn about +Y moves every texel along its row only, by ``angle / 2 pi x W``
+        columns: a whole number of columns is an exact, lossless shift (``np.roll``),
+        anything else is linear interpolation between the two nearest shifts (what the
+        bilinear lookup of :meth:`rotated_y` gives too, up to rounding). Positive angles
+        are counter-clockwise seen from above (+Y): a light at longitude phi moves to
+        phi - angle. About 0.6 ms for a 512 x 1024 map (:meth:`rotated_y`: ~180 ms).
+        """
+        angle = float(angle_rad)
+        if not np.isfinite(angle):
+            raise ValueError(f"angle_rad: expected a finite angle, got {angle_rad!r}")
+        shift = (angle / (2 * np.pi) * self.width) % self.width  # new[:, j] = old[:, j + shift]
+        whole = int(np.floor(shift))
+        frac = shift - whole
+        if abs(frac - round(frac)) < 1e-9:  # a whole number of columns (to rounding)
+            return EnvironmentMap(np.roll(self.data, -(whole + round(frac)), axis=1))
+        lo = np.roll(self.data, -whole, axis=1)
+        hi = np.roll(self.data, -whole - 1, axis=1)
+        return EnvironmentMap(lo * np.float32(1 - frac) + hi * np.float32(frac))
 
     def rotated(self, rotation: np.ndarray) -> EnvironmentMap:
         """The environment turned by the rotation matrix ``rotation`` (bilinear resampling).
@@ -391,6 +415,176 @@ def _check_image(image, name: str, *, square: bool = False) -> np.ndarray:
     return check_radiance(arr, name)
 
 
+MAP_FORMATS = ("latlong", "angular", "mirrorball")
+
+
+def map_format(width: int, height: int) -> str | None:
+    """The map format an image's shape says: ``"latlong"`` for 2:1 (W = 2 H), ``"angular"``
+    for a square (Debevec's light-probe format), None for any other shape."""
+    if width == 2 * height:
+        return "latlong"
+    if width == height:
+        return "angular"
+    return None
+
+
+def environment_from_image(
+    image: np.ndarray, format: str, *, height: int | None = None, name: str = "image"
+) -> EnvironmentMap:
+    """An environment image in ``format`` as a lat-long map.
+
+    Parameters
+    ----------
+    image : (h, w, 3) float32
+        Linear RGB radiance: a lat-long map (w = 2 h), or a square angular / mirror-ball map.
+    format : {"latlong", "angular", "mirrorball"}
+    height : int, optional
+        Output height (default: the image's height for lat-long, half its size for others).
+    name : str
+        What to call the image in error messages (e.g. its file).
+
+    Raises
+    ------
+    ValueError
+        The shape does not fit the format, an unknown format, or NaN / Inf / negative values
+        (naming ``name``).
+    """
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"{name}: expected an RGB image, got shape {img.shape}")
+    img = check_radiance(img, name)
+    h, w = img.shape[:2]
+    if format == "latlong":
+        if w != 2 * h:
+            raise ValueError(f"{name}: expected a lat-long map of shape (H, 2H), got {w}x{h}")
+        env = EnvironmentMap(img)
+        return env.downsampled(height) if height is not None and height != h else env
+    if format in ("angular", "mirrorball"):
+        if w != h:
+            raise ValueError(f"{name}: expected a square {format} map, got {w}x{h}")
+        conv = angular_to_latlong if format == "angular" else mirrorball_to_latlong
+        return conv(img, height or h // 2)
+    raise ValueError(
+        f"format: expected 'auto', 'latlong', 'angular' or 'mirrorball', got {format!r}"
+    )
+
+
+@contextlib.contextmanager
+def _quiet_cv2():
+    """OpenCV's own log (it prints a decoder's errors on stderr) silenced for a while."""
+    import cv2
+
+    log = getattr(getattr(cv2, "utils", None), "logging", None)
+    if log is None:
+        yield
+        return
+    level = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        log.setLogLevel(level)
+
+
+@contextlib.contextmanager
+def _stderr_kept():
+    """What C code writes on file descriptor 2 meanwhile, kept instead of shown.
+
+    Yields a function that returns the first line kept (read it inside the block).
+    Written out again on the way out when the block ends without an error.
+    """
+    import os
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+
+        def said() -> str:
+            tmp.seek(0)
+            lines = tmp.read().decode(errors="replace").strip().splitlines()
+            return lines[0].strip() if lines else ""
+
+        ok = False
+        try:
+            yield said
+            ok = True
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if ok:
+                tmp.seek(0)
+                text = tmp.read()
+                if text:
+                    os.write(2, text)
+
+
+def read_map_image(path) -> tuple[np.ndarray, bool]:
+    """Read an environment image file as linear RGB.
+
+    HDR files (``.hdr``, ``.pic``, ``.exr``) are read as they are; other images (8- or
+    16-bit PNG, JPEG, TIFF ...) are decoded from sRGB to linear (a float TIFF is taken as
+    linear already), grey ones made RGB, alpha dropped.
+
+    Parameters
+    ----------
+    path : path
+
+    Returns
+    -------
+    image : (h, w, 3) float32
+        Linear RGB.
+    clipped : bool
+        True for an 8- or 16-bit file: its highlights (the sun, lamps) are clipped at
+        white, so its light is dimmer than the scene's was.
+
+    Raises
+    ------
+    ValueError
+        The file is missing or not a readable image (naming it).
+    """
+    from pathlib import Path
+
+    from .hdr_io import read_hdr
+
+    path = Path(path)
+    if path.suffix.lower() in (".hdr", ".pic", ".exr"):
+        # A corrupt file gives one error naming it: not also the decoders' own lines on
+        # stderr (OpenCV's log; OpenEXR's C library prints its errors there itself).
+        with _quiet_cv2(), _stderr_kept() as said:
+            try:
+                return read_hdr(path), False
+            except ValueError as e:
+                if str(path) in str(e):
+                    raise
+                detail = "; ".join(x for x in (str(e), said()) if x)
+                raise ValueError(f"{path}: not a readable HDR image ({detail})") from None
+    import cv2
+
+    if not path.is_file():
+        raise ValueError(f"{path}: file not found")
+    with _quiet_cv2():
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None or raw.ndim not in (2, 3) or raw.size == 0:
+        raise ValueError(f"{path}: not a readable image")
+    if raw.ndim == 2:
+        raw = raw[..., None].repeat(3, axis=2)
+    raw = np.ascontiguousarray(raw[..., 2::-1] if raw.shape[2] >= 3 else raw[..., :1].repeat(3, 2))
+    if raw.dtype == np.uint8:
+        from .mirrorball import srgb8_to_linear_lut
+
+        return srgb8_to_linear_lut()[raw], True
+    if raw.dtype == np.uint16:
+        c = raw.astype(np.float32) / np.float32(65535)
+        linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+        return linear.astype(np.float32), True
+    if np.issubdtype(raw.dtype, np.floating):
+        return raw.astype(np.float32), False
+    raise ValueError(f"{path}: expected an 8-bit, 16-bit or float image, got {raw.dtype}")
+
+
 def load_environment(
     path,
     *,
@@ -405,7 +599,7 @@ def load_environment(
     path : path
     format : {"auto", "latlong", "angular", "mirrorball"}
         ``auto``: a 2:1 image is lat-long, a square one an angular map (Debevec's probe
-        format); other shapes are an error.
+        format); other shapes are an error (:func:`map_format`).
     height : int, optional
         Output height (default: the file's height for lat-long, half the size for others).
     rotation : (3, 3) float, optional
@@ -425,27 +619,10 @@ def load_environment(
     img = check_radiance(img, str(path))
     h, w = img.shape[:2]
     if format == "auto":
-        if w == 2 * h:
-            format = "latlong"
-        elif w == h:
-            format = "angular"
-        else:
+        format = map_format(w, h)
+        if format is None:
             raise ValueError(
                 f"{path}: expected a 2:1 lat-long or a square angular map, got {w}x{h}; pass format="
             )
-    if format == "latlong":
-        if w != 2 * h:
-            raise ValueError(f"{path}: expected a lat-long map of shape (H, 2H), got {w}x{h}")
-        env = EnvironmentMap(img)
-        if height is not None and height != h:
-            env = env.downsampled(height)
-    elif format in ("angular", "mirrorball"):
-        if w != h:
-            raise ValueError(f"{path}: expected a square {format} map, got {w}x{h}")
-        conv = angular_to_latlong if format == "angular" else mirrorball_to_latlong
-        env = conv(img, height or h // 2)
-    else:
-        raise ValueError(
-            f"format: expected 'auto', 'latlong', 'angular' or 'mirrorball', got {format!r}"
-        )
+    env = environment_from_image(img, format, height=height, name=str(path))
     return env.rotated(rotation) if rotation is not None else env

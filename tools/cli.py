@@ -43,18 +43,43 @@ def _cmd_import(args) -> int:
 
     silhouette = None
     if args.silhouette:
-        from hull.silhouettes import SilhouetteConfig, dark_backdrop_config
-
         from .modes import override
 
-        silhouette = dark_backdrop_config() if args.format == "middlebury" else SilhouetteConfig()
+        pairs = []
         for pair in args.silhouette:
             key, sep, value = pair.partition("=")
             if not sep:
                 raise ValueError(f"--silhouette: expected KEY=VALUE, got {pair!r}")
-            silhouette = override(silhouette, key.strip(), value.strip(), "--silhouette ")
+            pairs.append((key.strip(), value.strip()))
+
+        def silhouette(default):
+            # the settings change the format's own default (tum's masks stay inverted)
+            for key, value in pairs:
+                default = override(default, key, value, "--silhouette ")
+            return default
+
+    units = args.units
+    if units not in ("auto", "m", "cm", "mm"):
+        try:
+            units = float(units)
+        except ValueError:
+            raise ValueError(
+                f"--units: expected auto, m, cm, mm or metres per unit, got {units!r}"
+            ) from None
     out = import_dataset(
-        args.src, args.format, args.out, overwrite=args.overwrite, silhouette=silhouette
+        args.src,
+        args.format,
+        args.out,
+        overwrite=args.overwrite,
+        silhouette=silhouette,
+        frames=args.frames,
+        units=units,
+        up=args.up,
+        fps=args.fps,
+        progress=not args.quiet and sys.stderr.isatty(),  # stderr stays one line on error
+        report=print,
+        background=args.background,
+        strict=args.strict,
     )
     print(f"data set written to {out}")
     return 0
@@ -112,21 +137,34 @@ def _read_camera(path: str, option: str, manifest_key: str):
 
 
 def _probe_source(args, follow_root: Path | None = None):
-    """The mirror-ball video named by --probe: a data set, a folder of frames or a video file
-    (those two need --probe-camera). Without --probe: the data set's own (None: run_dataset's
-    default; with --probe-camera, its frames filmed by that camera), or for --follow the
-    followed folder's ``probe/NNNNNN.exr`` frames."""
+    """The light named by --probe: a mirror-ball video (a data set, a folder of frames or a
+    video file: those two need --probe-camera) or environment maps (an .hdr / .exr file, or
+    a folder of them, one per frame; --probe-format to say latlong or angular). Without
+    --probe: the data set's own (None: run_dataset's default; with --probe-camera or
+    --probe-rotate, its frames filmed by that camera / turned), or for --follow the followed
+    folder's ``probe/NNNNNN.exr`` frames. --probe-rotate DEG turns the environment about +Y
+    (counter-clockwise seen from above)."""
     from hull.dataset import MANIFEST, Dataset
 
-    from .pipeline import ProbeSource, open_probe
+    from .pipeline import ProbeSource, check_degrees, open_probe
 
+    rotation = 0.0 if args.probe_rotate is None else check_degrees(args.probe_rotate)
+    fmt = args.probe_format
+    if fmt is not None and fmt not in ("latlong", "angular"):
+        raise ValueError(f"--probe-format: expected latlong or angular, got {fmt!r}")
+    if fmt is not None and not args.probe:
+        raise ValueError(
+            "--probe-format: only with --probe FILE or FOLDER of environment maps (.hdr, .exr)"
+        )
     camera = None
     if args.probe_camera:
         camera = _read_camera(args.probe_camera, "--probe-camera", "probe")
     if args.probe:
-        return open_probe(args.probe, camera)
+        return open_probe(args.probe, camera, format=fmt, rotation_deg=rotation)
     if follow_root is None:
-        return None if camera is None else open_probe(args.dataset, camera)
+        if camera is None and not rotation:
+            return None
+        return open_probe(args.dataset, camera, rotation_deg=rotation)
     if camera is None and (follow_root / MANIFEST).is_file():
         probe = Dataset(follow_root).probe
         camera = None if probe is None else probe.camera
@@ -135,18 +173,25 @@ def _probe_source(args, follow_root: Path | None = None):
             f"--probe-camera: {follow_root} has no {MANIFEST} yet to take the probe camera "
             "from; give its JSON file (K, R, t, width, height)"
         )
-    return ProbeSource(camera, pattern=str(follow_root / "probe" / "{:06d}.exr"))
+    source = ProbeSource(camera, pattern=str(follow_root / "probe" / "{:06d}.exr"))
+    return source.with_rotation(rotation)
 
 
 def _virtual_camera(args, follow_root: Path | None = None):
-    """--virtual-camera, or (None) the data set's own; a followed folder without a manifest
-    yet needs the option."""
+    """--virtual-camera (a JSON file, a capture camera's name or ``between:A,B:W``), or
+    (None) the data set's own, or one chosen from the rig (:mod:`tools.viewpoint`); a
+    followed folder without a manifest yet needs the option as a JSON file."""
     from hull.dataset import MANIFEST, Dataset
 
+    if follow_root is None:
+        from .viewpoint import resolve_view
+
+        camera, line = resolve_view(Dataset(args.dataset), args.virtual_camera)
+        if line and not args.quiet:
+            print(line)
+        return camera
     if args.virtual_camera:
         return _read_camera(args.virtual_camera, "--virtual-camera", "virtual_camera")
-    if follow_root is None:
-        return None
     camera = None
     if (follow_root / MANIFEST).is_file():
         camera = Dataset(follow_root).virtual_camera
@@ -218,14 +263,24 @@ def _cmd_run(args) -> int:
             raise ValueError(
                 "--idle-timeout: only with --follow (a finished data set does not grow)"
             )
+        from .modes import ModeSchedule
+
+        ModeSchedule.parse(args.mode_schedule or args.mode)  # a bad schedule before any file
+        virtual = _virtual_camera(args)
         summary = run_dataset(
             args.dataset,
             args.out,
             probe=_probe_source(args),
-            virtual=_virtual_camera(args),
+            virtual=virtual,
             workers=workers,
             **common,
         )
+        if virtual is not None:
+            from hull.dataset import atomic_write_bytes, dumps_json
+
+            atomic_write_bytes(
+                Path(args.out) / "virtual_camera.json", dumps_json(virtual.to_dict()).encode()
+            )
     _print_summary(summary)
     return 0
 
@@ -284,10 +339,51 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("dataset")
     v.set_defaults(func=_cmd_verify)
 
-    i = sub.add_parser("import", help="make a data set from a real multi-view capture")
+    i = sub.add_parser(
+        "import",
+        help="make a data set from a real multi-view capture",
+        description="Make a hullsplat data set (metres, +Y up, undistorted) from a real "
+        "capture. Layouts of each format: README, 'Relight your own capture'.",
+    )
     i.add_argument("src", help="source folder or calibration file")
-    i.add_argument("--format", required=True, help="tum | middlebury | pmatrix | opencv")
+    i.add_argument(
+        "--format",
+        required=True,
+        help="d3dgs (train_meta.json, ims/, seg/) | opencv (FileStorage calibration) | "
+        "tum | middlebury | pmatrix",
+    )
     i.add_argument("--out", required=True)
+    i.add_argument(
+        "--frames", metavar="START:STOP:STEP", help="the frames to import (default: all)"
+    )
+    i.add_argument(
+        "--units",
+        default="auto",
+        help="the calibration's unit: m | cm | mm | auto (found from the rig's size; default)",
+    )
+    i.add_argument(
+        "--up",
+        default="auto",
+        choices=("auto", "+x", "-x", "+y", "-y", "+z", "-z"),
+        help="the calibration's up axis (default auto: against the cameras' image-down axes)",
+    )
+    i.add_argument(
+        "--fps", type=float, help="frame rate where the source does not say it (default 30)"
+    )
+    i.add_argument(
+        "--background",
+        metavar="FOLDER",
+        help="background plates, NAME.* per camera (an image, or a video whose median is the "
+        "plate): silhouettes by background subtraction (per-camera folders' background.* "
+        "are found without it)",
+    )
+    i.add_argument(
+        "--strict",
+        action="store_true",
+        help="a silhouette covering more than 60%% or less than 0.05%% of its image is an "
+        "error, not a warning",
+    )
+    i.add_argument("--quiet", action="store_true", help="no progress bar")
     i.add_argument(
         "--silhouette",
         action="append",
@@ -322,19 +418,35 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", help="a TOML file of settings (tables mirror the config)")
     r.add_argument(
         "--probe",
-        help="mirror-ball video: another data set, a folder of frames, or a video file (MP4 ...)",
+        help="the light: a mirror-ball video (another data set, a folder of frames, or a video "
+        "file: MP4 ...), or an HDR environment map (.hdr / .exr: lat-long 2:1 or angular "
+        "square; an 8-bit image is clipped) or a folder of them, one per frame (without "
+        "--probe-camera)",
     )
     r.add_argument(
         "--probe-camera",
         metavar="FILE",
         help="JSON camera (K, R, t, width, height) of a folder of probe frames or a probe video "
-        "(or a dataset.json: its probe camera)",
+        "(or a dataset.json: its probe camera); a folder with it holds mirror-ball frames",
+    )
+    r.add_argument(
+        "--probe-format",
+        metavar="latlong|angular",
+        help="environment maps' format (default: by shape, 2:1 lat-long, square angular)",
+    )
+    r.add_argument(
+        "--probe-rotate",
+        metavar="DEG",
+        help="turn the light about +Y (world up) by DEG degrees, counter-clockwise seen from "
+        "above (+X toward -Z); environment maps and mirror balls alike",
     )
     r.add_argument(
         "--virtual-camera",
         metavar="FILE",
-        help="JSON camera (K, R, t, width, height) of the view to render (or a dataset.json: its "
-        "virtual camera); default: the data set's",
+        help="the view to render: a JSON camera (K, R, t, width, height; or a dataset.json: its "
+        "virtual camera), a capture camera by name (cam_03), or between:cam_01,cam_02:0.5. "
+        "Default: the data set's, else the capture camera nearest the rig's mean viewing "
+        "direction, reframed to 512x512 around the object (written to OUT/virtual_camera.json)",
     )
     r.add_argument("--frames", type=int, help="relight only the first N frames")
     r.add_argument("--exr", action="store_true", help="also write every relit frame as EXR")
@@ -375,8 +487,16 @@ def _threading_defaults() -> None:
     prefer(ALONE)
 
 
+def _one_line_warnings() -> None:
+    """Warnings as one line each, ``hullsplat: warning: ...`` (no source line)."""
+    import warnings
+
+    warnings.formatwarning = lambda message, *args, **kwargs: f"hullsplat: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     _threading_defaults()
+    _one_line_warnings()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

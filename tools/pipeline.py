@@ -20,8 +20,9 @@ from __future__ import annotations
 import functools
 import math
 import time
+import warnings
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,9 @@ class FrameInput:
     images : (N, H, W, 3) float32
         Linear RGB capture images (the texture source).
     probe : (h, w, 3) float32
-        The mirror-ball frame, linear RGB (HDR or linearised 8-bit).
+        The mirror-ball frame, linear RGB (HDR or linearised 8-bit); for a pipeline whose
+        probe camera is :data:`LATLONG_PROBE`, the frame's lat-long environment map
+        (H, 2H, 3) in the world frame instead.
     """
 
     index: int
@@ -174,6 +177,48 @@ def _pasted(part: np.ndarray, window, shape, fill) -> np.ndarray:
     return out
 
 
+class LatLongProbe:
+    """The probe "camera" of a source whose frames are lat-long environment maps.
+
+    Such maps (H, 2H, 3), row 0 = +Y, are already in the world frame: there is no ball to
+    find and no camera to place it. :class:`Pipeline` samples its lights from each map
+    directly when its ``probe_camera`` is one of these (:data:`LATLONG_PROBE`).
+    """
+
+    def __repr__(self) -> str:
+        return "LATLONG_PROBE"
+
+
+LATLONG_PROBE = LatLongProbe()
+
+
+class _MapLights:
+    """Lat-long maps in, light sets out, for one (k, method, cfg): through a
+    :class:`~lighting.temporal.TemporalSampler` (steady lights over a changing map), and
+    the lights of the last map kept: the same array again (a static environment, or a
+    probe holding its last frame) costs an identity check, not a sampling."""
+
+    def __init__(self, k: int, method: str, cfg):
+        from lighting.temporal import TemporalSampler
+
+        self._sampler = TemporalSampler(k, method, cfg)
+        self._map = None
+        self._lights = None
+
+    def __call__(self, data: np.ndarray, *, name: str = "map"):
+        from lighting.envmap import EnvironmentMap
+
+        if data is self._map:
+            return self._lights
+        try:
+            env = EnvironmentMap(data)
+        except ValueError as e:
+            raise ValueError(f"{name}: {e}") from None
+        lights = self._sampler(env)
+        self._map, self._lights = data, lights
+        return lights
+
+
 class Pipeline:
     """Relights frames of one capture rig seen from one virtual camera.
 
@@ -181,8 +226,12 @@ class Pipeline:
     ----------
     virtual : Camera
         The view to render.
-    probe_camera : camera-like
-        The camera that films the mirror ball (orients the environment in the world).
+    probe_camera : camera-like or LatLongProbe
+        The camera that films the mirror ball (orients the environment in the world); or
+        :data:`LATLONG_PROBE` (an :class:`EnvProbeSource`'s ``camera``): the frames' probes
+        are lat-long environment maps, and the lights are sampled from them directly
+        (with the mode's sampler and number of lights). A map that comes again (the same
+        array object: a static environment file) reuses the lights sampled from it.
     config : PipelineConfig or str
         The starting mode (a preset name or a config).
     """
@@ -203,7 +252,12 @@ class Pipeline:
         key = (cfg.lights, cfg.sampler, cfg.sampler_cfg)
         source = self._light_sources.get(key)
         if source is None:
-            source = BallVideoLights(self.probe_camera, cfg.lights, cfg.sampler, cfg.sampler_cfg)
+            if isinstance(self.probe_camera, LatLongProbe):
+                source = _MapLights(cfg.lights, cfg.sampler, cfg.sampler_cfg)
+            else:
+                source = BallVideoLights(
+                    self.probe_camera, cfg.lights, cfg.sampler, cfg.sampler_cfg
+                )
             self._light_sources[key] = source
         return source(probe, name=f"probe frame {index}")
 
@@ -330,20 +384,51 @@ class ProbeSource:
     Attributes
     ----------
     camera : camera-like
-        The probe camera.
+        The probe camera, in the world the lights are sampled in (turned by
+        ``rotation_deg``: see :meth:`with_rotation`).
     paths : list[Path]
         One image per frame (EXR / HDR / 8-bit); frames past the end repeat the last.
     pattern : str, optional
         Instead of ``paths``: a path with one ``{}`` field for the frame number (for
         example ``".../probe/{:06d}.exr"``), for frames that are still being written.
+    rotation_deg : float
+        How far the environment has been turned about +Y (:meth:`with_rotation`), for the
+        record; the turn itself is in ``camera``.
 
     A video file of the ball is read by :class:`VideoProbeSource` (same interface);
-    :func:`open_probe` picks the source for a path.
+    lat-long / angular environment files by :class:`EnvProbeSource`; :func:`open_probe`
+    picks the source for a path.
     """
 
     camera: object
     paths: list = field(default_factory=list)
     pattern: str | None = None
+    rotation_deg: float = 0.0
+
+    @property
+    def num_frames(self) -> int | None:
+        """The number of probe frames (None for a ``pattern``: frames still to come)."""
+        return None if self.pattern is not None else len(self.paths)
+
+    def with_rotation(self, degrees: float) -> ProbeSource:
+        """The same frames, the environment they show turned about +Y by ``degrees``
+        (counter-clockwise seen from above): the probe camera turned with it
+        (:func:`turned_camera`), so every sampler sees the turned world."""
+        return replace(
+            self,
+            camera=turned_camera(self.camera, degrees),
+            rotation_deg=self.rotation_deg + float(degrees),
+        )
+
+    def describe(self) -> dict:
+        """What lights the run, for ``timings.json``: path, kind, rotation, frame count."""
+        where = self.pattern if self.pattern is not None else Path(self.paths[0]).parent
+        return {
+            "path": str(where),
+            "kind": "ball",
+            "rotation_deg": self.rotation_deg,
+            "frames": self.num_frames,
+        }
 
     @classmethod
     def from_dataset(cls, dataset: Dataset) -> ProbeSource:
@@ -357,7 +442,7 @@ class ProbeSource:
     @classmethod
     def from_folder(cls, folder: str | Path, camera) -> ProbeSource:
         folder = Path(folder)
-        exts = {".exr", ".hdr", ".png", ".jpg", ".jpeg"}
+        exts = _BALL_SUFFIXES
         paths = sorted(
             p
             for p in folder.iterdir()
@@ -391,6 +476,75 @@ class ProbeSource:
 
 
 _IMAGE_SUFFIXES = {".exr", ".hdr", ".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp"}
+_BALL_SUFFIXES = {".exr", ".hdr", ".png", ".jpg", ".jpeg"}
+_HDR_SUFFIXES = {".exr", ".hdr"}
+
+
+class ProbeWarning(UserWarning):
+    """A probe that lights the run, but not as asked: shorter than the capture (its last
+    frame held), or an 8-bit file (its highlights clipped)."""
+
+
+def _warn(message: str) -> None:
+    """Issue a :class:`ProbeWarning`: one line on stderr (the command line shows it as
+    ``hullsplat: warning: message``; Python's default display, for library use, as
+    ``hullsplat:0: ProbeWarning: message``: its location is no source file, so no line of
+    code is printed under it). Filters and ``pytest.warns`` see it as any warning."""
+    warnings.warn_explicit(
+        message, ProbeWarning, filename="hullsplat", lineno=0, module="hullsplat"
+    )
+
+
+def check_degrees(degrees, name: str = "--probe-rotate") -> float:
+    """``degrees`` as a finite float, else ValueError naming ``name``."""
+    try:
+        value = float(degrees)
+    except (TypeError, ValueError):
+        value = math.nan
+    if isinstance(degrees, bool) or not math.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number of degrees, got {degrees!r}")
+    return value
+
+
+def turned_camera(camera, degrees: float):
+    """The probe camera of a world turned about +Y by ``degrees``.
+
+    Positive degrees turn the environment counter-clockwise seen from above (+Y toward the
+    eye), the right-handed turn R_y: +X moves toward -Z. A direction d that the camera saw
+    in the world is then seen as ``R_y d``: the camera's world-to-camera rotation becomes
+    ``R @ R_y.T`` (its centre turns with it). Every sampler then samples the turned
+    world: the ball's pixels see turned directions, and the cells of LL, median cut or the
+    unwrapped map, fixed in the world, cut it as they would any other environment (a turn
+    by a whole number of LL columns moves the lights' colours exactly, one cell over).
+
+    Parameters
+    ----------
+    camera : camera-like
+        ``K``, ``R``, ``t``, ``width``, ``height``.
+    degrees : float
+
+    Returns
+    -------
+    Camera
+        ``camera`` itself when ``degrees`` is 0.
+    """
+    degrees = check_degrees(degrees)
+    if degrees == 0.0:
+        return camera
+    a = math.radians(degrees)
+    c, s = math.cos(a), math.sin(a)
+    r_y = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return Camera(
+        camera.K, np.asarray(camera.R, np.float64) @ r_y.T, camera.t, camera.width, camera.height
+    )
+
+
+class ProbeEndError(ValueError):
+    """A probe video ran out of frames: ``count`` is how many it has."""
+
+    def __init__(self, message: str, count: int):
+        super().__init__(message)
+        self.count = count
 
 
 class VideoProbeSource:
@@ -412,10 +566,15 @@ class VideoProbeSource:
         or take one pixel of padding at the right / bottom edge (H.264 in yuv420p has even
         sizes only, so :class:`tools.video.VideoWriter` pads odd ones by a pixel), which is
         cropped off.
+    rotation_deg : float
+        Turn the environment about +Y by this much (counter-clockwise seen from above):
+        the camera is turned with it (:func:`turned_camera`).
 
     Attributes
     ----------
     camera : camera-like
+        The probe camera, turned by ``rotation_deg``.
+    rotation_deg : float
     video : Path
     num_frames : int or None
         The frame count the container declares (None where it does not say, e.g. MKV).
@@ -423,9 +582,10 @@ class VideoProbeSource:
         How many times the file has been opened (1 for any run that only moves forward).
     """
 
-    def __init__(self, video: str | Path, camera):
+    def __init__(self, video: str | Path, camera, rotation_deg: float = 0.0):
         self.video = Path(video)
-        self.camera = camera
+        self.rotation_deg = check_degrees(rotation_deg)
+        self.camera = turned_camera(camera, self.rotation_deg)
         if not self.video.is_file():
             raise ValueError(f"{self.video}: probe video not found")
         self._container = None
@@ -472,11 +632,20 @@ class VideoProbeSource:
         """The file that holds probe frame ``index`` (the video itself)."""
         return self.video
 
+    def describe(self) -> dict:
+        """What lights the run, for ``timings.json``: path, kind, rotation, frame count."""
+        return {
+            "path": str(self.video),
+            "kind": "ball",
+            "rotation_deg": self.rotation_deg,
+            "frames": self.num_frames,
+        }
+
     def frame(self, index: int) -> np.ndarray:
         """(h, w, 3) float32 linear RGB of probe frame ``index`` (0-based).
 
-        Raises ValueError naming the file when ``index`` is past the end of the video or the
-        video cannot be decoded.
+        Raises ValueError naming the file when ``index`` is past the end of the video
+        (:class:`ProbeEndError`, with the video's frame count) or the video cannot be decoded.
         """
         import av
 
@@ -496,9 +665,10 @@ class VideoProbeSource:
                 if decoded is None:
                     count = self._next
                     self.close()
-                    raise ValueError(
+                    raise ProbeEndError(
                         f"{self.video}: expected probe frame {index}, got a video of "
-                        f"{count} frames (0..{count - 1})"
+                        f"{count} frames (0..{count - 1})",
+                        count,
                     )
                 self._next += 1
         except av.error.FFmpegError as e:
@@ -528,42 +698,324 @@ class VideoProbeSource:
         )
 
 
-def open_probe(path: str | Path, camera=None) -> ProbeSource | VideoProbeSource:
-    """The mirror-ball video at ``path``: a data set, a folder of frames, or a video file.
+class EnvProbeSource:
+    """Environment maps as the light: one static file, or a folder of one map per frame.
+
+    Each file is a lat-long map (w = 2 h, row 0 = +Y: DESIGN.md) or an angular map (square:
+    Debevec's light-probe format, turned into a lat-long map of half its size by
+    :func:`lighting.envmap.angular_to_latlong`), told apart by its shape
+    (:func:`lighting.envmap.map_format`) unless ``format`` says which. HDR files (.hdr,
+    .exr) are read as they are; an 8- or 16-bit image is decoded from sRGB to linear, with
+    one :class:`ProbeWarning` that its highlights are clipped. The frames this source
+    gives are lat-long maps in the world frame, turned about +Y by ``rotation_deg``; its
+    ``camera`` is :data:`LATLONG_PROBE`, so :class:`Pipeline` samples its lights from the
+    maps (no ball, no probe camera). The first file is read when the source is made, so a
+    bad one is refused before anything is written.
+
+    Parameters
+    ----------
+    paths : list of path
+        The map files: one per frame, in frame order, or one (``static``).
+    static : bool
+        ``paths[0]`` lights every frame: it is read once, and every frame gets the same
+        array (the pipeline samples its lights once).
+    format : {"latlong", "angular"} or None
+        The files' format; None: by each file's shape.
+    rotation_deg : float
+        Turn the environment about +Y by this many degrees, counter-clockwise seen from
+        above (:meth:`lighting.envmap.EnvironmentMap.turned_y`: a whole number of texel
+        columns is an exact shift).
+    where : path, optional
+        What the source is called in messages and in :meth:`describe` (default: the file,
+        or the folder of the files).
+
+    Attributes
+    ----------
+    camera : LatLongProbe
+    kind : str
+        The first file's format (``latlong`` or ``angular``); every file has its size.
+    size : (int, int)
+        The files' width and height in pixels.
+    num_frames : int or None
+        The number of maps; None for a static file (it lights any number of frames).
+    clipped : bool
+        An 8- or 16-bit file was read.
+    """
+
+    camera = LATLONG_PROBE
+
+    def __init__(
+        self,
+        paths,
+        *,
+        static: bool = False,
+        format: str | None = None,
+        rotation_deg: float = 0.0,
+        where=None,
+    ):
+        if format not in (None, "latlong", "angular"):
+            raise ValueError(
+                f"--probe-format: expected latlong or angular (or nothing: by shape), got {format!r}"
+            )
+        self.paths = [Path(p) for p in paths]
+        if not self.paths:
+            raise ValueError(f"{where}: no environment maps (.hdr, .exr) found")
+        self.static = bool(static)
+        self.format = format
+        self.rotation_deg = check_degrees(rotation_deg)
+        self.where = Path(where) if where is not None else self.paths[0]
+        self.clipped = False
+        self.kind: str | None = None
+        self.size: tuple[int, int] | None = None
+        self._cached: tuple[int, np.ndarray] = (0, self._read(self.paths[0]))
+
+    @classmethod
+    def from_file(cls, path, format: str | None = None, rotation_deg: float = 0.0):
+        """One environment file that lights every frame."""
+        return cls([path], static=True, format=format, rotation_deg=rotation_deg)
+
+    @classmethod
+    def from_folder(cls, folder, format: str | None = None, rotation_deg: float = 0.0):
+        """A folder of .hdr / .exr maps, one per frame, sorted by name.
+
+        Without ``format``, a first file of any other shape than 2:1 or square is refused
+        as a folder of mirror-ball frames without their camera.
+        """
+        folder = Path(folder)
+        paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in _HDR_SUFFIXES)
+        if not paths:
+            raise ValueError(f"{folder}: no environment maps (.hdr, .exr) found")
+        if format is None:
+            from lighting.envmap import read_map_image
+
+            first, _ = read_map_image(paths[0])
+            h, w = first.shape[:2]
+            if w not in (h, 2 * h):
+                raise ValueError(
+                    f"--probe-camera: {folder} holds HDR images ({paths[0].name}: {w}x{h}) that "
+                    "are neither 2:1 lat-long nor square angular environment maps; as mirror-ball "
+                    "frames they need their camera (a JSON file with K, R, t, width, height)"
+                )
+        return cls(paths, format=format, rotation_deg=rotation_deg, where=folder)
+
+    @property
+    def num_frames(self) -> int | None:
+        return None if self.static else len(self.paths)
+
+    def _read(self, path: Path) -> np.ndarray:
+        """The lat-long map (H, 2H, 3) float32, read-only, of the file ``path``."""
+        from lighting.envmap import environment_from_image, map_format, read_map_image
+
+        image, clipped = read_map_image(path)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"{path}: expected an RGB image, got shape {image.shape}")
+        h, w = image.shape[:2]
+        if self.size is not None and (w, h) != self.size:
+            raise ValueError(
+                f"{path}: expected a {self.size[0]}x{self.size[1]} {self.kind} map like "
+                f"{self.paths[0].name}, got {w}x{h}"
+            )
+        kind = self.format or map_format(w, h)
+        if kind is None:
+            raise ValueError(
+                f"{path}: expected a 2:1 lat-long or a square angular environment map, got {w}x{h}"
+            )
+        if map_format(w, h) != kind:
+            shape = "2:1" if kind == "latlong" else "square"
+            raise ValueError(
+                f"--probe-format {kind}: {path}: expected a {shape} {kind} map, got {w}x{h}"
+            )
+        if clipped and not self.clipped:
+            _warn(
+                f"{path}: an 8-bit image, not HDR: decoded from sRGB to linear, but its "
+                "highlights are clipped (the sun's and lamps' light is lost); an .hdr or .exr "
+                "file holds the true light"
+            )
+        self.clipped = self.clipped or clipped
+        env = environment_from_image(image, kind, name=str(path))
+        if self.rotation_deg:
+            env = env.turned_y(math.radians(self.rotation_deg))
+        self.kind, self.size = kind, (w, h)
+        return env.data
+
+    def path(self, index: int) -> Path:
+        """The file of frame ``index`` (past the end of a folder: its last)."""
+        return self.paths[0 if self.static else min(int(index), len(self.paths) - 1)]
+
+    def frame(self, index: int) -> np.ndarray:
+        """(H, 2H, 3) float32 lat-long map of frame ``index``, read-only; the same array for
+        the same file (a static source gives one array for every frame)."""
+        i = 0 if self.static else min(int(index), len(self.paths) - 1)
+        if i < 0:
+            raise ValueError(f"index: expected a frame number >= 0, got {index}")
+        if self._cached[0] != i:
+            self._cached = (i, self._read(self.paths[i]))
+        return self._cached[1]
+
+    def describe(self) -> dict:
+        """What lights the run, for ``timings.json``: path, kind, rotation, frame count."""
+        return {
+            "path": str(self.where),
+            "kind": self.kind,
+            "rotation_deg": self.rotation_deg,
+            "frames": self.num_frames,
+            "hdr": not self.clipped,
+        }
+
+
+class HeldProbe:
+    """A probe source that holds its last frame for the frames past its end.
+
+    One :class:`ProbeWarning` names the probe and both counts: at once when the source
+    knows its length (``num_frames``) and ``needed`` is more; else at the first frame past
+    the end (a video whose container does not say its length ends with a
+    :class:`ProbeEndError`, caught here). A source of any length (a static environment
+    file, frames still being written) is passed through.
+
+    Parameters
+    ----------
+    source : ProbeSource, VideoProbeSource or EnvProbeSource
+    needed : int, optional
+        How many frames the capture has (for the warning).
+
+    Every other attribute is the source's (``camera``, ``video``, ``opens`` ...).
+    """
+
+    def __init__(self, source, needed: int | None = None):
+        self.source = source
+        self.needed = needed
+        self.available = getattr(source, "num_frames", None)
+        self.held = False  # whether a frame past the end has been (or will be) held
+        if self.available is not None and needed is not None and self.available < needed:
+            self._warn_short(None)
+
+    def __getattr__(self, name):
+        if name == "source":  # not set yet (copying, unpickling)
+            raise AttributeError(name)
+        return getattr(self.source, name)
+
+    def _warn_short(self, asked: int | None) -> None:
+        if self.held:
+            return
+        self.held = True
+        n = self.available
+        first = n if asked is None else asked
+        if self.needed is None:
+            counts, frames = "fewer than the capture", f"frame {first} and later are"
+        elif first == self.needed - 1:
+            counts, frames = f"the capture {self.needed}", f"frame {first} is"
+        else:
+            counts, frames = f"the capture {self.needed}", f"frames {first}..{self.needed - 1} are"
+        _warn(
+            f"{describe_probe(self.source)['path']}: the probe has {n} frame{'s' * (n != 1)}, "
+            f"{counts}: {frames} lit by its last frame ({n - 1})"
+        )
+
+    def path(self, index: int) -> Path:
+        if self.available is not None:
+            index = min(int(index), self.available - 1)
+        return self.source.path(index)
+
+    def frame(self, index: int) -> np.ndarray:
+        index = int(index)
+        if self.available is not None and index >= self.available:
+            self._warn_short(index)
+            index = self.available - 1
+        try:
+            return self.source.frame(index)
+        except ProbeEndError as e:
+            if e.count < 1:
+                raise
+            self.available = e.count
+            self._warn_short(index)
+            return self.source.frame(e.count - 1)
+
+    def describe(self) -> dict:
+        info = dict(describe_probe(self.source))
+        if self.held:
+            info["frames"] = self.available
+            info["held_from_frame"] = self.available
+        return info
+
+
+def describe_probe(probe) -> dict:
+    """What lights a run (``timings.json``'s ``probe``): ``path``, ``kind`` (``ball``,
+    ``latlong`` or ``angular``), ``rotation_deg`` (about +Y), ``frames`` (None: any number),
+    and for a probe shorter than the capture ``held_from_frame``: the first frame lit by
+    the probe's last."""
+    describe = getattr(probe, "describe", None)
+    if describe is not None:
+        return describe()
+    return {"path": str(probe.path(0)), "kind": "ball", "rotation_deg": 0.0, "frames": None}
+
+
+def open_probe(
+    path: str | Path, camera=None, *, format: str | None = None, rotation_deg: float = 0.0
+) -> ProbeSource | VideoProbeSource | EnvProbeSource:
+    """The light at ``path``: a mirror-ball video (a data set, a folder of frames, a video
+    file) or environment maps (a file, or a folder of one per frame).
 
     Parameters
     ----------
     path : path
-        A finished data set (its probe frames and probe camera), a folder of probe images
-        (.exr / .hdr / 8-bit), or a video file.
+        A finished data set (its probe frames and probe camera); a folder of probe images
+        (.exr / .hdr / 8-bit) with ``camera``; a video file with ``camera``; an environment
+        map file (.hdr / .exr, or an 8-bit image: clipped, with a warning) without
+        ``camera``; or a folder of .hdr / .exr maps without ``camera`` (:class:`EnvProbeSource`:
+        a 2:1 file is lat-long, a square one angular).
     camera : camera-like, optional
-        The probe camera. Needed for a folder or a video; for a data set it replaces the
-        data set's own.
+        The probe camera. Needed for a folder of ball frames or a video; for a data set it
+        replaces the data set's own; refused with an environment map file.
+    format : {"latlong", "angular"}, optional
+        Environment maps only: their format, instead of telling it by their shape.
+    rotation_deg : float
+        Turn the environment about +Y by this many degrees, counter-clockwise seen from
+        above: environment maps are turned (:meth:`~lighting.envmap.EnvironmentMap.turned_y`),
+        a mirror ball's camera with them (:func:`turned_camera`).
     """
-    from dataclasses import replace
-
     from hull.dataset import MANIFEST
 
     path = Path(path)
+    rotation_deg = check_degrees(rotation_deg)
+    if format is not None and format not in ("latlong", "angular"):
+        raise ValueError(f"--probe-format: expected latlong or angular, got {format!r}")
+
+    def ball(what: str):
+        if format is not None:
+            raise ValueError(
+                f"--probe-format: only for environment map files or folders, got {what} ({path})"
+            )
+
     if (path / MANIFEST).is_file():
+        ball("a data set of mirror-ball frames")
         source = ProbeSource.from_dataset(Dataset(path))
-        return source if camera is None else replace(source, camera=camera)
+        source = source if camera is None else replace(source, camera=camera)
+        return source.with_rotation(rotation_deg)
     if not path.exists():
-        raise ValueError(f"{path}: no such data set, folder of probe frames or video file")
-    kind = "folder of probe frames" if path.is_dir() else "probe video"
-    if path.is_file() and path.suffix.lower() in _IMAGE_SUFFIXES:
         raise ValueError(
-            f"{path}: expected a data set, a folder of probe frames or a video file, got an image "
-            "(put the frames in a folder)"
+            f"{path}: no such data set, folder of probe frames, video or environment map file"
         )
+    if path.is_file() and path.suffix.lower() in _IMAGE_SUFFIXES:
+        if camera is not None:
+            raise ValueError(
+                f"--probe-camera: expected a data set, a folder of probe frames or a video file "
+                f"with a probe camera, got an image ({path}): an environment map needs no "
+                "camera, mirror-ball frames go in a folder"
+            )
+        return EnvProbeSource.from_file(path, format, rotation_deg)
+    if path.is_dir() and camera is None:
+        if format is not None or any(p.suffix.lower() in _HDR_SUFFIXES for p in path.iterdir()):
+            return EnvProbeSource.from_folder(path, format, rotation_deg)
+    kind = "folder of probe frames" if path.is_dir() else "probe video"
+    ball(f"a {kind}")
     if camera is None:
         raise ValueError(
             f"--probe-camera: a {kind} ({path}) needs its camera "
             "(a JSON file with K, R, t, width, height)"
         )
     if path.is_dir():
-        return ProbeSource.from_folder(path, camera)
-    return VideoProbeSource(path, camera)
+        return ProbeSource.from_folder(path, camera).with_rotation(rotation_deg)
+    return VideoProbeSource(path, camera, rotation_deg)
 
 
 def follow_frames(
@@ -679,6 +1131,15 @@ __all__ = [
     "ProbeSource",
     "Probe",
     "VideoProbeSource",
+    "EnvProbeSource",
+    "HeldProbe",
+    "LatLongProbe",
+    "LATLONG_PROBE",
+    "ProbeEndError",
+    "ProbeWarning",
+    "describe_probe",
+    "turned_camera",
+    "check_degrees",
     "open_probe",
     "dataset_frames",
     "follow_frames",

@@ -17,7 +17,17 @@ from hull.camera import Camera
 from hull.dataset import Dataset, atomic_write_bytes, dumps_json, image_path, linear_to_srgb8
 
 from .modes import ModeSchedule, PipelineConfig, apply_overrides, preset
-from .pipeline import STAGES, FrameResult, Pipeline, ProbeSource, VideoProbeSource, dataset_frames
+from .pipeline import (
+    STAGES,
+    EnvProbeSource,
+    FrameResult,
+    HeldProbe,
+    Pipeline,
+    ProbeSource,
+    VideoProbeSource,
+    dataset_frames,
+    describe_probe,
+)
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,10 @@ class RunSummary:
     wall_s : float
         Seconds from asking for the first frame to the last one written (with workers,
         their start-up and compilation included).
+    probe : dict or None
+        What lit the run (:func:`tools.pipeline.describe_probe`): ``path``, ``kind``
+        (``ball``, ``latlong`` or ``angular``), ``rotation_deg``, ``frames``, and
+        ``held_from_frame`` where the probe was shorter than the capture.
     """
 
     out: Path
@@ -51,6 +65,7 @@ class RunSummary:
     peak_rss_mb: float
     workers: int = 1
     wall_s: float = 0.0
+    probe: dict | None = None
 
 
 def default_workers() -> int:
@@ -144,7 +159,7 @@ def run_dataset(
     schedule: ModeSchedule | str = "fast",
     settings: list[str] = (),
     settings_file: str | None = None,
-    probe: ProbeSource | VideoProbeSource | None = None,
+    probe: ProbeSource | VideoProbeSource | EnvProbeSource | None = None,
     frames: int | None = None,
     exr: bool = False,
     fps: int | None = None,
@@ -166,8 +181,13 @@ def run_dataset(
         Overrides applied to every mode (after ``settings_file``).
     settings_file : path, optional
         A TOML file of overrides.
-    probe : ProbeSource or VideoProbeSource, optional
-        The mirror-ball video (default: the data set's own).
+    probe : ProbeSource, VideoProbeSource or EnvProbeSource, optional
+        The light: a mirror-ball video (default: the data set's own) or environment maps
+        (:func:`tools.pipeline.open_probe`). A probe with fewer frames than are relit
+        lights the rest with its last frame, with a
+        :class:`~tools.pipeline.ProbeWarning` naming it and both counts. Environment maps
+        are not the light of the data set's ground truth: PSNR / SSIM are then left out,
+        and the report's sampler table is of the probe's first map.
     frames : int, optional
         Relight only the first ``frames`` frames.
     exr : bool
@@ -198,14 +218,15 @@ def run_dataset(
     n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
     if n <= 0:
         raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
-    available = getattr(probe, "num_frames", None)
-    if available is not None and available < n:
-        raise ValueError(
-            f"{probe.path(0)}: expected at least {n} probe frames to light {n} frames, "
-            f"got {available}"
-        )
+    env_probe = _is_env_probe(probe)
+    probe = HeldProbe(probe, n)  # a shorter probe: a warning, its last frame held
     reference = None
-    if ds.has("gt/000000/depth.exr") and ds.has("env/000000.exr") and view == ds.virtual_camera:
+    if (
+        ds.has("gt/000000/depth.exr")
+        and ds.has("env/000000.exr")
+        and view == ds.virtual_camera
+        and not env_probe  # the ground truth is lit by the data set's own environment
+    ):
         from datasets_synth.evaluate import reference_relit
 
         def reference(index, material):
@@ -242,12 +263,27 @@ def run_dataset(
             fps=fps or int(ds.manifest.get("fps", 24) or 24),
             progress=progress,
             reference=reference,
-            env=lambda: frame_zero_env(ds),
+            env=(lambda: _probe_env(probe)) if env_probe else (lambda: frame_zero_env(ds)),
             schedule=schedule,
             configs=configs,
             workers=workers,
             worker_rss=worker_rss,
+            probe_info=lambda: describe_probe(probe),
         )
+
+
+def _is_env_probe(probe) -> bool:
+    """Whether ``probe`` gives lat-long environment maps (no mirror ball)."""
+    from .pipeline import LatLongProbe
+
+    return isinstance(getattr(probe, "camera", None), LatLongProbe)
+
+
+def _probe_env(probe):
+    """The first map of an environment-map probe, for the report's sampler table."""
+    from lighting.envmap import EnvironmentMap
+
+    return EnvironmentMap(probe.frame(0))
 
 
 def follow_dataset(
@@ -255,7 +291,7 @@ def follow_dataset(
     out,
     *,
     virtual: Camera,
-    probe: ProbeSource | VideoProbeSource,
+    probe: ProbeSource | VideoProbeSource | EnvProbeSource,
     schedule: ModeSchedule | str = "fast",
     settings: list[str] = (),
     settings_file: str | None = None,
@@ -281,9 +317,10 @@ def follow_dataset(
         Output folder (created when the first frame is relit).
     virtual : Camera
         The view to render (a growing folder has no manifest to take it from).
-    probe : ProbeSource or VideoProbeSource
-        The mirror-ball frames, e.g. ``ProbeSource(camera, pattern=".../probe/{:06d}.exr")``
-        for the folder's own.
+    probe : ProbeSource, VideoProbeSource or EnvProbeSource
+        The light: mirror-ball frames, e.g. ``ProbeSource(camera,
+        pattern=".../probe/{:06d}.exr")`` for the folder's own, or environment maps. One
+        that ends before the capture lights the rest with its last frame (a warning).
     schedule, settings, settings_file, exr, progress
         As for :func:`run_dataset`.
     frames : int, optional
@@ -316,6 +353,8 @@ def follow_dataset(
             f"--idle-timeout: expected a positive number of seconds, got {idle_timeout_s}"
         )
     configs = _configs(schedule, settings, settings_file)
+    env_probe = _is_env_probe(probe)
+    probe = HeldProbe(probe)  # a shorter probe: a warning, its last frame held
     stream = follow_frames(root, probe, poll_s=poll_s, idle_timeout_s=idle_timeout_s)
     if frames is not None:
         stream = islice(stream, int(frames))
@@ -343,7 +382,8 @@ def follow_dataset(
         fps=fps or 24,
         progress=progress,
         reference=None,
-        env=env,
+        env=(lambda: _probe_env(probe)) if env_probe else env,
+        probe_info=lambda: describe_probe(probe),
         nothing_came=(
             f"{root}: no complete frame came within {idle_timeout_s} s (expected "
             f"{root / image_path(0, 0)} ..., the masks and probe frame 0 at {probe.path(0)})"
@@ -482,13 +522,15 @@ def _relight(
     nothing_came: str = "no frames to relight",
     workers: int = 1,
     worker_rss=None,
+    probe_info=None,
 ) -> RunSummary:
     """Write the video, EXR frames, report and timings of the frames ``relit`` yields.
 
     ``reference(index, material)`` gives the exact relit image where there is ground truth
     (else None); ``env()`` frame 0's environment map for the sampler table (or None);
     ``worker_rss()`` the frame pool's workers' peak memory in MB (a list), where there
-    is a pool.
+    is a pool; ``probe_info()`` what lit the run (:func:`tools.pipeline.describe_probe`),
+    asked for once all frames are relit.
     """
     from tqdm import tqdm
 
@@ -504,6 +546,7 @@ def _relight(
     samples = _Samples(total)
     exposure = None
     num_cameras = 0
+    preview = (None, None)  # (probe array, its preview): a static map is tone-mapped once
     start = time.perf_counter()
     with VideoWriter(out / "relit.mp4", fps=fps) as video:
         bar = tqdm(total=total, desc="relighting", unit="frame", disable=not progress)
@@ -514,7 +557,9 @@ def _relight(
                 exposure = _exposure(result)
             relit8 = linear_to_srgb8(result.image * exposure)
             capture8 = linear_to_srgb8(frame.capture)
-            video.write(_side_by_side(capture8, relit8, _probe_preview(frame.probe)))
+            if preview[0] is not frame.probe:
+                preview = (frame.probe, _probe_preview(frame.probe))
+            video.write(_side_by_side(capture8, relit8, preview[1]))
             if exr:
                 atomic_write(
                     out / "frames" / f"{frame.index:06d}.exr",
@@ -567,13 +612,14 @@ def _relight(
         for stage in (*STAGES, "total")
         if any(stage in r["timings_ms"] for r in steady)
     }
-    summary = RunSummary(out, n, median_ms, psnrs, ssims, 0.0, workers, wall_s)
+    probe = probe_info() if probe_info is not None else None
+    summary = RunSummary(out, n, median_ms, psnrs, ssims, 0.0, workers, wall_s, probe)
     shown = [_sample_images(raw) for raw in samples.pick(results[-1]["frame"])]
     _write_report(
         out / "report.html", name, virtual, num_cameras, results, summary, shown, configs, env()
     )
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s)
+    summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s, probe)
     atomic_write_bytes(
         out / "timings.json",
         dumps_json(
@@ -589,6 +635,7 @@ def _relight(
                 "peak_rss_workers_mb": worker_rss() if worker_rss is not None else [],
                 "wall_s": wall_s,
                 "fps_wall": n / wall_s if wall_s > 0 else None,
+                "probe": probe,
             }
         ).encode(),
     )
@@ -669,6 +716,15 @@ def _write_report(
             f"above are each frame's own): {summary.frames / summary.wall_s:.1f} frames/s over "
             f"the whole run ({summary.wall_s:.1f} s, start-up included); the peak memory is "
             "this process's, without the workers'."
+        )
+    if summary.probe:
+        p = summary.probe
+        held = p.get("held_from_frame")
+        rep.paragraph(
+            f"Light: {p['kind']} probe {p['path']}"
+            + (f", turned {p['rotation_deg']:g} degrees about +Y" if p.get("rotation_deg") else "")
+            + (f"; its last frame held from frame {held} on" if held is not None else "")
+            + "."
         )
     if summary.psnr:
         rep.paragraph(

@@ -104,6 +104,15 @@ def assert_cameras_close(a: list[Camera], b: list[Camera], tol=1e-9):
         np.testing.assert_allclose(x.t, y.t, atol=tol * max(1.0, np.abs(y.t).max()))
 
 
+def in_source_world(ds: Dataset) -> list[Camera]:
+    """The data set's cameras taken back to the source's world through the similarity
+    its manifest records (``world.from_source``: x' = s R0 x)."""
+    M = np.array(ds.manifest["world"]["from_source"])
+    s = float(np.cbrt(np.linalg.det(M[:3, :3])))
+    R0 = M[:3, :3] / s
+    return [Camera(c.K, c.R @ R0, c.t / s, c.width, c.height) for c in ds.cameras]
+
+
 def no_dataset_left(out) -> bool:
     siblings = [p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
     return not (out / MANIFEST).exists() and not siblings
@@ -116,7 +125,7 @@ def test_tum_layout_round_trips_cameras_and_masks(tmp_path):
     out = import_dataset(src, "tum", tmp_path / "ds")
     ds = Dataset(out)
     # P was written with 17 digits and decomposed again: ~1e-13 relative error.
-    assert_cameras_close(ds.cameras, cams, tol=1e-9)
+    assert_cameras_close(in_source_world(ds), cams, tol=1e-9)
     masks = ds.masks(0)
     for cam, m in zip(cams, masks, strict=True):
         assert np.array_equal(m, sphere_mask(cam))  # 0-is-object read and rewritten as 255
@@ -279,7 +288,7 @@ def test_opencv_undistorts_images_to_the_pinhole_camera(tmp_path):
     fs.release()
     out = import_dataset(src, "opencv", tmp_path / "ds")
     ds = Dataset(out)
-    assert_cameras_close(ds.cameras, [cam])
+    assert_cameras_close(in_source_world(ds), [cam])
     got = read_png(out / "frames/000000/cam_00.png")
     uv_pin, _, _ = cam.project(pts)
     err = np.array([np.linalg.norm(centroid(got, *p) - p) for p in uv_pin])
@@ -430,14 +439,15 @@ def test_mixed_image_sizes_are_refused(flat, tmp_path):
 
 def test_unknown_format_and_missing_source(tmp_path):
     with pytest.raises(
-        ValueError, match="format: expected one of tum, middlebury, pmatrix, opencv, got 'nerf'"
+        ValueError,
+        match="format: expected one of tum, middlebury, pmatrix, opencv, d3dgs, got 'nerf'",
     ):
         import_dataset(tmp_path, "nerf", tmp_path / "ds")
     with pytest.raises(ValueError, match="no such file or folder"):
         read_capture(tmp_path / "absent", "tum")
     with pytest.raises(ValueError, match=r"expected a folder calib/ \(TUM layout\)"):
         read_tum(tmp_path)
-    assert set(IMPORTERS) == {"tum", "middlebury", "pmatrix", "opencv"}
+    assert set(IMPORTERS) == {"tum", "middlebury", "pmatrix", "opencv", "d3dgs"}
 
 
 # ------------------------------------------------------------- the output
@@ -637,7 +647,7 @@ def dino(real_data, tmp_path_factory):
 def test_tum_import_reads_back(tum):
     cap, ds = tum
     assert ds.num_cameras == 36 and ds.num_frames == 1
-    assert_cameras_close(ds.cameras, list(cap.cameras), tol=1e-9)
+    assert_cameras_close(in_source_world(ds), list(cap.cameras), tol=1e-9)
     assert verify_dataset(ds.root).ok
     masks = ds.masks(0)
     frac = masks.mean(axis=(1, 2))
@@ -653,13 +663,13 @@ def test_tum_import_reads_back(tum):
 def test_dino_import_threshold_silhouettes(dino):
     cap, ds = dino
     assert ds.num_cameras == 16 and (ds.cameras[0].width, ds.cameras[0].height) == (640, 480)
-    assert_cameras_close(ds.cameras, list(cap.cameras), tol=1e-9)
+    assert_cameras_close(in_source_world(ds), list(cap.cameras), tol=1e-9)
     masks = ds.masks(0)
     frac = masks.mean(axis=(1, 2))
     assert 0.15 < frac.min() and frac.max() < 0.6  # observed 0.25 .. 0.50
     corners = np.array(np.meshgrid(*DINO_BOX.T)).reshape(3, -1).T
     centre = DINO_BOX.mean(axis=0, keepdims=True)
-    for i, (cam, m) in enumerate(zip(ds.cameras, masks, strict=True)):
+    for i, (cam, m) in enumerate(zip(in_source_world(ds), masks, strict=True)):
         ((u, v),) = cam.project(centre)[0]
         assert m[int(round(v)), int(round(u))], f"view {i}: box centre outside the silhouette"
         # The silhouette lies inside the projected (tight) bounding box: background leaking

@@ -152,7 +152,7 @@ def test_video_probe_odd_size_and_bad_files(tiny, tmp_path):
 
 
 def test_run_with_a_video_probe_matches_the_same_frames_as_images(tiny, probe_video, tmp_path):
-    mp4, pngs, _ = probe_video
+    mp4, pngs, frames8 = probe_video
     ds = Dataset(tiny)
     cam = _write_camera(tmp_path / "probe_camera.json", ds.probe.camera)
     out = tmp_path / "run"
@@ -171,13 +171,17 @@ def test_run_with_a_video_probe_matches_the_same_frames_as_images(tiny, probe_vi
         # the next frame's probe ~42 %, an upside-down frame 40-47 % (mean).
         assert _rel(relit, image) < 0.05
         assert float(np.abs(relit - image).max() / image.max()) < 0.08
-    # a video shorter than the data set is refused before anything is written
+    # a video shorter than the data set: a warning naming both counts, its last frame held
+    from tools.pipeline import ProbeWarning
+
     short = tmp_path / "short.mp4"
     with VideoWriter(short, fps=4) as video:
-        video.write(np.zeros((120, 160, 3), np.uint8))
+        video.write(frames8[0])
     out2 = tmp_path / "run2"
-    assert main([*argv[:2], "--out", str(out2), "--probe", str(short), "--probe-camera", cam]) == 2
-    assert not out2.exists()
+    with pytest.warns(ProbeWarning, match="short.mp4"):
+        rc = main([*argv[:2], "--out", str(out2), "--probe", str(short), "--probe-camera", cam])
+    assert rc == 0
+    assert len(json.loads((out2 / "timings.json").read_text())["frames"]) == 3
 
 
 def test_run_probe_bad_input_is_one_line_and_exit_2(tiny, probe_video, tmp_path, capsys):
