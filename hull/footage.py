@@ -420,31 +420,16 @@ class _LostTrack(Exception):
 # ------------------------------------------------------------------ images
 def _read_image(path: Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB of one image file, pixels as stored; DatasetError naming the file."""
-    import cv2
+    from .importers import read_image
 
-    if not path.is_file():
-        raise DatasetError(f"{path}: image not found")
-    data = np.fromfile(path, dtype=np.uint8)
-    if data.size == 0:
-        raise DatasetError(f"{path}: empty file, expected an image")
-    if data[:2].tobytes() == b"\xff\xd8" and b"\xff\xd9" not in data[-4096:].tobytes():
-        raise DatasetError(f"{path}: truncated JPEG (no end-of-image marker)")
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        raise DatasetError(f"{path}: not a readable image (corrupt or unknown format)")
-    return np.ascontiguousarray(img[..., ::-1])
+    return read_image(path)
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file from its header (decoding it where that fails)."""
-    try:
-        from PIL import Image
+    """(width, height) of an image file, from its header where it is PNG or JPEG."""
+    from .importers import image_size
 
-        with Image.open(path) as im:
-            return im.size  # stored size: EXIF orientation not applied
-    except Exception:  # noqa: BLE001 -- any reader failure: let the full decoder judge
-        img = _read_image(path)
-        return img.shape[1], img.shape[0]
+    return image_size(path)
 
 
 def _open_images(path: Path, files: list[Path]) -> _ImageSequence:

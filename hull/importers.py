@@ -693,6 +693,10 @@ def _parse_cv_camera(node: _Node, name: str, file: Path) -> _CvCamera:
     return _CvCamera(name, file, where, K, dist, R, t, size, ival)
 
 
+class _NoCalibration(DatasetError):
+    """A file that is not an OpenCV calibration at all (skipped where others are)."""
+
+
 def _read_cv_file(path: Path) -> list[_CvCamera]:
     import cv2
 
@@ -704,9 +708,9 @@ def _read_cv_file(path: Path) -> list[_CvCamera]:
     except (cv2.error, SystemError) as e:
         msg = str(e).strip().splitlines()
         detail = next((m for m in reversed(msg) if m.strip()), "parse error")
-        raise DatasetError(f"{path}: not a readable OpenCV FileStorage file ({detail})") from None
+        raise _NoCalibration(f"{path}: not a readable OpenCV FileStorage file ({detail})") from None
     if not opened:
-        raise DatasetError(f"{path}: not a readable OpenCV FileStorage file")
+        raise _NoCalibration(f"{path}: not a readable OpenCV FileStorage file")
     try:
         top = _Node(fs.getNode, fs.root().keys(), str(path))
         if top.has(_K_NAMES):
@@ -726,7 +730,7 @@ def _read_cv_file(path: Path) -> list[_CvCamera]:
                         if sub.has(_K_NAMES):
                             cams.append(_parse_cv_camera(sub, f"{key}_{i}", path))
         if not cams:
-            raise DatasetError(
+            raise _NoCalibration(
                 f"{path}: no camera found (a camera matrix node such as camera_matrix, "
                 f"CameraMatrix or K, at the top level or in one map per camera)"
             )
@@ -749,13 +753,18 @@ def _media_in(folder: Path, stems: tuple[str, ...]) -> Path | None:
     return None
 
 
-def _calibrations(files: list[Path]) -> tuple[list[_CvCamera], list[str]]:
-    """The cameras of every file that holds one; the others skipped with a note."""
+def _calibrations(files: list[Path], lone: bool = True) -> tuple[list[_CvCamera], list[str]]:
+    """The cameras of every file that holds one; files that are no calibration (not
+    FileStorage, or without a camera matrix) skipped with a note. A calibration with a
+    broken node is an error; so is a lone file that is no calibration (its own message),
+    with ``lone``."""
     cams, notes = [], []
     for f in files:
         try:
             cams.extend(_read_cv_file(f))
-        except DatasetError as e:
+        except _NoCalibration as e:
+            if lone and len(files) == 1:
+                raise
             notes.append(f"skipped {f.name}: no calibration ({str(e).removeprefix(f'{f}: ')})")
     return cams, notes
 
@@ -866,7 +875,7 @@ def read_opencv(src) -> Capture:
                 for p in sorted(source.iterdir())
                 if p.is_file() and p.suffix.lower() in OPENCV_SUFFIXES
             ]
-            found, skipped = _calibrations(top)
+            found, skipped = _calibrations(top, lone=False)
             if not found:  # one folder per camera; files beside them are no calibration
                 capture = _read_opencv_folders(source, folders)
                 return dataclasses.replace(capture, notes=(*skipped, *capture.notes))

@@ -106,14 +106,13 @@ def _peak_rss_kb(child: subprocess.Popen) -> int:
     return sum(peaks.values())
 
 
-def _pooled_fast(bench, root: Path, quick: bool) -> None:
-    """Fast mode on a :class:`~tools.framepool.FramePool` of two workers (one per core).
+def pool_rate(root: Path, quick: bool, **pool_args) -> tuple[np.ndarray, list[dict], int, float]:
+    """Relight frames of ``root`` in fast mode on a two-worker frame pool after warm-up.
 
-    ``pipeline/fps_fast`` is 1000 / the median time per relit frame coming out (half the
-    time between frames two apart), over >= 30 frames after warm-up
-    (``pipeline/fps_fast_mean``: frames / wall time);
-    ``pipeline/latency_fast_ms`` the median time of one frame (the worker's stages plus
-    the lights, sampled in frame order in the calling process).
+    Returns the time per frame coming out, ms (half the gap between frames two apart: the
+    pool hands each worker its next frame ahead, so results come in pairs), each frame's
+    stage timings, the number of frames and the wall time, s. ``pool_args`` go to
+    :class:`~tools.framepool.FramePool` (``probe``, ``virtual``).
     """
     import time
 
@@ -121,7 +120,7 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
 
     cycle = 8 if quick else 16  # frames held by each worker, relit in turn
     n = 8 if quick else 36
-    with FramePool(root, "fast", workers=2, preload=range(cycle)) as pool:
+    with FramePool(root, "fast", workers=2, preload=range(cycle), **pool_args) as pool:
         list(pool.run(range(4)))  # warm-up: the workers compile (or load) their kernels
         order = list(itertools.islice(itertools.cycle(range(cycle)), n))
         stamps, timings = [], []
@@ -131,17 +130,26 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
         for r in pool.run(order):
             stamps.append(time.perf_counter())
             timings.append(r.timings)
-    # The pool hands each worker its next frame ahead, so results come in pairs: the time
-    # per frame is half the gap between frames two apart (the gap to the next frame alone
-    # would count the short gaps within a pair)
     times = np.concatenate([[t0], stamps])
-    per_frame = (times[2:] - times[:-2]) * 1e3 / 2
+    return (times[2:] - times[:-2]) * 1e3 / 2, timings, n, float(stamps[-1] - t0)
+
+
+def _pooled_fast(bench, root: Path, quick: bool) -> None:
+    """Fast mode on a :class:`~tools.framepool.FramePool` of two workers (one per core).
+
+    ``pipeline/fps_fast`` is 1000 / the median time per relit frame coming out (half the
+    time between frames two apart), over >= 30 frames after warm-up
+    (``pipeline/fps_fast_mean``: frames / wall time);
+    ``pipeline/latency_fast_ms`` the median time of one frame (the worker's stages plus
+    the lights, sampled in frame order in the calling process).
+    """
+    per_frame, timings, n, wall = pool_rate(root, quick)
     bench.echo(
         f"   frame pool, 2 workers: {n} frames, median time per frame {np.median(per_frame):.1f} ms, "
         f"median latency {np.median([t['total'] for t in timings]):.1f} ms"
     )
     bench.metric("pipeline/fps_fast", 1000.0 / float(np.median(per_frame)), "frames/s")
-    bench.metric("pipeline/fps_fast_mean", n / float(stamps[-1] - t0), "frames/s")
+    bench.metric("pipeline/fps_fast_mean", n / wall, "frames/s")
     bench.metric(
         "pipeline/latency_fast_ms",
         float(np.median([t["total"] for t in timings])),

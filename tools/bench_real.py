@@ -20,7 +20,6 @@ Skips, saying why, when the real data is absent.
 
 from __future__ import annotations
 
-import itertools
 import tempfile
 import time
 import warnings
@@ -60,27 +59,12 @@ def loo_iou(ds, frame: int, cfg=None) -> np.ndarray:
 def _pool_fps(bench, root: Path, probe_file: Path, quick: bool) -> None:
     from hull.dataset import Dataset
 
-    from .framepool import FramePool
+    from .bench_pipeline import pool_rate
     from .pipeline import open_probe
     from .viewpoint import default_view
 
-    ds = Dataset(root)
-    virtual, _ = default_view(ds)
-    probe = open_probe(probe_file)
-    cycle = 8 if quick else 16
-    n = 8 if quick else 36
-    with FramePool(
-        root, "fast", workers=2, preload=range(cycle), probe=probe, virtual=virtual
-    ) as pool:
-        list(pool.run(range(4)))  # warm-up
-        order = list(itertools.islice(itertools.cycle(range(cycle)), n))
-        stamps, timings = [], []
-        t0 = time.perf_counter()
-        for r in pool.run(order):
-            stamps.append(time.perf_counter())
-            timings.append(r.timings)
-    times = np.concatenate([[t0], stamps])
-    per_frame = (times[2:] - times[:-2]) * 1e3 / 2
+    virtual, _ = default_view(Dataset(root))
+    per_frame, timings, _, _ = pool_rate(root, quick, probe=open_probe(probe_file), virtual=virtual)
     stages = {k: float(np.median([t[k] for t in timings])) for k in timings[0]}
     bench.echo(
         "   stage medians (ms): "

@@ -397,10 +397,12 @@ def test_bad_folders_name_the_folder_or_file(tmp_path):
     ok, buf = cv2.imencode(".jpg", numbered_frame(0))
     (corrupt / "f2.png").unlink()
     (corrupt / "f3.jpg").write_bytes(buf.tobytes()[:-20])  # cut short, header whole
+    # found when the folder is opened (the sizes are read from every header, and a JPEG
+    # without its end-of-image marker is refused there)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        with open_sequence(corrupt) as seq, pytest.raises(DatasetError, match="f3.jpg: truncated"):
-            seq.read(1)
+        with pytest.raises(DatasetError, match="f3.jpg: truncated"):
+            open_sequence(corrupt)
 
 
 def test_bad_indices(clip):
