@@ -642,6 +642,7 @@ def _cuts_a_silhouette(poly, cameras, slots, nonempty, tol_px: float) -> bool:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if not len(pts):
             continue
+        pts = pts[:: max(1, len(pts) // 256)]  # a share is asked for: 256 points tell it
         # counter-clockwise corners: (ey, -ex) is each edge's outward normal
         edge = np.roll(corners, -1, axis=0) - corners
         normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1)
