@@ -8,7 +8,6 @@ default virtual camera.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -32,9 +31,9 @@ def _arrays(cameras) -> tuple[np.ndarray, np.ndarray]:
 def look_at_point(cameras: Sequence[Camera]) -> np.ndarray:
     """(3,) float64 — the point nearest to every camera's optical axis (least squares).
 
-    With cameras whose axes are (nearly) parallel the system is singular: the mean of the
-    centres moved along the mean axis by the mean distance between the centres is
-    returned instead (a point in front of the rig).
+    With cameras whose axes are (nearly) parallel the system is singular: the centroid of
+    the centres moved along the mean axis by the centres' mean distance from it (at least
+    1) is returned instead (a point in front of the rig).
     """
     A = np.zeros((3, 3))
     b = np.zeros(3)
@@ -82,17 +81,27 @@ def rig_bounds(
     ``min_views`` cameras see, each no farther than ``far_factor`` times its distance to
     :func:`look_at_point`; None where no point is seen by so many.
 
-    The space is sampled on a ``samples``-cube grid around the look-at point (the box is
-    widened by one grid step each way, so it holds everything between the samples).
-    Results are cached per rig.
+    The space is sampled on a ``samples``-cube grid around the look-at point and the box
+    of the samples seen is widened by one grid step each way (space seen between the
+    samples reaches up to about half a step beyond the outermost). Results are cached per
+    rig.
     """
     if not (np.isfinite(far_factor) and far_factor > 0):
         raise ValueError(f"far_factor: expected a positive number, got {far_factor!r}")
-    return _rig_bounds(_key(cameras), tuple(cameras), int(min_views), float(far_factor), samples)
+    key = (_key(cameras), int(min_views), float(far_factor), int(samples))
+    if key not in _BOUNDS_CACHE:
+        if len(_BOUNDS_CACHE) >= 8:
+            _BOUNDS_CACHE.pop(next(iter(_BOUNDS_CACHE)))
+        _BOUNDS_CACHE[key] = _rig_bounds(cameras, *key[1:])
+    return _BOUNDS_CACHE[key]
 
 
-@functools.lru_cache(maxsize=8)
-def _rig_bounds(_key_, cameras, min_views, far_factor, samples):
+#: :func:`rig_bounds` of the last rigs asked for, keyed by their cameras' numbers (the
+#: cameras may be any objects with K, R, t, width, height: not hashable themselves).
+_BOUNDS_CACHE: dict = {}
+
+
+def _rig_bounds(cameras, min_views, far_factor, samples):
     p = look_at_point(cameras)
     centres, _ = _arrays(cameras)
     far = far_factor * np.linalg.norm(centres - p, axis=1)

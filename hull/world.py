@@ -57,7 +57,9 @@ class WorldTransform:
     up : str
         The source's up axis (``"-y"``...) or ``"(x, y, z)"`` where it is no axis.
     found : dict
-        ``{"units": bool, "up": bool}``: which of the two were found rather than given.
+        ``{"units": bool or None, "up": bool}``: which of the two were found rather than
+        given; ``units`` None where it was assumed (metres: a rig of one camera, or of
+        cameras at one point, has no size to read it from).
     rig_size : float
         The rig's size in source units (median camera distance to the look-at point).
     """
@@ -98,6 +100,8 @@ class WorldTransform:
         """One line for the user: what was found and what was done."""
 
         def how(key):
+            if self.found[key] is None:
+                return "assumed: the cameras stand at one point, give --units"
             return "found" if self.found[key] else "given"
 
         return (
@@ -145,13 +149,14 @@ def find_world(
     size = rig_scale(cameras)
     found = {"units": units == "auto", "up": up == "auto"}
     if units == "auto":
-        if not (np.isfinite(size) and size > 0):
-            raise ValueError(
-                f"--units: cannot find the units of a rig whose cameras all stand at one "
-                f"point (size {size}); give --units m|cm|mm"
-            )
-        name = min(UNITS, key=lambda u: abs(np.log(size * UNITS[u] / TYPICAL_DISTANCE_M)))
-        scale = UNITS[name]
+        centres = np.array([c.center for c in cameras])
+        spread = float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max())
+        if len(cameras) < 2 or not spread > 1e-9 * max(1.0, float(np.abs(centres).max())):
+            # no size to measure: metres, and the summary says it was assumed
+            name, scale, found["units"] = "m", 1.0, None
+        else:
+            name = min(UNITS, key=lambda u: abs(np.log(size * UNITS[u] / TYPICAL_DISTANCE_M)))
+            scale = UNITS[name]
     elif isinstance(units, str) and units in UNITS:
         name, scale = units, UNITS[units]
     elif isinstance(units, int | float) and not isinstance(units, bool) and units > 0:

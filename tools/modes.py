@@ -27,6 +27,13 @@ from splat.simplify import SimplifyConfig
 from splat.surfels import SurfelConfig
 
 MODES = ("fast", "quality")
+#: The values of :attr:`PipelineConfig.shading`.
+SHADINGS = ("lit", "unlit")
+
+#: Tuple settings that are rows of numbers, by (config class, field): their shape. Given as
+#: a nested list (``[[-1, 1], [-1, 1], [-1, 1]]``, in TOML or on the command line), as the
+#: numbers in a row (``-1,1,-1,1,-1,1``) or ``none``.
+_SHAPES: dict[tuple[type, str], tuple[int, int]] = {(HullConfig, "bounds"): (3, 2)}
 
 
 @dataclass(frozen=True)
@@ -59,6 +66,12 @@ class PipelineConfig:
         hard edge). The hull's outermost pixels are its least certain: on the demo this
         takes fast mode's PSNR from 27.6 to 28.7 dB, and from 29.5 to 31.3 dB on a sphere
         in the same rig.
+    shading : str
+        ``"lit"`` (default): the surfels shaded with the lights sampled from the probe.
+        ``"unlit"``: pass-through, each pixel is the view-dependent texture colour itself
+        (the capture's own colours) through the same splatting and visibility, with no
+        lights (none are sampled, and no shadows traced): for judging the geometry and
+        texture against a capture camera's own image (``hullsplat bench real``).
     """
 
     name: str = "fast"
@@ -78,6 +91,7 @@ class PipelineConfig:
     )
     shadows: bool = False
     feather_px: float = 3.0
+    shading: str = "lit"
 
     def __post_init__(self):
         if not (isinstance(self.lights, int) and self.lights >= 1):
@@ -85,6 +99,10 @@ class PipelineConfig:
         if not (isinstance(self.feather_px, int | float) and 0 <= self.feather_px < 1e6):
             raise ValueError(
                 f"feather_px: expected a number of pixels >= 0, got {self.feather_px!r}"
+            )
+        if self.shading not in SHADINGS:
+            raise ValueError(
+                f"shading: expected one of {', '.join(SHADINGS)}, got {self.shading!r}"
             )
 
 
@@ -125,8 +143,9 @@ def preset(name: str) -> PipelineConfig:
     raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {name!r}")
 
 
-def _coerce(value, kind, key: str):
-    """``value`` (a TOML value or a command-line string) as the field type ``kind``."""
+def _coerce(value, kind, key: str, shape: tuple[int, int] | None = None):
+    """``value`` (a TOML value or a command-line string) as the field type ``kind``; a tuple
+    field with a ``shape`` (:data:`_SHAPES`) as that many rows of numbers."""
     if typing.get_origin(kind) in (typing.Union, types.UnionType):
         args = typing.get_args(kind)
         if type(None) in args and (value is None or str(value).lower() == "none"):
@@ -153,6 +172,8 @@ def _coerce(value, kind, key: str):
     if kind is str:
         return str(value)
     if typing.get_origin(kind) is tuple or kind is tuple:
+        if shape is not None:
+            return _coerce_pairs(value, shape, key)
         if isinstance(value, str):
             value = [v for v in value.strip("()[] ").split(",") if v.strip()]
         try:
@@ -160,6 +181,39 @@ def _coerce(value, kind, key: str):
         except (TypeError, ValueError):
             raise ValueError(f"{key}: expected a list of numbers, got {value!r}") from None
     return value
+
+
+def _coerce_pairs(value, shape: tuple[int, int], key: str) -> tuple:
+    """``value`` as a tuple of ``shape[0]`` tuples of ``shape[1]`` floats: a nested list
+    (TOML's ``[[a, b], [c, d]]``, or that text), or the numbers in a row (``a,b,c,d``)."""
+    rows, cols = shape
+    text = value
+    if isinstance(value, str):
+        body = value.strip()
+        if body.startswith(("[", "(")) and body.count("[") + body.count("(") > 1:
+            # nested brackets: read it as a TOML array, (a, b) written like [a, b]
+            try:
+                value = tomllib.loads("v = " + body.replace("(", "[").replace(")", "]"))["v"]
+            except tomllib.TOMLDecodeError:
+                value = None
+        else:
+            value = [v for v in body.strip("()[] ").split(",") if v.strip()]
+    try:
+        if isinstance(value, list | tuple) and all(isinstance(v, list | tuple) for v in value):
+            out = tuple(tuple(float(x) for x in row) for row in value)
+        elif isinstance(value, list | tuple) and len(value) == rows * cols:
+            flat = [float(v) for v in value]
+            out = tuple(tuple(flat[r * cols : (r + 1) * cols]) for r in range(rows))
+        else:
+            out = None
+    except (TypeError, ValueError):
+        out = None
+    if out is None or len(out) != rows or any(len(row) != cols for row in out):
+        raise ValueError(
+            f"{key}: expected {rows} lists of {cols} numbers ([[a, b], ...]), {rows * cols} "
+            f"numbers in a row (a,b,...) or none, got {text!r}"
+        )
+    return out
 
 
 def override(cfg, key: str, value, _prefix: str = ""):
@@ -178,15 +232,41 @@ def override(cfg, key: str, value, _prefix: str = ""):
         if not dataclasses.is_dataclass(current):
             raise ValueError(f"{full}: is a plain value, it has no field {rest!r}")
         return dataclasses.replace(cfg, **{head: override(current, rest, value, f"{full}.")})
-    if dataclasses.is_dataclass(current) and not isinstance(value, str | int | float | bool):
-        raise ValueError(f"{full}: is a group of settings; set its fields ({full}.NAME=VALUE)")
+    group = _group_kind(hints[head])
+    if group is not None and not isinstance(value, group):
+        optional = _is_optional(hints[head])
+        if not (optional and (value is None or str(value).strip().lower() == "none")):
+            raise ValueError(
+                f"{full}: is a group of settings, not a value; set its fields "
+                f"({full}.NAME=VALUE)"
+                + (f" or turn it off ({full}=none)" if optional else "")
+                + f", got {value!r}"
+            )
+        value = None
+    shape = _SHAPES.get((type(cfg), head))
     try:
-        return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], full)})
+        return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], full, shape)})
     except (ValueError, TypeError) as e:
         msg = str(e)
-        own = f"{type(cfg).__name__}.{head}: "  # configs name themselves; say it once
-        msg = msg[len(own) :] if msg.startswith(own) else msg
+        # configs name themselves (``HullConfig.bounds: ...`` or ``bounds: ...``): say it once
+        for own in (f"{type(cfg).__name__}.{head}: ", f"{head}: "):
+            msg = msg[len(own) :] if msg.startswith(own) else msg
         raise ValueError(msg if msg.startswith(full) else f"{full}: {msg}") from None
+
+
+def _is_optional(kind) -> bool:
+    return typing.get_origin(kind) in (typing.Union, types.UnionType) and type(
+        None
+    ) in typing.get_args(kind)
+
+
+def _group_kind(kind):
+    """The settings class (a dataclass) a field of type ``kind`` holds, or None for a plain
+    value (``X`` or ``X | None``)."""
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(kind) if a is not type(None)]
+        kind = args[0] if len(args) == 1 else None
+    return kind if isinstance(kind, type) and dataclasses.is_dataclass(kind) else None
 
 
 def _flatten(table: dict, prefix: str = "") -> list[tuple[str, object]]:

@@ -35,8 +35,10 @@ def camera_names(ds: Dataset) -> list[str]:
 
 def _camera_by_name(ds: Dataset, name: str, option: str) -> Camera:
     names = camera_names(ds)
-    index = {n: i for i, n in enumerate(names)}
-    index.update({f"cam_{c:02d}": c for c in range(ds.num_cameras)})
+    # the files' position names first, the importer's names over them (cam_02 is the
+    # camera the capture called cam_02, wherever it stands in the data set)
+    index = {f"cam_{c:02d}": c for c in range(ds.num_cameras)}
+    index.update({n: i for i, n in enumerate(names)})
     if name not in index:
         shown = ", ".join(names[:6]) + (" ..." if len(names) > 6 else "")
         raise ValueError(
