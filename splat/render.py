@@ -29,7 +29,8 @@ Three stages, all per frame:
    fast, aliased when discs shrink below a pixel.
 3. **Deferred shading.** Per covered pixel, the normalised blended normal, the view
    direction and the blended albedo go through ``lighting.shading.shade`` (the one shading
-   code of the project) once.
+   code of the project) once. Without lights (``lights=None``: unlit, pass-through) the
+   blended albedo itself is the pixel's colour.
 
 Spaces: surfels are world space. Shading happens in the renderer's camera space: the
 LightSet's directions are world space and are rotated into the camera once per frame
@@ -200,7 +201,7 @@ class RenderResult:
 def render_surfels(
     surfels: Surfels,
     camera,
-    lights: LightSet,
+    lights: LightSet | None,
     material: Material | None = None,
     ambient=None,
     cfg: RenderConfig | None = None,
@@ -215,8 +216,10 @@ def render_surfels(
         World space.
     camera : hull.Camera (or camera-like: K, R, t, width, height)
         The view to render; it sets the image size.
-    lights : LightSet
-        World-space light directions (rotated into the camera here).
+    lights : LightSet or None
+        World-space light directions (rotated into the camera here). None: unlit, each
+        covered pixel is its blended albedo as it is (no shading, no shadows; ``material``,
+        ``ambient`` and ``shadows`` are not used).
     material : Material, optional
         Default ``Material()`` (Lambertian).
     ambient : (3,) float, optional
@@ -238,8 +241,8 @@ def render_surfels(
     material = Material() if material is None else material
     if not isinstance(surfels, Surfels):
         raise TypeError(f"surfels: expected Surfels, got {type(surfels).__name__}")
-    if not isinstance(lights, LightSet):
-        raise TypeError(f"lights: expected a LightSet, got {type(lights).__name__}")
+    if lights is not None and not isinstance(lights, LightSet):
+        raise TypeError(f"lights: expected a LightSet or None, got {type(lights).__name__}")
     if not isinstance(cfg, RenderConfig):
         raise TypeError(f"cfg: expected a RenderConfig, got {type(cfg).__name__}")
     if not isinstance(material, Material):
@@ -330,6 +333,11 @@ def render_surfels(
         _kernels.resolve_ewa(acc, kinv, rows, g_n, g_v, g_a, g_d, g_i)
     else:
         _kernels.resolve_disc(ids, zbuf, geom, surfels.albedo, kinv, rows, g_n, g_v, g_a, g_d, g_i)
+    if lights is None:
+        # unlit (pass-through): the blended albedo is the colour
+        if m:
+            _kernels.scatter_shaded(g_a, g_i, image)
+        return RenderResult(image, g_i, g_a, g_n, g_d)
     shaded = np.empty((m, 3), np.float32)
     if m:
         visibility = None

@@ -10,6 +10,9 @@ Dynamic-3D-Gaussians layout, 27 cameras with masks, 640x360) is imported as a us
   cameras (default :class:`~hull.visual_hull.HullConfig`) rendered into the 27th at full
   resolution and compared with its mask by intersection over union, for each camera, at
   frames 0, 20 and 39 (``real/panoptic_loo_iou_frame{F}`` per frame);
+- ``real/panoptic_loo_psnr_fg`` and ``_nearest``: six spread cameras held out one at a
+  time, rendered unlit from the other 26 and compared with their own images (8-bit sRGB
+  PSNR inside the union of the real and the rendered masks; :func:`loo_psnr_fg`);
 - ``real/panoptic_fps_fast``: fast mode on the frame pool (two workers), the default
   virtual camera (:func:`tools.viewpoint.default_view`, 512x512), lit by a shared real
   light probe, as ``pipeline/fps_fast`` measures it (half the gap between frames two
@@ -54,6 +57,65 @@ def loo_iou(ds, frame: int, cfg=None) -> np.ndarray:
         union = np.count_nonzero(got | masks[k])
         out[k] = np.count_nonzero(got & masks[k]) / union if union else 1.0
     return out
+
+
+def loo_psnr_fg(bench, ds, frames) -> None:
+    """Novel views of the capture: ``real/panoptic_loo_psnr_fg`` and ``_nearest``.
+
+    Each of the capture cameras with cam_id 1, 5, 9, 14, 20 and 27 (named ``cam_XX``:
+    :func:`tools.viewpoint.camera_names`) is held out in turn: the hull and the texture
+    of the other 26 (:meth:`tools.pipeline.FrameInput.restricted`) are rendered unlit
+    (``shading="unlit"``: the capture's own colours) into it, with its own K, R, t and
+    640x360, by the fast preset with ``feather_px=0`` (the fade would darken the outline
+    toward a black background the capture does not have). The PSNR is of 8-bit sRGB codes
+    (peak 255, as the capture's images are stored), over the three channels of the pixels
+    in the union of the camera's real mask and the splats' coverage: missed object and
+    overhanging hull both count. The mean is over cameras and ``frames``; a table per
+    camera is printed. ``_nearest``: the same with each pixel coloured by the one camera
+    nearest in angle that sees it (``texture.blend_cameras=1``) instead of a blend of 3.
+    """
+    from hull.dataset import linear_to_srgb8
+    from hull.visual_hull import HullWarning
+
+    from .modes import apply_overrides, preset
+    from .pipeline import FrameInput, Pipeline
+    from .viewpoint import camera_names
+
+    def psnr_in_union(image8, real8, real_mask, rendered_mask) -> float:
+        union = real_mask | rendered_mask
+        if not union.any():
+            raise ValueError("masks: the real and the rendered masks are both empty")
+        d = image8[union].astype(np.float64) - real8[union]
+        mse = float(np.mean(d * d))
+        return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
+
+    names = camera_names(ds)
+    held = [names.index(f"cam_{c:02d}") for c in (1, 5, 9, 14, 20, 27)]
+    base = apply_overrides(preset("fast"), ["shading=unlit", "feather_px=0"])
+    variants = {"blend": base, "nearest": apply_overrides(base, ["texture.blend_cameras=1"])}
+    psnr = {v: np.empty((len(held), len(frames))) for v in variants}
+    for j, f in enumerate(frames):
+        full = FrameInput(f, ds.cameras, ds.masks(f), ds.images(f), None)  # unlit: no probe
+        for i, k in enumerate(held):
+            frame = full.restricted([c for c in range(ds.num_cameras) if c != k])
+            real8 = linear_to_srgb8(full.images[k])  # the PNG's own codes again
+            for v, cfg in variants.items():
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", HullWarning)  # held-out view inside the hull
+                    r = Pipeline(ds.cameras[k], None, cfg).process(frame)
+                psnr[v][i, j] = psnr_in_union(
+                    linear_to_srgb8(r.image), real8, full.masks[k], r.coverage
+                )
+    bench.echo("   held-out novel views, PSNR (dB, 8-bit sRGB, in the union of the masks):")
+    bench.echo("   camera  " + "  ".join(f"frame {f:>2d}" for f in frames) + "   mean  nearest")
+    for i, k in enumerate(held):
+        row = "  ".join(f"{x:8.2f}" for x in psnr["blend"][i])
+        bench.echo(
+            f"   {names[k]:<7s} {row}  {psnr['blend'][i].mean():6.2f}  "
+            f"{psnr['nearest'][i].mean():7.2f}"
+        )
+    bench.metric("real/panoptic_loo_psnr_fg", float(psnr["blend"].mean()), "dB")
+    bench.metric("real/panoptic_loo_psnr_fg_nearest", float(psnr["nearest"].mean()), "dB")
 
 
 def _pool_fps(bench, root: Path, probe_file: Path, quick: bool) -> None:
@@ -105,6 +167,7 @@ def run(bench, quick: bool) -> None:
         ious = np.concatenate(ious)
         bench.metric("real/panoptic_loo_iou_mean", float(ious.mean()))
         bench.metric("real/panoptic_loo_iou_worst", float(ious.min()))
+        loo_psnr_fg(bench, ds, frames)
         probe = root / "probes" / "latlong" / "pisa_256x128.hdr"
         if probe.is_file():
             _pool_fps(bench, out, probe, quick)

@@ -59,17 +59,37 @@ class FrameInput:
         Silhouettes.
     images : (N, H, W, 3) float32
         Linear RGB capture images (the texture source).
-    probe : (h, w, 3) float32
+    probe : (h, w, 3) float32 or None
         The mirror-ball frame, linear RGB (HDR or linearised 8-bit); for a pipeline whose
         probe camera is :data:`LATLONG_PROBE`, the frame's lat-long environment map
-        (H, 2H, 3) in the world frame instead.
+        (H, 2H, 3) in the world frame instead. None: no light (only for
+        ``shading="unlit"``, which samples none).
     """
 
     index: int
     cameras: list
     masks: np.ndarray
     images: np.ndarray
-    probe: np.ndarray
+    probe: np.ndarray | None
+
+    def restricted(self, cameras) -> FrameInput:
+        """This frame seen by the capture cameras ``cameras`` (indices, in that order) only:
+        their cameras, masks and images (the probe as it is). For held-out views: the hull
+        and texture of the other cameras, rendered into the one left out."""
+        idx = [int(c) for c in cameras]
+        n = len(self.cameras)
+        bad = [c for c in idx if not 0 <= c < n]
+        if bad or not idx:
+            raise ValueError(
+                f"cameras: expected indices of the frame's {n} cameras, got {list(cameras)!r}"
+            )
+        return FrameInput(
+            self.index,
+            [self.cameras[c] for c in idx],
+            self.masks[idx],
+            self.images[idx],
+            self.probe,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +118,9 @@ class FrameResult:
         Camera-space normals (zeros outside).
     color : (H, W, 3) float32
         The texture map (linear RGB).
+    covered_pixels : (M,) int64 or None
+        Row-major indices of the pixels the splats cover, ascending (the renderer's
+        ``pixels``); ``coverage`` is them as an (H, W) bool map.
 
     The whole-view maps are made when first read: most frames of a run need only the
     image.
@@ -112,6 +135,14 @@ class FrameResult:
     depth_window: np.ndarray
     normals_window: np.ndarray
     color_window: np.ndarray
+    covered_pixels: np.ndarray | None = None
+
+    @functools.cached_property
+    def coverage(self) -> np.ndarray:
+        out = np.zeros(self.image.shape[0] * self.image.shape[1], bool)
+        if self.covered_pixels is not None:
+            out[self.covered_pixels] = True
+        return out.reshape(self.image.shape[:2])
 
     @functools.cached_property
     def depth(self) -> np.ndarray:
@@ -246,9 +277,18 @@ class Pipeline:
         """Switch the mode; the next frame uses it (nothing is restarted)."""
         self.config = preset(config) if isinstance(config, str) else config
 
-    def _lights(self, cfg: PipelineConfig, probe: np.ndarray, index: int):
+    def _lights(self, cfg: PipelineConfig, probe: np.ndarray | None, index: int):
+        """The lights of frame ``index`` sampled from ``probe``; None for an unlit mode
+        (nothing is sampled)."""
         from lighting.temporal import BallVideoLights
 
+        if cfg.shading == "unlit":
+            return None
+        if probe is None:
+            raise ValueError(
+                f"probe: frame {index} has no probe frame; shading={cfg.shading!r} needs one "
+                "(or shading='unlit')"
+            )
         key = (cfg.lights, cfg.sampler, cfg.sampler_cfg)
         source = self._light_sources.get(key)
         if source is None:
@@ -275,6 +315,8 @@ class Pipeline:
         samples them in frame order itself (:class:`tools.framepool.FramePool`), since the
         ball tracker and the temporal sampler carry state from one frame to the next.
         ``out`` ((H, W, 3) float32) receives the relit image (the result's ``image``).
+        With ``shading="unlit"`` no lights are sampled (``lights`` is not used) and the
+        image is the texture's colour as splatted (:attr:`PipelineConfig.shading`).
         """
         from hull.texture import texture
         from hull.visual_hull import hull_depth, prepare_frame
@@ -316,11 +358,14 @@ class Pipeline:
                 depth, hd.mask, normals, color, view, cfg.simplify, cfg.surfels
             ).surfels
         clock.lap("surfels")
-        if lights is None:
+        unlit = cfg.shading == "unlit"
+        if unlit:
+            lights = None
+        elif lights is None:
             lights = self._lights(cfg, frame.probe, frame.index)
             clock.lap("lights")
         occluders = None
-        if cfg.shadows:
+        if cfg.shadows and not unlit:
             from lighting.shadows import ShadowScene
 
             # The object's own surfels, as discs, are the occluders (what the hull does not
@@ -339,7 +384,7 @@ class Pipeline:
         stats = {
             "hull_pixels": int(hd.mask.sum()),
             "surfels": len(surfels),
-            "lights": len(lights),
+            "lights": 0 if lights is None else len(lights),
         }
         return FrameResult(
             index=frame.index,
@@ -351,6 +396,7 @@ class Pipeline:
             depth_window=hd.depth,
             normals_window=normals.normals,
             color_window=color,
+            covered_pixels=render.pixels,
         )
 
     def run(
