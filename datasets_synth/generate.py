@@ -385,7 +385,9 @@ def generate(recipe: Recipe, out, *, overwrite: bool = False, progress: bool = T
         The data-set folder (created). One that already holds a data set is refused unless
         ``overwrite``.
     overwrite : bool
-        Replace a data set already there.
+        Replace a data set already there. The new one is written into a folder beside
+        ``out`` and put in place only when complete: the old one stays valid until then
+        (a user's own files in ``out`` are kept).
     progress : bool
         Show a progress bar (stderr).
 
@@ -406,18 +408,24 @@ def generate(recipe: Recipe, out, *, overwrite: bool = False, progress: bool = T
     from hull.transforms import transforms_dict
 
     s = setup(recipe)
-    writer = DatasetWriter(out, overwrite=overwrite)
-    frames = tqdm(
-        range(recipe.num_frames),
-        desc=f"generate {recipe.name}",
-        unit="frame",
-        disable=not progress,
-        leave=False,
-    )
-    for f in frames:
-        generate_frame(recipe, f, writer)
-    writer.write_json(
-        "transforms.json", transforms_dict(s.cameras, recipe.num_frames, image_path, mask_path)
-    )
-    writer.finalize(manifest(recipe, s))
+    # Written beside ``out`` and swapped into place when complete: a data set already there
+    # stays whole and valid until then, however this process ends.
+    writer = DatasetWriter(out, overwrite=overwrite, staged=True)
+    try:
+        frames = tqdm(
+            range(recipe.num_frames),
+            desc=f"generate {recipe.name}",
+            unit="frame",
+            disable=not progress,
+            leave=False,
+        )
+        for f in frames:
+            generate_frame(recipe, f, writer)
+        writer.write_json(
+            "transforms.json", transforms_dict(s.cameras, recipe.num_frames, image_path, mask_path)
+        )
+        writer.finalize(manifest(recipe, s))
+    except BaseException:
+        writer.abort()
+        raise
     return Path(out)

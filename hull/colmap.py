@@ -7,6 +7,11 @@ COLMAP's conventions, against hullsplat's :class:`~hull.camera.Camera`:
 - COLMAP puts the centre of the top-left pixel at (0.5, 0.5); hullsplat puts it at (0, 0).
   So ``cx_colmap = cx + 0.5`` and ``cy_colmap = cy + 0.5``, here and nowhere else.
 - ``PINHOLE`` has no skew: a camera with skew is refused.
+- Lens distortion (read by :func:`read_colmap_model`, never written): ``SIMPLE_RADIAL``
+  (``f cx cy k``), ``RADIAL`` (``f cx cy k1 k2``), ``OPENCV`` (``fx fy cx cy k1 k2 p1 p2``)
+  and ``FULL_OPENCV`` (``... k3 k4 k5 k6``) are OpenCV's own model (COLMAP implements it
+  the same way), so their coefficients are returned in OpenCV's order ``k1, k2, p1, p2[,
+  k3, k4, k5, k6]``. Fisheye and other models are refused, naming the model and the line.
 
 Each image gets its own camera (ids 1..N, in order). ``points3D.txt`` is written empty, as
 COLMAP expects for a model of known poses ("triangulate from known poses"). Numbers are
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -149,27 +155,74 @@ def export_colmap(
 def _data_lines(path: Path) -> list[tuple[int, str]]:
     if not path.is_file():
         raise ValueError(f"{path}: file not found")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: cannot read as COLMAP text ({e})") from None
     out = []
-    for i, line in enumerate(path.read_text().splitlines(), start=1):
+    for i, line in enumerate(text.splitlines(), start=1):
         if not line.startswith("#"):
             out.append((i, line))
     return out
 
 
-def read_colmap(folder: str | os.PathLike) -> tuple[list[Camera], list[str]]:
-    """Read a COLMAP text model: cameras in image-id order and their image names.
+#: The camera models :func:`read_colmap_model` reads: their parameters, in file order.
+COLMAP_MODELS: dict[str, tuple[str, ...]] = {
+    "SIMPLE_PINHOLE": ("f", "cx", "cy"),
+    "PINHOLE": ("fx", "fy", "cx", "cy"),
+    "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
+    "RADIAL": ("f", "cx", "cy", "k1", "k2"),
+    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
+    "FULL_OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+}
 
-    Supports the ``PINHOLE`` and ``SIMPLE_PINHOLE`` models (others carry distortion and
-    are refused with the model's name).
 
-    Returns
-    -------
+@dataclass(frozen=True)
+class ColmapModel:
+    """A COLMAP text model as :func:`read_colmap_model` reads it, in image-id order.
+
+    Attributes
+    ----------
     cameras : list[Camera]
+        One pinhole camera per image (hullsplat's pixel convention: centres at integers).
     image_names : list[str]
+        Each image's ``NAME`` field (relative to COLMAP's image folder).
+    distortion : list[(4,) or (8,) float64 array or None]
+        Per image, its camera's OpenCV distortion coefficients ``k1, k2, p1, p2[, k3, k4,
+        k5, k6]`` (dimensionless, on normalised image coordinates), or None where the
+        model is a pinhole or every coefficient is 0.
+    models : list[str]
+        Per image, its camera's model name (``"OPENCV"`` ...).
     """
+
+    cameras: list[Camera]
+    image_names: list[str]
+    distortion: list[np.ndarray | None]
+    models: list[str]
+
+
+def _intrinsics(model: str, params: list[float]) -> tuple[np.ndarray, np.ndarray | None]:
+    """K (hullsplat's convention) and OpenCV distortion (or None) of one COLMAP camera."""
+    p = dict(zip(COLMAP_MODELS[model], params, strict=True))
+    fx = p.get("fx", p.get("f"))
+    fy = p.get("fy", p.get("f"))
+    K = np.array([[fx, 0.0, p["cx"] - 0.5], [0.0, fy, p["cy"] - 0.5], [0.0, 0.0, 1.0]])
+    if model == "SIMPLE_RADIAL":
+        dist = [p["k"], 0.0, 0.0, 0.0]
+    elif model == "RADIAL":
+        dist = [p["k1"], p["k2"], 0.0, 0.0]
+    elif model in ("OPENCV", "FULL_OPENCV"):
+        dist = params[4:]
+    else:
+        dist = []
+    dist = np.array(dist, dtype=np.float64)
+    return K, (dist if np.any(dist) else None)
+
+
+def _read_model(folder: str | os.PathLike, pinhole_only: bool) -> ColmapModel:
     folder = Path(folder)
     cams_path, imgs_path = folder / "cameras.txt", folder / "images.txt"
-    intrinsics: dict[int, tuple[np.ndarray, int, int]] = {}
+    intrinsics: dict[int, tuple[np.ndarray, np.ndarray | None, int, int, str]] = {}
     for lineno, line in _data_lines(cams_path):
         if not line.strip():
             continue
@@ -180,18 +233,31 @@ def read_colmap(folder: str | os.PathLike) -> tuple[list[Camera], list[str]]:
             params = [float(x) for x in f[4:]]
         except (ValueError, IndexError):
             raise ValueError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS") from None
-        if model == "PINHOLE" and len(params) == 4:
-            fx, fy, cx, cy = params
-        elif model == "SIMPLE_PINHOLE" and len(params) == 3:
-            fx, cx, cy = params
-            fy = fx
-        else:
+        if pinhole_only:
+            if not (
+                (model == "PINHOLE" and len(params) == 4)
+                or (model == "SIMPLE_PINHOLE" and len(params) == 3)
+            ):
+                raise ValueError(
+                    f"{where}: expected PINHOLE (4 parameters) or SIMPLE_PINHOLE (3), "
+                    f"got {model} with {len(params)} (read_colmap_model reads lens distortion)"
+                )
+        elif model not in COLMAP_MODELS:
             raise ValueError(
-                f"{where}: expected PINHOLE (4 parameters) or SIMPLE_PINHOLE (3), "
-                f"got {model} with {len(params)}"
+                f"{where}: camera model {model} is not supported (expected one of "
+                f"{', '.join(COLMAP_MODELS)})"
             )
-        K = np.array([[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]])
-        intrinsics[cam_id] = (K, w, h)
+        elif len(params) != len(COLMAP_MODELS[model]):
+            raise ValueError(
+                f"{where}: {model} takes {len(COLMAP_MODELS[model])} parameters "
+                f"({' '.join(COLMAP_MODELS[model])}), got {len(params)}"
+            )
+        if not all(np.isfinite(params)):
+            raise ValueError(f"{where}: parameters hold NaN or Inf")
+        if cam_id in intrinsics:
+            raise ValueError(f"{where}: camera {cam_id} is listed twice")
+        K, dist = _intrinsics(model, params)
+        intrinsics[cam_id] = (K, dist, w, h, model)
     lines = _data_lines(imgs_path)
     entries = []
     i = 0
@@ -215,15 +281,59 @@ def read_colmap(folder: str | os.PathLike) -> tuple[list[Camera], list[str]]:
             raise ValueError(f"{where}: expected numbers in IMAGE_ID .. CAMERA_ID") from None
         if cam_id not in intrinsics:
             raise ValueError(f"{where}: camera {cam_id} is not in {cams_path.name}")
-        K, w, h = intrinsics[cam_id]
+        K, dist, w, h, model = intrinsics[cam_id]
         try:
             cam = Camera(K, quaternion_to_rotation(q), t, w, h)
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
-        entries.append((image_id, cam, f[9]))
+        entries.append((image_id, cam, f[9], dist, model))
         i += 2  # the POINTS2D line follows every image line
     entries.sort(key=lambda e: e[0])
-    return [e[1] for e in entries], [e[2] for e in entries]
+    return ColmapModel(
+        [e[1] for e in entries],
+        [e[2] for e in entries],
+        [e[3] for e in entries],
+        [e[4] for e in entries],
+    )
+
+
+def read_colmap_model(folder: str | os.PathLike) -> ColmapModel:
+    """Read a COLMAP text model with its lens distortion (models: :data:`COLMAP_MODELS`).
+
+    Parameters
+    ----------
+    folder : path
+        Holds ``cameras.txt`` and ``images.txt`` (``points3D.txt`` is not read).
+
+    Returns
+    -------
+    ColmapModel
+        Cameras, image names, OpenCV distortion and model names, in image-id order.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and line: a missing file, a malformed line, a camera model not in
+        :data:`COLMAP_MODELS` (named), a parameter count that does not fit the model, an
+        image whose camera is not listed.
+    """
+    return _read_model(folder, pinhole_only=False)
+
+
+def read_colmap(folder: str | os.PathLike) -> tuple[list[Camera], list[str]]:
+    """Read a COLMAP text model: cameras in image-id order and their image names.
+
+    Supports the ``PINHOLE`` and ``SIMPLE_PINHOLE`` models (others carry distortion, which
+    a bare :class:`Camera` cannot hold: they are refused with the model's name; read them
+    with :func:`read_colmap_model`).
+
+    Returns
+    -------
+    cameras : list[Camera]
+    image_names : list[str]
+    """
+    model = _read_model(folder, pinhole_only=True)
+    return model.cameras, model.image_names
 
 
 def export_dataset_colmap(dataset_root: str | os.PathLike, folder: str | os.PathLike) -> Path:

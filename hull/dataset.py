@@ -18,10 +18,14 @@ last, so a folder without it is not a finished data set.
 
 from __future__ import annotations
 
+import errno
 import functools
 import hashlib
 import json
 import os
+import secrets
+import shutil
+import sys
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -234,6 +238,175 @@ def dumps_json(obj) -> str:
     return json.dumps(obj, indent=2, sort_keys=True) + "\n"
 
 
+# ------------------------------------------------------------ staging folders
+def outermost_missing(folder: str | os.PathLike) -> Path | None:
+    """The outermost ancestor of ``folder`` (itself included) that does not exist, or None."""
+    folder = Path(folder)
+    missing = None
+    for p in (folder, *folder.parents):
+        if p.exists():
+            break
+        missing = p
+    return missing
+
+
+def make_staging_folder(out: str | os.PathLike, tag: str = "staging") -> tuple[Path, Path | None]:
+    """A fresh folder ``.NAME.TAG-XXXXXXXX`` beside ``out`` (the same file system, so that
+    :func:`swap_into_place` can rename it into place).
+
+    Returns it and the outermost ancestor this call had to create (None if none), so that a
+    failed write can remove everything it made. Raises :class:`DatasetError` naming ``out``
+    where the folder cannot be made there.
+    """
+    out = Path(out)
+    parent = out.parent
+    created = outermost_missing(parent)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(100):
+            tmp = parent / f".{out.name}.{tag}-{secrets.token_hex(4)}"
+            try:
+                tmp.mkdir()  # mode 0o777 less the umask, like any folder the user makes
+                return tmp, created
+            except FileExistsError:
+                continue
+        raise FileExistsError(f"{parent}: cannot find a free temporary name")
+    except OSError as e:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        raise DatasetError(f"{out}: cannot write there ({e.strerror or e})") from None
+
+
+@functools.cache
+def _renameat2():
+    """libc's ``renameat2`` (Linux, glibc >= 2.28) through ctypes, or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the folders ``a`` and ``b`` in one atomic step (``RENAME_EXCHANGE``); False
+    where the system or the file system cannot."""
+    import ctypes
+
+    fn = _renameat2()
+    if fn is None:
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EPERM):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def swap_into_place(tmp: str | os.PathLike, out: str | os.PathLike) -> None:
+    """Move the finished folder ``tmp`` to ``out``, replacing what is there.
+
+    Where ``out`` exists the two are exchanged in one atomic step where the system can
+    (Linux's ``renameat2``), then the old one is removed: a process killed at any moment
+    leaves ``out`` either the old folder or the new one, whole. Elsewhere the old folder is
+    first renamed to ``.NAME.replaced-PID`` (:func:`restore_replaced` puts it back after a
+    kill between the two renames).
+    """
+    tmp, out = Path(tmp), Path(out)
+    if not os.path.lexists(out):
+        os.rename(tmp, out)
+        return
+    if out.is_dir() and not out.is_symlink() and _exchange(tmp, out):
+        shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old folder
+        return
+    old = out.parent / f".{out.name}.replaced-{os.getpid()}"
+    os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except OSError:
+        os.rename(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def restore_replaced(out: str | os.PathLike) -> Path | None:
+    """Where ``out`` is missing but a ``.NAME.replaced-PID`` folder of :func:`swap_into_place`
+    is there (a process killed between its two renames), rename the newest back to ``out``.
+
+    Only for a caller that knows nobody else is writing ``out`` (e.g. one holding a lock).
+    Returns the folder put back, or None.
+    """
+    import glob
+
+    out = Path(out)
+    if os.path.lexists(out):
+        return None
+    found = [
+        p
+        for p in out.parent.glob(f".{glob.escape(out.name)}.replaced-*")
+        if p.is_dir() and not p.is_symlink()
+    ]
+    if not found:
+        return None
+    newest = max(found, key=lambda p: p.stat().st_mtime)
+    os.rename(newest, out)
+    return newest
+
+
+def is_temporary(name: str) -> bool:
+    """Whether a file name is that of an interrupted atomic write (``.NAME.*.tmp.EXT``)."""
+    return name.startswith(".") and ".tmp" in name
+
+
+def carry_over(old: str | os.PathLike, new: str | os.PathLike, own: set[str]) -> list[str]:
+    """Hard-link into the folder ``new`` the files of ``old`` that are not its writer's own.
+
+    Every file under ``old`` is carried, at the same relative path, except those in ``own``
+    (relative POSIX paths), those ``new`` already has (the new file wins) and temporary
+    files of interrupted writes. Symbolic links are copied as links (not followed), a file
+    system without hard links gets copies, and folders are made as needed (empty ones too).
+    ``old`` itself is not changed. Returns the relative paths carried, sorted.
+    """
+    old, new = Path(old), Path(new)
+    carried = []
+    for dirpath, dirnames, filenames in os.walk(old):
+        here = Path(dirpath)
+        rel_dir = here.relative_to(old).as_posix()
+        links = [d for d in dirnames if (here / d).is_symlink()]
+        dirnames[:] = sorted(d for d in dirnames if d not in links)
+        if rel_dir != "." and not dirnames and not filenames and not links:
+            if not os.path.lexists(new / rel_dir):
+                (new / rel_dir).mkdir(parents=True, exist_ok=True)
+            continue
+        for name in sorted((*filenames, *links)):
+            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
+            if rel in own or is_temporary(name):
+                continue
+            src, dst = here / name, new / rel
+            if os.path.lexists(dst):
+                continue
+            try:
+                dst.parent.mkdir(parents=True, exist_ok=True)
+            except (FileExistsError, NotADirectoryError):
+                continue  # the new set has a file where this one's folder was: it wins
+            if src.is_symlink():
+                os.symlink(os.readlink(src), dst)
+            else:
+                try:
+                    os.link(src, dst)
+                except OSError:
+                    shutil.copy2(src, dst)
+            carried.append(rel)
+    return sorted(carried)
+
+
 # -------------------------------------------------------------------- writer
 class DatasetWriter:
     """Writes one data-set folder file by file and the manifest last.
@@ -247,10 +420,26 @@ class DatasetWriter:
         this is set. With it, the old manifest is removed first (the folder stops
         claiming to be complete) and files the new manifest does not list are deleted
         by :meth:`finalize`.
+    staged : bool
+        Write into a fresh folder beside ``root`` instead (``.NAME.writing-XXXXXXXX``,
+        :attr:`root` while writing) and put it in place only in :meth:`finalize`
+        (:func:`swap_into_place`): until then a data set already at ``root`` stays whole
+        and valid, whatever happens to this process. Files of that folder which its
+        manifest does not list (a user's own) are carried into the new one
+        (:func:`carry_over`). :meth:`abort` removes the staging folder.
+
+    Attributes
+    ----------
+    root : Path
+        Where the files are written (the staging folder while ``staged`` and unfinished).
+    target : Path
+        The data-set folder asked for.
     """
 
-    def __init__(self, root: str | os.PathLike, *, overwrite: bool = False):
-        self.root = Path(root)
+    def __init__(self, root: str | os.PathLike, *, overwrite: bool = False, staged: bool = False):
+        self.root = self.target = Path(root)
+        self.staged = staged
+        self._created = None
         if self.root.exists() and not self.root.is_dir():
             raise DatasetError(f"{self.root}: exists and is not a folder")
         manifest = self.root / MANIFEST
@@ -258,6 +447,16 @@ class DatasetWriter:
             raise DatasetError(
                 f"{self.root}: already holds a data set ({MANIFEST}); use --overwrite to replace it"
             )
+        self.files: dict[str, str] = {}
+        self._replaced: set[str] = set()
+        if staged:
+            if manifest.exists():
+                try:
+                    self._replaced = set(read_manifest(self.target)["files"])
+                except DatasetError:
+                    pass
+            self.root, self._created = make_staging_folder(self.target, "writing")
+            return
         try:
             self.root.mkdir(parents=True, exist_ok=True)
             probe = self.root / f".write-test-{os.getpid()}"
@@ -267,14 +466,12 @@ class DatasetWriter:
             raise DatasetError(f"{self.root}: cannot write there ({e.strerror})") from None
         # Files of the data set being replaced: finalize() removes those the new one lacks.
         # Nothing else in the folder is ever deleted (a user's own files stay).
-        self._replaced: set[str] = set()
         if manifest.exists():
             try:
                 self._replaced = set(read_manifest(self.root)["files"])
             except DatasetError:
                 pass
             manifest.unlink()
-        self.files: dict[str, str] = {}
 
     def path(self, relpath: str) -> Path:
         return self.root / relpath
@@ -316,7 +513,20 @@ class DatasetWriter:
         for path in sorted(self.root.rglob("*"), reverse=True):
             if path.is_dir() and not any(path.iterdir()):
                 path.rmdir()
-        return atomic_write_bytes(self.root / MANIFEST, dumps_json(body).encode())
+        written = atomic_write_bytes(self.root / MANIFEST, dumps_json(body).encode())
+        if not self.staged or self.root == self.target:
+            return written
+        if self.target.is_dir():  # a user's own files stay; the old data set's go
+            carry_over(self.target, self.root, self._replaced | {MANIFEST})
+        swap_into_place(self.root, self.target)
+        self.root = self.target
+        return self.target / MANIFEST
+
+    def abort(self) -> None:
+        """Remove what a ``staged`` writer has written (a data set at ``target`` is untouched)."""
+        if self.staged and self.root != self.target:
+            shutil.rmtree(self._created or self.root, ignore_errors=True)
+            self.root = self.target
 
 
 # ---------------------------------------------------------------- reading

@@ -26,7 +26,9 @@ Formats (the ``fmt`` of :func:`import_dataset`, ``hullsplat import SRC --format 
     A generic folder of 3x4 P-matrix text files (any non-numeric header lines; the twelve
     numbers row by row) with images, in one of two layouts: ``calib/NAME.txt`` +
     ``images/NAME.*`` [+ ``masks/NAME.*``], or flat ``NAME.txt`` + ``NAME.*`` [+
-    ``NAME_mask.*``]. Masks: white (above 127) is the object.
+    ``NAME_mask.*``]. Masks: white (above 127) is the object. Over time: one folder per
+    frame, ``frames/<frame>/NAME.*`` [+ ``NAME_mask.*`` beside it, or
+    ``masks/<frame>/NAME.*``], with the calibrations in ``calib/`` or SRC.
 ``opencv``
     OpenCV FileStorage calibration (YAML, XML or JSON, read with ``cv2.FileStorage``). SRC is
     one file or a folder of files (``calib/`` is used when present). A file holds one camera
@@ -46,8 +48,41 @@ Formats (the ``fmt`` of :func:`import_dataset`, ``hullsplat import SRC --format 
     silhouette is made before undistortion, on the image as captured. A capture over
     time: one folder per camera (named by it) holding one calibration file, its footage
     ``video.*`` (anything PyAV decodes) or ``frames/`` (images), and optionally a plate
-    ``background.*`` (image, or video whose median is the plate). Files that hold no
-    calibration are skipped with a note.
+    ``background.*`` (image, or video whose median is the plate); a folder with footage
+    but no calibration is an error naming it. Or flat: the calibration files in SRC or
+    ``calib/``, each camera's footage ``NAME.mp4`` / ``.avi`` / ... or a frame folder
+    ``NAME/``, in SRC or ``videos/``, plates ``backgrounds/NAME.*`` (or ``--background``).
+    Or one folder of images per frame: ``frames/<frame>/NAME.*``, masks ``NAME_mask.*``
+    beside them or ``masks/<frame>/NAME.*`` (a calibration's ``image`` node is then not
+    used). Files that hold no calibration are skipped with a note.
+``colmap``
+    A COLMAP text model, ``cameras.txt`` + ``images.txt`` in SRC, ``sparse/0/`` or
+    ``sparse/`` (:func:`hull.colmap.read_colmap_model`; a binary model is refused with the
+    command that converts it), images ``images/NAME`` (``NAME`` as ``images.txt`` has it),
+    masks ``masks/NAME.png`` with the image's suffix replaced, or ``masks/NAME.ext.png``
+    (COLMAP's own convention), white = object. Camera models ``SIMPLE_PINHOLE``,
+    ``PINHOLE``, and with lens distortion (removed on import, as for ``opencv``)
+    ``SIMPLE_RADIAL``, ``RADIAL``, ``OPENCV``, ``FULL_OPENCV``; others are an error naming
+    the model and the line. Cameras are named by ``NAME`` without its suffix; images of
+    ``images/`` that the model does not hold (not registered) are left out with a note.
+``nerfstudio``
+    A ``transforms.json`` (SRC is the file or its folder; read by
+    :func:`hull.transforms.read_transforms`): ``fl_x``, ``fl_y``, ``cx``, ``cy``, ``w``,
+    ``h`` and the distortion ``k1``, ``k2``, ``k3``, ``p1``, ``p2`` at the top level or per
+    entry (an entry's own win), per entry ``file_path``, ``mask_path`` (nerfstudio's masks:
+    255 = keep = the object) and ``transform_matrix`` (OpenGL camera-to-world). Without
+    hullsplat's ``camera_index`` / ``frame_index`` every entry is one camera of a single
+    frame; with them, one entry per camera and frame (a hullsplat data set's own
+    ``transforms.json`` reads back so), and a camera must not move. A missing field is an
+    error naming the entry (``frames[3]``).
+
+**Skew.** Data sets hold no skew (``transforms.json`` has none). A calibration whose K has
+one (a decomposed P matrix, most often) keeps K's skew-free part, and its images (bilinear)
+and masks (nearest) are resampled from the skewed camera to the skew-free one, which
+shares R and t: the pixel map ``K_new K_old^-1`` is the affine ``x' = x - s (y - cy) /
+fy``, applied through the same per-camera map as the undistortion (composed where both
+apply), with the note ``camera NAME: skew S px removed by resampling``. A skew moving no
+pixel by more than :data:`SKEW_TOLERANCE_PX` is dropped without resampling.
 
 Every error is a :class:`ValueError` (a :class:`~hull.dataset.DatasetError` for files) with
 one line naming the file and what was wrong. The data set is written into a temporary folder
@@ -60,7 +95,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-import secrets
 import shutil
 import warnings
 from collections.abc import Callable
@@ -71,7 +105,15 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
-from .dataset import MANIFEST, DatasetError, DatasetWriter, image_path, mask_path
+from .dataset import (
+    MANIFEST,
+    DatasetError,
+    DatasetWriter,
+    image_path,
+    make_staging_folder,
+    mask_path,
+    swap_into_place,
+)
 from .silhouettes import (
     SilhouetteConfig,
     SilhouetteWarning,
@@ -86,6 +128,7 @@ OPENCV_SUFFIXES = (".yml", ".yaml", ".xml", ".json")
 #: Skew left after decomposing a P matrix is dropped when its effect on any pixel of the
 #: image stays below this many pixels (nerfstudio's transforms.json and COLMAP's PINHOLE
 #: have no skew). TUM's six-digit matrices leave skews of ~5e-4 px: ~2e-4 px of effect.
+#: A larger skew is removed by resampling the images (:func:`_without_skew`).
 SKEW_TOLERANCE_PX = 0.01
 
 #: Names at the top of a data-set folder (an output folder holding only these, without a
@@ -134,7 +177,14 @@ class Capture:
     frame_range : range or None
         With ``sequences``: the frames of each sequence to import.
     notes : tuple[str, ...]
-        What the importer skipped and why (files that are no calibration ...).
+        What the importer skipped and why (files that are no calibration ...), and what it
+        changed (a skew removed by resampling).
+    skew : tuple[float, ...] or None
+        Per camera, the skew ``K[0, 1]`` (pixels) of the images as captured, which
+        ``cameras`` no longer have (:func:`_without_skew`): images (bilinear) and masks
+        (nearest) are resampled from the skewed camera to the skew-free one on import,
+        through the same per-camera map as the undistortion (composed where both apply).
+        None where no camera needs it.
     """
 
     format: str
@@ -153,6 +203,7 @@ class Capture:
     plates: tuple[Path | None, ...] | None = None
     frame_range: range | None = None
     notes: tuple[str, ...] = ()
+    skew: tuple[float, ...] | None = None
 
     @property
     def num_frames(self) -> int:
@@ -181,6 +232,8 @@ class Capture:
             raise ValueError(
                 f"{self.source}: {n} cameras but {len(self.distortion)} distortion entries"
             )
+        if self.skew is not None and len(self.skew) != n:
+            raise ValueError(f"{self.source}: {n} cameras but {len(self.skew)} skew entries")
         if n == 0:
             raise ValueError(f"{self.source}: no cameras found")
 
@@ -332,31 +385,114 @@ def read_projection_file(path: str | os.PathLike) -> np.ndarray:
     return P
 
 
-def _without_skew(camera: Camera, where: str) -> Camera:
-    """Drop a negligible skew (see :data:`SKEW_TOLERANCE_PX`); a large one is an error."""
+def _without_skew(camera: Camera) -> tuple[Camera, float]:
+    """The skew-free camera (``K[0, 1] = 0``, all else kept) and the skew to resample away.
+
+    Data sets (transforms.json) hold no skew. The two cameras share R and t and differ only
+    in K, so a pixel of the skewed image maps to the skew-free one through ``K_new
+    K_old^-1``, an affine map: ``x_new = x_old - s (y - cy) / fy``, ``y_new = y_old``. Its
+    largest effect on the image, ``|s| max|y - cy| / fy``, decides: at most
+    :data:`SKEW_TOLERANCE_PX` and the skew is dropped (returned skew 0.0); above it the
+    images must be resampled (returned skew ``s``, pixels; see :func:`_resample_maps`).
+    """
     s = float(camera.K[0, 1])
     if s == 0.0:
-        return camera
-    reach = max(camera.cy, camera.height - 1 - camera.cy) / camera.fy  # max |y / z| in view
-    effect = abs(s) * reach
-    if effect > SKEW_TOLERANCE_PX:
-        raise DatasetError(
-            f"{where}: camera skew {s:.4g} px moves pixels by up to {effect:.3g} px; data sets "
-            f"(transforms.json) hold no skew, at most {SKEW_TOLERANCE_PX} px is dropped"
-        )
+        return camera, 0.0
     K = camera.K.copy()
     K[0, 1] = 0.0
-    return Camera(K, camera.R, camera.t, camera.width, camera.height)
+    cam = Camera(K, camera.R, camera.t, camera.width, camera.height)
+    reach = max(camera.cy, camera.height - 1 - camera.cy) / camera.fy  # max |y / z| in view
+    return cam, (s if abs(s) * reach > SKEW_TOLERANCE_PX else 0.0)
 
 
-def _camera_from_p_file(calib: Path, image: Path) -> Camera:
+def _skew_fields(names, skews) -> tuple[tuple[float, ...] | None, tuple[str, ...]]:
+    """:attr:`Capture.skew` and its notes (``camera NAME: skew S px removed by resampling``)
+    from the per-camera skews :func:`_without_skew` returned."""
+    if not any(skews):
+        return None, ()
+    notes = tuple(
+        f"camera {name}: skew {s:.4g} px removed by resampling"
+        for name, s in zip(names, skews, strict=True)
+        if s
+    )
+    return tuple(float(s) for s in skews), notes
+
+
+def _camera_from_p_file(calib: Path, image: Path) -> tuple[Camera, float]:
+    """The camera of a P-matrix file (sized by its image) and its skew to resample away."""
     P = read_projection_file(calib)
     w, h = image_size(image)
     try:
         cam = Camera.from_projection(P, w, h)
     except ValueError as e:
         raise DatasetError(f"{calib}: {e}") from None
-    return _without_skew(cam, str(calib))
+    return _without_skew(cam)
+
+
+# ---------------------------------------------------------------- one folder per frame
+def _frame_folders(frames_dir: Path) -> list[Path]:
+    """The frame folders of ``frames_dir`` (``frames/000000/`` ...), in natural order."""
+    from .footage import natural_key
+
+    folders = [p for p in frames_dir.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    if not folders:
+        raise DatasetError(
+            f"{frames_dir}: no frame folders (expected one folder per frame: "
+            f"{frames_dir.name}/000000/NAME.*)"
+        )
+    return sorted(folders, key=lambda p: natural_key(p.name))
+
+
+def _frame_images(folder: Path) -> dict[str, Path]:
+    """The images of one frame folder by camera name (``NAME_mask.*`` left out)."""
+    files = _files_by_stem(folder, IMAGE_SUFFIXES, "image")
+    return {k: v for k, v in files.items() if not k.endswith("_mask")}
+
+
+def _per_frame(source: Path, frames_dir: Path, names: list[str]) -> dict:
+    """The per-frame layout's :class:`Capture` fields (``frame_images``, ``frame_masks``,
+    ``frame_numbers``, ``images``, ``masks``): ``frames/<frame>/NAME.*`` for each camera of
+    ``names``, masks ``NAME_mask.*`` beside them or ``masks/<frame>/NAME.*`` (in every frame
+    or in none). A frame folder missing a camera, or holding an image of no camera, is an
+    error naming it."""
+    folders = _frame_folders(frames_dir)
+    mask_root = source / "masks" if (source / "masks").is_dir() else None
+    frame_images, frame_masks = [], []
+    for folder in folders:
+        images = _frame_images(folder)
+        missing = [n for n in names if n not in images]
+        if missing:
+            raise DatasetError(
+                f"{folder}: no image for camera {missing[0]!r} (expected {missing[0]}.*; "
+                f"every frame folder holds one image per camera)"
+            )
+        extra = [n for n in images if n not in names]
+        if extra:
+            raise DatasetError(f"{images[extra[0]]}: no camera of that name is calibrated")
+        mask_dir, suffix = (mask_root / folder.name, "") if mask_root else (folder, "_mask")
+        found = _files_by_stem(mask_dir, IMAGE_SUFFIXES, "mask")
+        if suffix:
+            found = {k[: -len(suffix)]: v for k, v in found.items() if k.endswith(suffix)}
+        if found or frame_masks:
+            if frame_images and not frame_masks:
+                raise DatasetError(
+                    f"{mask_dir}: masks for this frame but none for {folders[0].name} "
+                    "(masks in every frame or in none)"
+                )
+            _check_masks(names, found, source, mask_dir)
+            frame_masks.append(tuple(found[n] for n in names))
+        frame_images.append(tuple(images[n] for n in names))
+    numbers = [int(f.name) if f.name.isdigit() else k for k, f in enumerate(folders)]
+    if len(set(numbers)) != len(numbers):
+        numbers = list(range(len(folders)))
+    fm = tuple(frame_masks) if frame_masks else None
+    return {
+        "images": frame_images[0],
+        "masks": None if fm is None else fm[0],
+        "frame_images": tuple(frame_images),
+        "frame_masks": fm,
+        "frame_numbers": tuple(numbers),
+    }
 
 
 def _check_masks(names: list[str], masks: dict[str, Path], source: Path, folder: Path) -> None:
@@ -383,8 +519,14 @@ def _p_matrix_capture(
     silhouette: SilhouetteConfig,
     *,
     lenient_calibs: bool,
+    frames_dir: Path | None = None,
 ) -> Capture:
+    """Calibrations ``calib_dir/NAME.txt`` with images ``image_dir/NAME.*`` and masks
+    ``mask_dir/NAME{mask_suffix}.*``, or, with ``frames_dir``, one folder of images per
+    frame (:func:`_per_frame`)."""
     calibs = _files_by_stem(calib_dir, (".txt",), "calibration")
+    if frames_dir is not None:
+        image_dir = _frame_folders(frames_dir)[0]
     images = _files_by_stem(image_dir, IMAGE_SUFFIXES, "image")
     images = {k: v for k, v in images.items() if not k.endswith("_mask")}
     if lenient_calibs:
@@ -397,25 +539,29 @@ def _p_matrix_capture(
     if not calibs:
         raise DatasetError(f"{calib_dir}: no calibration files (*.txt) found")
     names = _match(source, calibs, lambda n: _rel(calibs[n], source), images)
-    mask_paths = None
-    if mask_dir is not None:
+    fields = {} if frames_dir is None else _per_frame(source, frames_dir, names)
+    mask_paths = fields.get("masks")
+    if mask_dir is not None and frames_dir is None:
         found = _files_by_stem(mask_dir, IMAGE_SUFFIXES, "mask")
         if mask_suffix:
             found = {k[: -len(mask_suffix)]: v for k, v in found.items() if k.endswith(mask_suffix)}
         if found:
             _check_masks(names, found, source, mask_dir)
             mask_paths = tuple(found[n] for n in names)
-    cameras = tuple(_camera_from_p_file(calibs[n], images[n]) for n in names)
+    cameras, skews = zip(*(_camera_from_p_file(calibs[n], images[n]) for n in names), strict=True)
     if mask_paths is not None:
         _check_mask_sizes(cameras, mask_paths)
+    skew, notes = _skew_fields(names, skews)
+    fields = {"images": tuple(images[n] for n in names), "masks": mask_paths, **fields}
     return Capture(
         fmt,
         source,
         tuple(names),
-        cameras,
-        tuple(images[n] for n in names),
-        mask_paths,
-        silhouette,
+        tuple(cameras),
+        silhouette=silhouette,
+        skew=skew,
+        notes=notes,
+        **fields,
     )
 
 
@@ -459,6 +605,20 @@ def read_pmatrix(src) -> Capture:
     """A folder of P-matrix text files with images (layouts in the module docstring)."""
     source = _source_dir(src)
     cfg = SilhouetteConfig(method="mask")
+    frames_dir = source / "frames" if (source / "frames").is_dir() else None
+    if frames_dir is not None:
+        calib_dir = source / "calib" if (source / "calib").is_dir() else source
+        return _p_matrix_capture(
+            "pmatrix",
+            source,
+            calib_dir,
+            source,
+            None,
+            "",
+            cfg,
+            lenient_calibs=calib_dir == source,
+            frames_dir=frames_dir,
+        )
     if not (source / "calib").is_dir():
         return _p_matrix_capture(
             "pmatrix", source, source, source, source, "_mask", cfg, lenient_calibs=True
@@ -511,7 +671,7 @@ def read_middlebury(src) -> Capture:
     if len(rows) != n:
         raise DatasetError(f"{par}: line 1 says {n} images, found {len(rows)} lines")
     folder = par.parent
-    names, cameras, images = [], [], []
+    names, cameras, images, skews = [], [], [], []
     for i, row in enumerate(rows):
         where = f"{par}: line {i + 2}"
         if len(row) != 22:
@@ -529,10 +689,13 @@ def read_middlebury(src) -> Capture:
         except ValueError as e:
             raise DatasetError(f"{where}: {e}") from None
         names.append(Path(row[0]).stem)
-        cameras.append(_without_skew(cam, where))
+        cam, s = _without_skew(cam)
+        cameras.append(cam)
+        skews.append(s)
         images.append(image)
     if len(set(names)) != len(names):
         raise DatasetError(f"{par}: an image is listed twice")
+    skew, notes = _skew_fields(names, skews)
     return Capture(
         "middlebury",
         par,
@@ -541,6 +704,8 @@ def read_middlebury(src) -> Capture:
         tuple(images),
         None,
         dark_backdrop_config(),
+        notes=notes,
+        skew=skew,
     )
 
 
@@ -769,6 +934,41 @@ def _calibrations(files: list[Path], lone: bool = True) -> tuple[list[_CvCamera]
     return cams, notes
 
 
+#: Sub-folders of an OpenCV capture's flat layouts: never one camera's folder.
+_LAYOUT_FOLDERS = ("calib", "images", "masks", "frames", "videos", "backgrounds")
+
+
+def _has_footage(folder: Path) -> bool:
+    """Whether ``folder`` holds a camera's footage as the per-camera layout has it
+    (``video.*``, ``frames/`` or any video file)."""
+    if _media_in(folder, ("video", "frames")) is not None:
+        return True
+    return any(p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES for p in folder.iterdir())
+
+
+def _footage_in(folders: tuple[Path, ...], name: str) -> Path | None:
+    """Camera ``name``'s footage in the flat layout: ``NAME.<video>`` or a frame folder
+    ``NAME/``, from the first of ``folders`` that holds one."""
+    import glob
+
+    for folder in folders:
+        if not folder.is_dir():
+            continue
+        for p in sorted(folder.glob(f"{glob.escape(name)}.*")):
+            if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES:
+                return p
+        if (folder / name).is_dir():
+            return folder / name
+    return None
+
+
+def _no_calibration(folder: Path) -> DatasetError:
+    return DatasetError(
+        f"{folder}: camera footage but no calibration file (*.xml, *.yml, *.yaml, *.json) "
+        "in the folder"
+    )
+
+
 def _read_opencv_folders(source: Path, folders: list[Path]) -> Capture:
     """One folder per camera (named by it): a calibration file, ``video.*`` (or any one
     video, or a ``frames/`` folder of images) and optionally ``background.*``."""
@@ -805,41 +1005,55 @@ def _read_opencv_folders(source: Path, folders: list[Path]) -> Capture:
         cams.append(found[0])
         seqs.append(video)
         plates.append(_media_in(folder, ("background", "plate")))
-    return _cv_capture(source, names, cams, seqs, plates, notes)
+    return _cv_capture(source, names, cams, seqs, plates, notes, "background.* in its folder")
 
 
-def _cv_capture(source, names, cams, seqs, plates, notes) -> Capture:
+def _all_or_no_plates(source: Path, names, plates, hint: str) -> tuple[Path, ...] | None:
+    """The plates when every camera has one, None when none has; some is an error."""
+    if not any(p is not None for p in plates):
+        return None
+    if not all(p is not None for p in plates):
+        missing = names[next(i for i, p in enumerate(plates) if p is None)]
+        raise DatasetError(
+            f"{source}: background plates for some cameras but none for {missing!r} ({hint})"
+        )
+    return tuple(plates)
+
+
+def _cv_camera(c: _CvCamera, size: tuple[int, int], where, what: str) -> tuple[Camera, float]:
+    """The camera of a calibration for images of ``size`` (checked against the
+    calibration's own), and its skew to resample away."""
+    w, h = size
+    if c.size is not None and c.size != (w, h):
+        raise DatasetError(
+            f"{where}: {what} {w}x{h}, the calibration ({c.where}) says {c.size[0]}x{c.size[1]}"
+        )
+    try:
+        cam = Camera(c.K, c.R, c.t, w, h)
+    except ValueError as e:
+        raise DatasetError(f"{c.where}: {e}") from None
+    return _without_skew(cam)
+
+
+def _cv_capture(source, names, cams, seqs, plates, notes, plate_hint: str) -> Capture:
     """A capture over time from OpenCV calibrations and per-camera footage."""
     from .footage import open_sequence
 
     sequences = [open_sequence(p) for p in seqs]
     try:
         frames = range(min(len(seq) for seq in sequences))  # checked on import
-        cameras, dists = [], []
+        cameras, dists, skews = [], [], []
         for c, seq in zip(cams, sequences, strict=True):
-            w, h = seq.size
-            if c.size is not None and c.size != (w, h):
-                raise DatasetError(
-                    f"{seq.path}: frames are {w}x{h}, the calibration ({c.where}) says "
-                    f"{c.size[0]}x{c.size[1]}"
-                )
-            try:
-                cam = Camera(c.K, c.R, c.t, w, h)
-            except ValueError as e:
-                raise DatasetError(f"{c.where}: {e}") from None
-            cameras.append(_without_skew(cam, c.where))
+            cam, s = _cv_camera(c, seq.size, seq.path, "frames are")
+            cameras.append(cam)
+            skews.append(s)
             dists.append(c.dist)
         rates = {seq.fps for seq in sequences if seq.fps is not None}
     finally:
         for seq in sequences:
             seq.close()
-    has_plates = any(p is not None for p in plates)
-    if has_plates and not all(p is not None for p in plates):
-        missing = names[next(i for i, p in enumerate(plates) if p is None)]
-        raise DatasetError(
-            f"{source}: background plates for some cameras but none for {missing!r} "
-            "(background.* in its folder)"
-        )
+    plates = _all_or_no_plates(source, names, plates, plate_hint)
+    skew, skew_notes = _skew_fields(names, skews)
     return Capture(
         "opencv",
         source,
@@ -847,14 +1061,15 @@ def _cv_capture(source, names, cams, seqs, plates, notes) -> Capture:
         tuple(cameras),
         tuple(Path(p) for p in seqs),
         None,
-        SilhouetteConfig(method="background") if has_plates else SilhouetteConfig(method="mask"),
+        SilhouetteConfig(method="background" if plates else "mask"),
         tuple(dists) if any(d is not None for d in dists) else None,
         fps=float(rates.pop()) if rates else None,
         sequences=tuple(Path(p) for p in seqs),
-        plates=tuple(plates) if has_plates else None,
+        plates=plates,
         frame_range=frames,
         frame_numbers=tuple(frames),
-        notes=tuple(notes),
+        notes=(*notes, *skew_notes),
+        skew=skew,
     )
 
 
@@ -862,23 +1077,33 @@ def read_opencv(src) -> Capture:
     """OpenCV FileStorage calibration (module docstring); images undistorted on import."""
     source = Path(src)
     if source.is_dir():
-        folders = [
+        subdirs = [
             p
             for p in sorted(source.iterdir())
-            if p.is_dir()
-            and not p.name.startswith(".")
-            and any(q.suffix.lower() in OPENCV_SUFFIXES for q in p.iterdir() if q.is_file())
+            if p.is_dir() and not p.name.startswith(".") and p.name not in _LAYOUT_FOLDERS
+        ]
+        folders = [
+            p
+            for p in subdirs
+            if any(q.suffix.lower() in OPENCV_SUFFIXES for q in p.iterdir() if q.is_file())
+        ]
+        top = [
+            p
+            for p in sorted(source.iterdir())
+            if p.is_file() and p.suffix.lower() in OPENCV_SUFFIXES and not p.name.startswith(".")
         ]
         if folders:
-            top = [
-                p
-                for p in sorted(source.iterdir())
-                if p.is_file() and p.suffix.lower() in OPENCV_SUFFIXES
-            ]
             found, skipped = _calibrations(top, lone=False)
             if not found:  # one folder per camera; files beside them are no calibration
+                uncalibrated = [p for p in subdirs if p not in folders and _has_footage(p)]
+                if uncalibrated:
+                    raise _no_calibration(uncalibrated[0])
                 capture = _read_opencv_folders(source, folders)
                 return dataclasses.replace(capture, notes=(*skipped, *capture.notes))
+        elif not top and not (source / "calib").is_dir():
+            uncalibrated = [p for p in subdirs if _has_footage(p)]
+            if uncalibrated:
+                raise _no_calibration(uncalibrated[0])
     if source.is_file():
         files = [source]
         base = source.parent
@@ -901,10 +1126,65 @@ def read_opencv(src) -> Capture:
             + "; ".join(notes)[:300]
             + ")"
         )
+    names = [c.name for c in cams]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise DatasetError(f"{source}: two cameras named {dup!r}")
+    plate_dir = base / "backgrounds"
+    plates = [_media_in(plate_dir, (n,)) if plate_dir.is_dir() else None for n in names]
+    frames_dir = base / "frames"
+    if not frames_dir.is_dir():
+        footage = [_footage_in((base / "videos", base), n) for n in names]
+        if any(p is not None for p in footage):
+            if None in footage:
+                n = names[footage.index(None)]
+                raise DatasetError(
+                    f"{base}: no footage for camera {n!r} (expected {n}.mp4, {n}.avi, ... or "
+                    f"a frame folder {n}/, in {base.name}/ or videos/), though other cameras "
+                    "have theirs"
+                )
+            return _cv_capture(base, names, cams, footage, plates, notes, "backgrounds/NAME.*")
+    fields = {}
+    if frames_dir.is_dir():
+        fields = _per_frame(base, frames_dir, names)
+        images, masks = list(fields.pop("images")), fields.pop("masks")
+    else:
+        images, masks = _cv_images(source, base, cams)
+    cameras, dists, skews = [], [], []
+    for c, img in zip(cams, images, strict=True):
+        cam, s = _cv_camera(c, image_size(img), img, "image is")
+        cameras.append(cam)
+        skews.append(s)
+        dists.append(c.dist)
+    if masks is not None:
+        _check_mask_sizes(cameras, masks)
+    plates = _all_or_no_plates(base, names, plates, "backgrounds/NAME.*")
+    skew, skew_notes = _skew_fields(names, skews)
+    return Capture(
+        "opencv",
+        source,
+        tuple(names),
+        tuple(cameras),
+        tuple(images),
+        masks,
+        SilhouetteConfig(method="background" if plates and masks is None else "mask"),
+        tuple(dists) if any(d is not None for d in dists) else None,
+        plates=plates,
+        notes=(*notes, *skew_notes),
+        skew=skew,
+        **fields,
+    )
+
+
+def _cv_images(source: Path, base: Path, cams: list[_CvCamera]):
+    """The single-frame layout's image of each camera (its ``image`` node, or ``NAME.*`` in
+    ``images/`` or beside the calibration) and masks (``masks/NAME.*`` or ``NAME_mask.*``
+    beside the image; None when there are none)."""
     image_dir = base / "images" if (base / "images").is_dir() else base
     by_stem = _files_by_stem(image_dir, IMAGE_SUFFIXES, "image")
     by_stem = {k: v for k, v in by_stem.items() if not k.endswith("_mask")}
-    names, images = [], []
+    names = [c.name for c in cams]
+    images = []
     for c in cams:
         if c.image is not None:
             path = c.file.parent / c.image
@@ -917,11 +1197,7 @@ def read_opencv(src) -> Capture:
                 f"{c.where}: no image for camera {c.name!r} (looked for {c.name}.* in "
                 f"{image_dir}; or give an 'image' node)"
             )
-        names.append(c.name)
         images.append(path)
-    if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise DatasetError(f"{source}: two cameras named {dup!r}")
     used = {p.resolve() for p in images}
     extra = [p for p in by_stem.values() if p.resolve() not in used]
     if extra:
@@ -929,19 +1205,6 @@ def read_opencv(src) -> Capture:
             f"{source}: {len(cams)} calibrations but {len(by_stem)} images; "
             f"no calibration for {_rel(extra[0], base)}"
         )
-    cameras, dists = [], []
-    for c, img in zip(cams, images, strict=True):
-        w, h = image_size(img)
-        if c.size is not None and c.size != (w, h):
-            raise DatasetError(
-                f"{img}: image is {w}x{h}, the calibration ({c.where}) says {c.size[0]}x{c.size[1]}"
-            )
-        try:
-            cam = Camera(c.K, c.R, c.t, w, h)
-        except ValueError as e:
-            raise DatasetError(f"{c.where}: {e}") from None
-        cameras.append(_without_skew(cam, c.where))
-        dists.append(c.dist)
     mask_dir = base / "masks"
     masks = None
     if mask_dir.is_dir():
@@ -957,19 +1220,7 @@ def read_opencv(src) -> Capture:
         if found:
             _check_masks(names, found, base, image_dir)
             masks = tuple(found[n] for n in names)
-    if masks is not None:
-        _check_mask_sizes(cameras, masks)
-    return Capture(
-        "opencv",
-        source,
-        tuple(names),
-        tuple(cameras),
-        tuple(images),
-        masks,
-        SilhouetteConfig(method="mask"),
-        tuple(dists) if any(d is not None for d in dists) else None,
-        notes=tuple(notes),
-    )
+    return images, masks
 
 
 # ---------------------------------------------------------------- Dynamic 3D Gaussians
@@ -1050,8 +1301,10 @@ def read_d3dgs(src) -> Capture:
                 cam = Camera(K, R, w2c[:3, 3], w, h)
             except ValueError as e:
                 raise DatasetError(f"{where}: {e}") from None
+            cam, skew = _without_skew(cam)
             per_cam[int(cid)] = {
-                "camera": _without_skew(cam, where),
+                "camera": cam,
+                "skew": skew,
                 "images": [source / "ims" / tables["fn"][t][i] for t in range(steps)],
             }
     with_masks = sorted(c for c in per_cam if (source / "seg" / str(c)).is_dir())
@@ -1073,6 +1326,7 @@ def read_d3dgs(src) -> Capture:
         tuple(per_cam[c]["images"][t] for c in with_masks) for t in range(num_steps)
     )
     frame_masks = tuple(tuple(seg(p) for p in row) for row in frame_images)
+    skew, notes = _skew_fields(names, [per_cam[c]["skew"] for c in with_masks])
     return Capture(
         "d3dgs",
         source,
@@ -1084,6 +1338,207 @@ def read_d3dgs(src) -> Capture:
         frame_images=frame_images,
         frame_masks=frame_masks,
         frame_numbers=tuple(range(num_steps)),
+        notes=notes,
+        skew=skew,
+    )
+
+
+# ---------------------------------------------------------------- COLMAP
+_COLMAP_MODEL_DIRS = (".", "sparse/0", "sparse")
+
+
+def _colmap_model_dir(source: Path) -> Path:
+    """The folder of ``source``'s COLMAP text model: SRC, ``sparse/0/`` or ``sparse/``."""
+    dirs = [source / d for d in _COLMAP_MODEL_DIRS]
+    for folder in dirs:
+        if (folder / "cameras.txt").is_file() and (folder / "images.txt").is_file():
+            return folder
+    for folder in dirs:
+        if (folder / "cameras.bin").is_file():
+            raise DatasetError(
+                f"{folder / 'cameras.bin'}: a binary COLMAP model; expected the text model "
+                f"(colmap model_converter --input_path {folder} --output_path {folder} "
+                "--output_type TXT)"
+            )
+    raise DatasetError(
+        f"{source}: no COLMAP text model (expected cameras.txt and images.txt in the folder, "
+        "in sparse/0/ or in sparse/)"
+    )
+
+
+def _colmap_mask(mask_dir: Path, name: str) -> Path | None:
+    """The mask of image ``name``: ``masks/NAME.ext.png`` (COLMAP's own convention) or
+    ``masks/NAME.*`` (the image's name with another image suffix)."""
+    colmap_own = mask_dir / f"{name}.png"
+    if colmap_own.is_file():
+        return colmap_own
+    stem = mask_dir / Path(name).with_suffix("")
+    for suffix in IMAGE_SUFFIXES:
+        for cand in (stem.with_suffix(suffix), stem.with_suffix(suffix.upper())):
+            if cand.is_file():
+                return cand
+    return None
+
+
+def read_colmap_capture(src) -> Capture:
+    """A COLMAP text model (``cameras.txt``, ``images.txt`` in SRC, ``sparse/0/`` or
+    ``sparse/``) with ``images/`` and optionally ``masks/``; distortion removed on import.
+
+    One camera per registered image (images sharing a COLMAP camera share its intrinsics),
+    named by the image's ``NAME`` without its suffix. Images in ``images/`` that the model
+    does not hold (COLMAP did not register them) are left out with a note.
+    """
+    from .colmap import read_colmap_model
+
+    source = _source_dir(src)
+    model_dir = _colmap_model_dir(source)
+    try:
+        model = read_colmap_model(model_dir)
+    except ValueError as e:
+        raise DatasetError(str(e)) from None
+    if not model.cameras:
+        raise DatasetError(f"{model_dir / 'images.txt'}: no images in the model")
+    image_dir = source / "images"
+    if not image_dir.is_dir():
+        raise DatasetError(f"{source}: expected the images in a folder images/ (COLMAP layout)")
+    mask_dir = source / "masks"
+    names, images, masks = [], [], []
+    for cam, rel, model_name in zip(model.cameras, model.image_names, model.models, strict=True):
+        image = image_dir / rel
+        w, h = image_size(image)
+        if (w, h) != (cam.width, cam.height):
+            raise DatasetError(
+                f"{image}: image is {w}x{h}, expected {cam.width}x{cam.height} as its "
+                f"{model_name} camera in {_rel(model_dir / 'cameras.txt', source)} says"
+            )
+        names.append(Path(rel).with_suffix("").as_posix())
+        images.append(image)
+        if mask_dir.is_dir():
+            mask = _colmap_mask(mask_dir, rel)
+            if mask is None:
+                raise DatasetError(
+                    f"{mask_dir}: no mask for image {rel!r} (expected {rel}.png or "
+                    f"{Path(rel).with_suffix('.png').as_posix()})"
+                )
+            masks.append(mask)
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise DatasetError(
+            f"{model_dir / 'images.txt'}: two images named {dup!r} (suffix aside): one "
+            "camera name per image"
+        )
+    if masks:
+        _check_mask_sizes(model.cameras, masks)
+    listed = {p.resolve() for p in images}
+    unregistered = [
+        p
+        for p in image_dir.rglob("*")
+        if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and p.resolve() not in listed
+    ]
+    notes = ()
+    if unregistered:
+        notes = (
+            f"left out {len(unregistered)} image(s) of images/ that the model does not hold "
+            f"(not registered), e.g. {_rel(sorted(unregistered)[0], image_dir)}",
+        )
+    dists = tuple(model.distortion)
+    return Capture(
+        "colmap",
+        source,
+        tuple(names),
+        tuple(model.cameras),
+        tuple(images),
+        tuple(masks) if masks else None,
+        SilhouetteConfig(method="mask"),
+        dists if any(d is not None for d in dists) else None,
+        notes=notes,
+    )
+
+
+# ---------------------------------------------------------------- nerfstudio
+def read_nerfstudio(src) -> Capture:
+    """A nerfstudio ``transforms.json`` (SRC is the file or its folder) with per-entry
+    ``file_path`` and ``mask_path`` (255 = object), read by
+    :func:`hull.transforms.read_transforms`; distortion removed on import.
+
+    Entries with hullsplat's ``camera_index`` / ``frame_index`` make a capture over time
+    (one entry per camera and frame; a camera must not move); without them every entry is
+    one camera of a single frame. Cameras are named by their first frame's file stems where
+    these differ, else ``cam_XX``.
+    """
+    from .transforms import read_transforms
+
+    source = Path(src)
+    if not source.exists():
+        raise DatasetError(f"{source}: no such file or folder")
+    path = source / "transforms.json" if source.is_dir() else source
+    try:
+        tr = read_transforms(path)
+    except ValueError as e:
+        raise DatasetError(str(e)) from None
+    root = path.parent
+    n = len(tr.cameras)
+    grid: dict[tuple[int, int], int] = {}
+    for i, e in enumerate(tr.entries):
+        key = (e["frame_index"], e["camera_index"])
+        if key in grid:
+            raise DatasetError(
+                f"{path}: frames[{i}]: camera_index {key[1]} at frame_index {key[0]} again "
+                f"(also frames[{grid[key]}])"
+            )
+        grid[key] = i
+    frames = sorted({f for f, _ in grid})
+    for f in frames:
+        for c in range(n):
+            if (f, c) not in grid:
+                raise DatasetError(
+                    f"{path}: frame_index {f} has no entry for camera_index {c} (every frame "
+                    "needs one entry per camera)"
+                )
+    masked = [e["mask_path"] is not None for e in tr.entries]
+    if any(masked) and not all(masked):
+        i = masked.index(False)
+        raise DatasetError(
+            f"{path}: frames[{i}]: no mask_path, though frames[{masked.index(True)}] has one "
+            "(a mask for every entry or for none)"
+        )
+
+    def file(f: int, c: int, key: str) -> Path:
+        i = grid[f, c]
+        value = tr.entries[i][key]
+        if not isinstance(value, str) or not value:
+            raise DatasetError(f"{path}: frames[{i}]: {key}: expected a file path, got {value!r}")
+        return root / value
+
+    frame_images = tuple(tuple(file(f, c, "file_path") for c in range(n)) for f in frames)
+    frame_masks = None
+    if all(masked):
+        frame_masks = tuple(tuple(file(f, c, "mask_path") for c in range(n)) for f in frames)
+    for c, cam in enumerate(tr.cameras):
+        image = frame_images[0][c]
+        w, h = image_size(image)
+        if (w, h) != (cam.width, cam.height):
+            raise DatasetError(
+                f"{image}: image is {w}x{h}, expected {cam.width}x{cam.height} as "
+                f"{path.name} frames[{grid[frames[0], c]}] says (w, h)"
+            )
+    if frame_masks is not None:
+        _check_mask_sizes(tr.cameras, frame_masks[0])
+    stems = [p.stem for p in frame_images[0]]
+    names = stems if len(set(stems)) == n else [f"cam_{c:02d}" for c in range(n)]
+    dists = tuple(tr.distortion)
+    return Capture(
+        "nerfstudio",
+        source,
+        tuple(names),
+        tuple(tr.cameras),
+        frame_images[0],
+        None if frame_masks is None else frame_masks[0],
+        SilhouetteConfig(method="mask"),
+        dists if any(d is not None for d in dists) else None,
+        frame_images=frame_images,
+        frame_masks=frame_masks,
+        frame_numbers=tuple(frames),
     )
 
 
@@ -1117,6 +1572,8 @@ IMPORTERS: dict[str, Callable[[str | os.PathLike], Capture]] = {
     "pmatrix": read_pmatrix,
     "opencv": read_opencv,
     "d3dgs": read_d3dgs,
+    "colmap": read_colmap_capture,
+    "nerfstudio": read_nerfstudio,
 }
 
 
@@ -1153,12 +1610,36 @@ def _check_output(out: Path, overwrite: bool) -> None:
         )
 
 
-def _undistort_maps(camera: Camera, dist: np.ndarray):
+def _resample_maps(
+    camera: Camera, dist: np.ndarray | None, skew: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per pixel of the pinhole, skew-free ``camera``, where to read the image as captured.
+
+    The image as captured saw a point at normalised coordinates ``x`` at ``K_old
+    d(x)``, with ``d`` the lens distortion and ``K_old`` the camera's K with ``K[0, 1] =
+    skew``. ``K_old = A K`` with ``A = K_old K^-1 = [[1, s/fy, -s cy/fy], [0, 1, 0], [0, 0,
+    1]]`` (the cameras share R, t, fx, fy, cx, cy), so the undistortion map of the
+    skew-free camera (OpenCV's, which ignores a skew) is followed by ``x += s (y - cy) /
+    fy``: one map for both.
+
+    Returns
+    -------
+    (map_x, map_y) : two (H, W) float32 arrays, or None
+        Source pixel coordinates for ``cv2.remap``; None when there is nothing to resample
+        (no distortion, no skew).
+    """
     import cv2
 
-    return cv2.initUndistortRectifyMap(
-        camera.K, dist, None, camera.K, (camera.width, camera.height), cv2.CV_32FC1
-    )
+    if dist is None and not skew:
+        return None
+    w, h = camera.width, camera.height
+    if dist is not None:
+        mx, my = cv2.initUndistortRectifyMap(camera.K, dist, None, camera.K, (w, h), cv2.CV_32FC1)
+    else:
+        my, mx = np.mgrid[0:h, 0:w].astype(np.float32)
+    if skew:
+        mx = (mx + skew * (my.astype(np.float64) - camera.cy) / camera.fy).astype(np.float32)
+    return mx, my
 
 
 def _write_frame(
@@ -1174,8 +1655,8 @@ def _write_frame(
     where: Path | str,
 ) -> float:
     """Write frame ``f`` of camera ``c``: the silhouette made (on the image as captured),
-    both undistorted through ``maps[c]`` where the camera has distortion. Returns the
-    share of the image the silhouette covers."""
+    both resampled through ``maps[c]`` (:func:`_resample_maps`) where the camera has
+    distortion or skew. Returns the share of the image the silhouette covers."""
     import cv2
 
     cam = capture.cameras[c]
@@ -1235,50 +1716,6 @@ def _write_sequence(writer, capture: Capture, cfg, c: int, maps: dict, plates, t
             shares.append(_write_frame(writer, capture, cfg, k, c, img, None, plate, maps, where))
             tick()
     return shares
-
-
-def _make_temp_folder(out: Path) -> tuple[Path, Path | None]:
-    """A fresh folder beside ``out`` (same file system, so it can be renamed into place).
-
-    Returns it and the outermost ancestor this call had to create (None if none), so that
-    a failed import can remove everything it made.
-    """
-    parent = out.parent
-    created = None
-    for p in (parent, *parent.parents):
-        if p.exists():
-            break
-        created = p
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(100):
-            tmp = parent / f".{out.name}.importing-{secrets.token_hex(4)}"
-            try:
-                tmp.mkdir()  # mode 0o777 less the umask, like any folder the user makes
-                return tmp, created
-            except FileExistsError:
-                continue
-        raise FileExistsError(f"{parent}: cannot find a free temporary name")
-    except OSError as e:
-        if created is not None:
-            shutil.rmtree(created, ignore_errors=True)
-        raise DatasetError(f"{out}: cannot write there ({e.strerror or e})") from None
-
-
-def _swap_into_place(tmp: Path, out: Path) -> None:
-    """Move the finished folder ``tmp`` to ``out``, replacing what is there."""
-    old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.replaced-{os.getpid()}"
-        os.rename(out, old)
-    try:
-        os.rename(tmp, out)
-    except OSError:
-        if old is not None:
-            os.rename(old, out)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def import_dataset(
@@ -1397,16 +1834,16 @@ def import_dataset(
             f"{capture.images[0].name} (one image size per data set)"
         )
     if cfg.method == "mask" and capture.masks is None and capture.frame_masks is None:
+        where = {
+            "pmatrix": "masks/NAME.* or NAME_mask.*",
+            "opencv": "masks/NAME.* or NAME_mask.*, or plates backgrounds/NAME.*",
+            "d3dgs": "seg/<cam>/",
+            "colmap": "masks/NAME.png or masks/NAME.ext.png",
+            "nerfstudio": "a mask_path in every entry",
+        }.get(fmt, "silhouettes/NAME.*")
         raise DatasetError(
-            f"{capture.source}: no masks found (for {fmt}: "
-            + (
-                "masks/NAME.* or NAME_mask.*"
-                if fmt in ("pmatrix", "opencv")
-                else "seg/<cam>/"
-                if fmt == "d3dgs"
-                else "silhouettes/NAME.*"
-            )
-            + "); give silhouette settings to make them from the images"
+            f"{capture.source}: no masks found (for {fmt}: {where}); give silhouette "
+            "settings to make them from the images"
         )
     for line in capture.notes:
         note(line)
@@ -1425,15 +1862,17 @@ def import_dataset(
     cameras = [world.apply(c) for c in capture.cameras]
     rate = capture.fps if capture.fps is not None else (fps if fps is not None else 30.0)
 
-    tmp, created = _make_temp_folder(out)
+    tmp, created = make_staging_folder(out, "importing")
     try:
         writer = DatasetWriter(tmp)
         n, nf = len(cameras), capture.num_frames
-        maps = {
-            c: _undistort_maps(capture.cameras[c], d)
-            for c, d in enumerate(capture.distortion or ())
-            if d is not None
-        }
+        maps = {}
+        for c, cam in enumerate(capture.cameras):
+            dist = None if capture.distortion is None else capture.distortion[c]
+            skew = 0.0 if capture.skew is None else capture.skew[c]
+            m = _resample_maps(cam, dist, skew)
+            if m is not None:
+                maps[c] = m
         threads = workers if workers is not None else min(4, os.cpu_count() or 1)
         bar = None
         if progress and nf * n > 1:
@@ -1489,6 +1928,17 @@ def import_dataset(
                 "source": source,
                 "silhouette": cfg.to_dict(),
                 "undistorted": capture.distortion is not None,
+                **(
+                    {}
+                    if capture.skew is None
+                    else {
+                        "skew_removed_px": {
+                            name: s
+                            for name, s in zip(capture.names, capture.skew, strict=True)
+                            if s
+                        }
+                    }
+                ),
                 "world": world.to_dict(),
                 "mask_coverage": {
                     "min": float(coverage.min()),
@@ -1497,7 +1947,7 @@ def import_dataset(
                 },
             }
         )
-        _swap_into_place(tmp, out)
+        swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(created if created is not None else tmp, ignore_errors=True)
         raise

@@ -173,17 +173,19 @@ def test_projection_file_header_and_layout(tmp_path):
     np.testing.assert_array_equal(read_projection_file(p), P)
 
 
-def test_skew_below_a_hundredth_of_a_pixel_is_dropped_larger_is_refused(tmp_path):
+def test_skew_below_a_hundredth_of_a_pixel_is_dropped_larger_is_resampled(tmp_path):
     cams = ring_cameras(2)
     src = make_pmatrix_flat(tmp_path / "flat", cams)
     K = cams[0].K.copy()
     K[0, 1] = 1e-4  # moves pixels by at most 1e-4 * 24/61 px
     write_p(src / "view0.txt", Camera(K, cams[0].R, cams[0].t, W, H).P)
-    assert read_pmatrix(src).cameras[0].K[0, 1] == 0.0
-    K[0, 1] = 0.5
+    cap = read_pmatrix(src)
+    assert cap.cameras[0].K[0, 1] == 0.0 and cap.skew is None and not cap.notes
+    K[0, 1] = 0.5  # resampled on import (tests/hull/test_import_formats.py)
     write_p(src / "view0.txt", Camera(K, cams[0].R, cams[0].t, W, H).P)
-    with pytest.raises(ValueError, match=r"view0\.txt: camera skew 0\.5 px moves pixels by up to"):
-        read_pmatrix(src)
+    cap = read_pmatrix(src)
+    assert cap.cameras[0].K[0, 1] == 0.0 and cap.skew[0] == pytest.approx(0.5)
+    assert cap.notes == ("camera view0: skew 0.5 px removed by resampling",)
 
 
 # ------------------------------------------------------------- Middlebury
@@ -440,14 +442,23 @@ def test_mixed_image_sizes_are_refused(flat, tmp_path):
 def test_unknown_format_and_missing_source(tmp_path):
     with pytest.raises(
         ValueError,
-        match="format: expected one of tum, middlebury, pmatrix, opencv, d3dgs, got 'nerf'",
+        match="format: expected one of tum, middlebury, pmatrix, opencv, d3dgs, colmap, "
+        "nerfstudio, got 'nerf'",
     ):
         import_dataset(tmp_path, "nerf", tmp_path / "ds")
     with pytest.raises(ValueError, match="no such file or folder"):
         read_capture(tmp_path / "absent", "tum")
     with pytest.raises(ValueError, match=r"expected a folder calib/ \(TUM layout\)"):
         read_tum(tmp_path)
-    assert set(IMPORTERS) == {"tum", "middlebury", "pmatrix", "opencv", "d3dgs"}
+    assert set(IMPORTERS) == {
+        "tum",
+        "middlebury",
+        "pmatrix",
+        "opencv",
+        "d3dgs",
+        "colmap",
+        "nerfstudio",
+    }
 
 
 # ------------------------------------------------------------- the output
@@ -531,7 +542,7 @@ def test_cli_import_error_is_one_line_and_exit_status_2(flat, tmp_path, capsys):
     assert err.count("\n") == 1 and err.startswith("hullsplat: error: ")
     assert "view1.png" in err and "not a readable image" in err
     assert not (tmp_path / "ds").exists()
-    rc = main(["import", str(flat), "--format", "colmap", "--out", str(tmp_path / "ds")])
+    rc = main(["import", str(flat), "--format", "bundler", "--out", str(tmp_path / "ds")])
     assert rc == 2 and "format: expected one of" in capsys.readouterr().err
     write_png(flat / "view1.png", sphere_image(ring_cameras(3)[1], 1))
     rc = main(["import", str(flat), "--format", "pmatrix", "--out", str(tmp_path / "ds")])
