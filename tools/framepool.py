@@ -100,11 +100,44 @@ def _error_message(e: BaseException) -> str:
     return msg
 
 
-def _worker(root: str, virtual, preload: tuple, tasks, results, slots_name: str) -> None:
-    """A worker process: relight the frames named in ``tasks`` until it gets None."""
+#: Seconds between a worker's looks at whether its parent is still there.
+PARENT_POLL_S = 0.1
+
+
+def _watch_parent(parent: int, slots_name: str) -> None:
+    """A worker's thread: once the process that started it has gone, however it went
+    (``kill -9`` too), unlink the worker's shared memory and end the worker at once.
+
+    ``os._exit`` from this thread ends the process whatever its main thread is doing (a
+    kernel, or waiting for a task that will never come).
+    """
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    try:
+        shared_memory.SharedMemory(name=slots_name).unlink()  # the caller can no more
+    except (OSError, ValueError):
+        pass
+    os._exit(3)
+
+
+def _worker(
+    root: str, virtual, preload: tuple, tasks, results, slots_name: str, parent: int = 0
+) -> None:
+    """A worker process: relight the frames named in ``tasks`` until it gets None.
+
+    ``parent``: the caller's pid; the worker ends (:func:`_watch_parent`) when that
+    process has gone, so no worker outlives a killed run.
+    """
     import signal
+    import threading
     import traceback
 
+    if parent:
+        threading.Thread(
+            target=_watch_parent, args=(parent, slots_name), daemon=True, name="parent-watch"
+        ).start()
     # Ctrl-C reaches the whole process group: the caller stops the workers, and they print
     # no traceback of their own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -170,9 +203,22 @@ class _ImageSlots:
 
     @classmethod
     def create(cls, shape: tuple, count: int) -> _ImageSlots:
-        """Slots for ``count`` float32 images of ``shape`` (the caller's side)."""
-        size = int(np.prod(shape)) * 4 * count
-        return cls(shared_memory.SharedMemory(create=True, size=max(size, 1)), shape, True)
+        """Slots for ``count`` float32 images of ``shape`` (the caller's side).
+
+        Raises OSError naming the size where this process may not make a file that large
+        (``ulimit -f``: shared memory is a file; asked for anyway, Python's resource
+        tracker would print a traceback of its own).
+        """
+        import resource
+
+        size = max(int(np.prod(shape)) * 4 * count, 1)
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if limit != resource.RLIM_INFINITY and size > limit:
+            raise OSError(
+                f"shared memory for the frame workers' images: {size} bytes needed, over the "
+                f"file size limit of {limit} bytes (ulimit -f); use --workers 1"
+            )
+        return cls(shared_memory.SharedMemory(create=True, size=size), shape, True)
 
     @classmethod
     def attach(cls, name: str, shape: tuple) -> _ImageSlots:
@@ -282,7 +328,15 @@ class FramePool:
             for k, q in enumerate(self._tasks):
                 p = ctx.Process(
                     target=_worker,
-                    args=(self.root, virtual, preload, q, self._results, self._slots[k].name),
+                    args=(
+                        self.root,
+                        virtual,
+                        preload,
+                        q,
+                        self._results,
+                        self._slots[k].name,
+                        os.getpid(),
+                    ),
                     daemon=True,
                     name=f"hullsplat-frame-{k}",
                 )
