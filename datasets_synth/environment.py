@@ -232,21 +232,39 @@ def _ball_gather(spec: ProbeSpec, width: int, height: int):
     return idx, fx, fy
 
 
-def render_probe(env: EnvironmentMap, spec: ProbeSpec) -> tuple[np.ndarray, np.ndarray]:
+def render_probe(
+    env: EnvironmentMap, spec: ProbeSpec, *, supersample: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """The HDR probe image of the mirror ball reflecting ``env``.
 
     The result of :func:`lighting.mirrorball.render_mirror_ball` with the spec's gradient
     background and ``occluder_deg``/``occluder_color``; the per-pixel geometry and the
     lookup's texel indices and weights are computed once per process.
 
+    Parameters
+    ----------
+    env : EnvironmentMap
+    spec : ProbeSpec
+    supersample : int
+        1 (the data sets' frames): each pixel is what its centre sees. S > 1: the mean of
+        S x S points evenly spread over the pixel (the background where one misses the
+        ball), as a sensor integrates its pixel's area: a source smaller than the
+        footprint of a pixel near the ball's outline (several degrees there) is then
+        neither missed nor taken for the whole footprint. Not cached (about 0.1 s for a
+        640x480 probe at S = 4).
+
     Returns
     -------
     image : (H, W, 3) float32
         Linear RGB.
     hit : (H, W) bool
-        Pixels on the ball.
+        Pixels on the ball (their centres).
     """
+    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
+        raise ValueError(f"supersample: expected an integer >= 1, got {supersample!r}")
     g = ball_geometry(spec)
+    if supersample > 1:
+        return _render_probe_area(env, spec, g, supersample), g.hit
     (i00, i01, i10, i11), fx, fy = _ball_gather(spec, env.width, env.height)
     m = env.data.reshape(-1, 3)
     top = m[i00] * (1 - fx) + m[i01] * fx
@@ -256,6 +274,35 @@ def render_probe(env: EnvironmentMap, spec: ProbeSpec) -> tuple[np.ndarray, np.n
     image = g.background.copy()
     image[g.hit] = seen
     return image, g.hit
+
+
+def _render_probe_area(env: EnvironmentMap, spec: ProbeSpec, g: BallGeometry, ss: int):
+    """:func:`render_probe` with ``ss`` x ``ss`` points a pixel (pixels near the ball)."""
+    from lighting.mirrorball import reflected_directions_at
+
+    cam = g.camera
+    centre = np.asarray(spec.center, np.float64)
+    rows, cols = np.nonzero(g.hit)
+    y0, y1 = max(rows.min() - 1, 0), min(rows.max() + 2, cam.height)
+    x0, x1 = max(cols.min() - 1, 0), min(cols.max() + 2, cam.width)
+    ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
+    to_cam = cam.center - centre
+    to_cam /= np.linalg.norm(to_cam)
+    cos_occ = math.cos(math.radians(spec.occluder_deg)) if spec.occluder_deg > 0 else 2.0
+    bg = g.background[y0:y1, x0:x1].astype(np.float64)
+    occ = np.asarray(spec.occluder_color, np.float64)
+    acc = np.zeros(ys.shape + (3,))
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    for oy in off:
+        for ox in off:
+            d, hit = reflected_directions_at(cam, centre, spec.radius_m, xs + ox, ys + oy)
+            val = bg.copy()
+            val[hit] = env.lookup(d[hit])
+            val[hit & (d @ to_cam > cos_occ)] = occ
+            acc += val
+    image = g.background.copy()
+    image[y0:y1, x0:x1] = (acc / (ss * ss)).astype(np.float32)
+    return image
 
 
 @lru_cache(maxsize=1)
@@ -274,3 +321,261 @@ def tone_map(image: np.ndarray, exposure: float) -> np.ndarray:
     lum = x @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     y = np.clip(x / (1.0 + lum[..., None]), 0.0, 1.0)
     return _srgb_lut()[(y * 65535.0 + 0.5).astype(np.uint16)]
+
+
+# ------------------------------------------------------------- hard environments
+#: The kinds of :func:`hard_environment`; a seed's kind is ``HARD_KINDS[seed % 3]``.
+HARD_KINDS = ("sun", "interior", "night")
+#: The seed stream of :func:`hard_environment` (SeedSequence spawn key).
+SEED_HARD = 3
+#: Height of the family's maps unless told otherwise (1.4 deg texels).
+HARD_HEIGHT = 128
+#: The largest max / min texel luminance of a family member (an ambient floor is added
+#: where the sources alone would make it larger).
+HARD_MAX_DYNAMIC_RANGE = 1e5
+
+
+@dataclass(frozen=True, eq=False)
+class HardEnvironment:
+    """One member of the family of hard environments (:func:`hard_environment`).
+
+    Attributes
+    ----------
+    env : EnvironmentMap
+        The map (linear RGB), small sources area-integrated into their texels.
+    kind : str
+        One of :data:`HARD_KINDS`.
+    seed : int
+    source_directions : (S, 3) float64
+        Unit directions of the small sources (the sun, lamps, street lights, the moon).
+    source_diameters_deg : (S,) float64
+        Their angular diameters.
+    source_power : (S, 3) float64
+        Each source's radiance integrated over its disc (what it adds to the map's
+        :meth:`~lighting.envmap.EnvironmentMap.total_power`), RGB.
+    """
+
+    env: EnvironmentMap
+    kind: str
+    seed: int
+    source_directions: np.ndarray
+    source_diameters_deg: np.ndarray
+    source_power: np.ndarray
+
+    def source_share(self) -> float:
+        """The small sources' share of the map's power (luminance), in [0, 1]."""
+        luma = np.array([0.2126, 0.7152, 0.0722])
+        total = float(self.env.total_power() @ luma)
+        return float(self.source_power.sum(axis=0) @ luma) / total if total > 0 else 0.0
+
+    def dynamic_range(self) -> float:
+        """Largest over smallest texel luminance of the map (inf where a texel is black)."""
+        lum = self.env.data.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+        lo = float(lum.min())
+        return float(lum.max()) / lo if lo > 0 else math.inf
+
+
+def disc_coverage(height: int, centre, diameter_deg: float) -> np.ndarray:
+    """(H, 2H) float64 share of each texel's solid angle that a disc covers, the texels
+    supersampled (at least 4 x 4 samples, more when the disc is small against a texel)
+    and scaled so that ``sum(coverage * texel_solid_angles(H))`` is the disc's solid
+    angle ``2 pi (1 - cos(diameter / 2))`` exactly: a disc far smaller than a texel keeps
+    its power."""
+    from lighting.envmap import latlong_to_direction, texel_solid_angles
+
+    c = np.asarray(centre, np.float64)
+    c = c / np.linalg.norm(c)
+    r = math.radians(diameter_deg) / 2
+    if not (0 < r < math.pi / 2):
+        raise ValueError(f"diameter_deg: expected a value in (0, 180), got {diameter_deg}")
+    texel = math.pi / height
+    ss = int(np.clip(math.ceil(8 * texel / (2 * r)), 4, 64))
+    d = texel_directions(height)
+    near = np.nonzero(d @ c > math.cos(min(r + 1.5 * texel, math.pi)))
+    off = (np.arange(ss) + 0.5) / ss
+    v = np.broadcast_to(near[0][:, None, None] + off[None, :, None], (len(near[0]), ss, ss))
+    u = np.broadcast_to(near[1][:, None, None] + off[None, None, :], (len(near[0]), ss, ss))
+    sub = latlong_to_direction(u, v, 2 * height, height)
+    frac = (sub @ c > math.cos(r)).mean(axis=(1, 2))
+    cov = np.zeros((height, 2 * height))
+    cov[near] = frac
+    omega = texel_solid_angles(height)
+    got = float((cov * omega).sum())
+    if got <= 0:  # smaller than a supersample: the nearest texel takes it whole
+        i, j = np.unravel_index(np.argmax(d @ c), cov.shape)
+        cov[i, j], got = 1.0, float(omega[i, j])
+    return cov * (2 * math.pi * (1 - math.cos(r)) / got)
+
+
+def _warm_white(rng, spread: float) -> np.ndarray:
+    """A light's linear RGB of luminance 1: white shading to orange by up to ``spread``."""
+    t = rng.uniform(0, spread)
+    rgb = np.array([1.0, 1.0 - 0.45 * t, 1.0 - 0.85 * t])
+    return rgb / (rgb @ np.array([0.2126, 0.7152, 0.0722]))
+
+
+def hard_environment(seed: int, height: int = HARD_HEIGHT, kind: str | None = None):
+    """A member of a procedural family of environments that are hard to sample: most of
+    the light in a few small, very bright sources.
+
+    Kinds (``kind=None``: ``HARD_KINDS[seed % 3]``, so any run of seeds mixes them):
+
+    - ``"sun"``: a sky (zenith to horizon gradient, a circumsolar glow, a darker ground)
+      with a sun disc of 0.5 deg at an elevation drawn in [2, 88] deg, drawn to carry
+      55-92 % of the power.
+    - ``"interior"``: a room (floor, ceiling and four walls of their own colours, maybe a
+      window) with 2-5 lamps of 1-6 deg, drawn to carry 50-95 % of it.
+    - ``"night"``: a dark sky and ground with 3-8 street lights and windows of 0.5-2 deg
+      near the horizon and sometimes a moon of 0.5 deg, drawn to carry 70-98 % of it.
+
+    The map's dynamic range (max / min texel luminance) is at most
+    :data:`HARD_MAX_DYNAMIC_RANGE`: an ambient floor is added where the sources would make
+    it larger, and a share the limit cannot allow is lowered to 95 % of the most it does
+    (for a 0.5 deg sun in the 1.4 deg texels of the default height, about 80 %). Seeds
+    0-59 at the default height: sources 55-80 % of the power (sun), 50-88 % (interior),
+    70-92 % (night); dynamic range 1.6e3 - 1e5. Small sources are area-integrated into
+    their texels (:func:`disc_coverage`), so their power is exact at any height.
+    Deterministic: the same seed, height and kind give the same map.
+
+    Parameters
+    ----------
+    seed : int
+        >= 0.
+    height : int
+        Map height (width 2 ``height``), >= 16.
+    kind : str, optional
+
+    Returns
+    -------
+    HardEnvironment
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    if isinstance(height, bool) or not isinstance(height, int | np.integer) or height < 16:
+        raise ValueError(f"height: expected an integer >= 16, got {height!r}")
+    if kind is None:
+        kind = HARD_KINDS[int(seed) % len(HARD_KINDS)]
+    if kind not in HARD_KINDS:
+        raise ValueError(f"kind: expected one of {', '.join(HARD_KINDS)} or None, got {kind!r}")
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(SEED_HARD,)))
+    height = int(height)
+    d = texel_directions(height)
+    y = d[..., 1:2]
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    sources = []  # (direction, diameter_deg, rgb of luminance 1, share of the source power)
+    if kind == "sun":
+        el = rng.uniform(2.0, 88.0)
+        sun = _direction(rng.uniform(0, 360), el)
+        zenith = np.array([0.10, 0.22, 0.60]) * rng.uniform(0.6, 1.4)
+        horizon = np.array([0.75, 0.80, 0.90]) * rng.uniform(0.6, 1.4)
+        ground = np.array([0.25, 0.21, 0.16]) * rng.uniform(0.2, 1.0)
+        up = np.clip(y, 0, 1) ** 0.4
+        base = np.where(
+            y >= 0, horizon + (zenith - horizon) * up, ground + (horizon - ground) * np.exp(20 * y)
+        )
+        cos_s = d @ sun
+        glow = rng.uniform(0.5, 3.0) * np.exp((cos_s - 1.0) / rng.uniform(0.005, 0.05))
+        base = base + (glow * (y[..., 0] > -0.02))[..., None] * np.array([1.0, 0.9, 0.75])
+        redden = np.clip(1 - el / 30, 0, 1)
+        rgb = np.array([1.0, 0.97 - 0.25 * redden, 0.92 - 0.55 * redden])
+        sources.append((sun, 0.5, rgb / (rgb @ luma), 1.0))
+        share = rng.uniform(0.55, 0.92)
+    elif kind == "interior":
+        walls = rng.uniform(0.15, 1.0, size=(6, 3)) * rng.uniform(0.05, 0.4)
+        walls[3] *= 0.5  # floor (-Y) darker
+        walls[2] *= 1.5  # ceiling (+Y)
+        axis = np.argmax(np.abs(d), axis=-1)
+        sign = np.take_along_axis(d, axis[..., None], -1)[..., 0] > 0
+        face = 2 * axis + np.where(sign, 0, 1)  # +X -X +Y -Y +Z -Z
+        base = walls[face]
+        if rng.random() < 0.5:  # a window on a wall
+            az0 = rng.uniform(0, 360)
+            w_dir = _direction(az0, rng.uniform(0, 25))
+            wx = np.cross([0.0, 1.0, 0.0], w_dir)
+            wx /= np.linalg.norm(wx)
+            a, b = d @ wx, d[..., 1] - w_dir[1] * (d @ w_dir)
+            win = (d @ w_dir > 0) & (np.abs(a) < rng.uniform(0.15, 0.4)) & (np.abs(b) < 0.25)
+            base = base + win[..., None] * np.array([0.7, 0.8, 1.0]) * rng.uniform(1.0, 6.0)
+        for _ in range(int(rng.integers(2, 6))):
+            top = rng.random() < 0.7
+            el = rng.uniform(25, 88) if top else rng.uniform(-15, 25)
+            sources.append(
+                (
+                    _direction(rng.uniform(0, 360), el),
+                    rng.uniform(1.0, 6.0),
+                    _warm_white(rng, 0.7),
+                    rng.uniform(0.2, 1.0),
+                )
+            )
+        share = rng.uniform(0.5, 0.95)
+    else:  # night
+        sky_c = np.array([0.010, 0.014, 0.030]) * rng.uniform(0.3, 3.0)
+        ground = np.array([0.012, 0.009, 0.006]) * rng.uniform(0.3, 3.0)
+        glow = np.array([0.05, 0.03, 0.012]) * rng.uniform(0.0, 1.0)  # city glow
+        base = np.where(y >= 0, sky_c + glow * np.exp(-12 * np.clip(y, 0, 1)), ground)
+        for _ in range(int(rng.integers(3, 9))):
+            sodium = rng.random() < 0.6
+            rgb = np.array([1.0, 0.55, 0.15]) if sodium else _warm_white(rng, 0.4)
+            sources.append(
+                (
+                    _direction(rng.uniform(0, 360), rng.uniform(-5, 40)),
+                    rng.uniform(0.5, 2.0),
+                    rgb / (rgb @ luma),
+                    rng.uniform(0.2, 1.0),
+                )
+            )
+        if rng.random() < 0.5:
+            moon = _direction(rng.uniform(0, 360), rng.uniform(10, 70))
+            rgb = np.array([0.8, 0.85, 1.0])
+            sources.append((moon, 0.5, rgb / (rgb @ luma), rng.uniform(0.05, 0.3)))
+        share = rng.uniform(0.7, 0.98)
+    from lighting.envmap import texel_solid_angles
+
+    base = np.asarray(base, np.float64)
+    omega = texel_solid_angles(height)
+    weights = np.array([s[3] for s in sources])
+    weights = weights / weights.sum()
+    pattern = np.zeros_like(base)  # the sources at a total power (luminance) of 1
+    dirs, diams, powers = [], [], []
+    for (direction, diam, rgb, _), w in zip(sources, weights, strict=True):
+        cov = disc_coverage(height, direction, diam)
+        pattern += cov[..., None] * (w / float((cov * omega).sum()) * rgb)
+        dirs.append(direction)
+        diams.append(diam)
+        powers.append(w * rgb)
+    base_lum, pat_lum = base @ luma, pattern @ luma
+    base_power = float((omega * base_lum).sum())
+    limit = HARD_MAX_DYNAMIC_RANGE
+
+    def floor(power: float) -> float:
+        """The ambient a with (hi + a) / (lo + a) = limit, or 0 where it is below."""
+        lum = base_lum + power * pat_lum
+        hi, lo = float(lum.max()), float(lum.min())
+        return max(0.0, (hi - limit * lo) / (limit - 1))
+
+    def share_of(power: float) -> float:
+        return power / (power + base_power + 4 * math.pi * floor(power))
+
+    # the largest share the floor allows (power -> inf), and the power that gives the
+    # drawn share (the share grows with the power: bisection on its logarithm)
+    top = 1.0 / (1.0 + 4 * math.pi * float(pat_lum.max()) / (limit - 1))
+    share = min(share, 0.95 * top)
+    lo_p, hi_p = math.log(1e-9 * base_power), math.log(1e9 * base_power)
+    for _ in range(80):
+        mid = 0.5 * (lo_p + hi_p)
+        lo_p, hi_p = (mid, hi_p) if share_of(math.exp(mid)) < share else (lo_p, mid)
+    power = math.exp(0.5 * (lo_p + hi_p))
+    data = base + power * pattern + floor(power) * (1 + 1e-6)
+    powers = [power * p for p in powers]
+    env = EnvironmentMap(data.astype(np.float32))
+    return HardEnvironment(
+        env, kind, int(seed), np.array(dirs), np.array(diams), np.array(powers, np.float64)
+    )
+
+
+def hard_family(n: int = 60, height: int = HARD_HEIGHT, start: int = 0) -> list:
+    """``n`` members of :func:`hard_environment`, seeds ``start`` .. ``start + n - 1``
+    (the kinds in turn)."""
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"n: expected an integer >= 1, got {n!r}")
+    return [hard_environment(s, height) for s in range(int(start), int(start) + int(n))]

@@ -1404,3 +1404,445 @@ def disc_polygons(centers, normals, radii, segments, out):
                 out[t0 + j, v, 0] = centers[i, 0] + rp * (c * ax + sn * bx)
                 out[t0 + j, v, 1] = centers[i, 1] + rp * (c * ay + sn * by)
                 out[t0 + j, v, 2] = centers[i, 2] + rp * (c * az + sn * bz)
+
+
+# ---------------------------------------------------------------------------------------------
+# Finding the ball: the luminance the edges are found on, and centre votes.
+
+
+@nb.njit(inline="always", cache=True)
+def _ring_spans(i, w, cx, cy, r_lo, r_hi):
+    """The columns of row ``i`` of a ``w``-wide window in the ring ``r_lo <= |p - c| <= r_hi``
+    (widened by a pixel for rounding): two spans ``(a0, a1), (b0, b1)`` (inclusive; an empty
+    one has ``lo > hi``); ``r_lo < 0, r_hi = inf``: the whole row."""
+    dy2 = (i - cy) * (i - cy)
+    if dy2 > r_hi * r_hi:
+        return 1, 0, 1, 0
+    outer = np.sqrt(r_hi * r_hi - dy2) if r_hi < np.inf else np.inf
+    inner = np.sqrt(r_lo * r_lo - dy2) if (r_lo > 0 and dy2 < r_lo * r_lo) else 0.0
+    a0 = max(int(np.floor(cx - outer)) - 1, 0) if outer < np.inf else 0
+    b1 = min(int(np.ceil(cx + outer)) + 1, w - 1) if outer < np.inf else w - 1
+    if inner > 1.0:
+        return a0, min(int(np.ceil(cx - inner)) + 1, b1), max(int(np.floor(cx + inner)) - 1, a0), b1
+    return a0, b1, 1, 0
+
+
+@nb.njit(cache=True, nogil=True)
+def ring_luminance_f32(frame, y0, x0, cx, cy, r_lo, r_hi, out):
+    """Rec. 709 luminance of a linear float32 RGB frame (NaN, Inf and negative values as 0)
+    in the window ``frame[y0:y0 + h, x0:x0 + w]`` (``out`` (h, w) float32, written), only
+    within the ring ``r_lo <= |p - (cx, cy)| <= r_hi`` (window coordinates; at least those
+    pixels), 0 elsewhere (``r_lo < 0``, ``r_hi = inf``: every pixel)."""
+    h, w = out.shape
+    out[:] = 0.0
+    for i in range(h):
+        src = frame[y0 + i]
+        dst = out[i]
+        a0, a1, b0, b1 = _ring_spans(i, w, cx, cy, r_lo, r_hi)
+        for j in range(a0, a1 + 1):
+            dst[j] = _luminance(src[x0 + j])
+        for j in range(b0, b1 + 1):
+            dst[j] = _luminance(src[x0 + j])
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def ring_luminance_u8(frame, lut, y0, x0, cx, cy, r_lo, r_hi, out):
+    """:func:`ring_luminance_f32` of an 8-bit sRGB frame, decoded by ``lut`` ((256,) float32,
+    the linear value of every code)."""
+    h, w = out.shape
+    out[:] = 0.0
+    cr, cg, cb = np.float32(0.2126), np.float32(0.7152), np.float32(0.0722)
+    for i in range(h):
+        src = frame[y0 + i]
+        dst = out[i]
+        a0, a1, b0, b1 = _ring_spans(i, w, cx, cy, r_lo, r_hi)
+        for j in range(a0, a1 + 1):
+            p = src[x0 + j]
+            dst[j] = cr * lut[p[0]] + cg * lut[p[1]] + cb * lut[p[2]]
+        for j in range(b0, b1 + 1):
+            p = src[x0 + j]
+            dst[j] = cr * lut[p[0]] + cg * lut[p[1]] + cb * lut[p[2]]
+    return out
+
+
+@nb.njit(cache=True)
+def hough_centre_votes(ex, ey, ux, uy, rmin, rmax, acc):
+    """Votes for circle centres: every edge point casts one vote at each whole-pixel
+    distance ``rmin, rmin + 1, ... <= rmax`` along its gradient, both ways (the ball may be
+    darker or brighter than what surrounds it), into the nearest pixel of ``acc``.
+
+    Parameters
+    ----------
+    ex, ey : (n,) float64, the edge points (pixels)
+    ux, uy : (n,) float64, their unit gradient directions
+    rmin, rmax : float, pixels
+    acc : (H, W) float64, added to (votes outside it are dropped)
+    """
+    H, W = acc.shape
+    n_r = int(np.floor(rmax - rmin)) + 1 if rmax >= rmin else 0
+    for k in range(ex.shape[0]):
+        for sgn in (-1.0, 1.0):
+            dx = sgn * ux[k]
+            dy = sgn * uy[k]
+            for q in range(n_r):
+                r = rmin + q
+                j = int(np.floor(ex[k] + dx * r + 0.5))
+                i = int(np.floor(ey[k] + dy * r + 0.5))
+                if 0 <= i < H and 0 <= j < W:
+                    acc[i, j] += 1.0
+    return acc
+
+
+@nb.njit(cache=True)
+def circle_consensus_msac(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
+    """:func:`circle_consensus` scored by MSAC: a probe's nearest good candidate at
+    distance ``d < 2 tol`` adds ``1 - (d / 2 tol)^2`` (a tight outline outscores a loose
+    one that touches as many probes), and the largest radius among the hypotheses scoring
+    at least 85 % of the best is taken only among those concentric with the best (centres
+    within ``2 tol``: the annulus the region behind the ball reflects into is concentric with
+    the outline; another circle touching the outline's arc is not). Then three refits
+    (Kasa's algebraic fit, or with ``fixed_radius > 0`` Gauss-Newton for the centre) to
+    each probe's nearest good candidate within ``2 tol``, and three within ``tol``.
+
+    Parameters and returns as :func:`circle_consensus`: ``(cx, cy, r, confidence, rms,
+    ok)``, the confidence the fraction of all ``n_rays`` probes with a good candidate within
+    ``tol``.
+    """
+    n_rays = x.shape[0]
+    n_hyp = hx.shape[0]
+    ux = np.empty(n_hyp + 1)
+    uy = np.empty(n_hyp + 1)
+    ur = np.empty(n_hyp + 1)
+    for h in range(n_hyp):
+        ax, ay = hx[h, 0], hy[h, 0]
+        bx, by = hx[h, 1], hy[h, 1]
+        qx, qy = hx[h, 2], hy[h, 2]
+        d = 2.0 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
+        if abs(d) < 1e-9:
+            ux[h] = np.nan
+            uy[h] = np.nan
+            ur[h] = np.nan
+            continue
+        a2 = ax * ax + ay * ay
+        b2 = bx * bx + by * by
+        q2 = qx * qx + qy * qy
+        ux[h] = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
+        uy[h] = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
+        ur[h] = np.hypot(ax - ux[h], ay - uy[h])
+    ux[n_hyp] = cx0
+    uy[n_hyp] = cy0
+    ur[n_hyp] = r0
+    t2 = 2.0 * tol
+    score = np.full(n_hyp + 1, -1.0)
+    best = -1.0
+    hb = -1
+    for h in range(n_hyp + 1):
+        rh = fixed_radius if fixed_radius > 0 else ur[h]
+        ur[h] = rh
+        if not (
+            np.isfinite(rh)
+            and abs(rh - r0) < search
+            and np.hypot(ux[h] - cx0, uy[h] - cy0) < search
+        ):
+            continue
+        s = 0.0
+        for k in range(n_rays):
+            d, _ = _nearest_candidate(x, y, good, k, ux[h], uy[h], rh)
+            if d < t2:
+                q = d / t2
+                s += 1.0 - q * q
+        score[h] = s
+        if s > best:
+            best = s
+            hb = h
+    if hb < 0:
+        return cx0, cy0, r0, 0.0, np.inf, False
+    pick = hb
+    for h in range(n_hyp + 1):
+        if (
+            score[h] >= 0.85 * best
+            and np.hypot(ux[h] - ux[hb], uy[h] - uy[hb]) < t2
+            and ur[h] > ur[pick]
+        ):
+            pick = h
+    cx, cy, r = ux[pick], uy[pick], ur[pick]
+    px = np.empty(n_rays)
+    py = np.empty(n_rays)
+    for it in range(6):
+        thr = t2 if it < 3 else tol
+        m = 0
+        for k in range(n_rays):
+            d, j = _nearest_candidate(x, y, good, k, cx, cy, r)
+            if d < thr:
+                px[m] = x[k, j]
+                py[m] = y[k, j]
+                m += 1
+        if m < 5:
+            return cx, cy, r, 0.0, np.inf, False
+        if fixed_radius > 0:
+            cx, cy = _centre_fixed_radius(px[:m], py[:m], cx, cy, fixed_radius)
+        else:
+            cx, cy, r = _kasa_circle(px[:m], py[:m])
+    n_in = 0
+    ss = 0.0
+    for k in range(n_rays):
+        d, _ = _nearest_candidate(x, y, good, k, cx, cy, r)
+        if d < tol:
+            n_in += 1
+            ss += d * d
+    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or n_in == 0:
+        return cx, cy, r, 0.0, np.inf, False
+    return cx, cy, r, n_in / n_rays, np.sqrt(ss / n_in), True
+
+
+# ---------------------------------------------------------------------------------------------
+# The fast hybrid (``lighting.sampling.hybrid_fast``): per-cell sums and moments of ball
+# pixels, the split at a threshold, and the moment cut of the excess.
+
+
+@nb.njit(cache=True)
+def _sat2(a):
+    """(H+1, W+1) summed-area table of an (H, W) array."""
+    h, w = a.shape
+    s = np.zeros((h + 1, w + 1))
+    for i in range(h):
+        run = 0.0
+        for j in range(w):
+            run += a[i, j]
+            s[i + 1, j + 1] = s[i, j + 1] + run
+    return s
+
+
+@nb.njit(inline="always", cache=True)
+def _spread(se, sx, sy, sz, r0, r1, c0, c1):
+    """A rectangle's energy less the length of its moment (>= 0): what a point light at the
+    energy centroid misses of the region's angular spread. Below 1e-12 of the energy (the
+    rounding of one texel's own direction) it is 0."""
+    e = se[r1, c1] - se[r0, c1] - se[r1, c0] + se[r0, c0]
+    x = sx[r1, c1] - sx[r0, c1] - sx[r1, c0] + sx[r0, c0]
+    y = sy[r1, c1] - sy[r0, c1] - sy[r1, c0] + sy[r0, c0]
+    z = sz[r1, c1] - sz[r0, c1] - sz[r1, c0] + sz[r0, c0]
+    v = e - np.sqrt(x * x + y * y + z * z)
+    return v if v > 1e-12 * e else 0.0
+
+
+@nb.njit(cache=True)
+def _best_moment_cut(se, sx, sy, sz, r0, r1, c0, c1):
+    """(cut, children's spread): the cut of [r0, r1) x [c0, c1) whose two halves have the
+    least spread in all; cut > 0 is a row, < 0 minus a column, 0 none (a single texel).
+    Rows are tried first and the first minimum kept."""
+    best = np.inf
+    cut = 0
+    for s in range(r0 + 1, r1):
+        v = _spread(se, sx, sy, sz, r0, s, c0, c1) + _spread(se, sx, sy, sz, s, r1, c0, c1)
+        if v < best:
+            best = v
+            cut = s
+    for s in range(c0 + 1, c1):
+        v = _spread(se, sx, sy, sz, r0, r1, c0, s) + _spread(se, sx, sy, sz, r0, r1, s, c1)
+        if v < best:
+            best = v
+            cut = -s
+    return cut, best
+
+
+@nb.njit(cache=True)
+def moment_cut_regions(energy, moment, k):
+    """Partition a lat-long map into at most ``k`` rectangles, splitting where the energy is
+    most spread out.
+
+    A region's *spread* is its energy less the length of its moment, ``E - |M|`` with
+    ``E = sum e_t`` and ``M = sum m_t`` (``m_t = e_t d_t``, d_t the texel's direction): zero
+    for energy in one direction, and what a point light at the region's energy centroid
+    misses of it. The region of largest spread is split next, by the cut (across rows or
+    columns, anywhere) that leaves the least spread in its two halves; splitting stops at
+    ``k`` regions or when no region has any spread left (a region that holds one point
+    source is not split again, however large; spreads below 1e-12 of the energy count as
+    none).
+
+    Parameters
+    ----------
+    energy : (H, W) float64
+        Energy (luminance x solid angle) per texel, >= 0.
+    moment : (H, W, 3) float64
+        Its moment per texel: ``energy`` x the unit direction of the energy (or a sum of
+        such vectors over sub-texel samples).
+    k : int
+        Most regions wanted, >= 1.
+
+    Returns
+    -------
+    regions : (n, 4) int64
+        Rows [r0, r1) and columns [c0, c1) of each region, 1 <= n <= k.
+    """
+    h, w = energy.shape
+    se = _sat2(energy)
+    sx = _sat2(moment[:, :, 0])
+    sy = _sat2(moment[:, :, 1])
+    sz = _sat2(moment[:, :, 2])
+    regions = np.zeros((k, 4), np.int64)
+    prio = np.zeros(k)
+    cuts = np.zeros(k, np.int64)
+    regions[0, 1] = h
+    regions[0, 3] = w
+    n = 1
+    a, b = 0, 0
+    while True:
+        for q in (a, b):
+            r0, r1, c0, c1 = regions[q, 0], regions[q, 1], regions[q, 2], regions[q, 3]
+            cut, _ = _best_moment_cut(se, sx, sy, sz, r0, r1, c0, c1)
+            cuts[q] = cut
+            prio[q] = _spread(se, sx, sy, sz, r0, r1, c0, c1) if cut != 0 else -1.0
+        if n >= k:
+            break
+        best = -1
+        best_p = 0.0
+        for q in range(n):
+            if prio[q] > best_p:
+                best_p = prio[q]
+                best = q
+        if best < 0:
+            break
+        r0, r1, c0, c1 = regions[best, 0], regions[best, 1], regions[best, 2], regions[best, 3]
+        s = cuts[best]
+        regions[n, 0], regions[n, 1], regions[n, 2], regions[n, 3] = r0, r1, c0, c1
+        if s > 0:
+            regions[best, 1] = s
+            regions[n, 0] = s
+        else:
+            regions[best, 3] = -s
+            regions[n, 2] = -s
+        a, b = best, n
+        n += 1
+    return regions[:n]
+
+
+@nb.njit(cache=True, nogil=True)
+def accumulate_moments_f32(frame, pix, cell, weight, dirs, n_cells):
+    """Per-cell sums of radiance x weight and of its luminance moment, pixels in order.
+
+    ``sums[c, :3] = sum_p w_p L_p`` and ``sums[c, 3:] = sum_p w_p Y(L_p) d_p`` over the
+    pixels p of cell c (Y the Rec. 709 luminance), in float64.
+
+    Parameters
+    ----------
+    frame : (H, W, 3) float32
+        Linear RGB (a probe frame, or a lat-long map whose texels are the "pixels").
+    pix : (P,) int64
+        Flat pixel indices (row * W + col), ascending (the frame is read front to back).
+    cell : (P,) int32
+        The cell of each pixel.
+    weight : (P,) float32
+        Each pixel's solid angle.
+    dirs : (P, 3) float32
+        Each pixel's unit direction.
+    n_cells : int
+
+    Returns
+    -------
+    sums : (n_cells, 6) float64
+    n_bad : int
+        Pixels with a negative or non-finite channel.
+    """
+    flat = frame.reshape(-1, 3)
+    out = np.zeros((n_cells, 6))
+    n = 0
+    for p in range(pix.shape[0]):
+        q = pix[p]
+        c = cell[p]
+        wgt = weight[p]
+        a, b, d = flat[q, 0], flat[q, 1], flat[q, 2]
+        if not (a >= 0 and b >= 0 and d >= 0 and a < np.inf and b < np.inf and d < np.inf):
+            n += 1
+        wa, wb, wd = wgt * a, wgt * b, wgt * d
+        y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd
+        out[c, 0] += wa
+        out[c, 1] += wb
+        out[c, 2] += wd
+        out[c, 3] += y * dirs[p, 0]
+        out[c, 4] += y * dirs[p, 1]
+        out[c, 5] += y * dirs[p, 2]
+    return out, n
+
+
+@nb.njit(cache=True, nogil=True)
+def accumulate_moments_u8(frame, pix, cell, weight, dirs, n_cells, lut, clip_level):
+    """:func:`accumulate_moments_f32` for an 8-bit sRGB frame decoded through ``lut``
+    ((256,) float32); returns the sums and the number of pixels with a channel at or
+    above ``clip_level``."""
+    flat = frame.reshape(-1, 3)
+    out = np.zeros((n_cells, 6))
+    n = 0
+    for p in range(pix.shape[0]):
+        q = pix[p]
+        c = cell[p]
+        wgt = weight[p]
+        ia, ib, idd = flat[q, 0], flat[q, 1], flat[q, 2]
+        n += (ia >= clip_level) | (ib >= clip_level) | (idd >= clip_level)
+        wa, wb, wd = wgt * lut[ia], wgt * lut[ib], wgt * lut[idd]
+        y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd
+        out[c, 0] += wa
+        out[c, 1] += wb
+        out[c, 2] += wd
+        out[c, 3] += y * dirs[p, 0]
+        out[c, 4] += y * dirs[p, 1]
+        out[c, 5] += y * dirs[p, 2]
+    return out, n
+
+
+@nb.njit(cache=True, nogil=True)
+def split_region_sums(power, moment, omega, tau, k):
+    """The fast hybrid's split and its lights, on an H x W grid of cells.
+
+    Every cell's luminance radiance ``Y = lum(power) / omega`` above ``tau`` goes to the
+    excess (``power x (1 - tau / Y)``, its moment scaled alike), the rest to the residual;
+    the excess is partitioned by :func:`moment_cut_regions` and each region's excess summed.
+
+    Parameters
+    ----------
+    power : (H, W, 3) float64
+        Radiance x solid angle per cell, RGB.
+    moment : (H, W, 3) float64
+        Luminance x solid angle x direction per cell.
+    omega : (H, W) float64
+        Solid angle of each cell.
+    tau : float
+        Threshold (luminance radiance), > 0.
+    k : int
+
+    Returns
+    -------
+    colors : (n, 3) float64
+        Each region's excess power.
+    moments : (n, 3) float64
+        Each region's excess moment (its light points along it).
+    residual : (H, W, 3) float64
+        Power left in each cell.
+    """
+    h, w = omega.shape
+    e = np.zeros((h, w))
+    m = np.zeros((h, w, 3))
+    xs = np.zeros((h, w, 3))
+    residual = power.copy()
+    for i in range(h):
+        for j in range(w):
+            y = 0.2126 * power[i, j, 0] + 0.7152 * power[i, j, 1] + 0.0722 * power[i, j, 2]
+            if y > tau * omega[i, j]:
+                s = 1.0 - tau * omega[i, j] / y
+                for c in range(3):
+                    xs[i, j, c] = s * power[i, j, c]
+                    residual[i, j, c] -= xs[i, j, c]
+                    m[i, j, c] = s * moment[i, j, c]
+                e[i, j] = s * y
+    regions = moment_cut_regions(e, m, k)
+    n = regions.shape[0]
+    colors = np.zeros((n, 3))
+    moments = np.zeros((n, 3))
+    for q in range(n):
+        for i in range(regions[q, 0], regions[q, 1]):
+            for j in range(regions[q, 2], regions[q, 3]):
+                for c in range(3):
+                    colors[q, c] += xs[i, j, c]
+                    moments[q, c] += m[i, j, c]
+    return colors, moments, residual

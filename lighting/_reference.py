@@ -408,3 +408,161 @@ def circle_consensus_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, s
     if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or not inl.any():
         return cx, cy, r, 0.0, np.inf, False
     return cx, cy, r, float(inl.mean()), float(np.sqrt(np.mean(dmin[inl] ** 2))), True
+
+
+def ring_luminance_reference(frame, lut=None):
+    """(H, W) float32: :func:`lighting._kernels.ring_luminance_f32` / ``_u8`` over every
+    pixel, in numpy (8-bit frames decoded through ``lut``)."""
+    f = np.asarray(frame)
+    if f.dtype == np.uint8:
+        f = np.asarray(lut, np.float64)[f]
+    f = f.astype(np.float64)
+    y = 0.2126 * f[..., 0] + 0.7152 * f[..., 1] + 0.0722 * f[..., 2]
+    return np.where(np.isfinite(y) & (y > 0), y, 0.0).astype(np.float32)
+
+
+def hough_centre_votes_reference(ex, ey, ux, uy, rmin, rmax, shape):
+    """(H, W) float64: :func:`lighting._kernels.hough_centre_votes` into zeros, in numpy."""
+    acc = np.zeros(shape, np.float64)
+    radii = rmin + np.arange(int(np.floor(rmax - rmin)) + 1 if rmax >= rmin else 0)
+    for sgn in (-1.0, 1.0):
+        x = np.asarray(ex, np.float64)[:, None] + sgn * np.asarray(ux)[:, None] * radii[None, :]
+        y = np.asarray(ey, np.float64)[:, None] + sgn * np.asarray(uy)[:, None] * radii[None, :]
+        j, i = np.floor(x + 0.5).astype(np.int64), np.floor(y + 0.5).astype(np.int64)
+        ok = (i >= 0) & (i < shape[0]) & (j >= 0) & (j < shape[1])
+        np.add.at(acc, (i[ok], j[ok]), 1.0)
+    return acc
+
+
+def circle_consensus_msac_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
+    """Twin of :func:`lighting._kernels.circle_consensus_msac`, in numpy: the same tuple."""
+    from .mirrorball import _fit_circle  # the algebraic (Kasa) fit, in numpy
+
+    ax, ay, bx, by, qx, qy = hx[:, 0], hy[:, 0], hx[:, 1], hy[:, 1], hx[:, 2], hy[:, 2]
+    d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
+    d = np.where(np.abs(d) < 1e-9, np.nan, d)
+    a2, b2, q2 = ax * ax + ay * ay, bx * bx + by * by, qx * qx + qy * qy
+    ux = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
+    uy = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
+    ur = np.hypot(ax - ux, ay - uy)
+    ux, uy, ur = np.append(ux, cx0), np.append(uy, cy0), np.append(ur, r0)
+    if fixed_radius > 0:
+        ur = np.full_like(ur, fixed_radius)
+    with np.errstate(invalid="ignore"):
+        sane = (
+            np.isfinite(ur) & (np.abs(ur - r0) < search) & (np.hypot(ux - cx0, uy - cy0) < search)
+        )
+    if not sane.any():
+        return cx0, cy0, r0, 0.0, np.inf, False
+    ux, uy, ur = ux[sane], uy[sane], ur[sane]
+    t2 = 2 * tol
+
+    def nearest(cx, cy, r):
+        dist = np.abs(
+            np.hypot(x - np.asarray(cx)[..., None, None], y - np.asarray(cy)[..., None, None])
+            - np.asarray(r)[..., None, None]
+        )
+        dist = np.where(good, dist, np.inf)
+        return dist.min(axis=-1), dist.argmin(axis=-1)
+
+    dmin = nearest(ux, uy, ur)[0]
+    score = np.where(dmin < t2, 1 - (dmin / t2) ** 2, 0.0).sum(axis=1)
+    hb = int(np.argmax(score))
+    near = (score >= 0.85 * score[hb]) & (np.hypot(ux - ux[hb], uy - uy[hb]) < t2)
+    h = hb if ur[hb] >= ur[near].max() else int(np.flatnonzero(near)[np.argmax(ur[near])])
+    cx, cy, r = ux[h], uy[h], ur[h]
+    rows = np.arange(len(x))
+    for it in range(6):
+        dmin, j = nearest(cx, cy, r)
+        inl = dmin < (t2 if it < 3 else tol)
+        if inl.sum() < 5:
+            return cx, cy, r, 0.0, np.inf, False
+        px, py = x[rows, j][inl], y[rows, j][inl]
+        if fixed_radius > 0:
+            r = fixed_radius
+            cx, cy = _fit_center_fixed_radius(px, py, cx, cy, r)
+        else:
+            cx, cy, r = _fit_circle(px, py)
+    dmin, _ = nearest(cx, cy, r)
+    inl = dmin < tol
+    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or not inl.any():
+        return cx, cy, r, 0.0, np.inf, False
+    return cx, cy, r, float(inl.mean()), float(np.sqrt(np.mean(dmin[inl] ** 2))), True
+
+
+def moment_cut_regions_reference(energy, moment, k):
+    """Plain-numpy twin of ``lighting._kernels.moment_cut_regions`` (direct sums, no SAT).
+
+    A region's spread is ``sum e - |sum m|``; the region of largest spread is split by the
+    cut (rows tried before columns, the first minimum kept) whose halves have the least
+    spread in all, until ``k`` regions or no region with spread left that can be cut."""
+    energy = np.asarray(energy, np.float64)
+    moment = np.asarray(moment, np.float64)
+    h, w = energy.shape
+
+    def spread(r0, r1, c0, c1):
+        e = energy[r0:r1, c0:c1].sum()
+        m = moment[r0:r1, c0:c1].reshape(-1, 3).sum(axis=0)
+        v = e - float(np.sqrt(m @ m))
+        return v if v > 1e-12 * e else 0.0
+
+    def best_cut(reg):
+        r0, r1, c0, c1 = reg
+        best, cut = np.inf, 0
+        for s in range(r0 + 1, r1):
+            v = spread(r0, s, c0, c1) + spread(s, r1, c0, c1)
+            if v < best:
+                best, cut = v, s
+        for s in range(c0 + 1, c1):
+            v = spread(r0, r1, c0, s) + spread(r0, r1, s, c1)
+            if v < best:
+                best, cut = v, -s
+        return cut
+
+    regions = [[0, h, 0, w]]
+    while len(regions) < k:
+        prio = []
+        for reg in regions:
+            prio.append(spread(*reg) if best_cut(reg) != 0 else -1.0)
+        best = int(np.argmax(prio))
+        if prio[best] <= 0:
+            break
+        r0, r1, c0, c1 = regions[best]
+        s = best_cut(regions[best])
+        if s > 0:
+            regions[best], new = [r0, s, c0, c1], [s, r1, c0, c1]
+        else:
+            regions[best], new = [r0, r1, c0, -s], [r0, r1, -s, c1]
+        regions.append(new)
+    return np.array(regions, np.int64).reshape(-1, 4)
+
+
+def accumulate_moments_reference(linear_pixels, cell, weight, dirs, n_cells):
+    """Twin of ``lighting._kernels.accumulate_moments_*``: (n_cells, 6) float64 per-cell sums
+    of ``w L`` (RGB) and of ``w Y(L) d`` (Y the Rec. 709 luminance), given the linear
+    radiance (P, 3) of the listed pixels."""
+    lin = np.asarray(linear_pixels, np.float64)
+    w = np.asarray(weight, np.float64)
+    d = np.asarray(dirs, np.float64)
+    y = w * (lin @ np.array([0.2126, 0.7152, 0.0722]))
+    cols = [w * lin[:, c] for c in range(3)] + [y * d[:, c] for c in range(3)]
+    return np.stack([np.bincount(cell, v, n_cells) for v in cols], axis=1)
+
+
+def split_region_sums_reference(power, moment, omega, tau, k):
+    """Twin of ``lighting._kernels.split_region_sums``: (colors, moments, residual) of the
+    excess above ``tau`` (luminance radiance) cut by :func:`moment_cut_regions_reference`."""
+    power = np.asarray(power, np.float64)
+    moment = np.asarray(moment, np.float64)
+    omega = np.asarray(omega, np.float64)
+    y = power @ np.array([0.2126, 0.7152, 0.0722])
+    over = y > tau * omega
+    s = np.where(over, 1.0 - tau * omega / np.where(over, y, 1.0), 0.0)
+    excess = power * s[..., None]
+    m = moment * s[..., None]
+    regions = moment_cut_regions_reference(s * y, m, k)
+    colors = np.array(
+        [excess[r0:r1, c0:c1].reshape(-1, 3).sum(axis=0) for r0, r1, c0, c1 in regions]
+    )
+    moments = np.array([m[r0:r1, c0:c1].reshape(-1, 3).sum(axis=0) for r0, r1, c0, c1 in regions])
+    return colors.reshape(-1, 3), moments.reshape(-1, 3), power - excess

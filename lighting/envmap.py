@@ -521,12 +521,36 @@ def _stderr_kept():
                     os.write(2, text)
 
 
+def _read_with_pillow(path) -> np.ndarray | None:
+    """An image OpenCV cannot read, by Pillow, in OpenCV's layout (BGR / BGRA, or grey), 8 or
+    16 bits; None where Pillow cannot read it either."""
+    try:
+        from PIL import Image
+    except ImportError:  # Pillow is a dependency; without it, such files stay unreadable
+        return None
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode in ("I;16", "I;16B", "I;16L", "I"):
+                arr = np.asarray(im).astype(np.uint16)
+            elif im.mode in ("L", "RGB", "RGBA"):
+                arr = np.asarray(im)
+            else:
+                arr = np.asarray(im.convert("RGBA" if "A" in im.mode else "RGB"))
+    except (OSError, ValueError, SyntaxError):
+        return None
+    if arr.ndim == 3 and arr.shape[2] >= 3:
+        arr = np.concatenate([arr[..., 2::-1], arr[..., 3:]], axis=2)  # RGB(A) -> BGR(A)
+    return np.ascontiguousarray(arr)
+
+
 def read_map_image(path) -> tuple[np.ndarray, bool]:
     """Read an environment image file as linear RGB.
 
     HDR files (``.hdr``, ``.pic``, ``.exr``) are read as they are; other images (8- or
-    16-bit PNG, JPEG, TIFF ...) are decoded from sRGB to linear (a float TIFF is taken as
-    linear already), grey ones made RGB, alpha dropped.
+    16-bit PNG, JPEG, TIFF, BMP, WebP by OpenCV; TGA and what else OpenCV cannot read by
+    Pillow) are decoded from sRGB to linear (a float TIFF is taken as linear already), grey
+    ones made RGB, alpha dropped.
 
     Parameters
     ----------
@@ -567,6 +591,9 @@ def read_map_image(path) -> tuple[np.ndarray, bool]:
         raise ValueError(f"{path}: file not found")
     with _quiet_cv2():
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        # formats OpenCV does not read (TGA, some TIFF and BMP flavours): Pillow, as RGB(A)
+        raw = _read_with_pillow(path)
     if raw is None or raw.ndim not in (2, 3) or raw.size == 0:
         raise ValueError(f"{path}: not a readable image")
     if raw.ndim == 2:

@@ -10,7 +10,7 @@ pixel whose ray ``V`` from the camera centre hits the ball at ``E``, the ball no
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -213,10 +213,27 @@ def _blur_radius(sigma: float) -> int:
 
 # =============================================================================================
 # Finding and tracking the ball.
+#
+# The edges are found on the logarithm of the linear luminance: a step of the same ratio is
+# the same edge whether the ball is dark on a dark wall or bright on a bright one, so a dark
+# chrome ball in an almost black 8-bit photograph stands out from its background as well as
+# a bright one. The whole-frame search averages the luminance down in linear light before
+# the logarithm (the noise of near-black pixels averages out); the sub-pixel fits blur the
+# logarithm (a blurred step's logarithm has its steepest point moved toward the dark side,
+# by a pixel for a 1.5-pixel blur of a tenfold step). ``find_ball`` votes for centres
+# along the edges' gradients on a copy of about ``search_size`` pixels (a Hough transform
+# of its own: every edge point votes both ways, the ball may be darker or brighter than its
+# background), takes the radii the edges around each centre agree on, scores every circle
+# by the support of its outline all around (edge probes and a RANSAC consensus, as the
+# tracker does), refines the best few at full resolution, and keeps the one with the most
+# supported outline (confidence x radius: an outline's length of edge). A small bright
+# highlight or lamp has an outline of its own, but a short one; a circle whose inside is
+# mostly the frame's brightest level is a light, not a ball, and is refused.
 
 
 class BallNotFoundError(ValueError):
-    """No mirror ball could be found in a frame (the message names the frame)."""
+    """No mirror ball could be found in a frame (the message names the frame), or the circle
+    found is implausible (too little of its outline supported; its radius jumped)."""
 
 
 @dataclass(frozen=True)
@@ -230,8 +247,9 @@ class BallCircle:
     radius : float
         Radius, pixels.
     confidence : float
-        In [0, 1]: the fraction of edge probes around the circle that found a clear edge
-        within ``inlier_px`` of it (1 for a circle the user gave).
+        In [0, 1]: the fraction of the edge probes around the circle (those inside the
+        image) that found a clear edge within ``inlier_px`` of it (1 for a circle the user
+        gave).
     residual_px : float
         RMS distance of the inlier edge points to the circle, pixels.
     """
@@ -249,6 +267,46 @@ class BallCircle:
         if not self.radius > 0:
             raise ValueError(f"BallCircle.radius: expected > 0, got {self.radius}")
 
+    def to_dict(self, given: bool = False) -> dict:
+        """``cx``, ``cy``, ``radius``, ``confidence`` and ``given`` (for JSON records)."""
+        return {
+            "cx": float(self.cx),
+            "cy": float(self.cy),
+            "radius": float(self.radius),
+            "confidence": float(self.confidence),
+            "given": bool(given),
+        }
+
+
+def check_circle(circle, shape=None, *, name: str = "circle", frame: str = "frame") -> BallCircle:
+    """A circle given by the user, checked: a :class:`BallCircle` or ``(cx, cy, radius)``
+    in pixels with a positive radius and, with the frame's ``shape`` ((H, W, ...)), its
+    centre inside the frame (a ball cut by the border is fine; one whose centre is outside
+    shows less than half of itself, and its centre, the camera's own reflection, not at all).
+
+    Raises ValueError naming ``name`` (the option, e.g. ``--probe-circle``) and ``frame``.
+    """
+    if isinstance(circle, BallCircle):
+        c = circle
+    else:
+        try:
+            cx, cy, r = (float(v) for v in circle)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected a circle X,Y,R (pixels), got {circle!r}") from None
+        if not all(np.isfinite(v) for v in (cx, cy, r)):
+            raise ValueError(f"{name}: expected finite numbers X,Y,R, got {circle!r}")
+        if not r > 0:
+            raise ValueError(f"{name}: expected a radius > 0 pixels, got {r:g}")
+        c = BallCircle(cx, cy, r)
+    if shape is not None:
+        h, w = int(shape[0]), int(shape[1])
+        if not (-0.5 <= c.cx <= w - 0.5 and -0.5 <= c.cy <= h - 0.5):
+            raise ValueError(
+                f"{name}: {frame}: the circle's centre ({c.cx:g}, {c.cy:g}) is outside the "
+                f"{w}x{h} frame"
+            )
+    return c
+
 
 @dataclass(frozen=True)
 class BallDetectConfig:
@@ -259,11 +317,15 @@ class BallDetectConfig:
     min_radius_px, max_radius_px : float
         Radius range searched; ``max_radius_px = 0`` means half the image's short side.
     blur_sigma : float
-        Gaussian blur (pixels) before the Hough transform and the edge probes.
-    hough_param1 : float
-        Canny high threshold of cv2.HoughCircles (8-bit gray levels).
-    hough_param2 : float
-        Circle "perfectness" threshold of cv2.HOUGH_GRADIENT_ALT, in (0, 1).
+        Gaussian blur (pixels) of :func:`detection_gray` before the edge probes.
+    log_stops : float
+        The edges are found on ``log2`` of the luminance over this many stops below the
+        frame's white (its 99.5th percentile); darker is black. 12 stops span an 8-bit
+        sRGB image.
+    search_size : int
+        The whole-frame search works on a copy whose longer side is about this many pixels.
+    finalists : int
+        Circles of the search refined at full resolution.
     n_rays : int
         Edge probes around the circle for the sub-pixel fit.
     search_px : float
@@ -271,8 +333,19 @@ class BallDetectConfig:
         the largest motion between two frames the tracker follows without a new search).
     inlier_px : float
         Distance to the fitted circle within which an edge point counts as an inlier.
+    min_edge : float
+        The least rise of :func:`detection_gray` per half pixel along a probe that counts as
+        an edge (beside a tenth of the typical strongest): 1 / 255, a tenth of a stop per
+        pixel at 12 stops (a ball 1.3 times brighter or darker than its background, after
+        the blur).
     min_confidence : float
-        Below this the ball counts as not found.
+        Below this (the fraction of the outline with an edge on it) the ball counts as not
+        found. A ball seen against a background as dark as its rim shows part of its outline
+        only (about half in a dark room).
+    max_radius_change : float
+        The tracker refuses a frame whose ball radius differs from the steady radius by more
+        than this fraction of it (and 2 pixels): a camera that does not zoom sees the ball
+        change size only as fast as it moves in depth.
     steady_radius : bool
         The tracker keeps the radius at the median of the recent fits (the ball does not
         change size while the probe camera stands still) and fits only the centre.
@@ -283,12 +356,15 @@ class BallDetectConfig:
     min_radius_px: float = 10.0
     max_radius_px: float = 0.0
     blur_sigma: float = 1.5
-    hough_param1: float = 60.0
-    hough_param2: float = 0.8
+    log_stops: float = 12.0
+    search_size: int = 384
+    finalists: int = 4
     n_rays: int = 96
     search_px: float = 12.0
     inlier_px: float = 1.5
+    min_edge: float = 1.0 / 255
     min_confidence: float = 0.3
+    max_radius_change: float = 0.1
     steady_radius: bool = True
     radius_window: int = 15
 
@@ -303,6 +379,14 @@ class BallDetectConfig:
             raise ValueError(f"BallDetectConfig.n_rays: expected >= 8, got {self.n_rays}")
         if not 0 <= self.min_confidence <= 1:
             raise ValueError("BallDetectConfig.min_confidence: expected a value in [0, 1]")
+        if not self.log_stops > 0:
+            raise ValueError(f"BallDetectConfig.log_stops: expected > 0, got {self.log_stops}")
+        if self.search_size < 64 or self.finalists < 1:
+            raise ValueError("BallDetectConfig: search_size >= 64 and finalists >= 1 expected")
+        if not self.max_radius_change > 0:
+            raise ValueError(
+                f"BallDetectConfig.max_radius_change: expected > 0, got {self.max_radius_change}"
+            )
 
 
 def _blur(gray: np.ndarray, sigma: float) -> np.ndarray:
@@ -313,24 +397,47 @@ def _blur(gray: np.ndarray, sigma: float) -> np.ndarray:
     return cv2.GaussianBlur(gray, (0, 0), sigma)
 
 
-def _hough(gray: np.ndarray, cfg: BallDetectConfig, rmin: float, rmax: float):
-    """Candidate circles (n, 3) float (cx, cy, r) from cv2.HoughCircles, best first."""
-    import cv2
+def frame_luminance(frame, box=None, ring=None) -> np.ndarray:
+    """(h, w) float32 linear Rec. 709 luminance of a frame or of its window ``box = (x0, y0,
+    x1, y1)``: 8-bit frames decoded from sRGB, NaN / Inf / negative values as 0; with
+    ``ring = (cx, cy, r_lo, r_hi)`` (window coordinates) only the ring's pixels (0 elsewhere;
+    kernels :func:`lighting._kernels.ring_luminance_u8` / ``_f32``)."""
+    from . import _kernels
 
-    g8 = np.clip(gray * 255 + 0.5, 0, 255).astype(np.uint8)
-    circles = cv2.HoughCircles(
-        g8,
-        cv2.HOUGH_GRADIENT_ALT,
-        dp=1.5,
-        minDist=max(rmin, 8.0),
-        param1=cfg.hough_param1,
-        param2=cfg.hough_param2,
-        minRadius=int(np.floor(rmin)),
-        maxRadius=int(np.ceil(rmax)),
-    )
-    if circles is None:
-        return np.zeros((0, 3))
-    return circles.reshape(-1, 3).astype(np.float64)
+    arr = np.asarray(frame)
+    x0, y0, x1, y1 = (0, 0, arr.shape[1], arr.shape[0]) if box is None else box
+    out = np.empty((y1 - y0, x1 - x0), np.float32)
+    cx, cy, r_lo, r_hi = (0.0, 0.0, -1.0, np.inf) if ring is None else ring
+    if arr.dtype == np.uint8:
+        full = np.ascontiguousarray(arr)
+        lut = srgb8_to_linear_lut()
+        return _kernels.ring_luminance_u8(full, lut, y0, x0, cx, cy, r_lo, r_hi, out)
+    full = np.ascontiguousarray(arr, np.float32)
+    return _kernels.ring_luminance_f32(full, y0, x0, cx, cy, r_lo, r_hi, out)
+
+
+def log_gray(lum: np.ndarray, stops: float = 12.0) -> np.ndarray:
+    """(h, w) float32 in [0, 1]: ``1 + log2((Y + e) / white) / stops``, clipped, of a
+    (blurred) linear luminance ``Y``; ``white`` is the 99.5th percentile of the positive
+    values (of every 4th row and column above 64k pixels), ``e = white 2^-stops``. A ratio
+    of two is ``1 / stops`` of gray everywhere."""
+    sub = lum[::4, ::4] if lum.size > 65536 else lum
+    pos = sub[sub > 0]
+    white = float(np.percentile(pos, 99.5)) if pos.size else 1.0
+    white = white if white > 0 else 1.0
+    eps = np.float32(white * 2.0**-stops)
+    g = np.log2(lum + eps)
+    g -= np.float32(np.log2(white) - stops)
+    g *= np.float32(1.0 / stops)
+    return np.clip(g, 0.0, 1.0, out=g)
+
+
+def detection_gray(frame, cfg: BallDetectConfig = None, box=None, ring=None) -> np.ndarray:
+    """The gray image the ball's edges are fitted on: :func:`log_gray` of the frame's (or
+    window's, see :func:`frame_luminance`) luminance, blurred by ``cfg.blur_sigma``.
+    (h, w) float32 in [0, 1]."""
+    cfg = cfg or BallDetectConfig()
+    return _blur(log_gray(frame_luminance(frame, box, ring), cfg.log_stops), cfg.blur_sigma)
 
 
 def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
@@ -341,6 +448,16 @@ def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
     cx, cy = sol[0] / 2, sol[1] / 2
     r = np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
     return float(cx), float(cy), float(r)
+
+
+def probes_inside(shape, circle: BallCircle, n_rays: int) -> np.ndarray:
+    """(n_rays,) bool: the edge probes whose point on ``circle`` lies in an image of
+    ``shape`` (H, W) (a probe outside sees only the border's reflection)."""
+    h, w = shape[:2]
+    a = np.arange(n_rays) * (2 * np.pi / n_rays)
+    x = circle.cx + circle.radius * np.cos(a)
+    y = circle.cy + circle.radius * np.sin(a)
+    return (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
 
 
 def refine_circle(
@@ -357,14 +474,16 @@ def refine_circle(
 
     Probes the blurred gray image along ``cfg.n_rays`` rays and keeps three edge candidates
     per probe (the ball's reflection has edges of its own); a RANSAC consensus over circles
-    through three candidates picks the outline, then a least-squares fit to its inliers
-    (only the centre for ``fixed_radius``) refines it (kernels
-    :func:`lighting._kernels.edge_candidates` and :func:`lighting._kernels.circle_consensus`).
+    through three candidates picks the outline (scored by MSAC: tight fits count more),
+    then a least-squares fit to its inliers (only the centre for ``fixed_radius``) refines
+    it (kernels :func:`lighting._kernels.edge_candidates` and
+    :func:`lighting._kernels.circle_consensus_msac`). Probes whose point on the rough circle is outside the image take no part (a ball cut by
+    the image border); with fewer than a quarter of them inside, nothing is found.
 
     Parameters
     ----------
     gray : (H, W) float32
-        Blurred gray image.
+        Blurred gray image (:func:`detection_gray`).
     circle : BallCircle
         Rough circle (within ``search_px`` of the true outline).
     fixed_radius : float, optional
@@ -379,7 +498,8 @@ def refine_circle(
     Returns
     -------
     BallCircle
-        With ``confidence`` = fraction of probes with an inlier edge.
+        With ``confidence`` = fraction of the probes inside the image with an inlier edge
+        (0 where nothing was found).
     """
     from . import _kernels
 
@@ -390,24 +510,30 @@ def refine_circle(
     strength = np.empty((n_rays, 3))
     g = np.ascontiguousarray(gray, dtype=np.float32)
     cx0, cy0, r0 = float(circle.cx), float(circle.cy), float(circle.radius)
-    _kernels.edge_candidates(g, cx0, cy0, r0, search, n_rays, x, y, strength)
-    good = strength > edge_floor(strength)
     fail = BallCircle(circle.cx, circle.cy, circle.radius, confidence=0.0, residual_px=np.inf)
+    inside = probes_inside(g.shape, circle, n_rays)
+    n_inside = int(inside.sum())
+    if n_inside < max(5, n_rays // 4):
+        return fail
+    _kernels.edge_candidates(g, cx0, cy0, r0, search, n_rays, x, y, strength)
+    good = (strength > edge_floor(strength[inside], cfg.min_edge)) & inside[:, None]
     if good.any(axis=1).sum() < 5:
         return fail
     hx, hy = ransac_triplets(x, y, good, n_hypotheses, seed)
-    cx, cy, r, confidence, rms, ok = _kernels.circle_consensus(
+    cx, cy, r, confidence, rms, ok = _kernels.circle_consensus_msac(
         x, y, good, hx, hy, cx0, cy0, r0, float(fixed_radius or 0.0), search, float(cfg.inlier_px)
     )
     if not ok:
         return fail
+    confidence = min(1.0, confidence * n_rays / n_inside)
     return BallCircle(float(cx), float(cy), float(r), confidence=confidence, residual_px=rms)
 
 
-def edge_floor(strength: np.ndarray) -> float:
-    """The level above which an edge candidate is clear: 2 gray levels (of 255) per half
-    pixel, and a tenth of the typical strongest edge per probe (``strength[:, 0]``)."""
-    return max(0.1 * _median(strength[:, 0].tolist()), 2.0 / 255)
+def edge_floor(strength: np.ndarray, absolute: float = 2.0 / 255) -> float:
+    """The level above which an edge candidate is clear: ``absolute`` gray levels per half
+    pixel (2 of 255 by default), and a tenth of the typical strongest edge per probe
+    (``strength[:, 0]``)."""
+    return max(0.1 * _median(strength[:, 0].tolist()), absolute)
 
 
 def _median(values: list) -> float:
@@ -442,14 +568,114 @@ def ransac_triplets(x, y, good, n_hypotheses: int, seed: int):
     return np.ascontiguousarray(x[rays, picks]), np.ascontiguousarray(y[rays, picks])
 
 
-def find_ball(
-    frame, cfg: BallDetectConfig = BallDetectConfig(), *, name: str = "frame"
-) -> BallCircle:
-    """Find the mirror ball in a frame: Hough circles after a blur, refined to sub-pixel.
+def ball_candidates(
+    gray: np.ndarray,
+    rmin: float,
+    rmax: float,
+    *,
+    min_gradient: float = 0.1 / 12,
+    n_centres: int = 8,
+    n_radii: int = 3,
+) -> np.ndarray:
+    """Rough circles in a (small, blurred) gray image, by votes for their centres.
+
+    Edge points: OpenCV's Canny on the image (its upper threshold the 90th percentile of
+    the gradient and ``min_gradient`` per pixel at least, the lower half of that). Each votes
+    for centres along its gradient, both ways, at every distance ``rmin .. rmax``
+    (:func:`lighting._kernels.hough_centre_votes`); the ``n_centres`` strongest peaks of the
+    smoothed votes (at least ``max(rmin, 4)`` apart) are the centres. For each, the radii at
+    which the edges whose gradient points at the centre (within 18 degrees) cover most of
+    the circumference give up to ``n_radii`` circles.
 
     Parameters
     ----------
-    frame : (H, W, 3) uint8 sRGB or float linear RGB
+    gray : (H, W) float32 in [0, 1]
+    rmin, rmax : float, pixels
+    min_gradient : float
+        Gray levels per pixel (default: a tenth of a stop of :func:`log_gray`'s 12).
+
+    Returns
+    -------
+    (n, 3) float64 : ``cx, cy, r`` of each circle, strongest centre first.
+    """
+    import cv2
+
+    from . import _kernels
+
+    g = np.ascontiguousarray(gray, np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) * np.float32(1 / 8)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) * np.float32(1 / 8)
+    mag = np.hypot(gx, gy)
+    # Canny's gradient of the 8-bit image is 255 * 8 times this one's (Sobel unscaled)
+    hi = max(float(np.percentile(mag, 90)), min_gradient) * 255 * 8
+    g8 = np.clip(g * 255 + 0.5, 0, 255).astype(np.uint8)
+    edges = cv2.Canny(g8, hi / 2, hi, L2gradient=True) > 0
+    ey, ex = np.nonzero(edges & (mag > 0))
+    if len(ex) < 8 or rmax < rmin:
+        return np.zeros((0, 3))
+    m = mag[ey, ex]
+    ux = (gx[ey, ex] / m).astype(np.float64)
+    uy = (gy[ey, ex] / m).astype(np.float64)
+    exf, eyf = ex.astype(np.float64), ey.astype(np.float64)
+    acc = np.zeros(g.shape, np.float64)
+    _kernels.hough_centre_votes(exf, eyf, ux, uy, float(rmin), float(rmax), acc)
+    acc = cv2.GaussianBlur(acc.astype(np.float32), (0, 0), 1.5)
+    sep = int(np.ceil(max(rmin, 4.0)))
+    top = float(acc.max())
+    out = []
+    n_bins = int(np.ceil(rmax)) + 2
+    radii = np.arange(n_bins, dtype=np.float64)
+    for _ in range(n_centres):
+        i, j = np.unravel_index(int(np.argmax(acc)), acc.shape)
+        if acc[i, j] <= 0.1 * top:
+            break
+        dx, dy = exf - j, eyf - i
+        d = np.hypot(dx, dy)
+        radial = np.abs(dx * ux + dy * uy) > 0.95 * np.maximum(d, 1e-9)
+        sel = radial & (d >= rmin) & (d <= rmax)
+        hist = np.bincount(np.round(d[sel]).astype(np.int64), minlength=n_bins)[:n_bins]
+        hist = np.convolve(hist.astype(np.float64), [0.25, 0.5, 0.25], "same")
+        cover = hist / np.maximum(2 * np.pi * radii, 1.0)
+        cover[: int(np.ceil(rmin))] = 0
+        for _ in range(n_radii):
+            r = int(np.argmax(cover))
+            if cover[r] <= 0.05:
+                break
+            out.append((float(j), float(i), float(r)))
+            cover[max(0, r - 3) : r + 4] = 0
+        cv2.circle(acc, (int(j), int(i)), sep, 0.0, -1)
+    return np.asarray(out, np.float64).reshape(-1, 3)
+
+
+def _light_fraction(lum: np.ndarray, circle: BallCircle, level: float) -> float:
+    """Fraction of the pixels inside ``0.9 circle.radius`` at or above ``level``."""
+    h, w = lum.shape
+    r = 0.9 * circle.radius
+    x0, x1 = max(int(circle.cx - r), 0), min(int(np.ceil(circle.cx + r)) + 1, w)
+    y0, y1 = max(int(circle.cy - r), 0), min(int(np.ceil(circle.cy + r)) + 1, h)
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    inside = np.hypot(xs - circle.cx, ys - circle.cy) <= r
+    if not inside.any():
+        return 0.0
+    return float((lum[y0:y1, x0:x1][inside] >= level).mean())
+
+
+def _support(c: BallCircle) -> float:
+    """The length of a circle's outline with an edge on it, in radii x 2 pi."""
+    return c.confidence * c.radius
+
+
+def find_ball(
+    frame, cfg: BallDetectConfig = BallDetectConfig(), *, name: str = "frame"
+) -> BallCircle:
+    """Find the mirror ball in a frame (see the section's comment above for how).
+
+    Parameters
+    ----------
+    frame : (H, W, 3) uint8 sRGB or float linear RGB (an 8-bit frame decoded to linear works
+        the same)
     cfg : BallDetectConfig
     name : str
         Names the frame in the error (e.g. ``"probe/000012.exr"``).
@@ -457,47 +683,98 @@ def find_ball(
     Returns
     -------
     BallCircle
-        The candidate with the best confidence.
+        The circle with the most supported outline (``confidence`` x ``radius``).
 
     Raises
     ------
     BallNotFoundError
-        No circle in the radius range, or none with ``cfg.min_confidence``.
+        No circle in the radius range; none with ``cfg.min_confidence``; or only lights
+        (circles filled with the frame's brightest level).
     """
+    import cv2
+
     arr = np.asarray(frame)
     if arr.ndim != 3 or arr.shape[2] != 3:
         raise ValueError(f"{name}: expected an RGB image (H, W, 3), got shape {arr.shape}")
-    gray = _blur(_detection_gray(arr), cfg.blur_sigma)
-    h, w = gray.shape
+    h, w = arr.shape[:2]
     rmax = cfg.max_radius_px or 0.5 * min(h, w)
-    cands = _hough(gray, cfg, cfg.min_radius_px, rmax)
-    if len(cands) == 0:
-        raise BallNotFoundError(
-            f"{name}: no mirror ball found (no circle of radius {cfg.min_radius_px:g}-{rmax:g} px)"
+    lum = frame_luminance(arr)
+    s = max(1.0, max(h, w) / cfg.search_size)
+    small = lum
+    if s > 1:
+        small = cv2.resize(lum, (round(w / s), round(h / s)), interpolation=cv2.INTER_AREA)
+    coarse = log_gray(_blur(small, 1.0), cfg.log_stops)
+    sx, sy = w / coarse.shape[1], h / coarse.shape[0]
+    cands = ball_candidates(
+        coarse, max(cfg.min_radius_px / s, 2.0), rmax / s, min_gradient=0.1 / cfg.log_stops
+    )
+    scored = []
+    for cx, cy, r in cands:
+        c = refine_circle(coarse, BallCircle(cx, cy, r), cfg, search_px=max(3.0, 0.12 * r))
+        if c.confidence > 0:
+            scored.append((c.confidence * c.radius, c))
+    scored.sort(key=lambda t: -t[0])
+    finalists: list[BallCircle] = []
+    for _, c in scored:
+        full = BallCircle(
+            (c.cx + 0.5) * sx - 0.5, (c.cy + 0.5) * sy - 0.5, c.radius * 0.5 * (sx + sy)
         )
-    best = None
-    for cx, cy, r in cands[:5]:
-        c = refine_circle(gray, BallCircle(cx, cy, r), cfg, search_px=max(cfg.search_px, 0.1 * r))
-        if best is None or c.confidence > best.confidence:
-            best = c
-    if best.confidence < cfg.min_confidence or not (
-        cfg.min_radius_px * 0.9 <= best.radius <= rmax * 1.1
-    ):
+        if all(
+            np.hypot(full.cx - f.cx, full.cy - f.cy) + abs(full.radius - f.radius) > 3 * s
+            for f in finalists
+        ):
+            finalists.append(full)
+        if len(finalists) >= cfg.finalists:
+            break
+    if not finalists:
         raise BallNotFoundError(
-            f"{name}: no mirror ball found (best circle at ({best.cx:.1f}, {best.cy:.1f}) r={best.radius:.1f} px has confidence {best.confidence:.2f} < {cfg.min_confidence})"
+            f"{name}: no mirror ball found (no circle of radius {cfg.min_radius_px:g}-{rmax:g} px "
+            "with an outline)"
         )
+    gray = _blur(log_gray(lum, cfg.log_stops), cfg.blur_sigma)  # detection_gray's
+    light = 0.95 * float(lum.max())
+    plausible, refused = [], []
+    for f in finalists:
+        c = refine_circle(gray, f, cfg, search_px=max(cfg.search_px, 3 * s))
+        if c.confidence <= 0:
+            continue
+        why = None
+        if c.confidence < cfg.min_confidence:
+            why = f"confidence {c.confidence:.2f} < {cfg.min_confidence:g}"
+        elif not cfg.min_radius_px * 0.9 <= c.radius <= rmax * 1.1:
+            why = f"radius outside {cfg.min_radius_px:g}-{rmax:g} px"
+        elif light > 0 and _light_fraction(lum, c, light) > 0.5:
+            why = (
+                "more than half of it at the frame's brightest level: a highlight or a lamp "
+                "(or a ball exposed until it clips)"
+            )
+        if why is not None:
+            refused.append((c, why))
+        else:
+            plausible.append(c)
+    best = max(plausible, key=_support) if plausible else None
+    if best is None:
+        if refused:
+            c, why = max(refused, key=lambda t: t[0].confidence * t[0].radius)
+            detail = f"best circle at ({c.cx:.1f}, {c.cy:.1f}) r={c.radius:.1f} px: {why}"
+        else:
+            detail = "no circle's outline has clear edges"
+        raise BallNotFoundError(f"{name}: no mirror ball found ({detail})")
     return best
 
 
 class BallTracker:
-    """Follows the ball over video: a local edge fit near the last position, a Hough
-    search only when that fails, and a steady radius.
+    """Follows the ball over video: a local edge fit near the last position, a whole-frame
+    search (:func:`find_ball`) only when that fails, a steady radius, and a radius that
+    jumps refused.
 
     Parameters
     ----------
     cfg : BallDetectConfig
     initial : BallCircle, optional
-        A known circle (for example given by the user); otherwise the first frame is searched.
+        A rough circle to start from (refined on the first frame); otherwise the first frame
+        is searched. (A circle to be used as it is, with no search at all, is
+        :class:`lighting.temporal.BallVideoLights`' ``initial``.)
     """
 
     def __init__(
@@ -535,7 +812,7 @@ class BallTracker:
                     # reflections there may leave the ring.)
                     reach = cfg.search_px + 1.5 + _blur_radius(cfg.blur_sigma) * np.sqrt(2) + 1
                     ring = (last.cx - x0, last.cy - y0, last.radius - reach, last.radius + reach)
-                gray = _blur(_detection_gray(arr, (x0, y0, x1, y1), ring), cfg.blur_sigma)
+                gray = detection_gray(arr, cfg, (x0, y0, x1, y1), ring)
                 fixed = self.steady_radius if cfg.steady_radius and len(self._radii) >= 3 else None
                 local = BallCircle(last.cx - x0, last.cy - y0, last.radius)
                 c = refine_circle(gray, local, cfg, fixed_radius=fixed, n_hypotheses=32)
@@ -544,6 +821,16 @@ class BallTracker:
         if circle is None:
             # First frame, or lost locally: search the whole frame.
             circle = find_ball(arr, cfg, name=name)
+        steady = self.steady_radius
+        if steady is not None and abs(circle.radius - steady) > max(
+            cfg.max_radius_change * steady, 2.0
+        ):
+            raise BallNotFoundError(
+                f"{name}: the ball's radius jumped from {steady:.1f} px to {circle.radius:.1f} px "
+                f"(circle at ({circle.cx:.1f}, {circle.cy:.1f}), confidence "
+                f"{circle.confidence:.2f}; more than {100 * cfg.max_radius_change:g}% and 2 px): "
+                "not the ball, or the probe camera zoomed"
+            )
         if cfg.steady_radius:
             self._radii = (self._radii + [circle.radius])[-cfg.radius_window :]
             r = self.steady_radius
@@ -551,6 +838,66 @@ class BallTracker:
                 circle = BallCircle(circle.cx, circle.cy, r, circle.confidence, circle.residual_px)
         self.last = circle
         return circle
+
+
+def highlight_point(frame, circle: BallCircle, *, core: float = 0.95, rim_px: float = 2.0):
+    """Where the brightest light reflects on the ball: the luminance-weighted centroid of the
+    highlight's core.
+
+    The peak of the luminance (blurred by 2 pixels) inside the ball (``rim_px`` inside its
+    outline) marks the highlight; its core is the connected region around the peak at or
+    above ``core`` times the ball's brightest pixel (in an 8-bit frame: the clipped pixels,
+    which a sensor's highlight saturates).
+
+    Parameters
+    ----------
+    frame : (H, W, 3) uint8 sRGB or float linear RGB
+    circle : BallCircle
+
+    Returns
+    -------
+    (x, y) : float pixel coordinates, and the core's pixel count.
+    """
+    import cv2
+
+    arr = np.asarray(frame)
+    h, w = arr.shape[:2]
+    r = circle.radius - rim_px
+    x0, x1 = max(int(circle.cx - r), 0), min(int(np.ceil(circle.cx + r)) + 1, w)
+    y0, y1 = max(int(circle.cy - r), 0), min(int(np.ceil(circle.cy + r)) + 1, h)
+    if r <= 0 or x1 <= x0 or y1 <= y0:
+        raise ValueError("circle: the ball is not inside the frame")
+    lum = frame_luminance(arr, (x0, y0, x1, y1))
+    ys, xs = np.mgrid[y0:y1, x0:x1]
+    lum[np.hypot(xs - circle.cx, ys - circle.cy) > r] = 0
+    peak = np.unravel_index(int(np.argmax(_blur(lum, 2.0))), lum.shape)
+    top = float(lum.max())
+    if not top > 0:
+        raise ValueError("frame: the ball is black (no highlight)")
+    n, labels = cv2.connectedComponents((lum >= core * top).astype(np.uint8), connectivity=8)
+    lab = labels[peak]
+    if lab == 0:  # the blurred peak fell beside the core: the core component nearest to it
+        cy_, cx_ = np.nonzero(labels)
+        k = int(np.argmin(np.hypot(cx_ - peak[1], cy_ - peak[0])))
+        lab = labels[cy_[k], cx_[k]]
+    sel = labels == lab
+    wgt = lum[sel].astype(np.float64)
+    px = float((xs[sel] * wgt).sum() / wgt.sum())
+    py = float((ys[sel] * wgt).sum() / wgt.sum())
+    return px, py, int(sel.sum())
+
+
+def highlight_direction(frame, geom: BallGeometry, circle: BallCircle | None = None):
+    """(3,) float64 unit world direction toward the frame's brightest light: the reflected
+    direction at :func:`highlight_point` (on ``circle``, default the geometry's outline)."""
+    c = circle or geom.image_circle()
+    px, py, _ = highlight_point(frame, c)
+    d, hit = reflected_directions_at(
+        geom.camera, geom.center, geom.radius, np.array([px]), np.array([py])
+    )
+    if not hit[0]:
+        raise ValueError("frame: the highlight is not on the ball")
+    return d[0]
 
 
 # =============================================================================================
@@ -703,6 +1050,43 @@ def reflection_points(geom: BallGeometry, directions: np.ndarray, iters: int = 8
     return pix, n, visible
 
 
+def camera_footprint_deg(
+    geom: BallGeometry, *, camera_radius_ratio: float = 1.0
+) -> tuple[float, float]:
+    """The two blind spots of a ball photograph, from the probe camera's real geometry.
+
+    Seen from the camera the ball's outline is a cone of half angle
+    ``alpha = asin(r / distance)`` (the probe camera's field of view over the ball).
+
+    - **The camera's own reflection**, at the ball's centre: a camera (lens and body) of
+      radius ``camera_radius_ratio`` times the ball's, at the ball's distance, covers the
+      directions within ``atan(ratio r / distance)`` of the direction toward it (about
+      ``alpha`` for a camera as wide as the ball: 10 degrees for a ball filling a sixth of
+      a normal lens's view, a quarter of a degree through a long lens).
+    - **The cone behind the ball**: the directions within ``alpha`` of straight behind are
+      never reflected toward the camera (at the outline the reflection grazes along the
+      view ray). Those just outside it are squeezed into the outline's last pixels, which
+      the samplers leave out themselves (the pixels not wholly on the ball;
+      :class:`BallUnwrapper`'s ``rim_px``): a fixed cone would mask either too little for a
+      small ball's image or too much for a large one's.
+
+    Parameters
+    ----------
+    geom : BallGeometry
+    camera_radius_ratio : float
+        The camera's radius (what it shows of itself in the ball) over the ball's.
+
+    Returns
+    -------
+    (occluder_deg, blind_deg) : float
+        Half angles about the direction toward the camera and the one straight behind.
+    """
+    dist = float(np.linalg.norm(geom.eye - geom.center))
+    occluder = float(np.degrees(np.arctan(camera_radius_ratio * geom.radius / dist)))
+    alpha = float(np.degrees(np.arcsin(min(geom.radius / dist, 1.0))))
+    return min(occluder, 89.0), min(alpha, 89.0)
+
+
 @dataclass(frozen=True)
 class UnwrapConfig:
     """How a ball frame becomes a lat-long map.
@@ -711,12 +1095,17 @@ class UnwrapConfig:
     ----------
     height : int
         Output map height (width 2 ``height``).
-    occluder_deg : float
+    occluder_deg : float or None
         Directions within this angle of the direction toward the probe camera are masked:
-        the camera (and the photographer) reflect there.
-    blind_deg : float
+        the camera (and the photographer) reflect there. None: from the geometry
+        (:func:`camera_footprint_deg` with ``camera_radius_ratio``); a number overrides it.
+    blind_deg : float or None
         Directions within this angle of the direction straight behind the ball (away from
-        the camera) are masked: they are seen only at grazing angles on the rim.
+        the camera) are masked: the ball hides them. None: from the geometry (the cone the
+        ball takes in the camera's view, :func:`camera_footprint_deg`); a number overrides
+        it (a wider cone drops the grazing rim, seen at a slant).
+    camera_radius_ratio : float
+        The probe camera's radius over the ball's, for the computed ``occluder_deg``.
     rim_px : float
         Samples closer than this to the ball's outline are masked too (edge blur).
     supersample : int
@@ -728,11 +1117,16 @@ class UnwrapConfig:
     fill : bool
         Fill masked texels smoothly from their surroundings (pull-push), so the map is
         usable everywhere; the mask says which texels were filled.
+
+    A config is used with numbers in both angles: :meth:`resolved` fills in the computed
+    ones for a ball geometry (:class:`BallUnwrapper` and
+    :class:`lighting.temporal.BallVideoLights` do).
     """
 
     height: int = 64
-    occluder_deg: float = 10.0
-    blind_deg: float = 25.0
+    occluder_deg: float | None = None
+    blind_deg: float | None = None
+    camera_radius_ratio: float = 1.0
     rim_px: float = 1.5
     supersample: int = 2
     clip_level: int = 250
@@ -742,10 +1136,30 @@ class UnwrapConfig:
     def __post_init__(self):
         if self.height < 2:
             raise ValueError(f"UnwrapConfig.height: expected >= 2, got {self.height}")
-        if not (0 <= self.occluder_deg < 90 and 0 <= self.blind_deg < 90):
-            raise ValueError("UnwrapConfig: occluder_deg and blind_deg must be in [0, 90)")
+        for name in ("occluder_deg", "blind_deg"):
+            v = getattr(self, name)
+            if v is not None and not 0 <= v < 90:
+                raise ValueError(
+                    f"UnwrapConfig.{name}: expected None or a value in [0, 90), got {v}"
+                )
+        if not self.camera_radius_ratio >= 0:
+            raise ValueError(
+                f"UnwrapConfig.camera_radius_ratio: expected >= 0, got {self.camera_radius_ratio}"
+            )
         if not 0 < self.max_clipped_fraction <= 1:
             raise ValueError("UnwrapConfig.max_clipped_fraction: expected a value in (0, 1]")
+
+    def resolved(self, geom: BallGeometry) -> UnwrapConfig:
+        """This config with the angles left None computed for ``geom``
+        (:func:`camera_footprint_deg`)."""
+        if self.occluder_deg is not None and self.blind_deg is not None:
+            return self
+        occ, blind = camera_footprint_deg(geom, camera_radius_ratio=self.camera_radius_ratio)
+        return replace(
+            self,
+            occluder_deg=occ if self.occluder_deg is None else self.occluder_deg,
+            blind_deg=blind if self.blind_deg is None else self.blind_deg,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -811,6 +1225,7 @@ class BallUnwrapper:
     def __init__(self, geom: BallGeometry, cfg: UnwrapConfig = UnwrapConfig()):
         from .envmap import latlong_to_direction
 
+        cfg = cfg.resolved(geom)
         self.geom = geom
         self.cfg = cfg
         h, ss = cfg.height, max(1, int(cfg.supersample))

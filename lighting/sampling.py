@@ -17,6 +17,14 @@ Samplers (``method``):
   ``SamplerConfig.glossy_shininess`` set, the remainder also gets a glossy residual (its
   specular part, prefiltered for that Phong exponent: :mod:`lighting.glossy`) and the
   threshold is chosen by the irradiance and specular errors together.
+- ``"hybrid_fast"`` — the hybrid's split without its search and fits, for live use
+  (:func:`hybrid_fast`): on a coarse grid of cells that keep their energy centroids (from
+  the map's texels or the ball's pixels), the radiance above a fixed multiple of the map's
+  mean goes to lights, one per region of a *moment cut* (regions split where the energy is
+  most spread out, so one compact source is one light at its exact centroid), the rest to
+  SH and, with ``SamplerConfig.glossy_shininess`` set, to a small glossy residual. Sampled
+  straight from the pixels of a mirror-ball frame by :class:`BallLightSampler`, 64 lights
+  in about 0.5 ms on one core.
 
 Colours follow the LightSet convention (radiance already multiplied by solid angle), so
 ``E(n) = sum_k max(0, n . l_k) L_k + E_sh(n)``.
@@ -30,10 +38,24 @@ import numba
 import numpy as np
 
 from . import _kernels
-from .envmap import EnvironmentMap, latlong_to_direction, texel_directions, texel_solid_angles
-from .lights import LightSet
+from .envmap import (
+    EnvironmentMap,
+    direction_to_latlong,
+    latlong_to_direction,
+    resample_latlong,
+    texel_directions,
+    texel_solid_angles,
+)
+from .lights import GlossyResidual, LightSet
 
-METHODS = ("ll", "ca", "median_cut", "sh", "hybrid")
+METHODS = ("ll", "ca", "median_cut", "sh", "hybrid", "hybrid_fast")
+#: Methods :class:`BallLightSampler` samples straight from a ball frame's pixels (the others
+#: go through an unwrapped map).
+PIXEL_METHODS = ("ll", "ca", "hybrid_fast")
+#: Methods with no state to keep from frame to frame: a frame's lights depend on that frame
+#: only (fixed cells, or a partition that follows the sources), so a temporal sampler
+#: passes them through.
+STATELESS_METHODS = ("ll", "ca", "sh", "hybrid_fast")
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 # Clamped-cosine convolution weights per SH band (Ramamoorthi and Hanrahan 2001).
@@ -59,12 +81,23 @@ class SamplerConfig:
         Median-cut lights carry their region's first moment: a light's colour is the
         region's vector sum of radiance x solid angle x direction projected on the light's
         direction, which makes the irradiance exact for every normal that sees the whole
-        region. False: the plain sum of radiance x solid angle (Debevec).
+        region. False (the default): the plain sum of radiance x solid angle (Debevec),
+        which is the better of the two over the normals that see a region only in part:
+        measured on 60 maps of :func:`datasets_synth.environment.hard_environment` and
+        the 4 shared real probes at 16 lights, the worst irradiance error is 5.9 % against
+        8.8 % with True (lower on 58 of the 64 maps), and the relit sphere at 64 lights the
+        same within 0.2 dB.
     hybrid_quantiles : tuple of float
         Candidate thresholds of the hybrid, as quantiles of the solid-angle-weighted
         luminance distribution (1.0 = no lights, SH only).
     hybrid_eval_height : int
-        Map height at which the hybrid scores its candidates against the exact irradiance.
+        The hybrid fits its colours and SH at the texel centres of a map of this height and
+        scores its candidates at 1000 or more other normals. The exact irradiance it fits
+        and scores against is that of the whole working map, its texels at their energy
+        centroids in the full-resolution map (the brightest texels exactly, the rest from
+        a copy of twice this height, clipped where the bright ones begin), not of the
+        coarse copy: a sun averaged into a coarse texel is off by up to half a texel,
+        which capped the hybrid at 1-4 % on maps with a strong sun.
     glossy_shininess : float or None
         The material's Phong exponent n_s (> 0): the hybrid then adds a glossy residual
         prefiltered for it (``LightSet.glossy``), so that the specular term of the part of
@@ -74,17 +107,32 @@ class SamplerConfig:
         default): no glossy term, the irradiance error alone. Other methods ignore it.
     glossy_size : int
         Octahedral cells per side of the glossy residual (0: ``8 sqrt(n_s)`` rounded up
-        to a multiple of 8, :func:`lighting.glossy.default_size`).
+        to a multiple of 8, :func:`lighting.glossy.default_size`). Not used by
+        ``hybrid_fast`` (``fast_glossy_size``).
+    fast_height : int
+        ``hybrid_fast``: height of its grid of cells (width twice), even.
+    fast_threshold : float
+        ``hybrid_fast``: the luminance above which a cell's radiance goes to the lights, in
+        multiples of the map's mean luminance (> 0).
+    fast_glossy_height : int
+        ``hybrid_fast``: the residual is summed to this height (a divisor of
+        ``fast_height``) for its glossy term.
+    fast_glossy_size : int
+        ``hybrid_fast``: octahedral cells per side of its glossy term.
     """
 
     work_height: int = 64
     ca_axis: tuple = (0.0, 0.0, 1.0)
     median_cut_by_extent: bool = True
-    first_moment: bool = True
+    first_moment: bool = False
     hybrid_quantiles: tuple = (0.5, 0.75, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
     hybrid_eval_height: int = 16
     glossy_shininess: float | None = None
     glossy_size: int = 0
+    fast_height: int = 32
+    fast_threshold: float = 1.25
+    fast_glossy_height: int = 16
+    fast_glossy_size: int = 16
 
     def __post_init__(self):
         if self.work_height < 0:
@@ -98,6 +146,26 @@ class SamplerConfig:
             raise ValueError(f"SamplerConfig.glossy_size: expected >= 0, got {self.glossy_size}")
         if not all(0 < q <= 1 for q in self.hybrid_quantiles) or not self.hybrid_quantiles:
             raise ValueError("SamplerConfig.hybrid_quantiles: expected values in (0, 1]")
+        fh, gh = self.fast_height, self.fast_glossy_height
+        if not (_is_int(fh) and fh >= 2 and fh % 2 == 0):
+            raise ValueError(
+                f"SamplerConfig.fast_height: expected an even integer >= 2, got {fh!r}"
+            )
+        if not (_is_int(gh) and 1 <= gh <= fh and fh % gh == 0):
+            raise ValueError(
+                f"SamplerConfig.fast_glossy_height: expected a divisor of fast_height ({fh}), got {gh!r}"
+            )
+        if not (_is_int(self.fast_glossy_size) and self.fast_glossy_size >= 1):
+            raise ValueError(
+                f"SamplerConfig.fast_glossy_size: expected an integer >= 1, got {self.fast_glossy_size!r}"
+            )
+        t = self.fast_threshold
+        if isinstance(t, bool) or not (isinstance(t, int | float) and np.isfinite(t) and t > 0):
+            raise ValueError(f"SamplerConfig.fast_threshold: expected a number > 0, got {t!r}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
 
 
 def _check_k(k, n_texels: int, method: str) -> int:
@@ -141,7 +209,7 @@ def sample_lights(source, k: int, method: str = "hybrid", cfg: SamplerConfig | N
         precomputes everything once per ball geometry).
     k : int
         Number of point lights, 1 <= k <= texels of the working map (ignored by ``"sh"``).
-    method : {"ll", "ca", "median_cut", "sh", "hybrid"}
+    method : {"ll", "ca", "median_cut", "sh", "hybrid", "hybrid_fast"}
     cfg : SamplerConfig, optional
 
     Returns
@@ -152,6 +220,9 @@ def sample_lights(source, k: int, method: str = "hybrid", cfg: SamplerConfig | N
     env = _as_env(source)
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if method == "hybrid_fast":
+        return hybrid_fast(env, k, cfg)
+    fine = env
     env = _work_map(env, cfg)
     k = _check_k(k, env.height * env.width, method)
     if method == "ll":
@@ -162,7 +233,7 @@ def sample_lights(source, k: int, method: str = "hybrid", cfg: SamplerConfig | N
         return median_cut(env, k, by_extent=cfg.median_cut_by_extent, first_moment=cfg.first_moment)
     if method == "sh":
         return LightSet(np.zeros((0, 3)), np.zeros((0, 3)), sh=sh_irradiance_coeffs(env))
-    return hybrid(env, k, cfg)
+    return hybrid(env, k, cfg, fine=fine)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,7 +555,35 @@ def _texel_power(env: EnvironmentMap) -> np.ndarray:
     return env.data.reshape(-1, 3).astype(np.float64) * env.solid_angles().reshape(-1, 1)
 
 
-def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> LightSet:
+def _centroid_directions(env: EnvironmentMap, fine: EnvironmentMap | None) -> np.ndarray:
+    """(H, W, 3) float64 unit direction of each texel's energy (luminance) centroid in
+    ``fine``, the full-resolution map ``env`` was averaged down from (area-weighted, as
+    :meth:`EnvironmentMap.downsampled`); the texel centre where ``fine`` is None or dark."""
+    d = env.directions()
+    if fine is None or fine is env or fine.height <= env.height:
+        return d
+    lum = _luminance(fine.data)
+    m = resample_latlong(lum[..., None] * fine.directions(), env.height).astype(np.float64)
+    norm = np.linalg.norm(m, axis=-1, keepdims=True)
+    return np.where(norm > 1e-30, m / np.maximum(norm, 1e-300), d)
+
+
+def _split_exact_irradiance(
+    env: EnvironmentMap, dirs: np.ndarray, normals: np.ndarray, coarse_height: int
+) -> np.ndarray:
+    """(N, 3) exact irradiance of ``env`` (texels at ``dirs``) at ``normals``, in two parts:
+    the radiance above the 0.98 quantile of the luminance exactly, texel by texel, and the
+    rest (the map clipped there: bounded, so averaging it loses little) from a copy of
+    ``coarse_height``."""
+    t = float(hybrid_thresholds(env, [0.98])[0])
+    residual, excess = split_at_threshold(env, t)
+    lw = _texel_power(excess)
+    on = lw.max(axis=1) > 0
+    out = np.maximum(normals @ dirs.reshape(-1, 3)[on].T, 0) @ lw[on]
+    return out + exact_irradiance(residual.downsampled(min(env.height, coarse_height)), normals)
+
+
+def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None, *, fine=None) -> LightSet:
     """K lights for the bright part of ``env`` plus SH (and optionally glossy) for the rest.
 
     For each candidate threshold (``cfg.hybrid_quantiles`` of the solid-angle-weighted
@@ -492,9 +591,12 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
     the light directions are the energy centroids of a median cut of the excess (the bright
     sources). Two colourings are tried for each: (a) first-moment colours of the excess with
     the SH of the residual, and (b) colours (>= 0) and 9 SH coefficients fitted jointly to the
-    exact irradiance of a coarse copy of the map (``cfg.hybrid_eval_height``) over that copy's
-    texel normals (:func:`fit_lights_and_sh`). The candidate with the smallest irradiance
-    error on a second, held-out set of normals wins.
+    exact irradiance of the map over the texel normals of a coarse map
+    (``cfg.hybrid_eval_height``; :func:`fit_lights_and_sh`). The candidate with the smallest
+    irradiance error on a second, held-out set of normals wins. ``fine``: the
+    full-resolution map ``env`` was averaged down from (as :func:`sample_lights` passes
+    it): each texel's light and its share of the exact irradiance sit at its energy
+    centroid there rather than at its centre.
 
     With ``cfg.glossy_shininess`` set, each candidate's score also counts its specular error
     (:class:`GlossyScore`, over the same held-out directions taken as mirror directions),
@@ -510,11 +612,11 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
     # At least 4 fitted normals per unknown (K colours + 9 SH) against over-fitting.
     h_need = int(np.ceil(np.sqrt(4 * (k + 9) / 2)))
     h_eval = max(4, min(max(cfg.hybrid_eval_height, h_need), env.height))
-    coarse = env.downsampled(min(env.height, 2 * h_eval))
+    centroids = _centroid_directions(env, fine)
     fit_normals = texel_directions(h_eval).reshape(-1, 3)
-    fit_target = exact_irradiance(coarse, fit_normals)
+    fit_target = _split_exact_irradiance(env, centroids, fit_normals, 2 * h_eval)
     check_normals = fibonacci_sphere(max(1000, 4 * (k + 9)))
-    check_target = exact_irradiance(coarse, check_normals)
+    check_target = _split_exact_irradiance(env, centroids, check_normals, 2 * h_eval)
     thresholds = np.unique(hybrid_thresholds(env, cfg.hybrid_quantiles))
     spec = None
     if cfg.glossy_shininess is not None:
@@ -528,7 +630,7 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
         else:
             regions = median_cut_regions(excess, k, by_extent=cfg.median_cut_by_extent)
             moment = _regions_to_lights(
-                excess.data, excess.solid_angles(), excess.directions(), regions, True
+                excess.data, excess.solid_angles(), centroids, regions, True
             )
             keep = moment.colors.max(axis=1) > 0
             cands = [LightSet(moment.directions[keep], moment.colors[keep], sh=sh_res)]
@@ -554,6 +656,154 @@ def hybrid(env: EnvironmentMap, k: int, cfg: SamplerConfig | None = None) -> Lig
         g = glossy_residual(best_residual, cfg.glossy_shininess, size=cfg.glossy_size)
         best = replace(best, glossy=g)
     return best
+
+
+# ---------------------------------------------------------------------------------------------
+# The fast hybrid: one split, a moment cut, SH and a small glossy term, no fitting.
+
+
+class _FastGrid:
+    """The tables of ``hybrid_fast`` for one grid (everything but the frame's values).
+
+    Attributes
+    ----------
+    height : int
+        Grid rows H (2H columns).
+    omega : (H, 2H) float64
+        Solid angle of each cell.
+    directions : (C, 3) float64
+        Cell centres, C = 2 H^2, row-major.
+    sh_rows : (9, C) float64
+        ``A_l Y_lm`` at the cell centres: ``sh_rows @ power`` is the irradiance SH of a
+        grid of per-cell powers.
+    vertices : (V, 3) float32
+        Octahedral vertices of the glossy term (``fast_glossy_size`` cells a side).
+    glossy_dirs : (G, 3) float32
+        Centres of the coarser grid the residual is summed to for the glossy term.
+    """
+
+    def __init__(self, height: int, glossy_height: int, glossy_size: int):
+        from .glossy import octahedral_vertex_directions
+
+        self.height, self.glossy_height, self.glossy_size = height, glossy_height, glossy_size
+        self.omega = texel_solid_angles(height)
+        self.directions = texel_directions(height).reshape(-1, 3)
+        self.sh_rows = np.ascontiguousarray(_A_HAT[:, None] * sh_basis(self.directions).T)
+        self.vertices = np.ascontiguousarray(
+            octahedral_vertex_directions(glossy_size).reshape(-1, 3), np.float32
+        )
+        self.glossy_dirs = np.ascontiguousarray(
+            texel_directions(glossy_height).reshape(-1, 3), np.float32
+        )
+
+    def cells_of(self, dirs: np.ndarray) -> np.ndarray:
+        """(N,) int32 cell of each unit direction (N, 3)."""
+        h = self.height
+        u, v = direction_to_latlong(dirs, 2 * h, h)
+        row = np.minimum(v.astype(np.int64), h - 1)
+        col = np.minimum(u.astype(np.int64), 2 * h - 1)
+        return (row * 2 * h + col).astype(np.int32)
+
+    def lights(self, power, moment, k: int, cfg: SamplerConfig) -> LightSet:
+        """The light set of a grid of per-cell powers (C, 3) and luminance moments (C, 3)."""
+        h = self.height
+        mean = float(np.sum(power @ _LUMA)) / (4 * np.pi)
+        colors, moments, residual = _kernels.split_region_sums(
+            np.ascontiguousarray(power.reshape(h, 2 * h, 3)),
+            np.ascontiguousarray(moment.reshape(h, 2 * h, 3)),
+            self.omega,
+            cfg.fast_threshold * mean,
+            int(k),
+        )
+        norm = np.sqrt(np.sum(moments * moments, axis=1))
+        keep = (norm > 0) & (colors.max(axis=1) > 0)
+        dirs = moments[keep] / norm[keep, None]
+        sh = (self.sh_rows @ residual.reshape(-1, 3)).astype(np.float32)
+        glossy = None
+        if cfg.glossy_shininess is not None:
+            g, f = self.glossy_height, h // self.glossy_height
+            coarse = residual.reshape(g, f, 2 * g, f, 3).sum(axis=(1, 3)).reshape(-1, 3)
+            tex = np.ascontiguousarray(
+                np.concatenate([self.glossy_dirs, coarse.astype(np.float32)], axis=1).T
+            )
+            out = np.zeros((len(self.vertices), 3), np.float32)
+            _kernels.glossy_prefilter_serial(self.vertices, tex, float(cfg.glossy_shininess), out)
+            s = self.glossy_size + 1
+            glossy = GlossyResidual(float(cfg.glossy_shininess), out.reshape(s, s, 3))
+        return LightSet(dirs, colors[keep], sh=sh, glossy=glossy)
+
+
+_FAST_GRIDS: dict = {}
+
+
+def _fast_grid(cfg: SamplerConfig) -> _FastGrid:
+    key = (cfg.fast_height, cfg.fast_glossy_height, cfg.fast_glossy_size)
+    if key not in _FAST_GRIDS:
+        _FAST_GRIDS[key] = _FastGrid(*key)
+    return _FAST_GRIDS[key]
+
+
+def hybrid_fast(source, k: int, cfg: SamplerConfig | None = None) -> LightSet:
+    """At most ``k`` lights for the bright part of a map, SH (and a glossy term) for the rest:
+    the hybrid's split at one threshold, with no search and no fitting.
+
+    1. The map's power (radiance x solid angle) is summed into the cells of a
+       ``cfg.fast_height`` x 2 ``fast_height`` grid, each with its luminance moment (the sum
+       of luminance x solid angle x direction over its texels), which puts a light at a
+       source's energy centroid, not at its cell's centre.
+    2. Each cell's radiance above ``cfg.fast_threshold`` times the map's mean luminance is
+       its excess, the rest its residual (as :func:`split_at_threshold`).
+    3. The excess is partitioned by a *moment cut*
+       (:func:`lighting._kernels.moment_cut_regions`): the region whose energy is most spread
+       out (``energy - |moment|``) is split next, where its halves are least spread, so a
+       compact source ends up alone in its region whatever its size, and the lights go where
+       the excess is broad. Each region is one light: its excess power (RGB) at its energy
+       centroid; fewer than ``k`` when the excess is that compact.
+    4. The residual's irradiance is its 9 SH coefficients; with ``cfg.glossy_shininess`` its
+       specular term is prefiltered too (summed to ``cfg.fast_glossy_height`` rows, on an
+       octahedral map of ``cfg.fast_glossy_size`` cells a side: about 0.1 ms).
+
+    Measured on 60 maps of :func:`datasets_synth.environment.hard_environment` and the 4
+    shared real probes (``hullsplat bench lighting``): the worst irradiance error at 16
+    lights is 0.68 % (the hybrid's 0.72 %), and a diffuse + Phong-32 sphere relit by 64
+    lights and the glossy term is 47 dB or more from every texel of the map as a light
+    (LL: 19.6 dB, median cut 30.3 dB, the hybrid with its glossy residual 41.9 dB).
+
+    Parameters
+    ----------
+    source : EnvironmentMap or UnwrappedBall
+        The map, at any height (a height that is not a multiple of ``fast_height`` is
+        averaged down to the nearest that is, or the grid is made as small as the map).
+    k : int
+        Most point lights, 1 <= k <= cells of the grid.
+    cfg : SamplerConfig, optional
+
+    Returns
+    -------
+    LightSet
+    """
+    cfg = cfg or SamplerConfig()
+    env = _as_env(source)
+    if env.height < cfg.fast_height:
+        from dataclasses import replace
+
+        h = max(2, env.height - env.height % 2)
+        g = max(d for d in range(1, h + 1) if h % d == 0 and d <= cfg.fast_glossy_height)
+        cfg = replace(cfg, fast_height=h, fast_glossy_height=g)
+        if env.height != h:
+            env = env.downsampled(h)
+    grid = _fast_grid(cfg)
+    h = grid.height
+    k = _check_k(k, 2 * h * h, "hybrid_fast")
+    if env.height % h:
+        env = env.downsampled(h * (env.height // h))
+    f = env.height // h
+    lw = env.data.astype(np.float64) * env.solid_angles()[..., None]
+    lum = lw @ _LUMA
+    m = lum[..., None] * env.directions()
+    power = lw.reshape(h, f, 2 * h, f, 3).sum(axis=(1, 3)).reshape(-1, 3)
+    moment = m.reshape(h, f, 2 * h, f, 3).sum(axis=(1, 3)).reshape(-1, 3)
+    return grid.lights(power, moment, k, cfg)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -653,6 +903,9 @@ __all__ = [
     "median_cut",
     "median_cut_regions",
     "hybrid",
+    "hybrid_fast",
+    "PIXEL_METHODS",
+    "STATELESS_METHODS",
     "fit_sh_to",
     "GlossyScore",
     "sh_basis",
@@ -680,9 +933,16 @@ class BallLightSampler:
     and its solid angle up front; a frame then costs one weighted pass over the ball's
     pixels (8-bit sRGB decoded through a table on the way). A cell's light has the cell's
     mean radiance over its usable pixels times the cell's full solid angle, at the cell's
-    centre direction (LL) or mean direction (CA). For the other methods the frame is
-    unwrapped (:class:`lighting.mirrorball.BallUnwrapper`, at ``cfg.work_height``) and the
-    map sampled with :func:`sample_lights`.
+    centre direction (LL) or mean direction (CA). ``"hybrid_fast"`` makes the same pass
+    into the cells of its grid (``cfg.fast_height``), summing each pixel's luminance moment
+    too (so a light sits at its source's centroid on the ball, not at a cell centre), and a
+    cell's power is its pixels' sum; the part of a cell they do not show (all of it in the
+    blind spots, a share of it at their edges) takes the mean radiance of the cells around
+    it, clipped at the frame's threshold (a source is not spread into the unseen); then
+    :func:`hybrid_fast` goes on from its step 2 (about 0.5 ms for 64 lights from a
+    640x480 frame on one core). For the other methods the frame is unwrapped
+    (:class:`lighting.mirrorball.BallUnwrapper`, at ``cfg.work_height``) and the map
+    sampled with :func:`sample_lights`.
 
     Usable pixels: on the ball with all four pixel corners on it (not the rim), outside the
     camera's reflection (``unwrap.occluder_deg``) and the blind spot behind the ball
@@ -696,7 +956,8 @@ class BallLightSampler:
     cfg : SamplerConfig, optional
     unwrap : UnwrapConfig, optional
         Masks, clip level and saturation limit (its ``height`` is replaced by
-        ``cfg.work_height``).
+        ``cfg.work_height``); angles it leaves to the geometry are computed for ``geom``
+        (``UnwrapConfig.resolved``, where the config has it).
     """
 
     def __init__(self, geom, k: int, method: str = "ll", cfg=None, unwrap=None):
@@ -708,11 +969,13 @@ class BallLightSampler:
             raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
         self.cfg = cfg or SamplerConfig()
         self.unwrap_cfg = unwrap or UnwrapConfig()
+        if hasattr(self.unwrap_cfg, "resolved"):  # blind spots sized from the geometry
+            self.unwrap_cfg = self.unwrap_cfg.resolved(geom)
         self.geom = geom
         self.method = method
         cam = geom.camera
         self.shape = (int(cam.height), int(cam.width))
-        if method not in ("ll", "ca"):
+        if method not in PIXEL_METHODS:
             h = self.cfg.work_height or self.unwrap_cfg.height
             self.k = _check_k(k, 2 * h * h, method)
             self._unwrapper = BallUnwrapper(geom, replace(self.unwrap_cfg, height=h))
@@ -738,6 +1001,12 @@ class BallLightSampler:
         ok = hit & corners_hit
         ok &= d @ to_cam < np.cos(np.radians(self.unwrap_cfg.occluder_deg))
         ok &= d @ (-to_cam) < np.cos(np.radians(self.unwrap_cfg.blind_deg))
+        self._lut = None
+        if method == "hybrid_fast":
+            self._init_fast(
+                k, d[ok], omega[ok], (ys.astype(np.int64) * w + xs.astype(np.int64))[ok]
+            )
+            return
         # Cells over directions (a fine map partitions the sphere: solid angle and mean
         # direction of every cell) and over pixels.
         fine_h = 128
@@ -785,13 +1054,133 @@ class BallLightSampler:
             np.ascontiguousarray(self._w[order]),
         )
         self._wsum = np.bincount(self._cell, self._w.astype(np.float64), self.k)
-        self._lut = None
         # the lights' directions, checked once (every frame's lights share them)
         self._unit_dirs = LightSet(self.directions, np.zeros((self.k, 3))).directions
 
+    def _init_fast(self, k, dirs, omega, pix) -> None:
+        """The tables of ``hybrid_fast``: usable pixels (image order) with their cell,
+        solid angle and direction; the fill of what they do not show."""
+        grid = _fast_grid(self.cfg)
+        self._grid = grid
+        n_cells = len(grid.directions)
+        self.k = _check_k(k, n_cells, "hybrid_fast")
+        self._pix = np.ascontiguousarray(pix, np.int64)
+        self._cell = np.ascontiguousarray(grid.cells_of(dirs), np.int32)
+        self._w = np.ascontiguousarray(omega, np.float32)
+        self._d = np.ascontiguousarray(dirs, np.float32)
+        pix_omega = np.bincount(self._cell, self._w.astype(np.float64), n_cells)
+        has = pix_omega > 0
+        frac = np.where(has, self._seen_fraction(grid), 0.0)
+        cell_omega = grid.omega.reshape(-1)
+        # A cell's power is the sum of its pixels' radiance x solid angle (the pixels'
+        # corner quads tile what the ball shows, so the sums add up whatever pixels straddle
+        # a cell's edge; scaling a cell's mean radiance to the cell's area, as LL does, made
+        # a small source up to 10 % too bright or too dim by where it fell, and spread one
+        # seen at a blind spot's edge over the blind part of its cell), plus the fill.
+        # The rest of a cell: the mean radiance of the cells around it (its own seen share
+        # too), each clipped at the frame's threshold (a compact source is not spread into
+        # what the ball does not show), over the 16 nearest cells with pixels, weighted by
+        # their seen share over (angle^2 + (half a cell)^2).
+        self._part = np.nonzero(frac < 0.999)[0]
+        self._fill = None
+        src = np.nonzero(has)[0]
+        if len(self._part) and len(src):
+            cos = grid.directions[self._part] @ grid.directions[src].T
+            near = np.argsort(-cos, axis=1, kind="stable")[:, :16]
+            ang = np.arccos(np.clip(np.take_along_axis(cos, near, axis=1), -1.0, 1.0))
+            src = src[near]
+            wt = frac[src] / (ang**2 + (0.5 * np.pi / grid.height) ** 2)
+            wt /= wt.sum(axis=1, keepdims=True)
+            # what the pixels leave of the cell (by their own solid angles: what they sum)
+            rest = np.maximum(cell_omega[self._part] - pix_omega[self._part], 0.0)
+            self._fill = (src, wt * rest[:, None])
+        self._seen_omega = np.maximum(pix_omega, 1e-300)
+
+    def _seen_fraction(self, grid, sub: int = 4) -> np.ndarray:
+        """(C,) share of each cell's solid angle that the usable pixels show: ``sub`` x
+        ``sub`` directions a cell (weighted by solid angle) through the same masks as the
+        pixels (seen on the ball at least 0.71 px, half a pixel's diagonal, inside its
+        outline; outside the camera's reflection and the blind spot behind the ball)."""
+        from .mirrorball import reflection_points
+
+        h = grid.height
+        off = (np.arange(sub) + 0.5) / sub
+        v = (np.arange(h)[:, None] + off[None, :]).reshape(-1)
+        u = (np.arange(2 * h)[:, None] + off[None, :]).reshape(-1)
+        vv, uu = np.meshgrid(v, u, indexing="ij")
+        d = latlong_to_direction(uu, vv, 2 * h, h)
+        pix, _, ok = reflection_points(self.geom, d)
+        circle = self.geom.image_circle()
+        ok &= circle.radius - np.hypot(pix[..., 0] - circle.cx, pix[..., 1] - circle.cy) > 0.71
+        ok &= (pix[..., 0] > -0.5) & (pix[..., 0] < self.shape[1] - 0.5)
+        ok &= (pix[..., 1] > -0.5) & (pix[..., 1] < self.shape[0] - 0.5)
+        to_cam = self.geom.to_camera()
+        ok &= d @ to_cam < np.cos(np.radians(self.unwrap_cfg.occluder_deg))
+        ok &= d @ (-to_cam) < np.cos(np.radians(self.unwrap_cfg.blind_deg))
+        wt = np.sin(np.pi * vv / h)
+        seen = (ok * wt).reshape(h, sub, 2 * h, sub).sum(axis=(1, 3))
+        return (seen / wt.reshape(h, sub, 2 * h, sub).sum(axis=(1, 3))).reshape(-1)
+
+    def _call_fast(self, arr, name: str) -> LightSet:
+        """``hybrid_fast`` lights of one checked frame."""
+        from .mirrorball import srgb8_to_linear_lut
+
+        n_cells = len(self._grid.directions)
+        if arr.dtype == np.uint8:
+            if self._lut is None:
+                self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
+            sums, n_clip = _kernels.accumulate_moments_u8(
+                np.ascontiguousarray(arr),
+                self._pix,
+                self._cell,
+                self._w,
+                self._d,
+                n_cells,
+                self._lut,
+                self.unwrap_cfg.clip_level,
+            )
+            self._check_clipped(n_clip, name)
+        else:
+            if not np.issubdtype(arr.dtype, np.floating):
+                raise TypeError(
+                    f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}"
+                )
+            arr32 = np.ascontiguousarray(arr, np.float32)
+            sums, n_bad = _kernels.accumulate_moments_f32(
+                arr32, self._pix, self._cell, self._w, self._d, n_cells
+            )
+            if n_bad:
+                from .envmap import check_radiance
+
+                check_radiance(arr32.reshape(-1, 3)[self._pix], name)
+        power = sums[:, :3]
+        moment = sums[:, 3:]
+        if self._fill is not None:
+            src, wt = self._fill
+            rad = power / self._seen_omega[:, None]  # mean radiance of each cell's seen share
+            lum = rad @ _LUMA
+            seen = self._seen_omega > 1e-300
+            tau = (
+                self.cfg.fast_threshold
+                * float(np.sum(power @ _LUMA))
+                / float(np.sum(self._seen_omega[seen]))
+            )
+            rad *= np.minimum(1.0, tau / np.maximum(lum, 1e-300))[:, None]
+            rest = np.einsum("uj,ujc->uc", wt, rad[src])
+            power[self._part] += rest
+            moment[self._part] += (rest @ _LUMA)[:, None] * self._grid.directions[self._part]
+        return self._grid.lights(power, moment, self.k, self.cfg)
+
+    def _check_clipped(self, n_clip: int, name: str) -> None:
+        frac = n_clip / max(len(self._pix), 1)
+        if frac > self.unwrap_cfg.max_clipped_fraction:
+            raise ValueError(
+                f"{name}: the mirror ball is saturated ({100 * frac:.0f}% of its pixels clipped at 8-bit level {self.unwrap_cfg.clip_level}, more than {100 * self.unwrap_cfg.max_clipped_fraction:.0f}%); lower the exposure or use HDR frames"
+            )
+
     @property
     def n_pixels(self) -> int:
-        """Ball pixels used per frame (LL / CA)."""
+        """Ball pixels used per frame (LL / CA / hybrid_fast)."""
         return len(getattr(self, "_pix", ()))
 
     def __call__(self, frame, *, name: str = "frame") -> LightSet:
@@ -803,9 +1192,11 @@ class BallLightSampler:
             raise ValueError(
                 f"{name}: expected a {self.shape[1]}x{self.shape[0]} RGB frame to match the probe camera, got shape {arr.shape}"
             )
-        if self.method not in ("ll", "ca"):
+        if self.method not in PIXEL_METHODS:
             un = self._unwrapper(arr, name=name)
             return sample_lights(un.env, self.k, self.method, self.cfg)
+        if self.method == "hybrid_fast":
+            return self._call_fast(arr, name)
         if arr.dtype == np.uint8:
             if self._lut is None:
                 self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
@@ -824,11 +1215,7 @@ class BallLightSampler:
                     self._lut,
                     level,
                 )
-            frac = n_clip / max(len(self._pix), 1)
-            if frac > self.unwrap_cfg.max_clipped_fraction:
-                raise ValueError(
-                    f"{name}: the mirror ball is saturated ({100 * frac:.0f}% of its pixels clipped at 8-bit level {self.unwrap_cfg.clip_level}, more than {100 * self.unwrap_cfg.max_clipped_fraction:.0f}%); lower the exposure or use HDR frames"
-                )
+            self._check_clipped(n_clip, name)
         else:
             if not np.issubdtype(arr.dtype, np.floating):
                 raise TypeError(

@@ -30,6 +30,8 @@ from .glossy import glossy_residual
 from .lights import LightSet, Material
 from .sampling import (
     METHODS,
+    PIXEL_METHODS,
+    STATELESS_METHODS,
     GlossyScore,
     SamplerConfig,
     _regions_to_lights,
@@ -221,7 +223,7 @@ class TemporalSampler:
             raise TypeError(
                 f"source: expected an EnvironmentMap or an UnwrappedBall, got {type(source).__name__}"
             )
-        if self.method in ("ll", "ca", "sh"):
+        if self.method in STATELESS_METHODS:
             return sample_lights(env, self.k, self.method, self.cfg)
         env = _work_map(env, self.cfg)
         tc = self.temporal
@@ -333,9 +335,22 @@ class BallVideoLights:
     k, method, cfg : see :func:`lighting.sampling.sample_lights`
     detect : BallDetectConfig, optional
     unwrap : UnwrapConfig, optional
+        Its blind spots left None are computed from the geometry
+        (:meth:`lighting.mirrorball.UnwrapConfig.resolved`).
     video : VideoConfig, optional
-    initial : BallCircle, optional
-        The user's circle for the first frame (no search then).
+    initial : BallCircle or (cx, cy, radius), optional
+        The user's circle (pixels): used as it is on every frame, with no search and no
+        tracking (the ball and the probe camera stand still). Its radius must be positive
+        and its centre inside the frames (ValueError naming ``initial_name``).
+    initial_name : str
+        What to call ``initial`` in errors (the command line's ``--probe-circle``).
+
+    Attributes
+    ----------
+    last_circle : BallCircle or None
+        The circle the last frame's lights were sampled on.
+    circle_given : bool
+        Whether the circle is the user's (``initial``).
     """
 
     def __init__(
@@ -350,26 +365,42 @@ class BallVideoLights:
         video=None,
         initial=None,
         temporal=None,
+        initial_name: str = "initial",
     ):
-        from .mirrorball import BallDetectConfig, BallTracker, UnwrapConfig
+        from .mirrorball import BallDetectConfig, BallTracker, UnwrapConfig, check_circle
 
         self.camera = camera
         self.k, self.method = k, method
         self.cfg = cfg or SamplerConfig()
         self.unwrap = unwrap or UnwrapConfig()
         self.video = video or VideoConfig()
-        self.tracker = BallTracker(detect or BallDetectConfig(), initial)
+        self.initial_name = initial_name
+        self.given = None if initial is None else check_circle(initial, name=initial_name)
+        self.circle_given = self.given is not None
+        self.tracker = BallTracker(detect or BallDetectConfig())
         self._temporal = TemporalSampler(k, method, self.cfg, temporal)
         self._sampler = None
         self._circle = None
         self.last_lights: LightSet | None = None
+        self.last_circle = None
+
+    def _circle_of(self, frame, name: str):
+        """The circle of this frame: the user's (checked against the frame once) or the
+        tracker's."""
+        from .mirrorball import check_circle
+
+        if self.given is None:
+            return self.tracker.update(frame, name=name)
+        if self._circle is None:
+            check_circle(self.given, np.shape(frame), name=self.initial_name, frame=name)
+        return self.given
 
     def __call__(self, frame, *, name: str = "frame") -> LightSet:
         from .mirrorball import BallNotFoundError, ball_from_circle
         from .sampling import BallLightSampler
 
         try:
-            circle = self.tracker.update(frame, name=name)
+            circle = self._circle_of(frame, name)
         except BallNotFoundError as e:
             if self.video.keep_last_on_loss and self.last_lights is not None:
                 warnings.warn(f"{e}; keeping the previous frame's lights", stacklevel=2)
@@ -383,19 +414,21 @@ class BallVideoLights:
         )
         if moved:
             geom = ball_from_circle(self.camera, circle, self.video.ball_radius)
-            if self.method in ("ll", "ca"):
-                self._sampler = BallLightSampler(geom, self.k, self.method, self.cfg, self.unwrap)
+            unwrap = self.unwrap.resolved(geom)
+            if self.method in PIXEL_METHODS:
+                self._sampler = BallLightSampler(geom, self.k, self.method, self.cfg, unwrap)
             else:
                 from dataclasses import replace
 
                 from .mirrorball import BallUnwrapper
 
-                h = self.cfg.work_height or self.unwrap.height
-                self._unwrapper = BallUnwrapper(geom, replace(self.unwrap, height=h))
+                h = self.cfg.work_height or unwrap.height
+                self._unwrapper = BallUnwrapper(geom, replace(unwrap, height=h))
             self._circle = circle
-        if self.method in ("ll", "ca"):
+        if self.method in PIXEL_METHODS:
             lights = self._sampler(frame, name=name)
         else:
             lights = self._temporal(self._unwrapper(frame, name=name))
         self.last_lights = lights
+        self.last_circle = circle
         return lights

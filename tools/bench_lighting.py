@@ -12,6 +12,9 @@ Timings (medians after warm-up, numba compiled, 2 cores):
   pixels with the cells precomputed. ``lighting/ball_to_64_lights_{median_cut,hybrid}``:
   the same through an unwrapped 64x128 map; ``..._hybrid_glossy`` with a glossy residual
   for exponent 32.
+  ``lighting/ball_to_64_lights_hybrid_fast``: the fast hybrid straight from the ball's
+  pixels (:func:`lighting.sampling.hybrid_fast`, its kernels on one core; ``..._glossy``
+  with its glossy term for exponent 32, ``..._hdr`` from the float frame).
 - ``lighting/ball_track``: tracking the ball in the next frame (it moves by a pixel).
 - ``lighting/shadows_512_64``: occlusion rays for 512x512 ground-plane points x 64 lights
   under an 80k-triangle sphere, both cores, Open3D's Embree; metric
@@ -36,6 +39,41 @@ Accuracy metrics (real probes from ../shared/data/real/probes; skipped when abse
 - ``lighting/flicker/<method>/<per_frame|temporal>``: the flicker ratio over 30 frames of
   Grace turning 0.5 deg per frame, 16 lights, diffuse sphere (1 = changes as much as the
   exact result).
+
+Hard environments (:data:`FAMILY_SIZE` seeds of
+:func:`datasets_synth.environment.hard_environment`: sun, interior and night maps with most
+of their light in small sources, plus the shared probes that are present), every sampler,
+the worst map reported (and printed with the median and which map it was):
+
+- ``lighting/irradiance_rel_rms_16_worst_family/<label>``: as ``irradiance_rel_rms`` at 16
+  lights, against each map's exact irradiance at its full resolution; ``<label>``: every
+  method with its defaults, and ``median_cut_fm`` (``first_moment=True``).
+  ``lighting/irradiance_rel_rms_16_worst_family``: that of the best sampler.
+- ``lighting/relit_psnr_64_worst_family/<label>``: as ``relit_psnr_64``, but against every
+  texel of the map at its full resolution as a light; also ``hybrid_glossy``,
+  ``hybrid_fast_glossy`` (glossy terms for exponent 32) and ``fast_preset`` (the fast
+  mode's sampler and config, its glossy term if any made for exponent 32).
+  ``lighting/relit_psnr_64_fast_worst``: that of ``fast_preset``.
+- ``lighting/relit_psnr_64_via_ball_worst/<label>``: the same sphere lit by 64 lights
+  sampled by :class:`lighting.sampling.BallLightSampler` from the HDR 640x480 frame of the
+  synthetic capture's probe (``ProbeSpec()``: 16 deg lens, 1 m from a 0.1 m ball,
+  :func:`datasets_synth.environment.render_probe`; the true ball geometry, its blind spots
+  as ``UnwrapConfig`` resolves them), against the reference from the true map;
+  ``lighting/relit_psnr_64_via_ball_worst``: the fast preset's sampler;
+  ``..._worst_seen``: over the maps none of whose small sources lies in the masked blind
+  spots (light the ball does not show cannot be sampled).
+- ``lighting/flicker/hybrid_fast/per_frame``: as above (it keeps no state).
+
+Real mirror-ball photographs (PSBox, ../shared/data/real/chromeball/psbox; skipped when
+absent): 24 8-bit photographs of a dark chrome sphere under 12 known point lights.
+
+- ``lighting/psbox_direction_err_{mean,max}_deg``: the angle between the brightest light's
+  direction found from the ball (the reflected direction at the highlight's core,
+  :func:`lighting.mirrorball.highlight_direction`, in the photo-metric-stereo camera frame)
+  and ``light_directions.txt``, the ball found by :func:`lighting.mirrorball.find_ball` in
+  each photograph on its own (no circle given); ``..._given_circle``: the same on the
+  sphere's ``circle_data.txt``. ``lighting/psbox_found``: photographs whose ball was found.
+  The camera: :func:`psbox_camera`.
 """
 
 from __future__ import annotations
@@ -43,6 +81,10 @@ from __future__ import annotations
 import numpy as np
 
 KS = (4, 16, 64, 256)
+#: Members of :func:`datasets_synth.environment.hard_family` the bench holds the samplers on
+#: (``--quick``: fewer).
+FAMILY_SIZE = 60
+FAMILY_QUICK = 12
 
 
 def _probes() -> dict:
@@ -165,6 +207,16 @@ def _bench_ball(bench, quick: bool, env) -> None:
             warmup=5,
         )
     bench.metric("lighting/ball_pixels_sampled", BallLightSampler(geom, 64, "ll").n_pixels, "px")
+    # the fast hybrid: serial kernels, one core whatever the thread count
+    for cfg, suffix in ((SamplerConfig(), ""), (SamplerConfig(glossy_shininess=32.0), "_glossy")):
+        sampler = BallLightSampler(geom, 64, "hybrid_fast", cfg)
+        for f, kind in ((frame, ""), (img, "_hdr")):
+            bench.measure(
+                f"lighting/ball_to_64_lights_hybrid_fast{suffix}{kind}",
+                lambda s=sampler, f=f: s(f),
+                repeats=100,
+                warmup=5,
+            )
     for method, cfg, suffix in (
         ("median_cut", None, ""),
         ("hybrid", None, ""),
@@ -319,14 +371,334 @@ def _flicker(bench, quick: bool, env) -> None:
         bench.metric(f"lighting/flicker/{method}/temporal", flicker_ratio(tmp, ref))
 
 
+def psbox_camera(width: int, height: int):
+    """The PSBox photographs' camera: a nearly orthographic long-lens view.
+
+    The photographs' focal length is not given (the view is "nearly orthographic"): a
+    pinhole camera with a focal length of 100 times the image width in pixels (R = I, t = 0,
+    principal point at the image centre) sees any ball within a quarter of a degree of
+    orthographically. :func:`lighting.mirrorball.ball_from_circle` places the ball where its
+    image radius is the circle's (a ball of radius rho metres at ``rho f / r`` metres), so
+    no distance need be known. As a ``--probe-camera`` file: ``Camera.to_dict`` of it
+    (``K = [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]]``, ``f = 100 w``).
+    """
+    from hull.camera import Camera
+
+    f = 100.0 * width
+    K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+    return Camera(K, np.eye(3), np.zeros(3), int(width), int(height))
+
+
+def psbox_captures(root) -> list[dict]:
+    """The PSBox captures under ``root`` (``LightProbe-*``): per capture ``name``,
+    ``images`` (12 paths), ``circle`` (the sphere's :class:`~lighting.mirrorball.BallCircle`
+    in this project's pixel convention) and ``directions`` ((12, 3) unit vectors toward the
+    lights, x right, y up, z toward the camera).
+
+    ``circle_data.txt`` counts x from the left and y from the bottom of the image, from 1
+    (the photo-metric-stereo frame's y up): the centre is ``(x - 1, height - y)`` here
+    (which of the possible conventions it is was told by the lights: the others put every
+    light 6-12 degrees off).
+    """
+    import cv2
+
+    from lighting.mirrorball import BallCircle
+
+    out = []
+    for cap in sorted(p for p in root.glob("LightProbe-*") if p.is_dir()):
+        images = sorted(cap.glob("Image_*.JPG")) or sorted(cap.glob("Image_*.*"))
+        x, y, r = np.loadtxt(cap / "circle_data.txt").reshape(3)
+        first = cv2.imread(str(images[0]), cv2.IMREAD_UNCHANGED)
+        if first is None:
+            raise ValueError(f"{images[0]}: not a readable image")
+        height = first.shape[0]
+        dirs = np.loadtxt(cap / "light_directions.txt").reshape(3, -1).T
+        out.append(
+            {
+                "name": cap.name,
+                "images": images,
+                "circle": BallCircle(x - 1.0, height - y, r),
+                "directions": dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
+            }
+        )
+    return out
+
+
+def psbox_direction_errors(capture: dict, given: bool) -> tuple[list, list]:
+    """Degrees between the brightest light found on each photograph's ball and the true
+    light (``given``: on ``circle_data.txt``'s circle, else on the circle found); and the
+    circles used (None where no ball was found: no error for that photograph then)."""
+    import cv2
+
+    from lighting.mirrorball import (
+        BallNotFoundError,
+        ball_from_circle,
+        find_ball,
+        highlight_direction,
+    )
+
+    errors, circles = [], []
+    for path, truth in zip(capture["images"], capture["directions"], strict=False):
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        rgb = np.ascontiguousarray(bgr[..., ::-1])
+        cam = psbox_camera(rgb.shape[1], rgb.shape[0])
+        try:
+            circle = capture["circle"] if given else find_ball(rgb, name=str(path))
+        except BallNotFoundError:
+            circles.append(None)
+            continue
+        d = highlight_direction(rgb, ball_from_circle(cam, circle), circle)
+        d = np.array([d[0], -d[1], -d[2]])  # OpenCV's camera (y down, z ahead) to x, y up, z back
+        errors.append(float(np.degrees(np.arccos(np.clip(d @ truth, -1.0, 1.0)))))
+        circles.append(circle)
+    return errors, circles
+
+
+def _psbox(bench, quick: bool) -> None:
+    import os
+    from pathlib import Path
+
+    env = os.environ.get("HULLSPLAT_REAL_DATA")
+    base = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared/data/real"
+    root = base / "chromeball" / "psbox"
+    if not root.is_dir():
+        bench.echo(f"lighting/psbox: skipped ({root} not found)")
+        return
+    caps = psbox_captures(root)
+    total = sum(len(c["images"]) for c in caps)
+    for given, suffix in ((False, ""), (True, "_given_circle")):
+        every = []
+        for cap in caps:
+            errors, circles = psbox_direction_errors(cap, given)
+            every += errors
+            found = sum(c is not None for c in circles)
+            bench.echo(
+                f"  psbox {cap['name']}{suffix}: found {found}/{len(circles)}, direction error "
+                f"mean {np.mean(errors):.2f} max {np.max(errors):.2f} deg; per image: "
+                + " ".join(f"{e:.2f}" for e in errors)
+            )
+            if not given:
+                t = cap["circle"]
+                off = [np.hypot(c.cx - t.cx, c.cy - t.cy) for c in circles if c is not None]
+                bench.echo(
+                    f"  psbox {cap['name']}: circle found vs circle_data: centre off by "
+                    f"median {np.median(off):.1f} max {np.max(off):.1f} px"
+                )
+        if not given:
+            bench.metric("lighting/psbox_found", len(every), f"of {total} images")
+        bench.metric(f"lighting/psbox_direction_err_mean_deg{suffix}", np.mean(every), "deg")
+        bench.metric(f"lighting/psbox_direction_err_max_deg{suffix}", np.max(every), "deg")
+
+
+def _fast_sampler(material_shininess: float):
+    """The fast preset's sampler: (method, SamplerConfig), its glossy term (if it has one)
+    made for ``material_shininess``."""
+    from dataclasses import replace
+
+    from tools.modes import preset
+
+    fast = preset("fast")
+    cfg = fast.sampler_cfg
+    if cfg.glossy_shininess is not None:
+        cfg = replace(cfg, glossy_shininess=float(material_shininess))
+    return fast.sampler, cfg
+
+
+def _family_maps(quick: bool, probes: dict) -> dict:
+    """name -> (EnvironmentMap, source directions or None): the hard family and the probes."""
+    from datasets_synth.environment import hard_family
+
+    out = {
+        f"{h.kind}{h.seed:02d}": (h.env, h.source_directions)
+        for h in hard_family(FAMILY_QUICK if quick else FAMILY_SIZE)
+    }
+    for name, env in probes.items():
+        out[name] = (env, None)
+    return out
+
+
+def _worst_table(bench, title: str, values: dict, names, labels, *, higher_better: bool, fmt):
+    """Print one row per sampler label: worst, median and the worst map's name."""
+    bench.echo(title)
+    worst = {}
+    for label in labels:
+        vals = {n: values[n, label] for n in names}
+        w = (min if higher_better else max)(vals, key=vals.get)
+        worst[label] = vals[w]
+        bench.echo(
+            f"  {label:20s} worst {fmt(vals[w])} ({w:10s})  median {fmt(np.median(list(vals.values())))}"
+        )
+    return worst
+
+
+#: A source the ball shows within this many pixels of its outline is counted as hidden by
+#: ``..._via_ball_worst_seen`` (there one pixel spans 4 degrees or more of directions).
+RIM_PX = 2.0
+
+
+def _ball_hides(geom, unwrap, directions) -> bool:
+    """Whether the ball hides any of ``directions`` (S, 3): in the masks of ``unwrap``, or
+    reflected within :data:`RIM_PX` of the ball's image outline (or not at all)."""
+    from lighting.mirrorball import reflection_points
+
+    d = np.asarray(directions, np.float64).reshape(-1, 3)
+    to_cam = geom.to_camera()
+    if np.any(d @ -to_cam > np.cos(np.radians(unwrap.blind_deg))):
+        return True
+    if np.any(d @ to_cam > np.cos(np.radians(unwrap.occluder_deg))):
+        return True
+    pix, _, visible = reflection_points(geom, d)
+    c = geom.image_circle()
+    rim = c.radius - np.hypot(pix[:, 0] - c.cx, pix[:, 1] - c.cy)
+    return bool(np.any(~visible | (rim < RIM_PX)))
+
+
+def _family(bench, quick: bool, probes: dict) -> None:
+    """Every sampler on the hard family and the shared probes, the worst of them reported
+    (see the module doc: ``..._worst_family``, ``..._fast_worst``, ``..._via_ball_worst``)."""
+    from datasets_synth.environment import ball_geometry, render_probe
+    from datasets_synth.recipe import ProbeSpec
+    from lighting.lights import Material
+    from lighting.mirrorball import BallGeometry
+    from lighting.sampling import (
+        METHODS,
+        BallLightSampler,
+        SamplerConfig,
+        brute_force_lights,
+        exact_irradiance,
+        fibonacci_sphere,
+        light_irradiance,
+        relative_rms,
+        sample_lights,
+    )
+    from lighting.temporal import relit_sphere
+
+    maps = _family_maps(quick, probes)
+    names = list(maps)
+    normals = fibonacci_sphere(2000)
+    mat = Material(ambient=0.0, diffuse=0.7, specular=0.3, shininess=32)
+    size = 64 if quick else 128
+    glossy = SamplerConfig(glossy_shininess=mat.shininess)
+    irr_variants = {m: (m, SamplerConfig()) for m in METHODS}
+    irr_variants["median_cut_fm"] = ("median_cut", SamplerConfig(first_moment=True))
+    relit_variants = dict(irr_variants)
+    relit_variants["hybrid_glossy"] = ("hybrid", glossy)
+    relit_variants["hybrid_fast_glossy"] = ("hybrid_fast", glossy)
+    fast_method, fast_cfg = _fast_sampler(mat.shininess)
+    relit_variants["fast_preset"] = (fast_method, fast_cfg)
+    spec = ProbeSpec()  # the synthetic capture's probe: 640x480, 16 deg, 1 m from a 0.1 m ball
+    cam = ball_geometry(spec).camera
+    geom = BallGeometry(cam, np.asarray(spec.center, np.float64), spec.radius_m)
+    via = {
+        "fast_preset": BallLightSampler(geom, 64, fast_method, fast_cfg),
+        "ll": BallLightSampler(geom, 64, "ll"),
+        "ca": BallLightSampler(geom, 64, "ca"),
+        "hybrid_fast_glossy": BallLightSampler(geom, 64, "hybrid_fast", glossy),
+    }
+    unwrap = via["fast_preset"].unwrap_cfg
+    irr, psnr, psnr_ball, hidden = {}, {}, {}, set()
+    for name, (env, sources) in maps.items():
+        exact = exact_irradiance(env, normals)
+        for label, (method, cfg) in irr_variants.items():
+            ls = sample_lights(env, 16, method, cfg)
+            irr[name, label] = relative_rms(light_irradiance(ls, normals), exact)
+        ref = relit_sphere(brute_force_lights(env), mat, size=size)  # every texel a light
+        peak2 = float(ref.max()) ** 2
+
+        def db(ls, ref=ref, peak2=peak2):
+            return 10 * np.log10(peak2 / np.mean((relit_sphere(ls, mat, size=size) - ref) ** 2))
+
+        for label, (method, cfg) in relit_variants.items():
+            psnr[name, label] = db(sample_lights(env, 64, method, cfg))
+        frame, _ = render_probe(env, spec)
+        for label, sampler in via.items():
+            psnr_ball[name, label] = db(sampler(frame, name=name))
+        frame, _ = render_probe(env, spec, supersample=4)
+        for label in ("fast_preset", "hybrid_fast_glossy"):
+            psnr_ball[name, f"{label}_area"] = db(via[label](frame, name=name))
+        if sources is not None and _ball_hides(geom, unwrap, sources):
+            hidden.add(name)
+    n_family = len(names) - len(probes)
+    bench.echo(
+        f"hard environments: {n_family} of datasets_synth.environment.hard_environment "
+        f"(seeds 0-{n_family - 1}) and {len(probes)} shared probes ({', '.join(probes) or 'none'})"
+    )
+    worst = _worst_table(
+        bench,
+        "irradiance relative RMS at 16 lights (%), worst map of the family and probes",
+        irr,
+        names,
+        irr_variants,
+        higher_better=False,
+        fmt=lambda v: f"{100 * v:6.2f}",
+    )
+    for label, v in worst.items():
+        bench.metric(f"lighting/irradiance_rel_rms_16_worst_family/{label}", v)
+    best = min(worst, key=worst.get)
+    bench.metric("lighting/irradiance_rel_rms_16_worst_family", worst[best])
+    bench.echo(f"  best at 16 lights: {best} (worst map {100 * worst[best]:.2f}%)")
+    worst = _worst_table(
+        bench,
+        f"relit sphere PSNR at 64 lights (dB; diffuse 0.7 + Phong 0.3, n = 32, {size}x{size}, "
+        "against every texel as a light), worst map",
+        psnr,
+        names,
+        relit_variants,
+        higher_better=True,
+        fmt=lambda v: f"{v:6.2f}",
+    )
+    for label, v in worst.items():
+        bench.metric(f"lighting/relit_psnr_64_worst_family/{label}", v, "dB")
+    bench.metric("lighting/relit_psnr_64_fast_worst", worst["fast_preset"], "dB")
+    bench.echo(f"  the fast preset's sampler: {fast_method} {fast_cfg}")
+    seen = [n for n in names if n not in hidden]
+    labels = [*via, "fast_preset_area", "hybrid_fast_glossy_area"]
+    worst = _worst_table(
+        bench,
+        f"the same through a 640x480 HDR mirror-ball frame (ProbeSpec(); masked: "
+        f"{unwrap.blind_deg:.1f} deg behind the ball, {unwrap.occluder_deg:.1f} deg about the "
+        "camera; _area: pixels integrating their area, 4x4 points), worst map",
+        psnr_ball,
+        names,
+        labels,
+        higher_better=True,
+        fmt=lambda v: f"{v:6.2f}",
+    )
+    for label, v in worst.items():
+        bench.metric(f"lighting/relit_psnr_64_via_ball_worst/{label}", v, "dB")
+    bench.metric("lighting/relit_psnr_64_via_ball_worst", worst["fast_preset"], "dB")
+    worst = _worst_table(
+        bench,
+        f"  ... over the {len(seen)} maps none of whose small sources the ball hides (masked, "
+        f"or in the outermost {RIM_PX:g} px of its image; {', '.join(sorted(hidden)) or 'none'})",
+        psnr_ball,
+        seen,
+        labels,
+        higher_better=True,
+        fmt=lambda v: f"{v:6.2f}",
+    )
+    bench.metric("lighting/relit_psnr_64_via_ball_worst_seen", worst["fast_preset"], "dB")
+    # hybrid_fast needs no temporal state: its lights follow the map frame to frame
+    env = (probes.get("grace") or maps[names[0]][0]).downsampled(64)
+    envs = [env.rotated_y(np.radians(0.5 * t)) for t in range(8 if quick else 30)]
+    from lighting.temporal import flicker_ratio
+
+    diffuse = Material(diffuse=0.7, specular=0.0)
+    ref = [relit_sphere(brute_force_lights(e, 32), diffuse) for e in envs]
+    per = [relit_sphere(sample_lights(e, 16, "hybrid_fast"), diffuse) for e in envs]
+    bench.metric("lighting/flicker/hybrid_fast/per_frame", flicker_ratio(per, ref))
+
+
 def run(bench, quick: bool) -> None:
     _bench_shade(bench, quick)
     probes = _probes()
     env = probes.get("uffizi") or _synthetic_env()
     _bench_ball(bench, quick, env)
+    _psbox(bench, quick)
     _bench_shadows(bench, quick)
     if not probes:
         bench.echo("lighting accuracy on real probes: skipped (../shared/data/real not found)")
     else:
         _accuracy(bench, quick, probes)
+    _family(bench, quick, probes)
     _flicker(bench, quick, probes.get("grace") or _synthetic_env())

@@ -159,12 +159,13 @@ def _probe_source(args, follow_root: Path | None = None):
     camera = None
     if args.probe_camera:
         camera = _read_camera(args.probe_camera, "--probe-camera", "probe")
+    circle = _probe_circle(getattr(args, "probe_circle", None))
     if args.probe:
-        return open_probe(args.probe, camera, format=fmt, rotation_deg=rotation)
+        return open_probe(args.probe, camera, format=fmt, rotation_deg=rotation, circle=circle)
     if follow_root is None:
-        if camera is None and not rotation:
+        if camera is None and not rotation and circle is None:
             return None
-        return open_probe(args.dataset, camera, rotation_deg=rotation)
+        return open_probe(args.dataset, camera, rotation_deg=rotation, circle=circle)
     if camera is None and (follow_root / MANIFEST).is_file():
         probe = Dataset(follow_root).probe
         camera = None if probe is None else probe.camera
@@ -173,8 +174,25 @@ def _probe_source(args, follow_root: Path | None = None):
             f"--probe-camera: {follow_root} has no {MANIFEST} yet to take the probe camera "
             "from; give its JSON file (K, R, t, width, height)"
         )
-    source = ProbeSource(camera, pattern=str(follow_root / "probe" / "{:06d}.exr"))
+    source = ProbeSource(camera, pattern=str(follow_root / "probe" / "{:06d}.exr"), circle=circle)
     return source.with_rotation(rotation)
+
+
+def _probe_circle(text):
+    """``--probe-circle X,Y,R`` as a BallCircle (None without it); ValueError naming the
+    option for anything but three finite numbers with a positive radius."""
+    if text is None:
+        return None
+    from lighting.mirrorball import check_circle
+
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise ValueError(f"--probe-circle: expected X,Y,R (three numbers, pixels), got {text!r}")
+    return check_circle(values, name="--probe-circle")
 
 
 def _virtual_camera(args, follow_root: Path | None = None):
@@ -232,9 +250,12 @@ def _workers(args) -> int:
 
 
 def _cmd_run(args) -> int:
+    from .outputs import check_run_output
     from .relight import follow_dataset, run_dataset
 
     workers = _workers(args)
+    # not /, the home folder, the data set or around it; files no run wrote: --overwrite
+    check_run_output(args.out, [args.dataset], overwrite=args.overwrite)
     common = dict(
         schedule=args.mode_schedule or args.mode,
         settings=args.set,
@@ -273,14 +294,9 @@ def _cmd_run(args) -> int:
             probe=_probe_source(args),
             virtual=virtual,
             workers=workers,
+            save_view=virtual is not None,  # among the outputs, committed with them
             **common,
         )
-        if virtual is not None:
-            from hull.dataset import atomic_write_bytes, dumps_json
-
-            atomic_write_bytes(
-                Path(args.out) / "virtual_camera.json", dumps_json(virtual.to_dict()).encode()
-            )
     _print_summary(summary)
     return 0
 
@@ -331,7 +347,11 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="generate a synthetic data set from a recipe")
     g.add_argument("recipe", help="a shipped recipe name (tiny, demo, bench) or a .toml/.json file")
     g.add_argument("--out", help="output folder (default out/datasets/NAME)")
-    g.add_argument("--overwrite", action="store_true", help="replace a data set already in --out")
+    g.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a data set already in --out (it stays valid until the new one is complete)",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate)
 
@@ -345,12 +365,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Make a hullsplat data set (metres, +Y up, undistorted) from a real "
         "capture. Layouts of each format: README, 'Relight your own capture'.",
     )
-    i.add_argument("src", help="source folder or calibration file")
+    i.add_argument("src", help="source folder, calibration file or transforms.json")
     i.add_argument(
         "--format",
         required=True,
-        help="d3dgs (train_meta.json, ims/, seg/) | opencv (FileStorage calibration) | "
-        "tum | middlebury | pmatrix",
+        help="d3dgs (train_meta.json, ims/, seg/) | opencv (FileStorage calibration; "
+        "images, per-camera videos or frames/<frame>/ folders) | tum | middlebury | pmatrix | "
+        "colmap (cameras.txt, images.txt, images/, masks/) | nerfstudio (transforms.json "
+        "with mask_path)",
     )
     i.add_argument("--out", required=True)
     i.add_argument(
@@ -375,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FOLDER",
         help="background plates, NAME.* per camera (an image, or a video whose median is the "
         "plate): silhouettes by background subtraction (per-camera folders' background.* "
-        "are found without it)",
+        "and opencv's backgrounds/NAME.* are found without it)",
     )
     i.add_argument(
         "--strict",
@@ -441,6 +463,12 @@ def build_parser() -> argparse.ArgumentParser:
         "above (+X toward -Z); environment maps and mirror balls alike",
     )
     r.add_argument(
+        "--probe-circle",
+        metavar="X,Y,R",
+        help="the mirror ball's circle in the probe frames, pixels (centre x, y from the "
+        "top-left pixel's centre; radius): used as it is on every frame, no search",
+    )
+    r.add_argument(
         "--virtual-camera",
         metavar="FILE",
         help="the view to render: a JSON camera (K, R, t, width, height; or a dataset.json: its "
@@ -466,6 +494,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --follow: stop when no new frame has come for this long (default 10)",
     )
     _add_workers(r, follow=True)
+    r.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a folder that holds files no hullsplat run wrote: the run's own "
+        "outputs (relit.mp4, report.html, timings.json, frames/, virtual_camera.json, "
+        "run.json) replace files of those names, the others are kept",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
 

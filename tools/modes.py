@@ -116,10 +116,16 @@ def preset(name: str) -> PipelineConfig:
         # traced ones agree (HullConfig.ray_step): the view's hull 30 % cheaper for the
         # same PSNR on the demo (28.80 against 28.78 dB). With a quarter of the rays,
         # half the epipolar bins pay better (one thread: 29.4 -> 27.5 ms a view).
+        # Lights: the hybrid on the ball's pixels (point lights where the light is
+        # concentrated, SH and a glossy residual for the rest): 47 dB on the worst of 64
+        # hard environments relit at 64 lights, where the paper's LL (--set sampler=ll)
+        # gives 19.6; 0.5 ms from a 640x480 ball frame to the lights on one core.
         return PipelineConfig(
             name="fast",
             hull=HullConfig(ray_step=2, bins_per_edge=0.5),
             texture=TextureConfig(visibility="points", visibility_scale=0.25),
+            sampler="hybrid_fast",
+            sampler_cfg=SamplerConfig(glossy_shininess=24.0),
         )
     if name == "quality":
         return PipelineConfig(

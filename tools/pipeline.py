@@ -17,6 +17,7 @@ This module wires stages together and times them; the numerical work is in ``hul
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -223,6 +224,104 @@ class LatLongProbe:
 LATLONG_PROBE = LatLongProbe()
 
 
+@dataclass(frozen=True)
+class _FrameNames:
+    """What errors call a ball probe's frames: its files (``paths`` or ``pattern``) or a
+    video's frames (picklable, unlike a bound method of an open video)."""
+
+    paths: tuple = ()
+    pattern: str | None = None
+    video: str | None = None
+
+    def __call__(self, index: int) -> str:
+        if self.video is not None:
+            return f"{self.video}: frame {index}"
+        if self.pattern is not None:
+            return self.pattern.format(index)
+        if self.paths:
+            return str(self.paths[min(int(index), len(self.paths) - 1)])
+        return f"probe frame {index}"
+
+
+class BallProbeCamera:
+    """The camera of a mirror-ball probe, with what the run knows of its ball.
+
+    Camera-like: ``K``, ``R``, ``t``, ``width``, ``height`` are ``camera``'s. The probe
+    sources (:class:`ProbeSource`, :class:`VideoProbeSource`) hand it to :class:`Pipeline`
+    as their ``camera``; the pipeline takes the user's circle from it, names the frames'
+    files in its errors, and records the circle and lights of every frame in it (for
+    ``timings.json`` and the report: :func:`ball_record`).
+
+    Parameters
+    ----------
+    camera : camera-like
+    circle : BallCircle, optional
+        The user's circle (``--probe-circle``): used as it is on every frame, no search.
+    names : callable, optional
+        Frame index -> what errors call that frame (its file).
+
+    Attributes
+    ----------
+    circles : dict[int, dict]
+        Per frame: the circle used (:meth:`lighting.mirrorball.BallCircle.to_dict`).
+    lights : dict[int, LightSet]
+        The lights of the last ``keep_lights`` frames recorded.
+    """
+
+    keep_lights = 256
+
+    def __init__(self, camera, circle=None, names=None):
+        self.camera = camera
+        self.circle = circle
+        self.names = names or _FrameNames()
+        self.circles: dict[int, dict] = {}
+        self.lights: dict = {}
+
+    K = property(lambda self: self.camera.K)
+    R = property(lambda self: self.camera.R)
+    t = property(lambda self: self.camera.t)
+    width = property(lambda self: self.camera.width)
+    height = property(lambda self: self.camera.height)
+
+    def __repr__(self) -> str:
+        return f"BallProbeCamera({self.camera!r}, circle={self.circle!r})"
+
+    def frame_name(self, index: int) -> str:
+        return self.names(index)
+
+    def record(self, index: int, circle, given: bool, lights) -> None:
+        """Keep frame ``index``'s circle (and its lights, for a while)."""
+        self.circles[int(index)] = circle.to_dict(given)
+        self.lights[int(index)] = lights
+        while len(self.lights) > self.keep_lights:
+            self.lights.pop(next(iter(self.lights)))
+
+
+def ball_camera(camera, circle=None, names=None):
+    """``camera`` as a :class:`BallProbeCamera` with ``circle`` and ``names`` (its own
+    camera taken out of an older one); None and :data:`LATLONG_PROBE` as they are."""
+    if camera is None or isinstance(camera, LatLongProbe):
+        return camera
+    if isinstance(camera, BallProbeCamera):
+        camera = camera.camera
+    return BallProbeCamera(camera, circle, names)
+
+
+def ball_record(probe, index: int) -> dict | None:
+    """What lit frame ``index`` of a run from a mirror-ball ``probe``: ``circle`` (the circle
+    used, :meth:`lighting.mirrorball.BallCircle.to_dict`), and where the lights were kept
+    ``lights`` (the frame's LightSet) and ``camera``; None for environment maps or a frame
+    not (yet) sampled."""
+    cam = getattr(probe, "camera", None)
+    if not isinstance(cam, BallProbeCamera) or int(index) not in cam.circles:
+        return None
+    return {
+        "circle": cam.circles[int(index)],
+        "lights": cam.lights.get(int(index)),
+        "camera": cam.camera,
+    }
+
+
 class _MapLights:
     """Lat-long maps in, light sets out, for one (k, method, cfg): through a
     :class:`~lighting.temporal.TemporalSampler` (steady lights over a changing map), and
@@ -289,17 +388,32 @@ class Pipeline:
                 f"probe: frame {index} has no probe frame; shading={cfg.shading!r} needs one "
                 "(or shading='unlit')"
             )
-        key = (cfg.lights, cfg.sampler, cfg.sampler_cfg)
+        scfg = cfg.sampler_cfg
+        if scfg.glossy_shininess is not None and scfg.glossy_shininess != cfg.material.shininess:
+            # the glossy residual is prefiltered for the material being shaded
+            scfg = dataclasses.replace(scfg, glossy_shininess=float(cfg.material.shininess))
+        key = (cfg.lights, cfg.sampler, scfg)
         source = self._light_sources.get(key)
         if source is None:
             if isinstance(self.probe_camera, LatLongProbe):
-                source = _MapLights(cfg.lights, cfg.sampler, cfg.sampler_cfg)
+                source = _MapLights(cfg.lights, cfg.sampler, scfg)
             else:
                 source = BallVideoLights(
-                    self.probe_camera, cfg.lights, cfg.sampler, cfg.sampler_cfg
+                    self.probe_camera,
+                    cfg.lights,
+                    cfg.sampler,
+                    scfg,
+                    initial=getattr(self.probe_camera, "circle", None),
+                    initial_name="--probe-circle",
                 )
             self._light_sources[key] = source
-        return source(probe, name=f"probe frame {index}")
+        cam = self.probe_camera
+        if not isinstance(cam, BallProbeCamera):
+            return source(probe, name=f"probe frame {index}")
+        lights = source(probe, name=cam.frame_name(index))
+        if source.last_circle is not None:
+            cam.record(index, source.last_circle, source.circle_given, lights)
+        return lights
 
     def process(
         self,
@@ -440,6 +554,10 @@ class ProbeSource:
     rotation_deg : float
         How far the environment has been turned about +Y (:meth:`with_rotation`), for the
         record; the turn itself is in ``camera``.
+    circle : BallCircle, optional
+        The ball's circle in the frames, given by the user (``--probe-circle``): used as it
+        is on every frame, no search. ``camera`` becomes a :class:`BallProbeCamera` that
+        carries it (and names the frames' files in errors).
 
     A video file of the ball is read by :class:`VideoProbeSource` (same interface);
     lat-long / angular environment files by :class:`EnvProbeSource`; :func:`open_probe`
@@ -450,6 +568,12 @@ class ProbeSource:
     paths: list = field(default_factory=list)
     pattern: str | None = None
     rotation_deg: float = 0.0
+    circle: object = None
+
+    def __post_init__(self):
+        names = _FrameNames(tuple(str(p) for p in self.paths), self.pattern)
+        object.__setattr__(self, "camera", ball_camera(self.camera, self.circle, names))
+        object.__setattr__(self, "_warned", [])
 
     @property
     def num_frames(self) -> int | None:
@@ -477,16 +601,16 @@ class ProbeSource:
         }
 
     @classmethod
-    def from_dataset(cls, dataset: Dataset) -> ProbeSource:
+    def from_dataset(cls, dataset: Dataset, circle=None) -> ProbeSource:
         if dataset.probe is None:
             raise ValueError(
                 f"{dataset.root}: the data set has no mirror-ball probe; give one with --probe"
             )
         paths = [dataset.root / probe_path(f) for f in range(dataset.num_frames)]
-        return cls(dataset.probe.camera, paths)
+        return cls(dataset.probe.camera, paths, circle=circle)
 
     @classmethod
-    def from_folder(cls, folder: str | Path, camera) -> ProbeSource:
+    def from_folder(cls, folder: str | Path, camera, circle=None) -> ProbeSource:
         folder = Path(folder)
         exts = _BALL_SUFFIXES
         paths = sorted(
@@ -495,8 +619,10 @@ class ProbeSource:
             if p.suffix.lower() in exts and not p.name.endswith("_preview.png")
         )
         if not paths:
-            raise ValueError(f"{folder}: no probe images (.exr, .hdr, .png, .jpg) found")
-        return cls(camera, paths)
+            raise ValueError(
+                f"{folder}: no probe images ({', '.join(sorted(_BALL_SUFFIXES))}) found"
+            )
+        return cls(camera, paths, circle=circle)
 
     def path(self, index: int) -> Path:
         """The file of probe frame ``index``."""
@@ -505,24 +631,39 @@ class ProbeSource:
         return Path(self.paths[min(index, len(self.paths) - 1)])
 
     def frame(self, index: int) -> np.ndarray:
-        """(h, w, 3) float32 linear RGB of probe frame ``index``."""
-        from lighting.hdr_io import read_hdr
-        from lighting.mirrorball import frame_to_linear
+        """(h, w, 3) float32 linear RGB of probe frame ``index``: HDR files as they are,
+        8- and 16-bit images (PNG, JPEG, TGA, TIFF ...) decoded from sRGB, with one
+        :class:`ProbeWarning` that their highlights are clipped
+        (:func:`lighting.envmap.read_map_image`)."""
+        from lighting.envmap import check_radiance, read_map_image
 
         path = self.path(index)
-        if path.suffix.lower() in (".exr", ".hdr"):
-            return read_hdr(path)
-        import cv2
-
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"{path}: not a readable image")
-        linear, _ = frame_to_linear(np.ascontiguousarray(bgr[..., ::-1]), name=str(path))
-        return linear
+        image, clipped = read_map_image(path)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"{path}: expected an RGB image, got shape {image.shape}")
+        if clipped and not self._warned:
+            self._warned.append(path)
+            _warn(
+                f"{path}: an 8-bit image, not HDR: decoded from sRGB to linear, but its "
+                "highlights are clipped (the ball's reflections of the sun and lamps are "
+                "dimmer than they were); .hdr or .exr frames hold the true light"
+            )
+        return check_radiance(image, str(path))
 
 
 _IMAGE_SUFFIXES = {".exr", ".hdr", ".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp"}
-_BALL_SUFFIXES = {".exr", ".hdr", ".png", ".jpg", ".jpeg"}
+_BALL_SUFFIXES = {
+    ".exr",
+    ".hdr",
+    ".png",
+    ".jpg",
+    ".jpeg",
+    ".tga",
+    ".tif",
+    ".tiff",
+    ".bmp",
+    ".webp",
+}
 _HDR_SUFFIXES = {".exr", ".hdr"}
 
 
@@ -615,11 +756,13 @@ class VideoProbeSource:
     rotation_deg : float
         Turn the environment about +Y by this much (counter-clockwise seen from above):
         the camera is turned with it (:func:`turned_camera`).
+    circle : BallCircle, optional
+        The ball's circle in the frames (``--probe-circle``): used as it is, no search.
 
     Attributes
     ----------
-    camera : camera-like
-        The probe camera, turned by ``rotation_deg``.
+    camera : BallProbeCamera
+        The probe camera, turned by ``rotation_deg``, with ``circle``.
     rotation_deg : float
     video : Path
     num_frames : int or None
@@ -628,10 +771,13 @@ class VideoProbeSource:
         How many times the file has been opened (1 for any run that only moves forward).
     """
 
-    def __init__(self, video: str | Path, camera, rotation_deg: float = 0.0):
+    def __init__(self, video: str | Path, camera, rotation_deg: float = 0.0, circle=None):
         self.video = Path(video)
         self.rotation_deg = check_degrees(rotation_deg)
-        self.camera = turned_camera(camera, self.rotation_deg)
+        self.circle = circle
+        self.camera = ball_camera(
+            turned_camera(camera, self.rotation_deg), circle, _FrameNames(video=str(self.video))
+        )
         if not self.video.is_file():
             raise ValueError(f"{self.video}: probe video not found")
         self._container = None
@@ -996,7 +1142,12 @@ def describe_probe(probe) -> dict:
 
 
 def open_probe(
-    path: str | Path, camera=None, *, format: str | None = None, rotation_deg: float = 0.0
+    path: str | Path,
+    camera=None,
+    *,
+    format: str | None = None,
+    rotation_deg: float = 0.0,
+    circle=None,
 ) -> ProbeSource | VideoProbeSource | EnvProbeSource:
     """The light at ``path``: a mirror-ball video (a data set, a folder of frames, a video
     file) or environment maps (a file, or a folder of one per frame).
@@ -1018,6 +1169,9 @@ def open_probe(
         Turn the environment about +Y by this many degrees, counter-clockwise seen from
         above: environment maps are turned (:meth:`~lighting.envmap.EnvironmentMap.turned_y`),
         a mirror ball's camera with them (:func:`turned_camera`).
+    circle : BallCircle or (x, y, radius), optional
+        Mirror balls only: the ball's circle in the frames, in pixels (``--probe-circle``),
+        used as it is on every frame (no search); its radius must be positive.
     """
     from hull.dataset import MANIFEST
 
@@ -1026,15 +1180,26 @@ def open_probe(
     if format is not None and format not in ("latlong", "angular"):
         raise ValueError(f"--probe-format: expected latlong or angular, got {format!r}")
 
+    if circle is not None:
+        from lighting.mirrorball import check_circle
+
+        circle = check_circle(circle, name="--probe-circle")
+
     def ball(what: str):
         if format is not None:
             raise ValueError(
                 f"--probe-format: only for environment map files or folders, got {what} ({path})"
             )
 
+    def no_circle():
+        if circle is not None:
+            raise ValueError(
+                f"--probe-circle: only for mirror-ball frames, got environment maps ({path})"
+            )
+
     if (path / MANIFEST).is_file():
         ball("a data set of mirror-ball frames")
-        source = ProbeSource.from_dataset(Dataset(path))
+        source = ProbeSource.from_dataset(Dataset(path), circle)
         source = source if camera is None else replace(source, camera=camera)
         return source.with_rotation(rotation_deg)
     if not path.exists():
@@ -1048,9 +1213,11 @@ def open_probe(
                 f"with a probe camera, got an image ({path}): an environment map needs no "
                 "camera, mirror-ball frames go in a folder"
             )
+        no_circle()
         return EnvProbeSource.from_file(path, format, rotation_deg)
     if path.is_dir() and camera is None:
         if format is not None or any(p.suffix.lower() in _HDR_SUFFIXES for p in path.iterdir()):
+            no_circle()
             return EnvProbeSource.from_folder(path, format, rotation_deg)
     kind = "folder of probe frames" if path.is_dir() else "probe video"
     ball(f"a {kind}")
@@ -1060,8 +1227,8 @@ def open_probe(
             "(a JSON file with K, R, t, width, height)"
         )
     if path.is_dir():
-        return ProbeSource.from_folder(path, camera).with_rotation(rotation_deg)
-    return VideoProbeSource(path, camera, rotation_deg)
+        return ProbeSource.from_folder(path, camera, circle).with_rotation(rotation_deg)
+    return VideoProbeSource(path, camera, rotation_deg, circle)
 
 
 def follow_frames(

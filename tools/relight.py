@@ -25,6 +25,7 @@ from .pipeline import (
     Pipeline,
     ProbeSource,
     VideoProbeSource,
+    ball_record,
     dataset_frames,
     describe_probe,
 )
@@ -166,15 +167,22 @@ def run_dataset(
     progress: bool = True,
     virtual: Camera | None = None,
     workers: int = 1,
+    save_view: bool = False,
 ) -> RunSummary:
     """Relight every frame of a data set and write ``relit.mp4``, ``report.html``, ``timings.json``.
+
+    The outputs are written into a staging folder beside ``out`` and put in place together
+    at the end (:class:`tools.outputs.RunOutput`: a lock beside ``out`` while running,
+    ``run.json`` listing the files written): a run that fails, is killed or fills the disk
+    leaves ``out`` as it was, whole.
 
     Parameters
     ----------
     dataset_root : path
         A finished data set with a virtual camera.
     out : path
-        Output folder (created).
+        Output folder (made, or replaced as a whole at the end; files in it that no run
+        wrote are carried over). Not the data set nor a folder inside it.
     schedule : ModeSchedule or str
         A mode name or a schedule (``"0:fast,24:quality"``).
     settings : list of "KEY=VALUE"
@@ -203,6 +211,8 @@ def run_dataset(
         1: relight in this process. 2 or more: on a :class:`~tools.framepool.FramePool` of
         that many processes (no more than there are frames), the lights sampled here in
         frame order; the outputs are the same, bit for bit, but for the times.
+    save_view : bool
+        Also write the view rendered as ``virtual_camera.json`` (``Camera.to_dict``).
     """
     workers = check_workers(workers)
     if isinstance(schedule, str):
@@ -233,7 +243,13 @@ def run_dataset(
             return reference_relit(ds, index, material)
 
     workers = min(workers, n)
+    from .outputs import RunOutput
+
     with contextlib.ExitStack() as stack:
+        # first in, last out: the workers have stopped before a failed run's files go
+        output = stack.enter_context(RunOutput(out, inputs=[ds.root]))
+        if save_view:
+            _write_view(output, view)
         worker_rss = None
         if workers == 1:
             relit = _relit_here(dataset_frames(ds, probe, range(n)), view, probe, schedule, configs)
@@ -253,9 +269,9 @@ def run_dataset(
                 pool, n, ds.num_cameras, schedule, configs, reference=reference is not None
             )
             worker_rss = pool.peak_rss_mb
-        return _relight(
+        summary = _relight(
             relit,
-            out,
+            output,
             name=ds.root.name,
             virtual=view,
             total=n,
@@ -269,7 +285,17 @@ def run_dataset(
             workers=workers,
             worker_rss=worker_rss,
             probe_info=lambda: describe_probe(probe),
+            ball=lambda i: ball_record(probe, i),
         )
+        output.commit({"dataset": str(ds.root), "frames": summary.frames, "exr": bool(exr)})
+        return summary
+
+
+def _write_view(output, view: Camera) -> None:
+    """``virtual_camera.json``: the view rendered, among the run's outputs."""
+    output_path = output.path("virtual_camera.json")
+    with output.writing("virtual_camera.json"):
+        atomic_write_bytes(output_path, dumps_json(view.to_dict()).encode())
 
 
 def _is_env_probe(probe) -> bool:
@@ -314,7 +340,7 @@ def follow_dataset(
     root : path
         The folder being filled (it must exist; ``transforms.json``, the rig, comes first).
     out : path
-        Output folder (created when the first frame is relit).
+        Output folder, staged and put in place at the end as :func:`run_dataset`'s.
     virtual : Camera
         The view to render (a growing folder has no manifest to take it from).
     probe : ProbeSource, VideoProbeSource or EnvProbeSource
@@ -370,25 +396,31 @@ def follow_dataset(
 
         return EnvironmentMap(read_exr(path))
 
-    return _relight(
-        _relit_here(stream, virtual, probe, schedule, configs),
-        out,
-        name=root.name,
-        virtual=virtual,
-        schedule=schedule,
-        configs=configs,
-        total=None if frames is None else int(frames),
-        exr=exr,
-        fps=fps or 24,
-        progress=progress,
-        reference=None,
-        env=(lambda: _probe_env(probe)) if env_probe else env,
-        probe_info=lambda: describe_probe(probe),
-        nothing_came=(
-            f"{root}: no complete frame came within {idle_timeout_s} s (expected "
-            f"{root / image_path(0, 0)} ..., the masks and probe frame 0 at {probe.path(0)})"
-        ),
-    )
+    from .outputs import RunOutput
+
+    with RunOutput(out, inputs=[root]) as output:
+        summary = _relight(
+            _relit_here(stream, virtual, probe, schedule, configs),
+            output,
+            name=root.name,
+            virtual=virtual,
+            schedule=schedule,
+            configs=configs,
+            total=None if frames is None else int(frames),
+            exr=exr,
+            fps=fps or 24,
+            progress=progress,
+            reference=None,
+            env=(lambda: _probe_env(probe)) if env_probe else env,
+            probe_info=lambda: describe_probe(probe),
+            ball=lambda i: ball_record(probe, i),
+            nothing_came=(
+                f"{root}: no complete frame came within {idle_timeout_s} s (expected "
+                f"{root / image_path(0, 0)} ..., the masks and probe frame 0 at {probe.path(0)})"
+            ),
+        )
+        output.commit({"dataset": str(root), "frames": summary.frames, "exr": bool(exr)})
+    return summary
 
 
 def _configs(schedule: ModeSchedule, settings, settings_file) -> dict[str, PipelineConfig]:
@@ -444,6 +476,7 @@ class _Samples:
 
 def _sample_images(raw: dict) -> dict:
     reference = raw["reference"]
+    ball = raw.get("ball")
     return {
         "frame": raw["frame"],
         "capture": raw["capture"],
@@ -452,7 +485,56 @@ def _sample_images(raw: dict) -> dict:
         "relit": raw["relit"],
         "reference": None if reference is None else linear_to_srgb8(reference * raw["exposure"]),
         "error": None if reference is None else _error_image(raw["image"], reference),
+        "probe": None if ball is None else _ball_overlay(raw["probe8"], ball),
+        "ball": ball,
     }
+
+
+def _ball_overlay(probe8: np.ndarray, ball: dict, size: int = 512) -> np.ndarray:
+    """The probe frame (8-bit, at most ``size`` pixels across) with the ball's circle drawn
+    (green: found, yellow: given) and the lights sampled on it: a red dot where each light's
+    direction reflects on the ball, its area as the light's share of the power (the
+    brightest ringed in white)."""
+    import cv2
+
+    from lighting.mirrorball import BallCircle, ball_from_circle, reflection_points
+
+    h, w = probe8.shape[:2]
+    k = min(1.0, size / max(h, w))
+    img = (
+        probe8
+        if k == 1.0
+        else cv2.resize(
+            probe8, (max(1, round(w * k)), max(1, round(h * k))), interpolation=cv2.INTER_AREA
+        )
+    )
+    img = np.ascontiguousarray(img)
+    c = ball["circle"]
+    sub = 4  # cv2's fixed-point drawing: 2 fractional bits
+
+    def pt(x, y):
+        return (int(round(((x + 0.5) * k - 0.5) * sub)), int(round(((y + 0.5) * k - 0.5) * sub)))
+
+    colour = (255, 220, 0) if c["given"] else (0, 255, 0)
+    cv2.circle(
+        img, pt(c["cx"], c["cy"]), int(round(c["radius"] * k * sub)), colour, 1, cv2.LINE_AA, 2
+    )
+    lights = ball.get("lights")
+    if lights is not None and len(lights) and ball.get("camera") is not None:
+        circle = BallCircle(c["cx"], c["cy"], c["radius"])
+        geom = ball_from_circle(ball["camera"], circle)
+        pix, _, visible = reflection_points(geom, np.asarray(lights.directions, np.float64))
+        power = np.asarray(lights.colors, np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+        share = np.clip(power / max(power.max(), 1e-30), 0, 1)
+        for i in np.argsort(share):
+            if not visible[i]:
+                continue
+            r = 1.0 + 5.0 * np.sqrt(share[i])
+            cv2.circle(img, pt(*pix[i]), int(round(r * sub)), (255, 40, 40), -1, cv2.LINE_AA, 2)
+        top = int(np.argmax(share))
+        if visible[top]:
+            cv2.circle(img, pt(*pix[top]), int(round(9 * sub)), (255, 255, 255), 1, cv2.LINE_AA, 2)
+    return img
 
 
 @dataclass(frozen=True, eq=False)
@@ -507,7 +589,7 @@ def _relit_on_pool(
 
 def _relight(
     relit: Iterable[_Relit],
-    out,
+    output,
     *,
     name: str,
     virtual: Camera,
@@ -523,14 +605,19 @@ def _relight(
     workers: int = 1,
     worker_rss=None,
     probe_info=None,
+    ball=None,
 ) -> RunSummary:
-    """Write the video, EXR frames, report and timings of the frames ``relit`` yields.
+    """Write the video, EXR frames, report and timings of the frames ``relit`` yields into
+    ``output`` (a :class:`tools.outputs.RunOutput`'s staging folder; the caller commits).
 
     ``reference(index, material)`` gives the exact relit image where there is ground truth
     (else None); ``env()`` frame 0's environment map for the sampler table (or None);
     ``worker_rss()`` the frame pool's workers' peak memory in MB (a list), where there
     is a pool; ``probe_info()`` what lit the run (:func:`tools.pipeline.describe_probe`),
-    asked for once all frames are relit.
+    asked for once all frames are relit; ``ball(index)`` the mirror ball's circle and lights
+    of a frame (:func:`tools.pipeline.ball_record`; None for environment maps): the circle
+    goes into the frame's ``timings.json`` entry (``probe_circle``), both onto the report's
+    probe frames.
     """
     from tqdm import tqdm
 
@@ -539,7 +626,7 @@ def _relight(
 
     from .video import VideoWriter
 
-    out = Path(out)
+    out = output.root  # the staging folder; errors name the files where they belong
     results: list[dict] = []
     psnrs: list[float] = []
     ssims: list[float] = []
@@ -548,7 +635,8 @@ def _relight(
     num_cameras = 0
     preview = (None, None)  # (probe array, its preview): a static map is tone-mapped once
     start = time.perf_counter()
-    with VideoWriter(out / "relit.mp4", fps=fps) as video:
+    video = VideoWriter(out / "relit.mp4", fps=fps)  # opens its file at the first frame
+    try:
         bar = tqdm(total=total, desc="relighting", unit="frame", disable=not progress)
         for frame in relit:
             result = frame.result
@@ -559,18 +647,21 @@ def _relight(
             capture8 = linear_to_srgb8(frame.capture)
             if preview[0] is not frame.probe:
                 preview = (frame.probe, _probe_preview(frame.probe))
-            video.write(_side_by_side(capture8, relit8, preview[1]))
+            with output.writing("relit.mp4"):
+                video.write(_side_by_side(capture8, relit8, preview[1]))
             if exr:
-                atomic_write(
-                    out / "frames" / f"{frame.index:06d}.exr",
-                    lambda p, r=result: write_exr(p, r.image),
-                )
+                rel = f"frames/{frame.index:06d}.exr"
+                with output.writing(rel):
+                    atomic_write(out / rel, lambda p, r=result: write_exr(p, r.image))
             entry = {
                 "frame": frame.index,
                 "mode": result.mode,
                 "timings_ms": result.timings,
                 **result.stats,
             }
+            ball_info = ball(frame.index) if ball is not None else None
+            if ball_info is not None:
+                entry["probe_circle"] = ball_info["circle"]
             truth = None
             if reference is not None:
                 from datasets_synth.evaluate import compare
@@ -593,6 +684,8 @@ def _relight(
                     "image": result.image,
                     "reference": truth,
                     "exposure": exposure,
+                    "probe8": preview[1],
+                    "ball": ball_info,
                 },
             )
             bar.update(1)
@@ -601,6 +694,11 @@ def _relight(
                 postfix["psnr"] = f"{psnrs[-1]:.1f}"
             bar.set_postfix(postfix)
         bar.close()
+        with output.writing("relit.mp4"):
+            video.close()
+    finally:
+        with contextlib.suppress(Exception):  # after an error: its temporary file goes
+            video.close(keep=False)
     wall_s = time.perf_counter() - start
     if not results:
         raise ValueError(nothing_came)
@@ -613,32 +711,34 @@ def _relight(
         if any(stage in r["timings_ms"] for r in steady)
     }
     probe = probe_info() if probe_info is not None else None
-    summary = RunSummary(out, n, median_ms, psnrs, ssims, 0.0, workers, wall_s, probe)
+    final = output.given  # where the outputs will be once committed
+    summary = RunSummary(final, n, median_ms, psnrs, ssims, 0.0, workers, wall_s, probe)
     shown = [_sample_images(raw) for raw in samples.pick(results[-1]["frame"])]
-    _write_report(
+    report = _write_report(
         out / "report.html", name, virtual, num_cameras, results, summary, shown, configs, env()
     )
+    with output.writing("report.html"):
+        report.save(out / "report.html")
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    summary = RunSummary(out, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s, probe)
-    atomic_write_bytes(
-        out / "timings.json",
-        dumps_json(
-            {
-                "dataset": name,
-                "frames": results,
-                "median_ms": median_ms,
-                "fps_median": 1000.0 / median_ms["total"] if median_ms.get("total") else None,
-                "psnr_mean_db": float(np.mean(psnrs)) if psnrs else None,
-                "ssim_mean": float(np.mean(ssims)) if ssims else None,
-                "peak_rss_mb": peak_rss_mb,
-                "workers": workers,
-                "peak_rss_workers_mb": worker_rss() if worker_rss is not None else [],
-                "wall_s": wall_s,
-                "fps_wall": n / wall_s if wall_s > 0 else None,
-                "probe": probe,
-            }
-        ).encode(),
-    )
+    summary = RunSummary(final, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s, probe)
+    timings = dumps_json(
+        {
+            "dataset": name,
+            "frames": results,
+            "median_ms": median_ms,
+            "fps_median": 1000.0 / median_ms["total"] if median_ms.get("total") else None,
+            "psnr_mean_db": float(np.mean(psnrs)) if psnrs else None,
+            "ssim_mean": float(np.mean(ssims)) if ssims else None,
+            "peak_rss_mb": peak_rss_mb,
+            "workers": workers,
+            "peak_rss_workers_mb": worker_rss() if worker_rss is not None else [],
+            "wall_s": wall_s,
+            "fps_wall": n / wall_s if wall_s > 0 else None,
+            "probe": probe,
+        }
+    ).encode()
+    with output.writing("timings.json"):
+        atomic_write_bytes(out / "timings.json", timings)
     return summary
 
 
@@ -669,7 +769,7 @@ def _sampler_table(env) -> tuple[list[str], list[list]]:
     exact = exact_irradiance(env, fibonacci_sphere(2000))  # once for every sampler below
     header = ["sampler", "K = 16", "K = 64"]
     rows = []
-    for method in ("ll", "ca", "median_cut", "hybrid"):
+    for method in ("ll", "ca", "median_cut", "hybrid", "hybrid_fast"):
         row = [method]
         for k in (16, 64):
             try:
@@ -699,7 +799,8 @@ def _write_report(
     samples,
     configs,
     env,
-) -> None:
+):
+    """The report (a :class:`tools.report.Report`, to be saved at ``path`` by the caller)."""
     from .report import Report, new_figure
 
     rep = Report(f"hullsplat — relighting of {name}")
@@ -794,8 +895,19 @@ def _write_report(
         ]
         if s["reference"] is not None:
             items += [(s["reference"], "ground truth"), (s["error"], "error (|difference|)")]
+        if s.get("probe") is not None:
+            c = s["ball"]["circle"]
+            how = "given" if c["given"] else f"found, confidence {c['confidence']:.2f}"
+            n = len(s["ball"]["lights"]) if s["ball"].get("lights") is not None else 0
+            items.append(
+                (
+                    s["probe"],
+                    f"probe: ball ({c['cx']:.1f}, {c['cy']:.1f}) r={c['radius']:.1f} px ({how}); "
+                    f"{n} lights",
+                )
+            )
         rep.images(items, width=220)
-    rep.save(path)
+    return rep
 
 
 __all__ = ["RunSummary", "default_workers", "follow_dataset", "run_dataset"]

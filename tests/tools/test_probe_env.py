@@ -30,7 +30,7 @@ from lighting.sampling import (
     sample_lights,
 )
 from tools.cli import main
-from tools.modes import preset
+from tools.modes import apply_overrides, preset
 from tools.pipeline import (
     LATLONG_PROBE,
     EnvProbeSource,
@@ -119,16 +119,20 @@ def test_env_file_lights_as_the_mirror_ball_that_filmed_it(tiny):
     seen by a ball): the relit frame 0 agrees, by PSNR over the object."""
     ds = Dataset(tiny)
     (frame,) = dataset_frames(ds, ProbeSource.from_dataset(ds), [0])
-    ball = Pipeline(ds.virtual_camera, ds.probe.camera, "fast").process(frame)
     env = EnvProbeSource.from_file(tiny / env_path(0))
-    lit = Pipeline(ds.virtual_camera, env.camera, "fast").process(
-        FrameInput(0, frame.cameras, frame.masks, frame.images, env.frame(0))
-    )
-    mask = np.isfinite(lit.depth)
-    # Measured 44.2 dB (fast mode: 64 LL lights; the ball misses what lies behind it).
-    # Wrong light is far below: the map turned by 10 degrees 34.7 dB, by 90 23.0, upside
-    # down 18.3, the next frame's map 31.8.
-    assert _psnr_object(lit.image, ball.image, mask) > 40.0
+    # Measured 44.2 dB with the paper's LL (64 lights), 38.3 dB with the fast preset's
+    # hybrid_fast (its point lights sit on the sources' centroids, which the ball's blind
+    # spot and pixels move; LL's cells average them the same way from both). Wrong light
+    # is far below: the map turned by 10 degrees 34.7 dB (LL), by 90 23.0, upside down
+    # 18.3, the next frame's map 31.8.
+    for settings, floor in ((["sampler=ll"], 40.0), ([], 36.0)):
+        cfg = apply_overrides(preset("fast"), settings)
+        ball = Pipeline(ds.virtual_camera, ds.probe.camera, cfg).process(frame)
+        lit = Pipeline(ds.virtual_camera, env.camera, cfg).process(
+            FrameInput(0, frame.cameras, frame.masks, frame.images, env.frame(0))
+        )
+        mask = np.isfinite(lit.depth)
+        assert _psnr_object(lit.image, ball.image, mask) > floor, settings
 
 
 def test_env_file_on_frame_workers_is_the_same_as_in_one_process(tiny, tmp_path):
@@ -199,11 +203,16 @@ def test_probe_rotate_turns_a_mirror_balls_light(tiny, tmp_path):
     camera = turned_camera(ds.probe.camera, 90.0)
     # The world the ball shows turned by R_y: the irradiance of the turned lights at n is
     # the unturned one's at R_y^T n. Relative RMS over 2000 normals, measured 8e-10 for
-    # fast mode's LL (a quarter turn is two whole LL columns: the colours move one cell
-    # over), 0.7 % for quality mode's median cut (cut again in the turned world); the turn
-    # the wrong way is 34 % / 24 % off, no turn 25 % / 17 %.
-    for mode, tolerance in (("fast", 1e-6), ("quality", 0.02)):
-        cfg = preset(mode)
+    # the paper's LL (a quarter turn is two whole LL columns: the colours move one cell
+    # over), 4.3e-4 for the fast preset's hybrid_fast (its cells' centroids and SH fit
+    # again in the turned world), 0.7 % for quality mode's median cut; the turn the wrong
+    # way is 34 % / 24 % off, no turn 25 % / 17 %.
+    for cfg, tolerance in (
+        (apply_overrides(preset("fast"), ["sampler=ll"]), 1e-6),
+        (preset("fast"), 2e-3),
+        (preset("quality"), 0.02),
+    ):
+        mode = cfg.sampler
         plain = Pipeline(ds.virtual_camera, ds.probe.camera, cfg)._lights(cfg, ball, 0)
         turned = Pipeline(ds.virtual_camera, camera, cfg)._lights(cfg, ball, 0)
         err = relative_rms(

@@ -88,7 +88,7 @@ def test_run_on_two_workers_equals_one_process(tiny, tmp_path, monkeypatch):
     # the report's sample rows (capture, depth, normals, relit, truth, error of frames 0, 1,
     # 2): the workers sent back the depth and normal maps of those frames
     s1, s2 = _sample_images(one / "report.html"), _sample_images(two / "report.html")
-    assert len(s1) == 3 * 6 and s1 == s2
+    assert len(s1) == 3 * 7 and s1 == s2  # 3 sample frames: 6 maps and the probe frame each
     assert "Relit on 2 worker processes" in (two / "report.html").read_text()
 
 
