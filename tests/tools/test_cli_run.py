@@ -162,8 +162,11 @@ def test_run_with_a_video_probe_matches_the_same_frames_as_images(tiny, probe_vi
     assert len(timings["frames"]) == 3
     # relit with the lossless PNGs of the same 8-bit frames
     pipe = Pipeline(ds.virtual_camera, ds.probe.camera, "fast")
+    from tools.pipeline import ProbeWarning
+
     folder = ProbeSource.from_folder(pngs, ds.probe.camera)
-    expected = [r.image for r in pipe.run(dataset_frames(ds, folder))]
+    with pytest.warns(ProbeWarning, match="an 8-bit image, not HDR"):  # said once, as it should
+        expected = [r.image for r in pipe.run(dataset_frames(ds, folder))]
     for f, image in enumerate(expected):
         relit = read_exr(out / "frames" / f"{f:06d}.exr")
         # Measured: 1.5-1.7 % mean and 2.6-3.4 % largest relative difference from H.264's
@@ -172,8 +175,6 @@ def test_run_with_a_video_probe_matches_the_same_frames_as_images(tiny, probe_vi
         assert _rel(relit, image) < 0.05
         assert float(np.abs(relit - image).max() / image.max()) < 0.08
     # a video shorter than the data set: a warning naming both counts, its last frame held
-    from tools.pipeline import ProbeWarning
-
     short = tmp_path / "short.mp4"
     with VideoWriter(short, fps=4) as video:
         video.write(frames8[0])
