@@ -2689,3 +2689,112 @@ def srgb_display(x, table, out):
         k = min(np.int64(t), SRGB_TABLE_STEPS - 1)
         f = t - k
         out[i] = table[k] + f * (table[k + 1] - table[k])
+
+
+# ------------------------------------------------------------ bounds against silhouettes
+@njit(cache=True, error_model="numpy", nogil=True)
+def silhouette_cut(poly, P, slots, off, nonempty, eps_scale, tol, share, max_points):
+    """True where the convex polyhedron ``poly`` leaves out part of a silhouette.
+
+    For each camera i with ``nonempty[i]``: the outline of the part of ``poly`` in front of
+    it (``z > eps``, ``eps = eps_scale * |P[i, 2, :3]|``; where the polyhedron reaches
+    behind, the vertices in front and the points where each segment to a vertex behind
+    crosses ``z = eps``) is the convex hull of their images; the contour points
+    ``slots[off[i]:off[i + 1]]`` (centred image coordinates; non-finite ones skipped),
+    every ``max(1, n // max_points)``-th of the n finite ones, are tested against it. More
+    than ``share`` of them farther than ``tol`` pixels outside: True.
+
+    Parameters
+    ----------
+    poly : (V, 3) float64 vertices, world
+    P : (N, 3, 4) float64 projections to centred image coordinates
+    slots : (S, 2) float64 every camera's contour points, concatenated
+    off : (N + 1,) int64 each camera's first slot
+    nonempty : (N,) bool
+    eps_scale, tol, share : float
+    max_points : int
+
+    Returns
+    -------
+    bool
+    """
+    V = poly.shape[0]
+    for i in range(P.shape[0]):
+        if not nonempty[i]:
+            continue
+        h = np.empty((V, 3))
+        n_front = 0
+        eps = eps_scale * np.sqrt(P[i, 2, 0] ** 2 + P[i, 2, 1] ** 2 + P[i, 2, 2] ** 2)
+        for v in range(V):
+            for r in range(3):
+                h[v, r] = (
+                    P[i, r, 0] * poly[v, 0]
+                    + P[i, r, 1] * poly[v, 1]
+                    + P[i, r, 2] * poly[v, 2]
+                    + P[i, r, 3]
+                )
+            if h[v, 2] > eps:
+                n_front += 1
+        if n_front == 0:
+            continue
+        n_back = V - n_front
+        uv = np.empty((n_front + n_front * n_back, 2))
+        k = 0
+        for a in range(V):
+            if h[a, 2] > eps:
+                uv[k, 0] = h[a, 0] / h[a, 2]
+                uv[k, 1] = h[a, 1] / h[a, 2]
+                k += 1
+        for a in range(V):
+            if not h[a, 2] > eps:
+                continue
+            for b in range(V):
+                if h[b, 2] > eps:
+                    continue
+                w = (eps - h[a, 2]) / (h[b, 2] - h[a, 2])
+                x = h[a, 0] + w * (h[b, 0] - h[a, 0])
+                y = h[a, 1] + w * (h[b, 1] - h[a, 1])
+                z = h[a, 2] + w * (h[b, 2] - h[a, 2])
+                uv[k, 0] = x / z
+                uv[k, 1] = y / z
+                k += 1
+        corners = convex_hull_2d(uv)
+        m = corners.shape[0]
+        if m < 3:
+            continue
+        nx = np.empty(m)
+        ny = np.empty(m)
+        c0 = np.empty(m)
+        for e in range(m):
+            ex = corners[(e + 1) % m, 0] - corners[e, 0]
+            ey = corners[(e + 1) % m, 1] - corners[e, 1]
+            norm = np.sqrt(ex * ex + ey * ey)
+            nx[e] = ey / norm  # counter-clockwise corners: the outward normal
+            ny[e] = -ex / norm
+            c0[e] = nx[e] * corners[e, 0] + ny[e] * corners[e, 1]
+        n = 0
+        for s in range(off[i], off[i + 1]):
+            if np.isfinite(slots[s, 0]) and np.isfinite(slots[s, 1]):
+                n += 1
+        if n == 0:
+            continue
+        stride = max(1, n // max_points)
+        tested = 0
+        outside = 0
+        j = 0
+        for s in range(off[i], off[i + 1]):
+            if not (np.isfinite(slots[s, 0]) and np.isfinite(slots[s, 1])):
+                continue
+            if j % stride == 0:
+                tested += 1
+                far = -np.inf
+                for e in range(m):
+                    d = nx[e] * slots[s, 0] + ny[e] * slots[s, 1] - c0[e]
+                    if d > far:
+                        far = d
+                if far > tol:
+                    outside += 1
+            j += 1
+        if outside > share * tested:
+            return True
+    return False

@@ -626,3 +626,33 @@ def merge_collinear_reference(slots: np.ndarray, is_edge: np.ndarray):
         out_edge.extend([True] * len(kept) + [False])
         start = end + 1
     return np.array(out, np.float64).reshape(-1, 2), np.array(out_edge, bool)
+
+
+def silhouette_cut_reference(poly, P, slots, nonempty, eps_scale, tol, share, max_points) -> bool:
+    """:func:`hull._kernels.silhouette_cut` in whole-array numpy, one camera at a time
+    (``slots``: a list of each camera's (S_i, 2) contour points)."""
+    for i in np.flatnonzero(nonempty):
+        h = poly @ P[i, :, :3].T + P[i, :, 3]
+        eps = eps_scale * float(np.linalg.norm(P[i, 2, :3]))
+        front = h[:, 2] > eps
+        if not front.any():
+            continue
+        if not front.all():
+            a, b = h[front][:, None, :], h[~front][None, :, :]
+            w = (eps - a[..., 2:]) / (b[..., 2:] - a[..., 2:])
+            h = np.concatenate([h[front], (a + w * (b - a)).reshape(-1, 3)])
+        corners = convex_hull_2d_reference(h[:, :2] / h[:, 2:])
+        if len(corners) < 3:
+            continue
+        pts = np.asarray(slots[i], np.float64).reshape(-1, 2)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not len(pts):
+            continue
+        pts = pts[:: max(1, len(pts) // max_points)]
+        edge = np.roll(corners, -1, axis=0) - corners
+        normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        dist = pts @ normal.T - np.einsum("ek,ek->e", corners, normal)
+        if (dist.max(axis=1) > tol).sum() > share * len(pts):
+            return True
+    return False

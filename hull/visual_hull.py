@@ -619,39 +619,22 @@ def _cuts_a_silhouette(poly, cameras, slots, nonempty, tol_px: float) -> bool:
     """True where the polyhedron ``poly`` leaves out part of a silhouette: some camera sees
     contour points (``slots``, centred image coordinates) more than ``tol_px`` outside the
     polyhedron's outline in its image, so the cones that made it did not see all of the
-    object. More than 0.5 % of a contour's points must lie outside (a stray pixel of a
-    real mask does not count)."""
+    object (:func:`hull._kernels.silhouette_cut`). More than 0.5 % of a contour's points
+    (every n-th, about 256 of them) must lie outside: a stray pixel of a real mask does
+    not count."""
     scale = float(np.ptp(poly, axis=0).max()) + 1e-12
-    for i in np.flatnonzero(nonempty):
-        P = _centred_projection(cameras[i])
-        h = poly @ P[:, :3].T + P[:, 3]
-        eps = 1e-6 * scale * float(np.linalg.norm(P[2, :3]))
-        front = h[:, 2] > eps
-        if not front.any():
-            continue
-        if not front.all():
-            # the part in front of the camera: the vertices there and the points where
-            # every segment to a vertex behind crosses z = eps (the cut's corners among them)
-            a, b = h[front][:, None, :], h[~front][None, :, :]
-            w = (eps - a[..., 2:]) / (b[..., 2:] - a[..., 2:])
-            h = np.concatenate([h[front], (a + w * (b - a)).reshape(-1, 3)])
-        corners = K.convex_hull_2d(np.ascontiguousarray(h[:, :2] / h[:, 2:]))
-        if len(corners) < 3:
-            continue
-        pts = np.asarray(slots[i]).reshape(-1, 2)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if not len(pts):
-            continue
-        pts = pts[:: max(1, len(pts) // 256)]  # a share is asked for: 256 points tell it
-        # counter-clockwise corners: (ey, -ex) is each edge's outward normal
-        edge = np.roll(corners, -1, axis=0) - corners
-        normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1)
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        dist = np.einsum("pk,ek->pe", pts, normal) - np.einsum("ek,ek->e", corners, normal)
-        outside = dist.max(axis=1) > tol_px
-        if outside.sum() > 0.005 * len(pts):
-            return True
-    return False
+    P = np.array([_centred_projection(c) for c in cameras])
+    counts = np.array([len(np.asarray(s).reshape(-1, 2)) for s in slots], np.int64)
+    off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    flat = np.ascontiguousarray(
+        np.concatenate([np.asarray(s, np.float64).reshape(-1, 2) for s in slots])
+    )
+    poly = np.ascontiguousarray(poly, dtype=np.float64)
+    return bool(
+        K.silhouette_cut(
+            poly, P, flat, off, np.asarray(nonempty, bool), 1e-6 * scale, tol_px, 0.005, 256
+        )
+    )
 
 
 # ------------------------------------------------------------------------- per view

@@ -347,3 +347,32 @@ def test_the_rig_fallback_takes_any_object_with_a_camera_s_fields():
     duck = [SimpleNamespace(K=c.K, R=c.R, t=c.t, width=c.width, height=c.height) for c in cams]
     frame = prepare_frame(duck, masks, HullConfig())
     np.testing.assert_array_equal(frame.box, prepare_frame(cams, masks, HullConfig()).box)
+
+
+def test_silhouette_cut_kernel_matches_its_reference():
+    """hull._kernels.silhouette_cut against the numpy twin, on random convex polyhedra
+    (some reaching behind the cameras) and random contours, cut and not."""
+    from hull import _kernels as K
+    from hull import _reference as R
+    from hull.visual_hull import _centred_projection
+
+    rng = np.random.default_rng(3)
+    cams = ring(6)
+    P = np.array([_centred_projection(c) for c in cams])
+    answers = []
+    for trial in range(40):
+        centre = rng.normal(0, 0.3 if trial % 2 else 2.0, 3)  # odd trials near the middle
+        poly = centre + rng.normal(0, rng.uniform(0.05, 1.5), (rng.integers(4, 30), 3))
+        slots = [rng.normal(0, rng.uniform(5, 60), (rng.integers(0, 400), 2)) for _ in cams]
+        slots[trial % 6][::7] = np.nan  # gaps between loops are skipped by both
+        nonempty = rng.random(6) > 0.2
+        counts = np.array([len(s) for s in slots])
+        off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        flat = np.ascontiguousarray(np.concatenate(slots).reshape(-1, 2))
+        for max_points in (256, 16):
+            args = (1e-6, 3.0, 0.005, max_points)
+            got = K.silhouette_cut(poly, P, flat, off, nonempty, *args)
+            want = R.silhouette_cut_reference(poly, P, slots, nonempty, *args)
+            assert got == want, (trial, max_points)
+            answers.append(got)
+    assert any(answers) and not all(answers)  # both outcomes were exercised
