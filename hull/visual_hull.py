@@ -412,10 +412,13 @@ def prepare_frame(cameras, masks, cfg: HullConfig = HullConfig()) -> HullFrame:
             if rig_box is not None:
                 rig_box = rig_box.reshape(3, 2)
                 poly, box = _bounding_polyhedron(cameras, extents, carve & nonempty, cfg, rig_box)
-        if poly is not None and len(poly) and carve.any() and cfg.outside == "unknown":
-            if _cuts_a_silhouette(poly, cameras, slots, nonempty, cfg.bounds_margin_px + 2.0):
+        if poly is not None and carve.any() and cfg.outside == "unknown":
+            if not len(poly) or _cuts_a_silhouette(
+                poly, cameras, slots, nonempty, cfg.bounds_margin_px + 2.0
+            ):
                 # a camera whose silhouette lies inside its image did not see all of the
-                # object (one of several objects left its view): none carves outside
+                # object (one of several objects left its view; two such cameras that see
+                # different ones have cones with nothing in common): none carves outside
                 carve[:] = False
                 if rig_box is None and cfg.bounds is None:
                     rig_box = rig_bounds(cameras, cfg.min_views, cfg.rig_far_factor)

@@ -6,6 +6,7 @@ Dynamic-3D-Gaussians layout, 27 cameras with masks, 640x360) is imported as a us
 
 - ``real/panoptic_units_scale`` (metres per source unit found; 1 for this capture) and the
   up axis found, printed;
+- ``real/panoptic_empty_hull_frames``: frames whose hull of all 27 cameras is empty (0);
 - ``real/panoptic_loo_iou_mean`` and ``_worst``: leave-one-out silhouettes, the hull of 26
   cameras (default :class:`~hull.visual_hull.HullConfig`) rendered into the 27th at full
   resolution and compared with its mask by intersection over union, for each camera, at
@@ -118,6 +119,17 @@ def loo_psnr_fg(bench, ds, frames) -> None:
     bench.metric("real/panoptic_loo_psnr_fg_nearest", float(psnr["nearest"].mean()), "dB")
 
 
+def _empty_frames(ds) -> int:
+    """Frames whose hull of every camera (default settings) is empty: should be none."""
+    from hull.visual_hull import HullConfig, HullWarning, prepare_frame
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HullWarning)
+        return sum(
+            prepare_frame(ds.cameras, ds.masks(f), HullConfig()).empty for f in range(ds.num_frames)
+        )
+
+
 def _pool_fps(bench, root: Path, probe_file: Path, quick: bool) -> None:
     from hull.dataset import Dataset
 
@@ -165,6 +177,7 @@ def run(bench, quick: bool) -> None:
             bench.metric(f"real/panoptic_loo_iou_frame{f}", float(iou.mean()))
             bench.echo(f"   frame {f}: worst camera {int(iou.argmin())} at {iou.min():.3f}")
         ious = np.concatenate(ious)
+        bench.metric("real/panoptic_empty_hull_frames", _empty_frames(ds), "frames")
         bench.metric("real/panoptic_loo_iou_mean", float(ious.mean()))
         bench.metric("real/panoptic_loo_iou_worst", float(ious.min()))
         loo_psnr_fg(bench, ds, frames)

@@ -318,6 +318,27 @@ def test_without_the_guard_sphere_b_is_carved_away(monkeypatch):
     assert hd.mask[true_b].mean() < 0.05
 
 
+def test_cameras_that_each_saw_a_different_object_whole_keep_both():
+    """Two close cameras see only A whole, one more sees only B whole: their cones have
+    nothing in common, which is no empty hull but a sign that none saw everything (the
+    Panoptic capture's frames 22-26 came out empty this way)."""
+    cams, _, held_out = _two_sphere_scene()
+    cams = [*cams, Camera.look_at([2.0, 0.3, 2.0], B_C, width=96, height=96, fov_y_deg=30)]
+    masks = _two_sphere_masks(cams)
+    only_b = _two_sphere_masks(cams[-1:], (B_C,))[0]
+    np.testing.assert_array_equal(masks[-1], only_b)  # A is nowhere in the last view
+    assert not _touches_border(masks[-1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", HullWarning)  # no "cones have no common region"
+        frame = prepare_frame(cams, masks, HullConfig())
+    assert not frame.empty and not frame.carve_outside.any()
+    hd = hull_depth(frame, held_out)
+    true = _two_sphere_masks([held_out])[0] > 0
+    # both spheres kept whole (measured all of their pixels); the IoU is the two-sphere
+    # scene's with no camera carving outside its image (0.6 there)
+    assert hd.mask[true].mean() >= 0.99 and _iou(hd.mask, true) >= 0.55
+
+
 # ------------------------------------------------------------------------- bad config (d)
 @pytest.mark.parametrize("bad", [0, 0.0, -1.5, float("nan"), float("inf")])
 def test_hull_config_rejects_a_bad_rig_far_factor(bad):
