@@ -1028,107 +1028,6 @@ def _nearest_candidate(x, y, good, k, cx, cy, r):
 
 
 @nb.njit(cache=True)
-def circle_consensus(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
-    """The ball's circle from edge candidates: RANSAC over circles through three, then a
-    least-squares fit to the inliers.
-
-    Every hypothesis (the circle through each row of ``hx, hy``, and the rough circle)
-    within ``search`` of the rough circle's centre and radius is scored by the probes whose
-    nearest good candidate lies within ``2 tol`` of it; among those scoring at least 85 % of
-    the best, the largest radius wins (the region behind the ball reflects into a thin
-    annulus inside the rim). Four rounds then refit the circle (Kasa's algebraic fit, or with
-    ``fixed_radius > 0`` Gauss-Newton for the centre alone) to each probe's nearest good
-    candidate within ``2 tol``.
-
-    Parameters
-    ----------
-    x, y : (n_rays, n_cand) float64; good : (n_rays, n_cand) bool, the clear edges
-    hx, hy : (n_hyp, 3) float64, the hypotheses' three points
-    cx0, cy0, r0 : float, the rough circle; fixed_radius : float, <= 0 for none
-    search, tol : float, pixels
-
-    Returns
-    -------
-    (cx, cy, r, confidence, rms, ok) : the circle, the fraction of probes with a good
-    candidate within ``tol``, their RMS distance, and False where no circle was found
-    """
-    n_rays = x.shape[0]
-    n_hyp = hx.shape[0]
-    ux = np.empty(n_hyp + 1)
-    uy = np.empty(n_hyp + 1)
-    ur = np.empty(n_hyp + 1)
-    for h in range(n_hyp):
-        ax, ay = hx[h, 0], hy[h, 0]
-        bx, by = hx[h, 1], hy[h, 1]
-        qx, qy = hx[h, 2], hy[h, 2]
-        d = 2.0 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
-        if abs(d) < 1e-9:
-            ux[h] = np.nan
-            uy[h] = np.nan
-            ur[h] = np.nan
-            continue
-        a2 = ax * ax + ay * ay
-        b2 = bx * bx + by * by
-        q2 = qx * qx + qy * qy
-        ux[h] = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
-        uy[h] = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
-        ur[h] = np.hypot(ax - ux[h], ay - uy[h])
-    ux[n_hyp] = cx0
-    uy[n_hyp] = cy0
-    ur[n_hyp] = r0
-    score = np.full(n_hyp + 1, -1, np.int64)
-    best_score = -1
-    for h in range(n_hyp + 1):
-        rh = fixed_radius if fixed_radius > 0 else ur[h]
-        ur[h] = rh
-        if not (
-            np.isfinite(rh)
-            and abs(rh - r0) < search
-            and np.hypot(ux[h] - cx0, uy[h] - cy0) < search
-        ):
-            continue
-        n_in = 0
-        for k in range(n_rays):
-            d, _ = _nearest_candidate(x, y, good, k, ux[h], uy[h], rh)
-            n_in += d < 2.0 * tol
-        score[h] = n_in
-        best_score = max(best_score, n_in)
-    if best_score < 0:
-        return cx0, cy0, r0, 0.0, np.inf, False
-    pick = -1
-    for h in range(n_hyp + 1):
-        if score[h] >= 0 and score[h] >= 0.85 * best_score and (pick < 0 or ur[h] > ur[pick]):
-            pick = h
-    cx, cy, r = ux[pick], uy[pick], ur[pick]
-    px = np.empty(n_rays)
-    py = np.empty(n_rays)
-    for _ in range(4):
-        m = 0
-        for k in range(n_rays):
-            d, j = _nearest_candidate(x, y, good, k, cx, cy, r)
-            if d < 2.0 * tol:
-                px[m] = x[k, j]
-                py[m] = y[k, j]
-                m += 1
-        if m < 5:
-            return cx, cy, r, 0.0, np.inf, False
-        if fixed_radius > 0:
-            cx, cy = _centre_fixed_radius(px[:m], py[:m], cx, cy, fixed_radius)
-        else:
-            cx, cy, r = _kasa_circle(px[:m], py[:m])
-    n_in = 0
-    ss = 0.0
-    for k in range(n_rays):
-        d, _ = _nearest_candidate(x, y, good, k, cx, cy, r)
-        if d < tol:
-            n_in += 1
-            ss += d * d
-    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or n_in == 0:
-        return cx, cy, r, 0.0, np.inf, False
-    return cx, cy, r, n_in / n_rays, np.sqrt(ss / n_in), True
-
-
-@nb.njit(cache=True)
 def _kasa_circle(x, y):
     """Algebraic (Kasa) least-squares circle through points: (cx, cy, r)."""
     m = x.shape[0]
@@ -1496,18 +1395,31 @@ def hough_centre_votes(ex, ey, ux, uy, rmin, rmax, acc):
 
 @nb.njit(cache=True)
 def circle_consensus_msac(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
-    """:func:`circle_consensus` scored by MSAC: a probe's nearest good candidate at
-    distance ``d < 2 tol`` adds ``1 - (d / 2 tol)^2`` (a tight outline outscores a loose
-    one that touches as many probes), and the largest radius among the hypotheses scoring
-    at least 85 % of the best is taken only among those concentric with the best (centres
-    within ``2 tol``: the annulus the region behind the ball reflects into is concentric with
-    the outline; another circle touching the outline's arc is not). Then three refits
-    (Kasa's algebraic fit, or with ``fixed_radius > 0`` Gauss-Newton for the centre) to
-    each probe's nearest good candidate within ``2 tol``, and three within ``tol``.
+    """The ball's circle from edge candidates: hypotheses (the circle through each row of
+    ``hx, hy``, and the rough circle) within ``search`` of the rough circle's centre and
+    radius, scored by MSAC, then a least-squares fit to the inliers.
 
-    Parameters and returns as :func:`circle_consensus`: ``(cx, cy, r, confidence, rms,
-    ok)``, the confidence the fraction of all ``n_rays`` probes with a good candidate within
-    ``tol``.
+    A probe's nearest good candidate at distance ``d < 2 tol`` adds ``1 - (d / 2 tol)^2``
+    (a tight outline outscores a loose one that touches as many probes), and the largest
+    radius among the hypotheses scoring at least 85 % of the best is taken only among those
+    concentric with the best (centres within ``2 tol``: the annulus the region behind the
+    ball reflects into is concentric with the outline; another circle touching the
+    outline's arc is not). Then three refits (Kasa's algebraic fit, or with
+    ``fixed_radius > 0`` Gauss-Newton for the centre alone) to each probe's nearest good
+    candidate within ``2 tol``, and three within ``tol``.
+
+    Parameters
+    ----------
+    x, y : (n_rays, n_cand) float64; good : (n_rays, n_cand) bool, the clear edges
+    hx, hy : (n_hyp, 3) float64, the hypotheses' three points
+    cx0, cy0, r0 : float, the rough circle; fixed_radius : float, <= 0 for none
+    search, tol : float, pixels
+
+    Returns
+    -------
+    (cx, cy, r, confidence, rms, ok) : the circle, the fraction of all ``n_rays`` probes
+    with a good candidate within ``tol``, their RMS distance, and False where no circle
+    was found
     """
     n_rays = x.shape[0]
     n_hyp = hx.shape[0]

@@ -357,59 +357,6 @@ def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
     return float(cx), float(cy)
 
 
-def circle_consensus_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
-    """Twin of :func:`lighting._kernels.circle_consensus`, in numpy: the same tuple."""
-    from .mirrorball import _fit_circle  # the algebraic (Kasa) fit, in numpy
-
-    ax, ay, bx, by, qx, qy = hx[:, 0], hy[:, 0], hx[:, 1], hy[:, 1], hx[:, 2], hy[:, 2]
-    d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
-    d = np.where(np.abs(d) < 1e-9, np.nan, d)
-    a2, b2, q2 = ax * ax + ay * ay, bx * bx + by * by, qx * qx + qy * qy
-    ux = (a2 * (by - qy) + b2 * (qy - ay) + q2 * (ay - by)) / d
-    uy = (a2 * (qx - bx) + b2 * (ax - qx) + q2 * (bx - ax)) / d
-    ur = np.hypot(ax - ux, ay - uy)
-    ux, uy, ur = np.append(ux, cx0), np.append(uy, cy0), np.append(ur, r0)
-    if fixed_radius > 0:
-        ur = np.full_like(ur, fixed_radius)
-    with np.errstate(invalid="ignore"):
-        sane = (
-            np.isfinite(ur) & (np.abs(ur - r0) < search) & (np.hypot(ux - cx0, uy - cy0) < search)
-        )
-    if not sane.any():
-        return cx0, cy0, r0, 0.0, np.inf, False
-    ux, uy, ur = ux[sane], uy[sane], ur[sane]
-
-    def nearest(cx, cy, r):
-        dist = np.abs(
-            np.hypot(x - np.asarray(cx)[..., None, None], y - np.asarray(cy)[..., None, None])
-            - np.asarray(r)[..., None, None]
-        )
-        dist = np.where(good, dist, np.inf)
-        return dist.min(axis=-1), dist.argmin(axis=-1)
-
-    score = (nearest(ux, uy, ur)[0] < 2 * tol).sum(axis=1)
-    strong = score >= 0.85 * score.max()
-    h = int(np.flatnonzero(strong)[np.argmax(ur[strong])])
-    cx, cy, r = ux[h], uy[h], ur[h]
-    rows = np.arange(len(x))
-    for _ in range(4):
-        dmin, j = nearest(cx, cy, r)
-        inl = dmin < 2 * tol
-        if inl.sum() < 5:
-            return cx, cy, r, 0.0, np.inf, False
-        px, py = x[rows, j][inl], y[rows, j][inl]
-        if fixed_radius > 0:
-            r = fixed_radius
-            cx, cy = _fit_center_fixed_radius(px, py, cx, cy, r)
-        else:
-            cx, cy, r = _fit_circle(px, py)
-    dmin, _ = nearest(cx, cy, r)
-    inl = dmin < tol
-    if not (np.isfinite(cx) and np.isfinite(cy) and r > 0) or not inl.any():
-        return cx, cy, r, 0.0, np.inf, False
-    return cx, cy, r, float(inl.mean()), float(np.sqrt(np.mean(dmin[inl] ** 2))), True
-
-
 def ring_luminance_reference(frame, lut=None):
     """(H, W) float32: :func:`lighting._kernels.ring_luminance_f32` / ``_u8`` over every
     pixel, in numpy (8-bit frames decoded through ``lut``)."""

@@ -207,7 +207,7 @@ def test_hdr_detection_gray_matches_its_reference(stride):
 @pytest.mark.parametrize("fixed", [False, True])
 def test_circle_refinement_kernels_match_their_references(fixed):
     from lighting import _kernels
-    from lighting._reference import circle_consensus_reference, edge_candidates_reference
+    from lighting._reference import circle_consensus_msac_reference, edge_candidates_reference
     from lighting.mirrorball import _blur, _detection_gray, edge_floor, ransac_triplets
 
     cam, geom, img = _scene(sun_sky_env(32))
@@ -227,8 +227,8 @@ def test_circle_refinement_kernels_match_their_references(fixed):
     good = s > edge_floor(s)
     hx, hy = ransac_triplets(x, y, good, 64, 0)
     fixed_r = true.radius if fixed else 0.0
-    got = _kernels.circle_consensus(x, y, good, hx, hy, cx, cy, r, fixed_r, search, 1.5)
-    want = circle_consensus_reference(x, y, good, hx, hy, cx, cy, r, fixed_r, search, 1.5)
+    got = _kernels.circle_consensus_msac(x, y, good, hx, hy, cx, cy, r, fixed_r, search, 1.5)
+    want = circle_consensus_msac_reference(x, y, good, hx, hy, cx, cy, r, fixed_r, search, 1.5)
     assert got[5] and want[5]
     # summation order differs (numpy's BLAS against a loop): 1e-9 px
     np.testing.assert_allclose(got[:5], want[:5], rtol=0, atol=1e-9)
