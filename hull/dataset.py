@@ -630,6 +630,52 @@ class Probe:
         )
 
 
+class MaskWarning(UserWarning):
+    """Every camera's mask of a frame is all background or all object."""
+
+
+def _count(manifest: dict, key: str, where, default: int | None = None) -> int:
+    """``manifest[key]`` as an integer >= 1 (an integral float too; not a bool), else
+    :class:`DatasetError` naming ``where`` and ``key``."""
+    v = manifest.get(key, default)
+    integral = isinstance(v, int) or (isinstance(v, float) and v.is_integer())
+    if isinstance(v, bool) or not integral or v < 1:
+        raise DatasetError(f"{where}: {key}: expected an integer >= 1, got {v!r}")
+    return int(v)
+
+
+def frame_files(ds: Dataset, frame: int) -> list[str]:
+    """The files the manifest lists for ``frame`` (relative paths, sorted): its images,
+    masks, probe frame, environment and ground truth."""
+    prefixes = (
+        f"{frame_dir(frame)}/",
+        f"probe/{frame:06d}",
+        f"env/{frame:06d}",
+        f"gt/{frame:06d}/",
+    )
+    return sorted(rel for rel in ds.manifest["files"] if rel.startswith(prefixes))
+
+
+def check_frame_files(ds: Dataset, frames) -> None:
+    """Re-hash the files of ``frames`` (:func:`frame_files`) against the manifest before
+    they are read; a changed or missing one raises :class:`DatasetError` naming it.
+
+    The manifest records hashes, not sizes, so the hash is the check: on the tiny data set
+    a frame's 9 files (88 kB) hash in about 0.15 ms against 0.6 ms to decode its images and
+    masks (and far more to relight it).
+    """
+    for f in frames:
+        for rel in frame_files(ds, f):
+            path = ds.root / rel
+            if not path.is_file():
+                raise DatasetError(f"{path}: missing (listed in {ds.root / MANIFEST})")
+            if sha256_file(path) != ds.manifest["files"][rel]:
+                raise DatasetError(
+                    f"{path}: changed since the data set was written (its sha256 differs from "
+                    f"{ds.root / MANIFEST}'s); regenerate or re-import it"
+                )
+
+
 class Dataset:
     """A finished data set, opened for reading (files are read on demand).
 
@@ -651,8 +697,19 @@ class Dataset:
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self.cameras = read_transforms(self.root / "transforms.json").cameras
-        self.num_frames = int(self.manifest.get("num_frames", 1))
         m = self.manifest
+        where = self.root / MANIFEST
+        self.num_frames = _count(m, "num_frames", where, default=1)
+        if "num_cameras" in m and _count(m, "num_cameras", where) != len(self.cameras):
+            raise DatasetError(
+                f"{where}: num_cameras: {m['num_cameras']} disagrees with the "
+                f"{len(self.cameras)} cameras of {self.root / 'transforms.json'}"
+            )
+        fps = m.get("fps")
+        if fps is not None and (
+            isinstance(fps, bool) or not isinstance(fps, int | float) or not 0 < fps < 1e6
+        ):
+            raise DatasetError(f"{where}: fps: expected a frame rate > 0, got {fps!r}")
         self.virtual_camera = (
             Camera.from_dict(m["virtual_camera"], f"{self.root / MANIFEST}: virtual_camera")
             if m.get("virtual_camera")
@@ -694,12 +751,25 @@ class Dataset:
     def masks(self, frame: int) -> np.ndarray:
         """(N, H, W) bool silhouettes of every camera at ``frame`` (True = object)."""
         self._check_frame(frame)
-        return np.stack(
+        masks = np.stack(
             [
                 self._read_sized(mask_path(frame, c), c, grey=True) > 127
                 for c in range(self.num_cameras)
             ]
         )
+        flat = masks.reshape(len(masks), -1)
+        if flat.size and (not flat.any() or flat.all()):
+            import warnings
+
+            what = "background (0)" if not flat.any() else "object (255)"
+            warnings.warn(
+                MaskWarning(
+                    f"{self.root / frame_dir(frame)}: the masks of all {len(masks)} cameras "
+                    f"are all {what}: no silhouette to carve the object from"
+                ),
+                stacklevel=2,
+            )
+        return masks
 
     def _read_sized(self, rel: str, cam: int, grey: bool = False) -> np.ndarray:
         img = read_png(self.root / rel, grey=grey)

@@ -66,26 +66,61 @@ def camera_to_entry(camera: Camera) -> dict:
     }
 
 
+#: The largest camera centre distance from the origin taken, in the rig's units (metres):
+#: past it float32 stages lose centimetres (float32 spacing at 1e6 is 0.06) and a value such
+#: as 1e300 is a corrupt file, not a rig.
+MAX_TRANSLATION = 1e6
+
+
+def _number(merged: dict, key: str, where: str) -> float:
+    """``merged[key]`` as a finite float; a bool, a string or NaN / Inf raise naming ``key``."""
+    v = merged[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+        raise ValueError(f"{where}: {key}: expected a finite number, got {v!r}")
+    return float(v)
+
+
 def entry_to_camera(entry: dict, defaults: dict, where: str) -> Camera:
-    """Inverse of :func:`camera_to_entry`; ``defaults`` holds the file's top-level intrinsics."""
+    """Inverse of :func:`camera_to_entry`; ``defaults`` holds the file's top-level intrinsics.
+
+    Raises ValueError naming ``where`` and the field for a missing field, a value that is not
+    a finite number (a bool is not one), a focal length <= 0, a size that is not a positive
+    integer, a ``transform_matrix`` that is not a (4, 4) / (3, 4) matrix of finite numbers
+    whose rotation is a rotation, or a camera centre farther than :data:`MAX_TRANSLATION`.
+    """
     merged = {**{k: defaults[k] for k in _INTRINSIC_KEYS if k in defaults}, **entry}
     missing = [k for k in (*_INTRINSIC_KEYS, "transform_matrix") if k not in merged]
     if missing:
         raise ValueError(f"{where}: missing field(s) {', '.join(missing)}")
+    v = {k: _number(merged, k, where) for k in _INTRINSIC_KEYS}
+    for k in ("fl_x", "fl_y"):
+        if v[k] <= 0:
+            raise ValueError(f"{where}: {k}: expected a focal length > 0 pixels, got {merged[k]!r}")
+    for k in ("w", "h"):
+        if v[k] <= 0 or not v[k].is_integer():
+            raise ValueError(
+                f"{where}: {k}: expected an integer size > 0 pixels, got {merged[k]!r}"
+            )
     K = np.array(
-        [
-            [merged["fl_x"], 0.0, merged["cx"] - 0.5],
-            [0.0, merged["fl_y"], merged["cy"] - 0.5],
-            [0, 0, 1.0],
-        ],
+        [[v["fl_x"], 0.0, v["cx"] - 0.5], [0.0, v["fl_y"], v["cy"] - 0.5], [0, 0, 1.0]],
         dtype=np.float64,
     )
     try:
-        return Camera.from_opengl_c2w(
-            np.array(merged["transform_matrix"], dtype=np.float64), K, merged["w"], merged["h"]
+        c2w = np.array(merged["transform_matrix"], dtype=np.float64)
+    except (ValueError, TypeError):
+        raise ValueError(
+            f"{where}: transform_matrix: expected a 4x4 matrix of numbers, "
+            f"got {merged['transform_matrix']!r}"
+        ) from None
+    if c2w.shape in ((4, 4), (3, 4)) and np.abs(c2w[:3, 3]).max() > MAX_TRANSLATION:
+        raise ValueError(
+            f"{where}: transform_matrix: expected a camera position within {MAX_TRANSLATION:g} "
+            f"of the origin, got {c2w[:3, 3].tolist()}"
         )
+    try:
+        return Camera.from_opengl_c2w(c2w, K, int(v["w"]), int(v["h"]))
     except (ValueError, TypeError) as e:
-        raise ValueError(f"{where}: {e}") from None
+        raise ValueError(f"{where}: {e}") from None  # c2w: ..., R: ... (the rotation)
 
 
 def entry_distortion(entry: dict, defaults: dict, where: str) -> np.ndarray | None:

@@ -249,6 +249,19 @@ def _workers(args) -> int:
     return default_workers() if args.workers is None else check_workers(args.workers)
 
 
+def _fps(text: str | None) -> int | None:
+    """--fps as an int >= 1 (checked here, not by argparse: one line, exit 2), or None."""
+    if text is None:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 1:
+        raise ValueError(f"--fps: expected a positive integer frame rate, got {text!r}")
+    return value
+
+
 def _cmd_run(args) -> int:
     from .outputs import check_run_output
     from .relight import follow_dataset, run_dataset
@@ -262,7 +275,7 @@ def _cmd_run(args) -> int:
         settings_file=args.config,
         frames=args.frames,
         exr=args.exr,
-        fps=args.fps,
+        fps=_fps(args.fps),
         progress=not args.quiet,
     )
     if args.follow:
@@ -479,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", type=int, help="relight only the first N frames")
     r.add_argument("--exr", action="store_true", help="also write every relit frame as EXR")
     r.add_argument(
-        "--fps", type=int, help="video frame rate (default: the data set's; 24 with --follow)"
+        "--fps", help="video frame rate, an integer (default: the data set's; 24 with --follow)"
     )
     r.add_argument(
         "--follow",

@@ -228,6 +228,13 @@ def run_dataset(
     n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
     if n <= 0:
         raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
+    from hull.dataset import MANIFEST, check_frame_files
+
+    from .viewpoint import check_view
+
+    # a view too large to hold: refused before any buffer; one facing away: a warning
+    check_view(ds, view, "--virtual-camera" if virtual else f"{ds.root / MANIFEST}: virtual_camera")
+    check_frame_files(ds, range(n))  # a file changed since the manifest: refused, named
     env_probe = _is_env_probe(probe)
     probe = HeldProbe(probe, n)  # a shorter probe: a warning, its last frame held
     reference = None

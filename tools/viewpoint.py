@@ -145,3 +145,59 @@ def resolve_view(ds: Dataset, spec: str | None, option: str = "--virtual-camera"
     if not spec.lower().endswith(".json") and not Path(spec).exists():
         return _camera_by_name(ds, spec, option), f"virtual camera: capture camera {spec}"
     return _read_camera(spec, option, "virtual_camera"), f"virtual camera: {spec}"
+
+
+#: A lower bound of the bytes per pixel a run holds for the view it renders: relit float32
+#: RGB (12), normals float32 (12), depth float32 (4), the 8-bit frame (3) and its mask (1).
+VIEW_BYTES_PER_PIXEL = 32
+
+
+class ViewWarning(UserWarning):
+    """The view rendered looks away from what the rig filmed."""
+
+
+def _memory_available() -> int:
+    """Bytes of memory this process could still take (``MemAvailable``, else all of it)."""
+    import os
+
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_view(ds: Dataset, view: Camera, option: str = "--virtual-camera") -> None:
+    """Check the view a run is to render before anything is allocated for it.
+
+    Raises ValueError naming ``option``, the view's size and the memory it would take where
+    its buffers (:data:`VIEW_BYTES_PER_PIXEL` each pixel at least) exceed the memory
+    available. Warns (:class:`ViewWarning`, naming ``option``) where the view faces away from
+    the rig: the point the capture cameras look at (:func:`hull.rig.look_at_point`) is behind
+    it (on the -z side of its +z viewing axis).
+    """
+    import warnings
+
+    from hull.rig import look_at_point
+
+    need = view.width * view.height * VIEW_BYTES_PER_PIXEL
+    have = _memory_available()
+    if need > have:
+        raise ValueError(
+            f"{option}: a {view.width}x{view.height} view would take at least "
+            f"{need / 2**30:.1f} GiB for its buffers, more than the {have / 2**30:.1f} GiB "
+            "of memory available"
+        )
+    target = look_at_point(ds.cameras)
+    depth = float(view.R[2] @ (target - view.center))
+    if depth <= 0:
+        warnings.warn(
+            ViewWarning(
+                f"{option}: the view faces away from the rig (the point the capture cameras "
+                f"look at is {-depth:.3g} behind it): the object will not be in it"
+            ),
+            stacklevel=2,
+        )

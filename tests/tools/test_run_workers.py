@@ -10,7 +10,7 @@ import shutil
 import numpy as np
 import pytest
 
-from hull.dataset import image_path
+from hull.dataset import image_path, sha256_file
 from lighting.hdr_io import read_exr
 from tools.cli import main
 from tools.relight import check_workers, default_workers
@@ -97,6 +97,11 @@ def test_a_corrupt_frame_on_a_worker_is_one_line_naming_the_file(tiny, tmp_path,
     root = tmp_path / "ds"
     shutil.copytree(tiny, root)
     (root / image_path(1, 2)).write_bytes(b"not a png" * 50)
+    # the manifest says so too (a file written broken): the run's check of the files
+    # against the manifest passes, and the decoder, on a worker, is what finds it
+    manifest = json.loads((root / "dataset.json").read_text())
+    manifest["files"][image_path(1, 2)] = sha256_file(root / image_path(1, 2))
+    (root / "dataset.json").write_text(json.dumps(manifest))
     messages = []
     for workers in ("1", "2"):
         out = tmp_path / f"out{workers}"
