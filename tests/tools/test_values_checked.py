@@ -205,6 +205,7 @@ def test_the_data_sets_own_view_facing_the_rig_does_not_warn(ds, out):
         assert main(["run", str(ds), "--out", str(out), *RUN]) == 0
 
 
+@pytest.mark.filterwarnings("ignore::hull.visual_hull.HullWarning")  # all background: no hull
 @pytest.mark.parametrize("value, what", [(0, "background (0)"), (255, "object (255)")])
 def test_masks_all_one_value_in_every_camera_warn_naming_the_frame(ds, out, value, what):
     body = json.loads((ds / MANIFEST).read_text())
