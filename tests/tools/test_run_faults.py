@@ -339,3 +339,74 @@ def test_kill_9_of_generate_overwrite_leaves_the_old_data_set_valid(tiny, tmp_pa
     finish(p)
     assert verify_dataset(root).ok
     assert tree(root) == before
+
+
+# ------------------------------------------------------------- kill -9 at random moments
+def _watch(p: subprocess.Popen, out: Path, until: float, ready=None):
+    """Poll the run ``p`` (its processes, their /dev/shm files, its staging folder) until
+    its staging folder appears (with ``ready``), ``until`` (``time.monotonic``) passes or it ends; returns
+    (pids, shm, the moment its staging folder was first seen or None)."""
+    pids, shm, seen = {p.pid}, set(), None
+    while p.poll() is None and time.monotonic() < until:
+        pids |= descendants(p.pid)
+        shm |= shm_of(pids)
+        if seen is None and staging(out, p.pid) is not None:
+            seen = time.monotonic()
+            if ready is not None:
+                return pids, shm, seen
+        time.sleep(0.002)
+    pids |= descendants(p.pid)
+    shm |= shm_of(pids)
+    return pids, shm, seen
+
+
+@pytest.mark.slow
+def test_kill_9_at_20_random_moments_leaves_the_previous_or_the_new_output_whole(
+    previous, tiny, tmp_path
+):
+    """kill -9 of ``run --exr --frames 2`` 20 times (seed 22), at a delay after its staging
+    folder appears drawn uniformly over the span an uninterrupted run takes from there to its
+    end (2 workers: 1.6 times that), so the kills fall among the frames, the video, the
+    report and the commit, a few after the end; every 5th with 2 workers. After each:
+    ``OUT`` is the output it held before (hashes unchanged) or the new one whole (run.json
+    lists exactly what is there), no process of the run (by pid) runs and no /dev/shm file
+    it mapped is left."""
+    out, hashes = copy_of(previous, tmp_path)
+    args = ["run", tiny, "--out", out, "--exr", "--frames", "2", "--quiet"]
+    ref = tmp_path / "ref"  # the span from staging folder to end, uninterrupted
+    p = hullsplat(*args[:3], ref, *args[4:], "--workers", 1, cwd=tmp_path)
+    _, _, seen = _watch(p, ref, time.monotonic() + 60)
+    assert finish(p)[0] == 0
+    span = time.monotonic() - seen
+    # 2 workers: their start-up on top (measured: 4.7 s a run against 3.0 s)
+    spans = {1: span, 2: 1.6 * span}
+    rng = random.Random(22)
+    current = hashes
+    outcomes = []
+    for k in range(20):
+        w = 2 if k % 5 == 4 else 1
+        delay = rng.uniform(0, 1.1 * spans[w])
+        p = hullsplat(*args, "--workers", w, cwd=tmp_path)
+        pids, shm, seen = _watch(p, out, time.monotonic() + 60, ready=True)
+        assert seen is not None or p.poll() is not None, "no staging folder within 60 s"
+        more = _watch(p, out, time.monotonic() + delay)
+        pids, shm = pids | more[0], shm | more[1]
+        killed = time.monotonic()
+        p.kill()
+        p.wait()
+        took = assert_nothing_left(pids, shm, killed)
+        rc, _ = finish(p)
+        now = tree(out)
+        if now == current:
+            outcomes.append(f"{delay:.2f}s w{w}: old ({len(pids)} pids gone in {took:.2f} s)")
+        else:
+            assert is_complete_new(out, frames=2), f"kill {k} after {delay:.2f} s: a mix: {now}"
+            outcomes.append(f"{delay:.2f}s w{w}: new (rc {rc})")
+            current = now  # the previous good output of the next kill
+        assert not (out / INCOMPLETE).exists()
+    print(spans, *outcomes, sep="\n")
+    assert sum("old" in o for o in outcomes) >= 10  # most kills did land inside a run
+    rc, err = finish(hullsplat(*args, "--workers", 1, cwd=tmp_path))
+    assert rc == 0, err
+    assert is_complete_new(out, frames=2)
+    assert beside(out) == []
