@@ -223,6 +223,7 @@ def run_dataset(
         raise ValueError(
             f"{ds.root}: the data set has no virtual camera to relight; give one with --virtual-camera"
         )
+    own_light = probe is None  # the ground truth is lit by the data set's own ball
     probe = probe or ProbeSource.from_dataset(ds)
     configs = _configs(schedule, settings, settings_file)
     n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
@@ -242,7 +243,7 @@ def run_dataset(
         ds.has("gt/000000/depth.exr")
         and ds.has("env/000000.exr")
         and view == ds.virtual_camera
-        and not env_probe  # the ground truth is lit by the data set's own environment
+        and own_light  # another probe's light is not the one the ground truth was lit by
     ):
         from datasets_synth.evaluate import reference_relit
 

@@ -160,6 +160,8 @@ def test_run_with_a_video_probe_matches_the_same_frames_as_images(tiny, probe_vi
     assert main([*argv, "--probe", str(mp4), "--probe-camera", cam]) == 0
     timings = json.loads((out / "timings.json").read_text())
     assert len(timings["frames"]) == 3
+    # another probe's light is not the ground truth's: no PSNR against it
+    assert timings["psnr_mean_db"] is None and "psnr_db" not in timings["frames"][0]
     # relit with the lossless PNGs of the same 8-bit frames
     pipe = Pipeline(ds.virtual_camera, ds.probe.camera, "fast")
     from tools.pipeline import ProbeWarning
