@@ -1630,6 +1630,18 @@ def moment_cut_regions(energy, moment, k):
     return regions[:n]
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _add_moments(out, c, wa, wb, wd, dirs, p):
+    """Add one pixel's weighted RGB and its luminance times its direction to cell ``c``."""
+    y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd
+    out[c, 0] += wa
+    out[c, 1] += wb
+    out[c, 2] += wd
+    out[c, 3] += y * dirs[p, 0]
+    out[c, 4] += y * dirs[p, 1]
+    out[c, 5] += y * dirs[p, 2]
+
+
 @nb.njit(cache=True, nogil=True)
 def accumulate_moments_f32(frame, pix, cell, weight, dirs, n_cells):
     """Per-cell sums of radiance x weight and of its luminance moment, pixels in order.
@@ -1668,13 +1680,7 @@ def accumulate_moments_f32(frame, pix, cell, weight, dirs, n_cells):
         if not (a >= 0 and b >= 0 and d >= 0 and a < np.inf and b < np.inf and d < np.inf):
             n += 1
         wa, wb, wd = wgt * a, wgt * b, wgt * d
-        y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd
-        out[c, 0] += wa
-        out[c, 1] += wb
-        out[c, 2] += wd
-        out[c, 3] += y * dirs[p, 0]
-        out[c, 4] += y * dirs[p, 1]
-        out[c, 5] += y * dirs[p, 2]
+        _add_moments(out, c, wa, wb, wd, dirs, p)
     return out, n
 
 
@@ -1693,13 +1699,7 @@ def accumulate_moments_u8(frame, pix, cell, weight, dirs, n_cells, lut, clip_lev
         ia, ib, idd = flat[q, 0], flat[q, 1], flat[q, 2]
         n += (ia >= clip_level) | (ib >= clip_level) | (idd >= clip_level)
         wa, wb, wd = wgt * lut[ia], wgt * lut[ib], wgt * lut[idd]
-        y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd
-        out[c, 0] += wa
-        out[c, 1] += wb
-        out[c, 2] += wd
-        out[c, 3] += y * dirs[p, 0]
-        out[c, 4] += y * dirs[p, 1]
-        out[c, 5] += y * dirs[p, 2]
+        _add_moments(out, c, wa, wb, wd, dirs, p)
     return out, n
 
 
