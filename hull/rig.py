@@ -136,3 +136,41 @@ def rig_scale(cameras: Sequence[Camera]) -> float:
     """Median distance from the cameras to :func:`look_at_point`, in the rig's units."""
     p = look_at_point(cameras)
     return float(np.median(np.linalg.norm(_arrays(cameras)[0] - p, axis=1)))
+
+
+def _slerp(Ra: np.ndarray, Rb: np.ndarray, w: float) -> np.ndarray:
+    """The rotation ``w`` of the way from ``Ra`` to ``Rb`` along the shortest path."""
+    import cv2
+
+    rvec = cv2.Rodrigues(Rb @ Ra.T)[0]
+    return cv2.Rodrigues(rvec * w)[0] @ Ra
+
+
+def between(a: Camera, b: Camera, w: float) -> Camera:
+    """A camera ``w`` (0..1) of the way from ``a`` to ``b``: centre on the straight line,
+    rotation along the shortest arc, intrinsics interpolated (``a``'s image size)."""
+    R = _slerp(a.R, b.R, w)
+    centre = (1 - w) * a.center + w * b.center
+    K = (1 - w) * a.K + w * b.K
+    return Camera(K, R, -R @ centre, a.width, a.height)
+
+
+def framed(
+    camera: Camera, box: tuple[float, float, float, float], size: tuple[int, int], fill: float
+) -> Camera:
+    """``camera``'s pose with intrinsics that put the pixel box ``(x0, y0, x1, y1)`` of its
+    image at the centre of a ``size`` (width, height) view, its longer side (relative to
+    the view's) spanning ``fill`` of it."""
+    x0, y0, x1, y1 = box
+    W, H = size
+    span = max((x1 - x0 + 1) / W, (y1 - y0 + 1) / H, 1e-9)
+    s = fill / span
+    uc, vc = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    K = np.array(
+        [
+            [s * camera.fx, 0.0, s * (camera.cx - uc) + (W - 1) / 2],
+            [0.0, s * camera.fy, s * (camera.cy - vc) + (H - 1) / 2],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    return Camera(K, camera.R, camera.t, W, H)

@@ -12,8 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hull import rig
 from hull.camera import Camera
 from hull.dataset import Dataset
+from hull.rig import between
 
 #: The share of the view's longer side that the object's outline spans in a default view.
 FILL = 0.8
@@ -47,24 +49,6 @@ def _camera_by_name(ds: Dataset, name: str, option: str) -> Camera:
     return ds.cameras[index[name]]
 
 
-def _slerp(Ra: np.ndarray, Rb: np.ndarray, w: float) -> np.ndarray:
-    """The rotation ``w`` of the way from ``Ra`` to ``Rb`` along the shortest path."""
-    import cv2
-
-    rel = Rb @ Ra.T
-    rvec = cv2.Rodrigues(rel)[0]
-    return cv2.Rodrigues(rvec * w)[0] @ Ra
-
-
-def between(a: Camera, b: Camera, w: float) -> Camera:
-    """A camera ``w`` (0..1) of the way from ``a`` to ``b``: centre on the straight line,
-    rotation along the shortest arc, intrinsics interpolated (``a``'s image size)."""
-    R = _slerp(a.R, b.R, w)
-    centre = (1 - w) * a.center + w * b.center
-    K = (1 - w) * a.K + w * b.K
-    return Camera(K, R, -R @ centre, a.width, a.height)
-
-
 def rig_view(ds: Dataset) -> tuple[int, Camera]:
     """The capture camera whose axis is nearest the rig's mean viewing direction."""
     axes = np.array([c.R[2] for c in ds.cameras])
@@ -76,21 +60,8 @@ def rig_view(ds: Dataset) -> tuple[int, Camera]:
 
 
 def framed(camera: Camera, box: tuple[float, float, float, float], size=DEFAULT_SIZE) -> Camera:
-    """``camera``'s pose with intrinsics that put the pixel box ``(x0, y0, x1, y1)`` of its
-    image at the centre of a ``size`` (width, height) view, spanning :data:`FILL` of it."""
-    x0, y0, x1, y1 = box
-    W, H = size
-    span = max((x1 - x0 + 1) / W, (y1 - y0 + 1) / H, 1e-9)
-    s = FILL / span
-    uc, vc = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-    K = np.array(
-        [
-            [s * camera.fx, 0.0, s * (camera.cx - uc) + (W - 1) / 2],
-            [0.0, s * camera.fy, s * (camera.cy - vc) + (H - 1) / 2],
-            [0.0, 0.0, 1.0],
-        ]
-    )
-    return Camera(K, camera.R, camera.t, W, H)
+    """:func:`hull.rig.framed` with the default view's :data:`FILL`."""
+    return rig.framed(camera, box, size, FILL)
 
 
 def default_view(ds: Dataset) -> tuple[Camera, str]:
