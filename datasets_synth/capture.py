@@ -29,9 +29,8 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-
-from hull.camera import Camera
-from hull.dataset import srgb_to_linear
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import srgb_to_linear
 
 from .scenes import SceneModel
 

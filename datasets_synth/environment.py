@@ -17,10 +17,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-
-from hull.dataset import linear_to_srgb8
-from lighting.envmap import EnvironmentMap, direction_to_latlong, texel_directions
-from lighting.mirrorball import mirror_ball_directions
+from hullsplat.hull.dataset import linear_to_srgb8
+from hullsplat.lighting.envmap import EnvironmentMap, direction_to_latlong, texel_directions
+from hullsplat.lighting.mirrorball import mirror_ball_directions
 
 from .recipe import EnvironmentSpec, ProbeSpec, RecipeError
 from .rig import probe_camera
@@ -52,7 +51,7 @@ def check_environment(spec: EnvironmentSpec) -> None:
 
 @lru_cache(maxsize=4)
 def _load_probe(path: str, height: int) -> EnvironmentMap:
-    from lighting.hdr_io import read_hdr
+    from hullsplat.lighting.hdr_io import read_hdr
 
     p = Path(path)
     if not p.is_file():
@@ -278,7 +277,7 @@ def render_probe(
 
 def _render_probe_area(env: EnvironmentMap, spec: ProbeSpec, g: BallGeometry, ss: int):
     """:func:`render_probe` with ``ss`` x ``ss`` points a pixel (pixels near the ball)."""
-    from lighting.mirrorball import reflected_directions_at
+    from hullsplat.lighting.mirrorball import reflected_directions_at
 
     cam = g.camera
     centre = np.asarray(spec.center, np.float64)
@@ -381,7 +380,7 @@ def disc_coverage(height: int, centre, diameter_deg: float) -> np.ndarray:
     and scaled so that ``sum(coverage * texel_solid_angles(H))`` is the disc's solid
     angle ``2 pi (1 - cos(diameter / 2))`` exactly: a disc far smaller than a texel keeps
     its power."""
-    from lighting.envmap import latlong_to_direction, texel_solid_angles
+    from hullsplat.lighting.envmap import latlong_to_direction, texel_solid_angles
 
     c = np.asarray(centre, np.float64)
     c = c / np.linalg.norm(c)
@@ -529,7 +528,7 @@ def hard_environment(seed: int, height: int = HARD_HEIGHT, kind: str | None = No
             rgb = np.array([0.8, 0.85, 1.0])
             sources.append((moon, 0.5, rgb / (rgb @ luma), rng.uniform(0.05, 0.3)))
         share = rng.uniform(0.7, 0.98)
-    from lighting.envmap import texel_solid_angles
+    from hullsplat.lighting.envmap import texel_solid_angles
 
     base = np.asarray(base, np.float64)
     omega = texel_solid_angles(height)

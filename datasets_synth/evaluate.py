@@ -12,10 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from hull.dataset import Dataset, env_path, gt_path, read_png
-from lighting.hdr_io import read_exr
-from lighting.lights import Material
+from hullsplat.hull.dataset import Dataset, env_path, gt_path, read_png
+from hullsplat.lighting.hdr_io import read_exr
+from hullsplat.lighting.lights import Material
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,9 +80,9 @@ def reference_relit(
     -------
     (H, W, 3) float32 linear RGB.
     """
-    from lighting.envmap import EnvironmentMap
-    from lighting.sampling import brute_force_lights
-    from lighting.shading import shade
+    from hullsplat.lighting.envmap import EnvironmentMap
+    from hullsplat.lighting.sampling import brute_force_lights
+    from hullsplat.lighting.shading import shade
 
     cam = dataset.virtual_camera
     gt = read_ground_truth(dataset, frame)
@@ -99,7 +98,7 @@ def reference_relit(
     out[:] = np.asarray(background, np.float32)
     visibility = None
     if shadows:
-        from lighting.shadows import ShadowScene
+        from hullsplat.lighting.shadows import ShadowScene
 
         vertices, faces = true_mesh(dataset, frame)
         p_world = (p_cam - np.asarray(cam.t, np.float64).reshape(3)) @ R
@@ -154,8 +153,8 @@ def _display(image: np.ndarray) -> np.ndarray:
     Through the interpolated table of :func:`hull.dataset.srgb_tables` (within 1e-7 of the
     float64 formula, a fraction of the time of a power per sample).
     """
-    from hull._kernels import srgb_display
-    from hull.dataset import srgb_tables
+    from hullsplat.hull._kernels import srgb_display
+    from hullsplat.hull.dataset import srgb_tables
 
     x = np.ascontiguousarray(image, dtype=np.float32)
     out = np.empty(x.shape, np.float64)

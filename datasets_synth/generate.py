@@ -20,9 +20,8 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-
-from hull.camera import Camera
-from hull.dataset import (
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import (
     DatasetWriter,
     Probe,
     atomic_write,
@@ -200,7 +199,7 @@ def _png(image: np.ndarray, level: int) -> bytes:
 
 
 def _exr_writer(image: np.ndarray):
-    from lighting.hdr_io import write_exr
+    from hullsplat.lighting.hdr_io import write_exr
 
     return lambda path: write_exr(path, image)
 
@@ -403,9 +402,8 @@ def generate(recipe: Recipe, out, *, overwrite: bool = False, progress: bool = T
     hull.dataset.DatasetError
         ``out`` holds another data set and ``overwrite`` is not set, or is not writable.
     """
+    from hullsplat.hull.transforms import transforms_dict
     from tqdm import tqdm
-
-    from hull.transforms import transforms_dict
 
     s = setup(recipe)
     # Written beside ``out`` and swapped into place when complete: a data set already there

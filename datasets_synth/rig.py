@@ -9,8 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from hull.camera import Camera
+from hullsplat.hull.camera import Camera
 
 from .recipe import ProbeSpec, Recipe, RecipeError, RigSpec
 

@@ -52,9 +52,8 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-
-from hull.camera import Camera
-from hull.dataset import DatasetError, atomic_write, sha256_file
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import DatasetError, atomic_write, sha256_file
 
 from .generate import posed_scene, setup
 from .recipe import Recipe

@@ -13,7 +13,7 @@ import sys
 
 
 def main() -> None:
-    from lighting.shadows import _worker_visibility
+    from hullsplat.lighting.shadows import _worker_visibility
 
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     while True:

@@ -295,7 +295,7 @@ class _Helper:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "lighting._shadow_worker"],
+            [sys.executable, "-m", "hullsplat.lighting._shadow_worker"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             env=env,

@@ -276,7 +276,7 @@ def _fals(d, m, K, window, discontinuity):
 
 def _pca(d, m, K, knn):
     """open3d's ``estimate_normals`` (PCA of the k nearest points), oriented to the camera."""
-    from lighting._optional import import_open3d
+    from hullsplat.lighting._optional import import_open3d
 
     o3d = import_open3d()
     h, w = d.shape

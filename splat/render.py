@@ -46,9 +46,8 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-
-from lighting.lights import LightSet, Material
-from lighting.shading import shade
+from hullsplat.lighting.lights import LightSet, Material
+from hullsplat.lighting.shading import shade
 
 from . import _kernels
 from .surfels import Surfels

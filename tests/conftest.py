@@ -6,8 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
-
-from tools.threads import SHARED, prefer
+from hullsplat.tools.threads import SHARED, prefer
 
 # pytest-xdist runs several test processes on the cores: workqueue first (tools/threads.py)
 prefer(SHARED)

@@ -207,7 +207,7 @@ class Bench:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the JSON, merging into an existing file's results and metrics (other stages kept)."""
-        from hull.dataset import atomic_write_bytes
+        from hullsplat.hull.dataset import atomic_write_bytes
 
         path = Path(path)
         body = self.to_dict()

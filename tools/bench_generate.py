@@ -14,8 +14,8 @@ import tempfile
 
 
 def run(bench, quick: bool) -> None:
-    from datasets_synth.generate import generate_frame, setup
-    from datasets_synth.recipe import load_recipe
+    from hullsplat.datasets_synth.generate import generate_frame, setup
+    from hullsplat.datasets_synth.recipe import load_recipe
 
     recipe = load_recipe("bench")
     setup(recipe)

@@ -35,11 +35,10 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-
-from hull import _reference as ref
-from hull.camera import Camera
-from hull.texture import TextureConfig, reference_depths, texture
-from hull.visual_hull import (
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.texture import TextureConfig, reference_depths, texture
+from hullsplat.hull.visual_hull import (
     HullConfig,
     carve_voxels,
     hull_depth,
@@ -126,8 +125,8 @@ def _dino_loo():
     root = _real_root() / "multiview" / "middlebury_dinoSparseRing"
     if not root.is_dir():
         return None
-    from hull.importers import read_image, read_middlebury
-    from hull.silhouettes import dark_backdrop_config, make_silhouettes
+    from hullsplat.hull.importers import read_image, read_middlebury
+    from hullsplat.hull.silhouettes import dark_backdrop_config, make_silhouettes
 
     cap = read_middlebury(root)
     sils = make_silhouettes(dark_backdrop_config(), images=[read_image(p) for p in cap.images])

@@ -91,7 +91,7 @@ def _probes() -> dict:
     import os
     from pathlib import Path
 
-    from lighting.envmap import load_environment
+    from hullsplat.lighting.envmap import load_environment
 
     env = os.environ.get("HULLSPLAT_REAL_DATA")
     base = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared/data/real"
@@ -111,7 +111,7 @@ def _probes() -> dict:
 
 def _synthetic_env(height: int = 64):
     """A sky gradient with a sun and a window: used when no real probe is present."""
-    from lighting.envmap import EnvironmentMap, texel_directions
+    from hullsplat.lighting.envmap import EnvironmentMap, texel_directions
 
     d = texel_directions(height)
     sky = 0.3 + 0.7 * np.clip(d[..., 1], 0, 1)[..., None] * np.array([0.6, 0.8, 1.0])
@@ -127,8 +127,8 @@ def _to_srgb8(img: np.ndarray) -> np.ndarray:
 
 
 def _bench_shade(bench, quick: bool) -> None:
-    from lighting.lights import LightSet, Material
-    from lighting.shading import shade
+    from hullsplat.lighting.lights import LightSet, Material
+    from hullsplat.lighting.shading import shade
 
     rng = np.random.default_rng(0)
     n = 512 * 512
@@ -149,8 +149,8 @@ def _bench_shade(bench, quick: bool) -> None:
         repeats=50,
         warmup=3,
     )
-    from lighting.glossy import glossy_residual
-    from lighting.sampling import sh_irradiance_coeffs
+    from hullsplat.lighting.glossy import glossy_residual
+    from hullsplat.lighting.sampling import sh_irradiance_coeffs
 
     env = _synthetic_env(64)
     bench.measure(
@@ -174,7 +174,7 @@ def _bench_shade(bench, quick: bool) -> None:
 
 
 def _ball_scene(env):
-    from lighting.mirrorball import BallGeometry, render_mirror_ball
+    from hullsplat.lighting.mirrorball import BallGeometry, render_mirror_ball
 
     class _Cam:  # a camera-like object (lighting does not import hull)
         def __init__(self, eye, width, height, f):
@@ -191,8 +191,8 @@ def _ball_scene(env):
 
 
 def _bench_ball(bench, quick: bool, env) -> None:
-    from lighting.mirrorball import BallCircle, BallTracker, find_ball
-    from lighting.sampling import BallLightSampler, SamplerConfig
+    from hullsplat.lighting.mirrorball import BallCircle, BallTracker, find_ball
+    from hullsplat.lighting.sampling import BallLightSampler, SamplerConfig
 
     cam, geom, img = _ball_scene(env.downsampled(min(env.height, 128)))
     # 8-bit frame, exposed so that the brightest 1% of the ball clips.
@@ -251,8 +251,7 @@ def _bench_ball(bench, quick: bool, env) -> None:
 def _bench_shadows(bench, quick: bool) -> None:
     try:
         import trimesh
-
-        from lighting.shadows import ShadowScene
+        from hullsplat.lighting.shadows import ShadowScene
     except ImportError as e:
         bench.echo(f"lighting/shadows: skipped ({e})")
         return
@@ -288,8 +287,8 @@ def _bench_shadows(bench, quick: bool) -> None:
 
 
 def _accuracy(bench, quick: bool, probes: dict) -> None:
-    from lighting.lights import Material
-    from lighting.sampling import (
+    from hullsplat.lighting.lights import Material
+    from hullsplat.lighting.sampling import (
         METHODS,
         SamplerConfig,
         brute_force_lights,
@@ -299,7 +298,7 @@ def _accuracy(bench, quick: bool, probes: dict) -> None:
         relative_rms,
         sample_lights,
     )
-    from lighting.temporal import relit_sphere
+    from hullsplat.lighting.temporal import relit_sphere
 
     normals = fibonacci_sphere(2000)
     ks = (16,) if quick else KS
@@ -354,9 +353,9 @@ def _accuracy(bench, quick: bool, probes: dict) -> None:
 
 
 def _flicker(bench, quick: bool, env) -> None:
-    from lighting.lights import Material
-    from lighting.sampling import brute_force_lights, sample_lights
-    from lighting.temporal import TemporalSampler, flicker_ratio, relit_sphere
+    from hullsplat.lighting.lights import Material
+    from hullsplat.lighting.sampling import brute_force_lights, sample_lights
+    from hullsplat.lighting.temporal import TemporalSampler, flicker_ratio, relit_sphere
 
     env = env.downsampled(min(env.height, 64))
     frames = 8 if quick else 30
@@ -382,7 +381,7 @@ def psbox_camera(width: int, height: int):
     no distance need be known. As a ``--probe-camera`` file: ``Camera.to_dict`` of it
     (``K = [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]]``, ``f = 100 w``).
     """
-    from hull.camera import Camera
+    from hullsplat.hull.camera import Camera
 
     f = 100.0 * width
     K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
@@ -401,8 +400,7 @@ def psbox_captures(root) -> list[dict]:
     light 6-12 degrees off).
     """
     import cv2
-
-    from lighting.mirrorball import BallCircle
+    from hullsplat.lighting.mirrorball import BallCircle
 
     out = []
     for cap in sorted(p for p in root.glob("LightProbe-*") if p.is_dir()):
@@ -429,8 +427,7 @@ def psbox_direction_errors(capture: dict, given: bool) -> tuple[list, list]:
     light (``given``: on ``circle_data.txt``'s circle, else on the circle found); and the
     circles used (None where no ball was found: no error for that photograph then)."""
     import cv2
-
-    from lighting.mirrorball import (
+    from hullsplat.lighting.mirrorball import (
         BallNotFoundError,
         ball_from_circle,
         find_ball,
@@ -495,7 +492,7 @@ def _fast_sampler(material_shininess: float):
     made for ``material_shininess``."""
     from dataclasses import replace
 
-    from tools.modes import preset
+    from hullsplat.tools.modes import preset
 
     fast = preset("fast")
     cfg = fast.sampler_cfg
@@ -506,7 +503,7 @@ def _fast_sampler(material_shininess: float):
 
 def _family_maps(quick: bool, probes: dict) -> dict:
     """name -> (EnvironmentMap, source directions or None): the hard family and the probes."""
-    from datasets_synth.environment import hard_family
+    from hullsplat.datasets_synth.environment import hard_family
 
     out = {
         f"{h.kind}{h.seed:02d}": (h.env, h.source_directions)
@@ -539,7 +536,7 @@ RIM_PX = 2.0
 def _ball_hides(geom, unwrap, directions) -> bool:
     """Whether the ball hides any of ``directions`` (S, 3): in the masks of ``unwrap``, or
     reflected within :data:`RIM_PX` of the ball's image outline (or not at all)."""
-    from lighting.mirrorball import reflection_points
+    from hullsplat.lighting.mirrorball import reflection_points
 
     d = np.asarray(directions, np.float64).reshape(-1, 3)
     to_cam = geom.to_camera()
@@ -556,11 +553,11 @@ def _ball_hides(geom, unwrap, directions) -> bool:
 def _family(bench, quick: bool, probes: dict) -> None:
     """Every sampler on the hard family and the shared probes, the worst of them reported
     (see the module doc: ``..._worst_family``, ``..._fast_worst``, ``..._via_ball_worst``)."""
-    from datasets_synth.environment import ball_geometry, render_probe
-    from datasets_synth.recipe import ProbeSpec
-    from lighting.lights import Material
-    from lighting.mirrorball import BallGeometry
-    from lighting.sampling import (
+    from hullsplat.datasets_synth.environment import ball_geometry, render_probe
+    from hullsplat.datasets_synth.recipe import ProbeSpec
+    from hullsplat.lighting.lights import Material
+    from hullsplat.lighting.mirrorball import BallGeometry
+    from hullsplat.lighting.sampling import (
         METHODS,
         BallLightSampler,
         SamplerConfig,
@@ -571,7 +568,7 @@ def _family(bench, quick: bool, probes: dict) -> None:
         relative_rms,
         sample_lights,
     )
-    from lighting.temporal import relit_sphere
+    from hullsplat.lighting.temporal import relit_sphere
 
     maps = _family_maps(quick, probes)
     names = list(maps)
@@ -681,7 +678,7 @@ def _family(bench, quick: bool, probes: dict) -> None:
     # hybrid_fast needs no temporal state: its lights follow the map frame to frame
     env = (probes.get("grace") or maps[names[0]][0]).downsampled(64)
     envs = [env.rotated_y(np.radians(0.5 * t)) for t in range(8 if quick else 30)]
-    from lighting.temporal import flicker_ratio
+    from hullsplat.lighting.temporal import flicker_ratio
 
     diffuse = Material(diffuse=0.7, specular=0.0)
     ref = [relit_sphere(brute_force_lights(e, 32), diffuse) for e in envs]

@@ -47,9 +47,9 @@ import numpy as np
 
 
 def _demo_dataset(tmp: Path) -> Path:
-    from datasets_synth.generate import generate
-    from datasets_synth.recipe import load_recipe
-    from hull.dataset import MANIFEST, verify_dataset
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.datasets_synth.recipe import load_recipe
+    from hullsplat.hull.dataset import MANIFEST, verify_dataset
 
     cached = Path("out/demo/dataset")
     if (cached / MANIFEST).is_file() and verify_dataset(cached).ok:
@@ -161,7 +161,7 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
 def _true_outline_psnr(image, ref, hull, truth) -> float:
     """PSNR of ``image`` against ``ref`` with the pixels the hull covers and the object does
     not given the background (0): what an exact outline would leave."""
-    from datasets_synth.evaluate import compare
+    from hullsplat.datasets_synth.evaluate import compare
 
     return compare(np.where((hull & ~truth)[..., None], 0.0, image), ref)[0]
 
@@ -170,10 +170,10 @@ def _convex_object(bench, tmp: Path, frames: int) -> None:
     """Fast mode on a sphere in the demo's rig: an object whose visual hull is nearly its
     own shape (``pipeline/psnr_fast_sphere_mean``, ``pipeline/sphere_mask_iou``: the hull
     outline's IoU with the true one, ``pipeline/psnr_fast_sphere_true_outline_mean``)."""
-    from datasets_synth.evaluate import compare, read_ground_truth, reference_relit
-    from datasets_synth.generate import generate
-    from datasets_synth.recipe import load_recipe
-    from hull.dataset import Dataset
+    from hullsplat.datasets_synth.evaluate import compare, read_ground_truth, reference_relit
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.datasets_synth.recipe import load_recipe
+    from hullsplat.hull.dataset import Dataset
 
     from .pipeline import Pipeline, ProbeSource, dataset_frames
     from .relight import _exposure
@@ -207,14 +207,14 @@ def _convex_object(bench, tmp: Path, frames: int) -> None:
 
 
 def run(bench, quick: bool) -> None:
-    from datasets_synth.evaluate import (
+    from hullsplat.datasets_synth.evaluate import (
         angular_error_deg,
         compare,
         error_breakdown,
         read_ground_truth,
         reference_relit,
     )
-    from hull.dataset import Dataset
+    from hullsplat.hull.dataset import Dataset
 
     from .modes import preset
     from .pipeline import Pipeline, ProbeSource, dataset_frames
@@ -307,7 +307,7 @@ def run(bench, quick: bool) -> None:
             cmd = [
                 sys.executable,
                 "-m",
-                "tools.cli",
+                "hullsplat",
                 "run",
                 str(root),
                 "--out",

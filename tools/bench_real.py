@@ -44,7 +44,7 @@ def _real_root() -> Path:
 def loo_iou(ds, frame: int, cfg=None) -> np.ndarray:
     """(N,) float — per camera, the IoU of its mask with the hull of the other N - 1
     cameras rendered into it (``cfg``: the hull's settings, default HullConfig())."""
-    from hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
+    from hullsplat.hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
 
     cfg = cfg or HullConfig()
     masks = ds.masks(frame)
@@ -75,8 +75,8 @@ def loo_psnr_fg(bench, ds, frames) -> None:
     camera is printed. ``_nearest``: the same with each pixel coloured by the one camera
     nearest in angle that sees it (``texture.blend_cameras=1``) instead of a blend of 3.
     """
-    from hull.dataset import linear_to_srgb8
-    from hull.visual_hull import HullWarning
+    from hullsplat.hull.dataset import linear_to_srgb8
+    from hullsplat.hull.visual_hull import HullWarning
 
     from .modes import apply_overrides, preset
     from .pipeline import FrameInput, Pipeline
@@ -121,7 +121,7 @@ def loo_psnr_fg(bench, ds, frames) -> None:
 
 def _empty_frames(ds) -> int:
     """Frames whose hull of every camera (default settings) is empty: should be none."""
-    from hull.visual_hull import HullConfig, HullWarning, prepare_frame
+    from hullsplat.hull.visual_hull import HullConfig, HullWarning, prepare_frame
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HullWarning)
@@ -131,7 +131,7 @@ def _empty_frames(ds) -> int:
 
 
 def _pool_fps(bench, root: Path, probe_file: Path, quick: bool) -> None:
-    from hull.dataset import Dataset
+    from hullsplat.hull.dataset import Dataset
 
     from .bench_pipeline import pool_rate
     from .pipeline import open_probe
@@ -149,8 +149,8 @@ def _pool_fps(bench, root: Path, probe_file: Path, quick: bool) -> None:
 
 
 def run(bench, quick: bool) -> None:
-    from hull.dataset import Dataset
-    from hull.importers import import_dataset
+    from hullsplat.hull.dataset import Dataset
+    from hullsplat.hull.importers import import_dataset
 
     root = _real_root()
     src = root / "multiview_video" / "panoptic_basketball"

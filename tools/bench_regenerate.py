@@ -31,7 +31,7 @@ def _warm_task(recipe, scratch: str) -> int:
     """One frame into a scratch folder: builds the worker's renderer and scene."""
     import os
 
-    from datasets_synth.generate import generate_frame
+    from hullsplat.datasets_synth.generate import generate_frame
 
     generate_frame(recipe, 0, scratch)
     return os.getpid()
@@ -40,8 +40,7 @@ def _warm_task(recipe, scratch: str) -> int:
 def _measure(bench, plan, n: int, label: str, render_threads=None) -> tuple[dict, float, float]:
     """Timed runs of ``plan`` on an embedded n-worker cluster: (entry, start-up s, warm-up s)."""
     from distributed import Client
-
-    from tools.regenerate import local_cluster, run_plan
+    from hullsplat.tools.regenerate import local_cluster, run_plan
 
     frames = plan.num_tasks
     t0 = time.perf_counter()
@@ -88,7 +87,7 @@ def _measure(bench, plan, n: int, label: str, render_threads=None) -> tuple[dict
 
 
 def run(bench, quick: bool) -> None:
-    from tools.regenerate import plan_from_dict
+    from hullsplat.tools.regenerate import plan_from_dict
 
     overrides = {"num_frames": 6, "rig.width": 256, "rig.height": 256} if quick else {}
     plan = plan_from_dict(

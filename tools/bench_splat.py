@@ -46,7 +46,7 @@ NOISE_FOOTPRINTS = 0.25
 
 
 def _camera(azimuth_deg: float = 0.0):
-    from hull.camera import Camera
+    from hullsplat.hull.camera import Camera
 
     a = np.radians(25.0 + azimuth_deg)
     d = np.array([np.sin(a), 0.35, np.cos(a)])
@@ -81,7 +81,7 @@ def _sphere(cam):
 
 
 def _lights(k: int = 64):
-    from lighting.lights import LightSet
+    from hullsplat.lighting.lights import LightSet
 
     rng = np.random.default_rng(7)
     d = rng.normal(size=(k, 3))
@@ -91,7 +91,7 @@ def _lights(k: int = 64):
 
 
 def _gt(cam, mask, normals, albedo, lights, material, ambient):
-    from lighting.shading import shade
+    from hullsplat.lighting.shading import shade
 
     rays = cam.camera_rays()[mask]
     v = (-rays / np.linalg.norm(rays, axis=1, keepdims=True)) @ cam.R
@@ -144,13 +144,13 @@ def _cos_to(cam, depth, mask, normals, source):
 
 
 def run(bench, quick: bool) -> None:
-    from datasets_synth.evaluate import angular_error_deg
-    from lighting.lights import LightSet, Material
-    from splat.lowpass import LowpassConfig, lowpass_depth
-    from splat.normals import NormalConfig, NormalMap, estimate_normals
-    from splat.render import RenderConfig, render_surfels
-    from splat.simplify import SimplifyConfig, simplify_surfels
-    from splat.surfels import make_surfels
+    from hullsplat.datasets_synth.evaluate import angular_error_deg
+    from hullsplat.lighting.lights import LightSet, Material
+    from hullsplat.splat.lowpass import LowpassConfig, lowpass_depth
+    from hullsplat.splat.normals import NormalConfig, NormalMap, estimate_normals
+    from hullsplat.splat.render import RenderConfig, render_surfels
+    from hullsplat.splat.simplify import SimplifyConfig, simplify_surfels
+    from hullsplat.splat.surfels import make_surfels
 
     reps = 5 if quick else 50
     bench.metric(
@@ -316,11 +316,11 @@ def _humanoid_normals(bench, quick: bool) -> None:
     noise as the sphere's after the default low-pass. The errors of the frames' pixels
     together (``splat/humanoid_normals_err_{mean,p90}_deg_<method>_<case>``), and per
     frame for the fast mode's method (``..._cross_noisy_frame<f>``)."""
-    from datasets_synth.evaluate import angular_error_deg
-    from datasets_synth.generate import virtual_ground_truth
-    from datasets_synth.recipe import load_recipe
-    from splat.lowpass import LowpassConfig, lowpass_depth
-    from splat.normals import NormalConfig, estimate_normals
+    from hullsplat.datasets_synth.evaluate import angular_error_deg
+    from hullsplat.datasets_synth.generate import virtual_ground_truth
+    from hullsplat.datasets_synth.recipe import load_recipe
+    from hullsplat.splat.lowpass import LowpassConfig, lowpass_depth
+    from hullsplat.splat.normals import NormalConfig, estimate_normals
 
     recipe = load_recipe("demo")
     rng = np.random.default_rng(2)
@@ -389,7 +389,7 @@ def _save_png(name: str, image) -> str:
     """Write ``out/bench/<name>`` (sRGB, exposed so that the 99th percentile is 0.9)."""
     from pathlib import Path
 
-    from hull.dataset import atomic_write_bytes, encode_png, linear_to_srgb8
+    from hullsplat.hull.dataset import atomic_write_bytes, encode_png, linear_to_srgb8
 
     scale = 0.9 / max(float(np.percentile(image, 99)), 1e-6)
     path = Path("out") / "bench" / name
@@ -406,7 +406,7 @@ def _baseline_pyvista(bench, surfels, cam, mask, lights, mat, amb, quick):
     except ImportError as e:  # optional baseline
         bench.echo(f"splat/baseline_pyvista skipped: {e}")
         return
-    from lighting.shading import shade
+    from hullsplat.lighting.shading import shade
 
     v = cam.center - surfels.positions
     v = (v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)

@@ -17,8 +17,8 @@ DEFAULT_DEMO_OUT = Path("out/demo")
 
 
 def _cmd_generate(args) -> int:
-    from datasets_synth.generate import generate
-    from datasets_synth.recipe import load_recipe
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.datasets_synth.recipe import load_recipe
 
     recipe = load_recipe(args.recipe)
     out = Path(args.out) if args.out else Path("out/datasets") / recipe.name
@@ -28,7 +28,7 @@ def _cmd_generate(args) -> int:
 
 
 def _cmd_verify(args) -> int:
-    from hull.dataset import read_manifest, verify_dataset
+    from hullsplat.hull.dataset import read_manifest, verify_dataset
 
     report = verify_dataset(args.dataset)
     if report.ok:
@@ -39,7 +39,7 @@ def _cmd_verify(args) -> int:
 
 
 def _cmd_import(args) -> int:
-    from hull.importers import import_dataset
+    from hullsplat.hull.importers import import_dataset
 
     silhouette = None
     if args.silhouette:
@@ -91,9 +91,9 @@ def _cmd_bench(args) -> int:
     ran = []
     for stage in stages:
         try:
-            module = importlib.import_module(f"tools.bench_{stage}")
+            module = importlib.import_module(f"hullsplat.tools.bench_{stage}")
         except ModuleNotFoundError as e:
-            if args.stage == "all" and e.name == f"tools.bench_{stage}":
+            if args.stage == "all" and e.name == f"hullsplat.tools.bench_{stage}":
                 continue
             raise
         print(f"== bench {stage}")
@@ -110,7 +110,7 @@ def _read_camera(path: str, option: str, manifest_key: str):
     ``dataset.json`` (its ``virtual_camera`` / ``probe.camera``, as ``manifest_key`` says)."""
     import json
 
-    from hull.camera import Camera
+    from hullsplat.hull.camera import Camera
 
     cam_path = Path(path)
     try:
@@ -144,7 +144,7 @@ def _probe_source(args, follow_root: Path | None = None):
     --probe-rotate, its frames filmed by that camera / turned), or for --follow the followed
     folder's ``probe/NNNNNN.exr`` frames. --probe-rotate DEG turns the environment about +Y
     (counter-clockwise seen from above)."""
-    from hull.dataset import MANIFEST, Dataset
+    from hullsplat.hull.dataset import MANIFEST, Dataset
 
     from .pipeline import ProbeSource, check_degrees, open_probe
 
@@ -183,7 +183,7 @@ def _probe_circle(text):
     option for anything but three finite numbers with a positive radius."""
     if text is None:
         return None
-    from lighting.mirrorball import check_circle
+    from hullsplat.lighting.mirrorball import check_circle
 
     parts = [p.strip() for p in str(text).split(",")]
     try:
@@ -199,7 +199,7 @@ def _virtual_camera(args, follow_root: Path | None = None):
     """--virtual-camera (a JSON file, a capture camera's name or ``between:A,B:W``), or
     (None) the data set's own, or one chosen from the rig (:mod:`tools.viewpoint`); a
     followed folder without a manifest yet needs the option as a JSON file."""
-    from hull.dataset import MANIFEST, Dataset
+    from hullsplat.hull.dataset import MANIFEST, Dataset
 
     if follow_root is None:
         from .viewpoint import resolve_view
@@ -315,9 +315,9 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from datasets_synth.generate import generate
-    from datasets_synth.recipe import load_recipe
-    from hull.dataset import MANIFEST, verify_dataset
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.datasets_synth.recipe import load_recipe
+    from hullsplat.hull.dataset import MANIFEST, verify_dataset
 
     from .relight import run_dataset
 

@@ -141,7 +141,7 @@ def _worker(
     # Ctrl-C reaches the whole process group: the caller stops the workers, and they print
     # no traceback of their own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from hull.dataset import Dataset
+    from hullsplat.hull.dataset import Dataset
 
     ds = Dataset(root)
     frames = {f.index: f for f in dataset_frames(ds, _NoProbe(), preload)}
@@ -166,7 +166,7 @@ def _worker(
                 capture = frame.images[0] if want_capture else None
                 reference = None
                 if want_reference:
-                    from datasets_synth.evaluate import reference_relit
+                    from hullsplat.datasets_synth.evaluate import reference_relit
 
                     reference = reference_relit(ds, index, cfg.material)
                 out = (r.mode, None, r.timings, r.stats, capture, *maps, reference)
@@ -295,7 +295,7 @@ class FramePool:
         virtual=None,
         threads: int = 1,
     ):
-        from hull.dataset import Dataset
+        from hullsplat.hull.dataset import Dataset
 
         if not (isinstance(workers, int) and workers >= 1):
             raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")

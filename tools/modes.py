@@ -15,16 +15,16 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hull.photo import PhotoConfig
-from hull.texture import TextureConfig
-from hull.visual_hull import HullConfig
-from lighting.lights import Material
-from lighting.sampling import SamplerConfig
-from splat.lowpass import LowpassConfig
-from splat.normals import NormalConfig
-from splat.render import RenderConfig
-from splat.simplify import SimplifyConfig
-from splat.surfels import SurfelConfig
+from hullsplat.hull.photo import PhotoConfig
+from hullsplat.hull.texture import TextureConfig
+from hullsplat.hull.visual_hull import HullConfig
+from hullsplat.lighting.lights import Material
+from hullsplat.lighting.sampling import SamplerConfig
+from hullsplat.splat.lowpass import LowpassConfig
+from hullsplat.splat.normals import NormalConfig
+from hullsplat.splat.render import RenderConfig
+from hullsplat.splat.simplify import SimplifyConfig
+from hullsplat.splat.surfels import SurfelConfig
 
 MODES = ("fast", "quality")
 #: The values of :attr:`PipelineConfig.shading`.

@@ -104,7 +104,7 @@ def own_files(out: Path) -> set[str] | None:
 
 def foreign_files(out: Path) -> Iterator[str]:
     """Relative paths of the files in ``out`` that no run wrote (lazily, sorted per folder)."""
-    from hull.dataset import is_temporary
+    from hullsplat.hull.dataset import is_temporary
 
     if not out.is_dir():
         return
@@ -296,7 +296,7 @@ class RunOutput:
 
     # -- entering and leaving
     def __enter__(self) -> RunOutput:
-        from hull.dataset import (
+        from hullsplat.hull.dataset import (
             DatasetError,
             atomic_write_bytes,
             dumps_json,
@@ -360,7 +360,7 @@ class RunOutput:
         output renamed aside by a swap cut short, which is put back if ``out`` is gone)."""
         import glob
 
-        from hull.dataset import restore_replaced
+        from hullsplat.hull.dataset import restore_replaced
 
         restore_replaced(self.out)
         name = glob.escape(self.out.name)
@@ -409,7 +409,7 @@ class RunOutput:
         """Put the finished outputs in place: ``run.json`` (``info`` plus the files written,
         their sizes and sha256) into the staging folder, the files of the old ``out`` that
         no run wrote carried over, then the staging folder swapped with ``out``."""
-        from hull.dataset import (
+        from hullsplat.hull.dataset import (
             atomic_write_bytes,
             carry_over,
             dumps_json,

@@ -27,9 +27,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-
-from hull.camera import Camera
-from hull.dataset import Dataset, Probe, probe_path
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import Dataset, Probe, probe_path
 
 from .modes import ModeSchedule, PipelineConfig, preset
 
@@ -329,14 +328,14 @@ class _MapLights:
     probe holding its last frame) costs an identity check, not a sampling."""
 
     def __init__(self, k: int, method: str, cfg):
-        from lighting.temporal import TemporalSampler
+        from hullsplat.lighting.temporal import TemporalSampler
 
         self._sampler = TemporalSampler(k, method, cfg)
         self._map = None
         self._lights = None
 
     def __call__(self, data: np.ndarray, *, name: str = "map"):
-        from lighting.envmap import EnvironmentMap
+        from hullsplat.lighting.envmap import EnvironmentMap
 
         if data is self._map:
             return self._lights
@@ -379,7 +378,7 @@ class Pipeline:
     def _lights(self, cfg: PipelineConfig, probe: np.ndarray | None, index: int):
         """The lights of frame ``index`` sampled from ``probe``; None for an unlit mode
         (nothing is sampled)."""
-        from lighting.temporal import BallVideoLights
+        from hullsplat.lighting.temporal import BallVideoLights
 
         if cfg.shading == "unlit":
             return None
@@ -432,13 +431,13 @@ class Pipeline:
         With ``shading="unlit"`` no lights are sampled (``lights`` is not used) and the
         image is the texture's colour as splatted (:attr:`PipelineConfig.shading`).
         """
-        from hull.texture import texture
-        from hull.visual_hull import hull_depth, prepare_frame
-        from splat.lowpass import lowpass_depth
-        from splat.normals import estimate_normals
-        from splat.render import feather_outline, render_surfels
-        from splat.simplify import simplify_surfels
-        from splat.surfels import make_surfels
+        from hullsplat.hull.texture import texture
+        from hullsplat.hull.visual_hull import hull_depth, prepare_frame
+        from hullsplat.splat.lowpass import lowpass_depth
+        from hullsplat.splat.normals import estimate_normals
+        from hullsplat.splat.render import feather_outline, render_surfels
+        from hullsplat.splat.simplify import simplify_surfels
+        from hullsplat.splat.surfels import make_surfels
 
         cfg = config or self.config
         clock = _Clock()
@@ -461,7 +460,7 @@ class Pipeline:
         ).color
         clock.lap("texture")
         if cfg.photo is not None:
-            from hull.photo import photo_outline
+            from hullsplat.hull.photo import photo_outline
 
             hd = photo_outline(hull_frame, frame.images, hd, cfg.photo)
             clock.lap("photo")
@@ -480,7 +479,7 @@ class Pipeline:
             clock.lap("lights")
         occluders = None
         if cfg.shadows and not unlit:
-            from lighting.shadows import ShadowScene
+            from hullsplat.lighting.shadows import ShadowScene
 
             # The object's own surfels, as discs, are the occluders (what the hull does not
             # see from this view cannot cast shadows here).
@@ -635,7 +634,7 @@ class ProbeSource:
         8- and 16-bit images (PNG, JPEG, TGA, TIFF ...) decoded from sRGB, with one
         :class:`ProbeWarning` that their highlights are clipped
         (:func:`lighting.envmap.read_map_image`)."""
-        from lighting.envmap import check_radiance, read_map_image
+        from hullsplat.lighting.envmap import check_radiance, read_map_image
 
         path = self.path(index)
         image, clipped = read_map_image(path)
@@ -840,8 +839,7 @@ class VideoProbeSource:
         (:class:`ProbeEndError`, with the video's frame count) or the video cannot be decoded.
         """
         import av
-
-        from lighting.mirrorball import frame_to_linear
+        from hullsplat.lighting.mirrorball import frame_to_linear
 
         index = int(index)
         if index < 0:
@@ -978,7 +976,7 @@ class EnvProbeSource:
         if not paths:
             raise ValueError(f"{folder}: no environment maps (.hdr, .exr) found")
         if format is None:
-            from lighting.envmap import read_map_image
+            from hullsplat.lighting.envmap import read_map_image
 
             first, _ = read_map_image(paths[0])
             h, w = first.shape[:2]
@@ -996,7 +994,7 @@ class EnvProbeSource:
 
     def _read(self, path: Path) -> np.ndarray:
         """The lat-long map (H, 2H, 3) float32, read-only, of the file ``path``."""
-        from lighting.envmap import environment_from_image, map_format, read_map_image
+        from hullsplat.lighting.envmap import environment_from_image, map_format, read_map_image
 
         image, clipped = read_map_image(path)
         if image.ndim != 3 or image.shape[2] != 3:
@@ -1173,7 +1171,7 @@ def open_probe(
         Mirror balls only: the ball's circle in the frames, in pixels (``--probe-circle``),
         used as it is on every frame (no search); its radius must be positive.
     """
-    from hull.dataset import MANIFEST
+    from hullsplat.hull.dataset import MANIFEST
 
     path = Path(path)
     rotation_deg = check_degrees(rotation_deg)
@@ -1181,7 +1179,7 @@ def open_probe(
         raise ValueError(f"--probe-format: expected latlong or angular, got {format!r}")
 
     if circle is not None:
-        from lighting.mirrorball import check_circle
+        from hullsplat.lighting.mirrorball import check_circle
 
         circle = check_circle(circle, name="--probe-circle")
 
@@ -1258,8 +1256,8 @@ def follow_frames(
     idle_timeout_s : float
         Give up waiting after this long without a new frame.
     """
-    from hull.dataset import MANIFEST, image_path, mask_path, read_png, srgb_to_linear
-    from hull.transforms import read_transforms
+    from hullsplat.hull.dataset import MANIFEST, image_path, mask_path, read_png, srgb_to_linear
+    from hullsplat.hull.transforms import read_transforms
 
     root = Path(root)
     deadline = time.monotonic() + idle_timeout_s

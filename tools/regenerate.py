@@ -208,7 +208,7 @@ def sweep_name(base: str, values: dict) -> str:
 
 
 def _dataset_jobs(entry, where: str, base_dir: Path) -> list[DatasetJob]:
-    from datasets_synth.recipe import SHIPPED, RecipeError, load_recipe
+    from hullsplat.datasets_synth.recipe import SHIPPED, RecipeError, load_recipe
 
     if not isinstance(entry, dict):
         raise PlanError(f"{where}: expected a table ([[dataset]]), got {_kind(entry)}")
@@ -270,7 +270,7 @@ def _as_list(value, where: str) -> list[str]:
 
 def _relight_ref(ref: str, frames: dict[str, int], base_dir: Path, where: str, need: tuple):
     """(reference, frame count): a data set of the plan (by name) or a finished folder."""
-    from hull.dataset import MANIFEST, DatasetError, read_manifest
+    from hullsplat.hull.dataset import MANIFEST, DatasetError, read_manifest
 
     if ref in frames:
         return ref, frames[ref]
@@ -292,7 +292,7 @@ def _relight_ref(ref: str, frames: dict[str, int], base_dir: Path, where: str, n
 
 
 def _relight_jobs(entry, where: str, frames: dict[str, int], base_dir: Path) -> list[RelightJob]:
-    from tools.modes import MODES
+    from hullsplat.tools.modes import MODES
 
     if not isinstance(entry, dict):
         raise PlanError(f"{where}: expected a table ([[relight]]), got {_kind(entry)}")
@@ -383,7 +383,7 @@ def plan_from_dict(data, source: str = "<plan>", base_dir=".") -> Plan:
             "this hullsplat does not have; remove the [[relight]] tables to generate only"
         )
 
-    from datasets_synth.generate import setup
+    from hullsplat.datasets_synth.generate import setup
 
     for job in jobs:  # cameras that miss the object, a missing probe file: before any work
         try:
@@ -410,9 +410,9 @@ def _relight_frame():
     import importlib
 
     try:
-        module = importlib.import_module("tools.pipeline")
+        module = importlib.import_module("hullsplat.tools.pipeline")
     except ModuleNotFoundError as e:
-        if e.name == "tools.pipeline":
+        if e.name == "hullsplat.tools.pipeline":
             return None
         raise
     return getattr(module, "relight_frame", None)
@@ -430,7 +430,7 @@ def relit_preview_path(frame: int) -> str:
 
 
 def _write_record(path: str, fingerprint: str, frame: int, files: dict) -> None:
-    from hull.dataset import atomic_write_bytes, dumps_json
+    from hullsplat.hull.dataset import atomic_write_bytes, dumps_json
 
     body = {
         "schema": RECORD_SCHEMA,
@@ -443,7 +443,7 @@ def _write_record(path: str, fingerprint: str, frame: int, files: dict) -> None:
 
 def _generate_task(recipe, frame: int, root: str, record: str, fingerprint: str) -> dict:
     """One (data set, frame) task: write the frame's files, then its record (both atomic)."""
-    from datasets_synth.generate import generate_frame
+    from hullsplat.datasets_synth.generate import generate_frame
 
     t0 = time.perf_counter()
     files = generate_frame(recipe, frame, root)
@@ -461,10 +461,10 @@ def _relight_task(
     fingerprint: str,
 ) -> dict:
     """One (relit sequence, frame) task: the relit EXR and its preview, then the record."""
-    from datasets_synth.generate import FolderSink
-    from hull.dataset import encode_png, linear_to_srgb8
-    from lighting.hdr_io import write_exr
-    from tools.pipeline import relight_frame
+    from hullsplat.datasets_synth.generate import FolderSink
+    from hullsplat.hull.dataset import encode_png, linear_to_srgb8
+    from hullsplat.lighting.hdr_io import write_exr
+    from hullsplat.tools.pipeline import relight_frame
 
     t0 = time.perf_counter()
     image = relight_frame(dataset_root, frame, probe_root=probe_root, mode=mode)
@@ -479,7 +479,7 @@ def _worker_check(token: str) -> dict:
     """Run on every worker of an external cluster: can it run hullsplat and see ROOT?"""
     import importlib
 
-    importlib.import_module("datasets_synth.generate")
+    importlib.import_module("hullsplat.datasets_synth.generate")
     return {"sees_root": Path(token).is_file(), "python": sys.executable}
 
 
@@ -574,14 +574,14 @@ def _version() -> str:
 
 
 def _sha256_json(doc) -> str:
-    from hull.dataset import dumps_json
+    from hullsplat.hull.dataset import dumps_json
 
     return hashlib.sha256(dumps_json(doc).encode()).hexdigest()
 
 
 def _record_files(path: Path, fingerprint: str, frame: int, root: Path) -> dict | None:
     """The files of a finished frame if its record matches and they hash right, else None."""
-    from hull.dataset import sha256_file
+    from hullsplat.hull.dataset import sha256_file
 
     try:
         body = json.loads(path.read_text())
@@ -664,7 +664,7 @@ class _Output:
 
     def scan(self, pool) -> None:
         """Read-only: is the output finished, and which frames are (they are skipped)?"""
-        from hull.dataset import MANIFEST, DatasetError, read_manifest, verify_dataset
+        from hullsplat.hull.dataset import MANIFEST, DatasetError, read_manifest, verify_dataset
 
         self.scanned = True
         if (self.root / MANIFEST).is_file():
@@ -692,7 +692,7 @@ class _Output:
 
     def open(self) -> None:
         """Start writing: the old manifest (if any) goes, so the folder stops claiming to be done."""
-        from hull.dataset import DatasetWriter
+        from hullsplat.hull.dataset import DatasetWriter
 
         self.writer = DatasetWriter(self.root, overwrite=True)
         for files in self.done.values():
@@ -718,7 +718,7 @@ class _Output:
 
     def write_incomplete(self) -> None:
         """``incomplete.json``: which frames are missing and why (no manifest is written)."""
-        from hull.dataset import atomic_write_bytes, dumps_json
+        from hullsplat.hull.dataset import atomic_write_bytes, dumps_json
 
         missing = [f for f in range(self.num_frames) if f not in self.done]
         body = {
@@ -746,8 +746,8 @@ class _DatasetOutput(_Output):
         self.cameras = None
 
     def prepare(self) -> None:
-        from datasets_synth.generate import manifest, setup
-        from hull.dataset import dumps_json
+        from hullsplat.datasets_synth.generate import manifest, setup
+        from hullsplat.hull.dataset import dumps_json
 
         s = setup(self.recipe)
         self.cameras = s.cameras
@@ -768,8 +768,8 @@ class _DatasetOutput(_Output):
         )
 
     def extra_files(self) -> None:
-        from datasets_synth.generate import image_path, mask_path
-        from hull.transforms import transforms_dict
+        from hullsplat.datasets_synth.generate import image_path, mask_path
+        from hullsplat.hull.transforms import transforms_dict
 
         self.writer.write_json(
             "transforms.json",
@@ -802,7 +802,7 @@ class _RelitOutput(_Output):
         return [o.label for o in self.inputs.values() if o is not None and not o.complete]
 
     def prepare(self) -> None:
-        from hull.dataset import MANIFEST, read_manifest, sha256_file
+        from hullsplat.hull.dataset import MANIFEST, read_manifest, sha256_file
 
         source = read_manifest(self.dataset_root)
         sources = {"dataset": sha256_file(self.dataset_root / MANIFEST)}

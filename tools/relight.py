@@ -12,9 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from hull.camera import Camera
-from hull.dataset import Dataset, atomic_write_bytes, dumps_json, image_path, linear_to_srgb8
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import (
+    Dataset,
+    atomic_write_bytes,
+    dumps_json,
+    image_path,
+    linear_to_srgb8,
+)
 
 from .modes import ModeSchedule, PipelineConfig, apply_overrides, preset
 from .pipeline import (
@@ -229,7 +234,7 @@ def run_dataset(
     n = ds.num_frames if frames is None else min(int(frames), ds.num_frames)
     if n <= 0:
         raise ValueError(f"--frames: expected at least 1 frame, got {frames}")
-    from hull.dataset import MANIFEST, check_frame_files
+    from hullsplat.hull.dataset import MANIFEST, check_frame_files
 
     from .viewpoint import check_view
 
@@ -245,7 +250,7 @@ def run_dataset(
         and view == ds.virtual_camera
         and own_light  # another probe's light is not the one the ground truth was lit by
     ):
-        from datasets_synth.evaluate import reference_relit
+        from hullsplat.datasets_synth.evaluate import reference_relit
 
         def reference(index, material):
             return reference_relit(ds, index, material)
@@ -315,7 +320,7 @@ def _is_env_probe(probe) -> bool:
 
 def _probe_env(probe):
     """The first map of an environment-map probe, for the report's sampler table."""
-    from lighting.envmap import EnvironmentMap
+    from hullsplat.lighting.envmap import EnvironmentMap
 
     return EnvironmentMap(probe.frame(0))
 
@@ -394,13 +399,13 @@ def follow_dataset(
         stream = islice(stream, int(frames))
 
     def env():
-        from hull.dataset import env_path
+        from hullsplat.hull.dataset import env_path
 
         path = root / env_path(0)
         if not path.is_file():
             return None
-        from lighting.envmap import EnvironmentMap
-        from lighting.hdr_io import read_exr
+        from hullsplat.lighting.envmap import EnvironmentMap
+        from hullsplat.lighting.hdr_io import read_exr
 
         return EnvironmentMap(read_exr(path))
 
@@ -504,8 +509,7 @@ def _ball_overlay(probe8: np.ndarray, ball: dict, size: int = 512) -> np.ndarray
     direction reflects on the ball, its area as the light's share of the power (the
     brightest ringed in white)."""
     import cv2
-
-    from lighting.mirrorball import BallCircle, ball_from_circle, reflection_points
+    from hullsplat.lighting.mirrorball import BallCircle, ball_from_circle, reflection_points
 
     h, w = probe8.shape[:2]
     k = min(1.0, size / max(h, w))
@@ -627,10 +631,9 @@ def _relight(
     goes into the frame's ``timings.json`` entry (``probe_circle``), both onto the report's
     probe frames.
     """
+    from hullsplat.hull.dataset import atomic_write
+    from hullsplat.lighting.hdr_io import write_exr
     from tqdm import tqdm
-
-    from hull.dataset import atomic_write
-    from lighting.hdr_io import write_exr
 
     from .video import VideoWriter
 
@@ -672,7 +675,7 @@ def _relight(
                 entry["probe_circle"] = ball_info["circle"]
             truth = None
             if reference is not None:
-                from datasets_synth.evaluate import compare
+                from hullsplat.datasets_synth.evaluate import compare
 
                 truth = frame.reference
                 if truth is None:
@@ -752,18 +755,18 @@ def _relight(
 
 def frame_zero_env(ds: Dataset):
     """The environment of frame 0 (synthetic data sets), or None."""
-    from hull.dataset import env_path
+    from hullsplat.hull.dataset import env_path
 
     if not ds.has(env_path(0)):
         return None
-    from lighting.envmap import EnvironmentMap
-    from lighting.hdr_io import read_exr
+    from hullsplat.lighting.envmap import EnvironmentMap
+    from hullsplat.lighting.hdr_io import read_exr
 
     return EnvironmentMap(read_exr(ds.root / env_path(0)))
 
 
 def _sampler_table(env) -> tuple[list[str], list[list]]:
-    from lighting.sampling import (
+    from hullsplat.lighting.sampling import (
         exact_irradiance,
         fibonacci_sphere,
         irradiance_error,

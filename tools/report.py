@@ -9,8 +9,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-
-from hull.dataset import atomic_write_bytes, encode_png
+from hullsplat.hull.dataset import atomic_write_bytes, encode_png
 
 _STYLE = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }

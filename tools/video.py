@@ -8,8 +8,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-
-from hull.dataset import FILE_MODE
+from hullsplat.hull.dataset import FILE_MODE
 
 
 class VideoWriter:

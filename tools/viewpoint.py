@@ -11,11 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from hull import rig
-from hull.camera import Camera
-from hull.dataset import Dataset
-from hull.rig import between
+from hullsplat.hull import rig
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import Dataset
+from hullsplat.hull.rig import between
 
 #: The share of the view's longer side that the object's outline spans in a default view.
 FILL = 0.8
@@ -152,7 +151,7 @@ def check_view(ds: Dataset, view: Camera, option: str = "--virtual-camera") -> N
     """
     import warnings
 
-    from hull.rig import look_at_point
+    from hullsplat.hull.rig import look_at_point
 
     need = view.width * view.height * VIEW_BYTES_PER_PIXEL
     have = _memory_available()

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-
-from datasets_synth.capture import PartTracer, SceneRenderer, ground_truth
-from datasets_synth.recipe import MotionSpec, SceneSpec
-from datasets_synth.scenes import build_scene
-from hull.camera import Camera
+from hullsplat.datasets_synth.capture import PartTracer, SceneRenderer, ground_truth
+from hullsplat.datasets_synth.recipe import MotionSpec, SceneSpec
+from hullsplat.datasets_synth.scenes import build_scene
+from hullsplat.hull.camera import Camera
 
 STILL = MotionSpec(spin_deg_per_s=0.0, bob_m=0.0)
 

@@ -4,8 +4,7 @@ import math
 
 import numpy as np
 import pytest
-
-from datasets_synth.environment import (
+from hullsplat.datasets_synth.environment import (
     ball_geometry,
     environment_at,
     light_colors,
@@ -13,9 +12,9 @@ from datasets_synth.environment import (
     sky,
     tone_map,
 )
-from datasets_synth.recipe import EnvironmentSpec, ProbeSpec, RecipeError, load_recipe
-from lighting.envmap import EnvironmentMap, direction_to_latlong, latlong_to_direction
-from lighting.mirrorball import render_mirror_ball
+from hullsplat.datasets_synth.recipe import EnvironmentSpec, ProbeSpec, RecipeError, load_recipe
+from hullsplat.lighting.envmap import EnvironmentMap, direction_to_latlong, latlong_to_direction
+from hullsplat.lighting.mirrorball import render_mirror_ball
 
 BLACK = (0.0, 0.0, 0.0)
 
@@ -156,7 +155,7 @@ def test_sky_has_its_sun_where_the_spec_says():
 
 def test_real_probe_turns_about_y(real_data, monkeypatch):
     monkeypatch.setenv("HULLSPLAT_REAL_DATA", str(real_data))
-    from lighting.hdr_io import read_hdr
+    from hullsplat.lighting.hdr_io import read_hdr
 
     spec = EnvironmentSpec(
         kind="probe", probe_file="latlong/uffizi_256x128.hdr", height=128, rotation_deg_per_s=20.0

@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-
-from datasets_synth.evaluate import _display, compare, error_breakdown, psnr, ssim
+from hullsplat.datasets_synth.evaluate import _display, compare, error_breakdown, psnr, ssim
 
 
 def test_error_breakdown_splits_the_error_by_mask():

@@ -5,17 +5,15 @@ import shutil
 
 import numpy as np
 import pytest
-from scipy import ndimage
-
-from datasets_synth.generate import (
+from hullsplat.datasets_synth.generate import (
     GT_FILES,
     generate,
     generate_frame,
     setup,
     virtual_ground_truth,
 )
-from datasets_synth.recipe import RecipeError, load_recipe
-from hull.dataset import (
+from hullsplat.datasets_synth.recipe import RecipeError, load_recipe
+from hullsplat.hull.dataset import (
     MANIFEST,
     Dataset,
     DatasetError,
@@ -29,8 +27,9 @@ from hull.dataset import (
     read_png,
     verify_dataset,
 )
-from lighting.hdr_io import read_exr
-from lighting.lights import Material
+from hullsplat.lighting.hdr_io import read_exr
+from hullsplat.lighting.lights import Material
+from scipy import ndimage
 
 
 @pytest.fixture(scope="module")
@@ -194,7 +193,7 @@ def test_missing_probe_file_is_refused_before_writing(tmp_path):
 
 
 def test_cli_bad_recipe_exits_2_with_one_line(tmp_path, capsys):
-    from tools.cli import main
+    from hullsplat.tools.cli import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text("[rig]\nnum_cameras = 0\n")
@@ -259,7 +258,7 @@ def test_sensor_noise_is_seeded_by_recipe_and_frame(tmp_path):
 
 def test_virtual_ground_truth_is_what_the_data_set_holds(tiny_root):
     """The in-memory ground truth of a frame equals the one written to ``gt/<frame>/``."""
-    from datasets_synth.evaluate import read_ground_truth
+    from hullsplat.datasets_synth.evaluate import read_ground_truth
 
     ds = Dataset(tiny_root)
     camera, gt = virtual_ground_truth(load_recipe("tiny"), 1)
@@ -274,8 +273,8 @@ def test_virtual_ground_truth_is_what_the_data_set_holds(tiny_root):
 
 def test_true_mesh_is_the_frames_object(tiny_root):
     """Rays of the virtual view meet the rebuilt mesh at the ground-truth depth."""
-    from datasets_synth.evaluate import read_ground_truth, true_mesh
-    from lighting._optional import import_open3d
+    from hullsplat.datasets_synth.evaluate import read_ground_truth, true_mesh
+    from hullsplat.lighting._optional import import_open3d
 
     o3d = import_open3d()
     ds = Dataset(tiny_root)
@@ -299,7 +298,7 @@ def test_true_mesh_is_the_frames_object(tiny_root):
 
 
 def test_shadowed_reference_only_darkens(tiny_root):
-    from datasets_synth.evaluate import reference_relit
+    from hullsplat.datasets_synth.evaluate import reference_relit
 
     ds = Dataset(tiny_root)
     mat = Material(diffuse=1.0, specular=0.15, shininess=24.0)

@@ -1,8 +1,13 @@
 import json
 
 import pytest
-
-from datasets_synth.recipe import SHIPPED, Recipe, RecipeError, load_recipe, recipe_from_dict
+from hullsplat.datasets_synth.recipe import (
+    SHIPPED,
+    Recipe,
+    RecipeError,
+    load_recipe,
+    recipe_from_dict,
+)
 
 
 @pytest.mark.parametrize("name", SHIPPED)

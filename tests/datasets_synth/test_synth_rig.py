@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-
-from datasets_synth.recipe import ProbeSpec, Recipe, RecipeError
-from datasets_synth.rig import (
+from hullsplat.datasets_synth.recipe import ProbeSpec, Recipe, RecipeError
+from hullsplat.datasets_synth.rig import (
     check_sees_object,
     probe_camera,
     rig_cameras,

@@ -7,11 +7,9 @@ import av
 import cv2
 import numpy as np
 import pytest
-from scipy import ndimage
-
-from datasets_synth.generate import generate_frame
-from datasets_synth.recipe import load_recipe
-from datasets_synth.rigformat import (
+from hullsplat.datasets_synth.generate import generate_frame
+from hullsplat.datasets_synth.recipe import load_recipe
+from hullsplat.datasets_synth.rigformat import (
     MASKS_FILE,
     SHADOW_DARKEN,
     TRUTH_FILE,
@@ -23,7 +21,8 @@ from datasets_synth.rigformat import (
     rig_transform,
     write_rig_capture,
 )
-from hull.dataset import DatasetError, mask_path, read_png, sha256_file
+from hullsplat.hull.dataset import DatasetError, mask_path, read_png, sha256_file
+from scipy import ndimage
 
 BORDER = 8  # pixels left out at every image edge ("the interior")
 

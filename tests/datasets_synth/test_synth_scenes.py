@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-
-from datasets_synth.recipe import PYVISTA_MESHES, MotionSpec, SceneSpec
-from datasets_synth.scenes import build_scene, humanoid_joint_angles, tapered_capsule
+from hullsplat.datasets_synth.recipe import PYVISTA_MESHES, MotionSpec, SceneSpec
+from hullsplat.datasets_synth.scenes import build_scene, humanoid_joint_angles, tapered_capsule
 
 
 def _humanoid(**motion):

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from hull import _reference as ref
-from hull.camera import Camera
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.camera import Camera
 
 W, H = 64, 48
 #: The cameras' ids in the meta file and their azimuths (degrees) on the arc: symmetric

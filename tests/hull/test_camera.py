@@ -1,8 +1,7 @@
 import cv2
 import numpy as np
 import pytest
-
-from hull.camera import Camera
+from hullsplat.hull.camera import Camera
 
 
 def random_camera(rng, width=640, height=480, skew=True) -> Camera:

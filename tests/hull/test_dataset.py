@@ -5,9 +5,8 @@ import os
 
 import numpy as np
 import pytest
-
-from hull.camera import Camera
-from hull.dataset import (
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import (
     MANIFEST,
     SCHEMA,
     Dataset,
@@ -21,7 +20,7 @@ from hull.dataset import (
     srgb_to_linear,
     verify_dataset,
 )
-from hull.transforms import transforms_dict
+from hullsplat.hull.transforms import transforms_dict
 
 
 def small_dataset(root, n=2, w=16, h=12, overwrite=False, extra=()):
@@ -184,7 +183,7 @@ def test_dataset_reads_cameras_images_and_masks(tmp_path):
 def test_dataset_names_a_mask_of_the_wrong_size(tmp_path):
     root = tmp_path / "ds"
     small_dataset(root, n=2, w=16, h=12)
-    from hull.dataset import encode_png
+    from hullsplat.hull.dataset import encode_png
 
     (root / mask_path(0, 1)).write_bytes(encode_png(np.zeros((12, 20), np.uint8)))
     with pytest.raises(
@@ -224,8 +223,8 @@ def test_srgb_table_gives_the_formulas_numbers():
 def test_srgb8_tables_give_the_formulas_codes():
     """linear_to_srgb8 (tables) against its twin (the float32 formula, rounded) on random
     values and on every code's threshold and the float32 values around it."""
-    from hull._reference import srgb8_encode_reference
-    from hull.dataset import srgb_tables
+    from hullsplat.hull._reference import srgb8_encode_reference
+    from hullsplat.hull.dataset import srgb_tables
 
     rng = np.random.default_rng(1)
     _, thresholds, _ = srgb_tables()
@@ -244,8 +243,8 @@ def test_srgb8_tables_give_the_formulas_codes():
 
 
 def test_display_encoding_table_is_within_1e7_of_the_formula():
-    from datasets_synth.evaluate import _display
-    from hull._reference import srgb_display_reference
+    from hullsplat.datasets_synth.evaluate import _display
+    from hullsplat.hull._reference import srgb_display_reference
 
     rng = np.random.default_rng(2)
     x = np.concatenate(

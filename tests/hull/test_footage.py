@@ -12,9 +12,8 @@ from fractions import Fraction
 import cv2
 import numpy as np
 import pytest
-
-from hull.dataset import DatasetError
-from hull.footage import (
+from hullsplat.hull.dataset import DatasetError
+from hullsplat.hull.footage import (
     FrameSequence,
     check_sequences,
     median_plate,

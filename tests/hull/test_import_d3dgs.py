@@ -8,12 +8,12 @@ import shutil
 
 import numpy as np
 import pytest
+from hullsplat.hull.dataset import Dataset
+from hullsplat.hull.importers import import_dataset, read_d3dgs
+from hullsplat.hull.rig import look_at_point, rig_scale
+from hullsplat.tools.cli import main
 
-from hull.dataset import Dataset
-from hull.importers import import_dataset, read_d3dgs
-from hull.rig import look_at_point, rig_scale
 from tests.hull import d3dgs_layout as d3
-from tools.cli import main
 
 
 @pytest.fixture

@@ -12,12 +12,13 @@ import warnings
 import cv2
 import numpy as np
 import pytest
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.colmap import export_dataset_colmap, read_colmap_model, rotation_to_quaternion
+from hullsplat.hull.dataset import MANIFEST, Dataset, image_path, mask_path, read_png
+from hullsplat.hull.importers import import_dataset, read_nerfstudio, read_opencv, read_pmatrix
+from hullsplat.hull.silhouettes import SilhouetteWarning
+from hullsplat.tools.cli import main
 
-from hull.camera import Camera
-from hull.colmap import export_dataset_colmap, read_colmap_model, rotation_to_quaternion
-from hull.dataset import MANIFEST, Dataset, image_path, mask_path, read_png
-from hull.importers import import_dataset, read_nerfstudio, read_opencv, read_pmatrix
-from hull.silhouettes import SilhouetteWarning
 from tests.hull.test_footage import write_video
 from tests.hull.test_importers import (
     H,
@@ -35,7 +36,6 @@ from tests.hull.test_importers import (
     write_p,
     write_png,
 )
-from tools.cli import main
 
 # The sphere's centre in each frame of a capture over time (it moves along +x).
 CENTRES = (np.zeros(3), np.array([0.25, 0.0, 0.0]))

@@ -12,9 +12,8 @@ import json
 
 import numpy as np
 import pytest
-
-from hull.dataset import MANIFEST, Dataset
-from hull.importers import import_dataset
+from hullsplat.hull.dataset import MANIFEST, Dataset
+from hullsplat.hull.importers import import_dataset
 
 # Small enough to write and import in about a second; 240 rows leave the figure ~70 px tall.
 RIG = {"rig.width": 320, "rig.height": 240, "rig.num_cameras": 4, "num_frames": 2}
@@ -22,8 +21,8 @@ RIG = {"rig.width": 320, "rig.height": 240, "rig.num_cameras": 4, "num_frames": 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    from datasets_synth.recipe import load_recipe
-    from datasets_synth.rigformat import write_rig_capture
+    from hullsplat.datasets_synth.recipe import load_recipe
+    from hullsplat.datasets_synth.rigformat import write_rig_capture
 
     root = tmp_path_factory.mktemp("rig") / "capture"
     truth = write_rig_capture(load_recipe("tiny", RIG), root)
@@ -68,7 +67,7 @@ def test_frame_range_and_mismatched_lengths(rig, tmp_path):
     # a camera whose video is one frame short: an error naming it, unless a range agrees
     import shutil
 
-    from hull.footage import open_sequence
+    from hullsplat.hull.footage import open_sequence
 
     short = tmp_path / "short"
     shutil.copytree(root, short)
@@ -106,7 +105,7 @@ def test_plate_of_the_wrong_size_names_it(rig, tmp_path):
 
 
 def test_cli_import_of_a_rig_prints_the_world(rig, tmp_path, capsys):
-    from tools.cli import main
+    from hullsplat.tools.cli import main
 
     root, _ = rig
     assert main(["import", str(root), "--format", "opencv", "--out", str(tmp_path / "ds")]) == 0

@@ -8,11 +8,17 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-
-from hull.camera import Camera
-from hull.colmap import export_colmap, read_colmap
-from hull.dataset import MANIFEST, Dataset, encode_png, mask_path, read_png, verify_dataset
-from hull.importers import (
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.colmap import export_colmap, read_colmap
+from hullsplat.hull.dataset import (
+    MANIFEST,
+    Dataset,
+    encode_png,
+    mask_path,
+    read_png,
+    verify_dataset,
+)
+from hullsplat.hull.importers import (
     IMPORTERS,
     import_dataset,
     read_capture,
@@ -22,7 +28,7 @@ from hull.importers import (
     read_projection_file,
     read_tum,
 )
-from hull.silhouettes import SilhouetteConfig
+from hullsplat.hull.silhouettes import SilhouetteConfig
 
 W, H = 64, 48
 SPHERE_R = 0.5
@@ -522,7 +528,7 @@ def _break_mask(flat):
 
 @pytest.mark.parametrize("breaker", [_break_missing, _break_corrupt, _break_rank, _break_mask])
 def test_cli_import_bad_input_exits_2_with_one_line(flat, tmp_path, capsys, breaker):
-    from tools.cli import main
+    from hullsplat.tools.cli import main
 
     expected = breaker(flat)
     rc = main(["import", str(flat), "--format", "pmatrix", "--out", str(tmp_path / "out" / "ds")])
@@ -533,7 +539,7 @@ def test_cli_import_bad_input_exits_2_with_one_line(flat, tmp_path, capsys, brea
 
 
 def test_cli_import_error_is_one_line_and_exit_status_2(flat, tmp_path, capsys):
-    from tools.cli import main
+    from hullsplat.tools.cli import main
 
     (flat / "view1.png").write_bytes(b"not an image at all")
     rc = main(["import", str(flat), "--format", "pmatrix", "--out", str(tmp_path / "ds")])
@@ -598,7 +604,7 @@ def test_colmap_export_round_trip_and_half_pixel(tmp_path):
 
 
 def test_colmap_export_of_an_imported_data_set(flat, tmp_path):
-    from hull.colmap import export_dataset_colmap
+    from hullsplat.hull.colmap import export_dataset_colmap
 
     ds = Dataset(import_dataset(flat, "pmatrix", tmp_path / "ds"))
     cams, names = read_colmap(export_dataset_colmap(ds.root, tmp_path / "sparse"))

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from hull import _reference as ref
-from hull.photo import PhotoConfig, _carved, outline_band, photo_outline
-from hull.texture import _as_images, reference_depths
-from hull.visual_hull import hull_depth, prepare_frame
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.photo import PhotoConfig, _carved, outline_band, photo_outline
+from hullsplat.hull.texture import _as_images, reference_depths
+from hullsplat.hull.visual_hull import hull_depth, prepare_frame
 
 # The demo's rig at full size over two frames: 8 cameras at 512x512 on a ring, the view
 # between two of them, where the hull's excess outline shows (the effect is a matter of
@@ -44,9 +43,9 @@ height = 48
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    from datasets_synth.generate import generate
-    from datasets_synth.recipe import load_recipe
-    from hull.dataset import Dataset
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.datasets_synth.recipe import load_recipe
+    from hullsplat.hull.dataset import Dataset
 
     root = tmp_path_factory.mktemp("photo")
     (root / "photo.toml").write_text(RECIPE)
@@ -90,7 +89,7 @@ def test_kernel_matches_loop_reference(capture):
 
 
 def test_outline_moves_toward_the_true_silhouette(capture):
-    from datasets_synth.evaluate import read_ground_truth
+    from hullsplat.datasets_synth.evaluate import read_ground_truth
 
     ds = capture
     for f in range(ds.num_frames):

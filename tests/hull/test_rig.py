@@ -6,14 +6,14 @@ from __future__ import annotations
 
 import warnings
 
+import hullsplat.hull.visual_hull as vh
 import numpy as np
 import pytest
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.rig import DEFAULT_FAR_FACTOR, image_down, look_at_point, rig_bounds, rig_scale
+from hullsplat.hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
 
-import hull.visual_hull as vh
-from hull import _reference as ref
-from hull.camera import Camera
-from hull.rig import DEFAULT_FAR_FACTOR, image_down, look_at_point, rig_bounds, rig_scale
-from hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
 from tests.hull.test_visual_hull import SPHERE_C, SPHERE_R, ring, sphere_masks
 
 
@@ -373,9 +373,9 @@ def test_the_rig_fallback_takes_any_object_with_a_camera_s_fields():
 def test_silhouette_cut_kernel_matches_its_reference():
     """hull._kernels.silhouette_cut against the numpy twin, on random convex polyhedra
     (some reaching behind the cameras) and random contours, cut and not."""
-    from hull import _kernels as K
-    from hull import _reference as R
-    from hull.visual_hull import _centred_projection
+    from hullsplat.hull import _kernels as K
+    from hullsplat.hull import _reference as R
+    from hullsplat.hull.visual_hull import _centred_projection
 
     rng = np.random.default_rng(3)
     cams = ring(6)

@@ -9,9 +9,8 @@ import warnings
 import cv2
 import numpy as np
 import pytest
-
-from hull.dataset import linear_to_srgb8, srgb_to_linear
-from hull.silhouettes import (
+from hullsplat.hull.dataset import linear_to_srgb8, srgb_to_linear
+from hullsplat.hull.silhouettes import (
     SilhouetteConfig,
     SilhouetteWarning,
     as_mask,

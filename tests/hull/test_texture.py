@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from hull import _reference as ref
-from hull.camera import Camera
-from hull.texture import TextureConfig, point_reference_depths, reference_depths, texture
-from hull.viewmaps import ViewMaps, compute_view_maps
-from hull.visual_hull import HullConfig, hull_depth, prepare_frame
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.texture import TextureConfig, point_reference_depths, reference_depths, texture
+from hullsplat.hull.viewmaps import ViewMaps, compute_view_maps
+from hullsplat.hull.visual_hull import HullConfig, hull_depth, prepare_frame
 
 C = np.zeros(3)
 R = 0.5
@@ -149,7 +148,7 @@ def test_reference_depths_are_cached_per_frame():
 
 
 def test_point_zbuffer_matches_reference():
-    from hull import _kernels
+    from hullsplat.hull import _kernels
 
     rng = np.random.default_rng(7)
     cam = Camera.look_at([0.3, 0.2, 3.0], [0, 0, 0], width=37, height=29, fov_y_deg=45)
@@ -191,7 +190,7 @@ def test_point_visibility_agrees_with_hull_visibility_on_a_sphere():
 
 
 def test_pooled_visibility_maps_match_the_reference():
-    from hull import _kernels as K
+    from hullsplat.hull import _kernels as K
 
     rng = np.random.default_rng(3)
     maps = [rng.uniform(1.0, 3.0, (h, w)).astype(np.float32) for h, w in ((5, 7), (1, 4), (6, 1))]

@@ -5,10 +5,9 @@ import json
 
 import numpy as np
 import pytest
-
-from hull.camera import Camera
-from hull.dataset import image_path, mask_path
-from hull.transforms import camera_to_entry, read_transforms, transforms_dict
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import image_path, mask_path
+from hullsplat.hull.transforms import camera_to_entry, read_transforms, transforms_dict
 
 
 def random_cameras(n=10, seed=0):

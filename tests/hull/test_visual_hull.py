@@ -7,11 +7,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-from hull import _kernels as K
-from hull import _reference as ref
-from hull.camera import Camera
-from hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
+from hullsplat.hull import _kernels as K
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.visual_hull import HullConfig, HullWarning, hull_depth, prepare_frame
 
 SIZE = 96
 SPHERE_C = np.zeros(3)
@@ -232,7 +231,7 @@ def test_straight_runs_merge_into_single_edges_as_the_reference_does(model):
 
 
 def test_merged_contours_give_the_hull_of_the_unmerged_ones(monkeypatch):
-    import hull.visual_hull as vh
+    import hullsplat.hull.visual_hull as vh
 
     parts = ref.humanoid_ellipsoids()
     cams = [
@@ -585,7 +584,7 @@ def _humanoid(n, size):
 def test_lazy_point_tests_give_the_depths_of_cutting_every_ray(monkeypatch, scene):
     """Where every camera sees the whole box, a camera cuts a ray only where the ray's
     candidate point is not in a cell wholly inside its silhouette: the same hull."""
-    import hull.visual_hull as vh
+    import hullsplat.hull.visual_hull as vh
 
     if scene == "sphere":
         cams, virtual = ring(8), virtual_cam()
@@ -618,7 +617,7 @@ def test_lazy_point_tests_give_the_depths_of_cutting_every_ray(monkeypatch, scen
 
 # ------------------------------------------------------------------- voxels and meshes
 def test_voxel_carving_matches_point_reference():
-    from hull.visual_hull import carve_voxels
+    from hullsplat.hull.visual_hull import carve_voxels
 
     cams = ring(6, size=48)
     masks = sphere_masks(cams)
@@ -634,7 +633,7 @@ def test_voxel_carving_matches_point_reference():
 
 
 def test_voxel_render_enters_the_cell_centred_on_each_grid_point():
-    from hull.visual_hull import VoxelGrid, render_voxels
+    from hullsplat.hull.visual_hull import VoxelGrid, render_voxels
 
     rng = np.random.default_rng(3)
     values = (rng.random((6, 5, 4)) < 0.15).astype(np.float32)
@@ -667,8 +666,7 @@ def test_voxel_render_enters_the_cell_centred_on_each_grid_point():
 
 def test_hull_mesh_is_closed_and_on_the_sphere():
     import trimesh
-
-    from hull.visual_hull import hull_mesh
+    from hullsplat.hull.visual_hull import hull_mesh
 
     cams = ring(8, size=96)
     mesh = hull_mesh(prepare_frame(cams, sphere_masks(cams)), 0.04)

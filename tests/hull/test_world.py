@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from hull.camera import Camera
-from hull.rig import image_down
-from hull.world import UP_SNAP_DEG, WorldTransform, find_world
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.rig import image_down
+from hullsplat.hull.world import UP_SNAP_DEG, WorldTransform, find_world
 
 
 def _rot_x(deg: float) -> np.ndarray:

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-
-from lighting.envmap import EnvironmentMap, texel_directions
+from hullsplat.lighting.envmap import EnvironmentMap, texel_directions
 
 
 class ProbeCamera:

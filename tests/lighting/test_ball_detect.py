@@ -4,10 +4,9 @@ circle the user gives, implausible circles refused, and the blind spots from the
 import numpy as np
 import pytest
 from _lighting_helpers import ProbeCamera, sun_sky_env, to_srgb8
-
-from lighting import _kernels, _reference
-from lighting.envmap import EnvironmentMap, texel_directions
-from lighting.mirrorball import (
+from hullsplat.lighting import _kernels, _reference
+from hullsplat.lighting.envmap import EnvironmentMap, texel_directions
+from hullsplat.lighting.mirrorball import (
     BallCircle,
     BallDetectConfig,
     BallGeometry,
@@ -26,7 +25,7 @@ from lighting.mirrorball import (
     render_mirror_ball,
     srgb8_to_linear_lut,
 )
-from lighting.temporal import BallVideoLights
+from hullsplat.lighting.temporal import BallVideoLights
 
 LAMP = np.array([0.35, 0.45, -0.82]) / np.linalg.norm([0.35, 0.45, -0.82])
 
@@ -123,7 +122,7 @@ def test_a_given_circle_is_used_as_given(monkeypatch):
     def no_search(*args, **kwargs):
         raise AssertionError("a given circle must not be searched for")
 
-    monkeypatch.setattr("lighting.mirrorball.find_ball", no_search)
+    monkeypatch.setattr("hullsplat.lighting.mirrorball.find_ball", no_search)
     monkeypatch.setattr(BallTracker, "update", no_search)
     video = BallVideoLights(cam, 16, "ll", initial=(given.cx, given.cy, given.radius))
     for _ in range(2):
@@ -141,7 +140,7 @@ def test_a_given_circle_of_no_radius_is_refused_naming_the_option(radius):
         BallVideoLights(cam, 16, "ll", initial=(100.0, 80.0, radius))
     with pytest.raises(ValueError, match=r"--probe-circle: expected a radius > 0 pixels"):
         check_circle((100.0, 80.0, radius), name="--probe-circle")
-    from tools.cli import _probe_circle
+    from hullsplat.tools.cli import _probe_circle
 
     with pytest.raises(ValueError, match="--probe-circle"):
         _probe_circle(f"100,80,{radius}")
@@ -190,7 +189,7 @@ def test_the_blind_spots_follow_the_camera():
     cfg = UnwrapConfig(occluder_deg=10.0).resolved(far)
     assert cfg.occluder_deg == 10.0 and cfg.blind_deg < 0.5
     # and a small lamp 6.3 deg off the view axis reaches the long-lens ball's LL lights
-    from lighting.sampling import BallLightSampler
+    from hullsplat.lighting.sampling import BallLightSampler
 
     d = np.array([np.sin(np.radians(6.3)), 0.0, -np.cos(np.radians(6.3))])  # toward the camera
     lamp = 50.0 * np.exp(2000.0 * (texel_directions(128) @ d - 1))
@@ -206,8 +205,7 @@ def test_the_blind_spots_follow_the_camera():
 
 def test_the_pipeline_names_the_probe_file_and_records_the_circle(tmp_path):
     import cv2
-
-    from tools.pipeline import Pipeline, ProbeSource, ball_record
+    from hullsplat.tools.pipeline import Pipeline, ProbeSource, ball_record
 
     cam, geom, frame = _dark_scene()
     cv2.imwrite(str(tmp_path / "000000.png"), frame[..., ::-1])
@@ -224,9 +222,8 @@ def test_the_pipeline_names_the_probe_file_and_records_the_circle(tmp_path):
 
 
 def test_probe_frames_are_decoded_from_srgb_and_tga_is_read(tmp_path):
+    from hullsplat.tools.pipeline import ProbeSource, ProbeWarning
     from PIL import Image
-
-    from tools.pipeline import ProbeSource, ProbeWarning
 
     codes = np.arange(256, dtype=np.uint8).reshape(16, 16)
     rgb = np.stack([codes, codes[::-1], codes.T], axis=-1)
@@ -284,7 +281,7 @@ def test_hough_votes_match_their_reference_and_find_a_circle():
 
 
 def test_msac_consensus_matches_its_reference():
-    from lighting._reference import circle_consensus_msac_reference
+    from hullsplat.lighting._reference import circle_consensus_msac_reference
 
     cam = ProbeCamera((0.2, -0.1, -3.0), 160, 160, 400.0)
     geom = BallGeometry(cam, [0.0, 0.0, 0.0], 0.4)

@@ -3,8 +3,7 @@ captures of 8-bit JPEGs (../shared/data/real/chromeball/psbox; skipped when abse
 
 import numpy as np
 import pytest
-
-from tools.bench_lighting import psbox_camera, psbox_captures, psbox_direction_errors
+from hullsplat.tools.bench_lighting import psbox_camera, psbox_captures, psbox_direction_errors
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +50,7 @@ def test_a_folder_of_the_photographs_lights_a_run(captures):
     import warnings
 
     import cv2
-
-    from tools.pipeline import Pipeline, ProbeSource, ball_record
+    from hullsplat.tools.pipeline import Pipeline, ProbeSource, ball_record
 
     cap = captures[0]
     folder = cap["images"][0].parent

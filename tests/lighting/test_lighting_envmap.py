@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 from _lighting_helpers import smooth_env
-
-from lighting.envmap import (
+from hullsplat.lighting.envmap import (
     EnvironmentMap,
     angular_directions,
     angular_to_latlong,
@@ -16,7 +15,7 @@ from lighting.envmap import (
     texel_directions,
     texel_solid_angles,
 )
-from lighting.hdr_io import write_hdr
+from hullsplat.lighting.hdr_io import write_hdr
 
 
 def _rel_rms(a, b):

@@ -3,17 +3,21 @@
 import numpy as np
 import pytest
 from _lighting_helpers import smooth_env, sun_sky_env, two_source_env
-
-from lighting import _kernels
-from lighting._reference import (
+from hullsplat.lighting import _kernels
+from hullsplat.lighting._reference import (
     glossy_lookup_reference,
     glossy_prefilter_reference,
     octahedral_point_reference,
     shade_reference,
     shade_visible_reference,
 )
-from lighting.envmap import EnvironmentMap, load_environment, texel_directions, texel_solid_angles
-from lighting.glossy import (
+from hullsplat.lighting.envmap import (
+    EnvironmentMap,
+    load_environment,
+    texel_directions,
+    texel_solid_angles,
+)
+from hullsplat.lighting.glossy import (
     default_size,
     glossy_residual,
     horizon_bend_table,
@@ -21,8 +25,8 @@ from lighting.glossy import (
     octahedral_vertex_directions,
     prefilter_lobe,
 )
-from lighting.lights import GlossyResidual, LightSet, Material
-from lighting.sampling import (
+from hullsplat.lighting.lights import GlossyResidual, LightSet, Material
+from hullsplat.lighting.sampling import (
     GlossyScore,
     SamplerConfig,
     brute_force_lights,
@@ -34,8 +38,8 @@ from lighting.sampling import (
     sample_lights,
     sh_irradiance_coeffs,
 )
-from lighting.shading import shade
-from lighting.temporal import TemporalSampler, flicker_ratio, relit_sphere
+from hullsplat.lighting.shading import shade
+from hullsplat.lighting.temporal import TemporalSampler, flicker_ratio, relit_sphere
 
 _NO_LIGHTS = (np.zeros((0, 3)), np.zeros((0, 3)))
 

@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 from _lighting_helpers import ProbeCamera, smooth_env, sun_sky_env, to_srgb8
-
-from lighting.envmap import EnvironmentMap, texel_directions
-from lighting.mirrorball import (
+from hullsplat.lighting.envmap import EnvironmentMap, texel_directions
+from hullsplat.lighting.mirrorball import (
     BallCircle,
     BallGeometry,
     BallNotFoundError,
@@ -175,8 +174,8 @@ def test_texel_directions_behind_the_ball_are_masked():
 
 @pytest.mark.parametrize("stride", [1, 4])
 def test_hdr_detection_gray_matches_its_reference(stride):
-    from lighting import _kernels
-    from lighting._reference import detection_gray_hdr_reference
+    from hullsplat.lighting import _kernels
+    from hullsplat.lighting._reference import detection_gray_hdr_reference
 
     rng = np.random.default_rng(7)
     frame = (rng.lognormal(0.0, 1.5, (90, 120, 3)) - 0.2).astype(np.float32)
@@ -206,9 +205,12 @@ def test_hdr_detection_gray_matches_its_reference(stride):
 
 @pytest.mark.parametrize("fixed", [False, True])
 def test_circle_refinement_kernels_match_their_references(fixed):
-    from lighting import _kernels
-    from lighting._reference import circle_consensus_msac_reference, edge_candidates_reference
-    from lighting.mirrorball import _blur, _detection_gray, edge_floor, ransac_triplets
+    from hullsplat.lighting import _kernels
+    from hullsplat.lighting._reference import (
+        circle_consensus_msac_reference,
+        edge_candidates_reference,
+    )
+    from hullsplat.lighting.mirrorball import _blur, _detection_gray, edge_floor, ransac_triplets
 
     cam, geom, img = _scene(sun_sky_env(32))
     true = geom.image_circle()

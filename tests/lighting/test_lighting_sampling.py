@@ -3,16 +3,15 @@
 import numpy as np
 import pytest
 from _lighting_helpers import ProbeCamera, smooth_env, sun_sky_env, to_srgb8, two_source_env
-
-from lighting import _kernels
-from lighting._reference import (
+from hullsplat.lighting import _kernels
+from hullsplat.lighting._reference import (
     accumulate_cells_reference,
     median_cut_regions_reference,
     sh_basis_reference,
 )
-from lighting.envmap import EnvironmentMap, load_environment, texel_directions
-from lighting.lights import LightSet, Material
-from lighting.mirrorball import (
+from hullsplat.lighting.envmap import EnvironmentMap, load_environment, texel_directions
+from hullsplat.lighting.lights import LightSet, Material
+from hullsplat.lighting.mirrorball import (
     BallGeometry,
     BallUnwrapper,
     UnwrapConfig,
@@ -21,7 +20,7 @@ from lighting.mirrorball import (
     render_mirror_ball,
     srgb8_to_linear_lut,
 )
-from lighting.sampling import (
+from hullsplat.lighting.sampling import (
     METHODS,
     BallLightSampler,
     SamplerConfig,
@@ -37,7 +36,7 @@ from lighting.sampling import (
     sh_basis,
     sh_irradiance_coeffs,
 )
-from lighting.temporal import relit_sphere
+from hullsplat.lighting.temporal import relit_sphere
 
 
 @pytest.mark.parametrize("by_extent", [False, True])
@@ -53,7 +52,7 @@ def test_median_cut_kernel_matches_reference(by_extent):
 
 def test_median_cut_regions_partition_the_map():
     env = sun_sky_env(16)
-    from lighting.sampling import median_cut_regions
+    from hullsplat.lighting.sampling import median_cut_regions
 
     regions = median_cut_regions(env, 23)
     cover = np.zeros((16, 32), int)

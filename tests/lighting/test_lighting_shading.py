@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
-
-from lighting._reference import sh_basis_reference, shade_reference
-from lighting.lights import LightSet, Material
-from lighting.shading import shade, shade_into
+from hullsplat.lighting._reference import sh_basis_reference, shade_reference
+from hullsplat.lighting.lights import LightSet, Material
+from hullsplat.lighting.shading import shade, shade_into
 
 
 def _unit(a):
@@ -58,7 +57,7 @@ def test_in_place_variant_writes_the_given_buffer():
 def test_white_lambertian_under_uniform_light_returns_its_radiance():
     # A uniform environment of radiance L as a dense light set (every texel of a map):
     # irradiance pi L, so a white Lambertian surface returns L (the 1/pi normalisation).
-    from lighting.envmap import texel_directions, texel_solid_angles
+    from hullsplat.lighting.envmap import texel_directions, texel_solid_angles
 
     h = 64
     dirs = texel_directions(h).reshape(-1, 3)

@@ -4,16 +4,15 @@ import sys
 
 import numpy as np
 import pytest
-
-from lighting._kernels import shadow_rays
-from lighting._reference import (
+from hullsplat.lighting._kernels import shadow_rays
+from hullsplat.lighting._reference import (
     disc_triangles_reference,
     shade_visible_reference,
     shadow_rays_reference,
 )
-from lighting.lights import LightSet, Material
-from lighting.shading import shade
-from lighting.shadows import BACKENDS, ShadowScene, disc_triangles, shutdown_workers
+from hullsplat.lighting.lights import LightSet, Material
+from hullsplat.lighting.shading import shade
+from hullsplat.lighting.shadows import BACKENDS, ShadowScene, disc_triangles, shutdown_workers
 
 
 def _skip_without(backend):
@@ -176,7 +175,7 @@ def test_bad_shadow_input():
 
 
 def test_missing_embreex_fails_clearly(monkeypatch):
-    import lighting.shadows as shadows
+    import hullsplat.lighting.shadows as shadows
 
     monkeypatch.setitem(sys.modules, "embreex", None)
     monkeypatch.delitem(sys.modules, "embreex.rtcore_scene", raising=False)

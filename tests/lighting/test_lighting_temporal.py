@@ -3,11 +3,10 @@
 import numpy as np
 import pytest
 from _lighting_helpers import ProbeCamera, sun_sky_env, to_srgb8, two_source_env
-
-from lighting.lights import Material
-from lighting.mirrorball import BallGeometry, BallNotFoundError, render_mirror_ball
-from lighting.sampling import brute_force_lights, sample_lights
-from lighting.temporal import (
+from hullsplat.lighting.lights import Material
+from hullsplat.lighting.mirrorball import BallGeometry, BallNotFoundError, render_mirror_ball
+from hullsplat.lighting.sampling import brute_force_lights, sample_lights
+from hullsplat.lighting.temporal import (
     BallVideoLights,
     TemporalSampler,
     VideoConfig,

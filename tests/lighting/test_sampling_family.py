@@ -11,8 +11,7 @@ import math
 import numpy as np
 import pytest
 from _lighting_helpers import ProbeCamera, smooth_env, to_srgb8
-
-from datasets_synth.environment import (
+from hullsplat.datasets_synth.environment import (
     HARD_KINDS,
     HARD_MAX_DYNAMIC_RANGE,
     disc_coverage,
@@ -20,17 +19,17 @@ from datasets_synth.environment import (
     hard_family,
     render_probe,
 )
-from datasets_synth.recipe import ProbeSpec
-from lighting import _kernels
-from lighting._reference import (
+from hullsplat.datasets_synth.recipe import ProbeSpec
+from hullsplat.lighting import _kernels
+from hullsplat.lighting._reference import (
     accumulate_moments_reference,
     moment_cut_regions_reference,
     split_region_sums_reference,
 )
-from lighting.envmap import EnvironmentMap, texel_directions, texel_solid_angles
-from lighting.lights import Material
-from lighting.mirrorball import BallGeometry, render_mirror_ball, srgb8_to_linear_lut
-from lighting.sampling import (
+from hullsplat.lighting.envmap import EnvironmentMap, texel_directions, texel_solid_angles
+from hullsplat.lighting.lights import Material
+from hullsplat.lighting.mirrorball import BallGeometry, render_mirror_ball, srgb8_to_linear_lut
+from hullsplat.lighting.sampling import (
     METHODS,
     PIXEL_METHODS,
     STATELESS_METHODS,
@@ -44,7 +43,7 @@ from lighting.sampling import (
     relative_rms,
     sample_lights,
 )
-from lighting.temporal import relit_sphere
+from hullsplat.lighting.temporal import relit_sphere
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 

@@ -9,9 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from hull.camera import Camera
-from lighting.lights import LightSet, Material
+from hullsplat.hull.camera import Camera
+from hullsplat.lighting.lights import LightSet, Material
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +143,7 @@ AMBIENT = np.array([0.2, 0.2, 0.25], np.float32)
 
 def gt_image(scene: Scene, lights: LightSet, material: Material = MATERIAL) -> np.ndarray:
     """The ground-truth relit image: the exact normals and albedo shaded in world space."""
-    from lighting.shading import shade
+    from hullsplat.lighting.shading import shade
 
     cam = scene.camera
     m = scene.mask

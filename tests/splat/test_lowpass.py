@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from splat import _reference as ref
-from splat.lowpass import LowpassConfig, check_depth_mask, lowpass_depth
+from hullsplat.splat import _reference as ref
+from hullsplat.splat.lowpass import LowpassConfig, check_depth_mask, lowpass_depth
 
 METHODS = ("bilateral", "symmetric", "guided", "median")
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hullsplat.hull.camera import Camera
+from hullsplat.splat import _reference as ref
+from hullsplat.splat.lowpass import LowpassConfig, lowpass_depth
+from hullsplat.splat.normals import NormalConfig, estimate_normals
 from splat_scenes import angular_error_deg, bump_scene, sphere_scene
-
-from hull.camera import Camera
-from splat import _reference as ref
-from splat.lowpass import LowpassConfig, lowpass_depth
-from splat.normals import NormalConfig, estimate_normals
 
 GRID_METHODS = ("height", "angle", "cross")
 ALL_METHODS = ("height", "angle", "cross", "fals", "pca")
@@ -296,8 +295,8 @@ def test_humanoid_noisy_normals_within_the_goal():
     """The issue's goal on the synthetic humanoid: <= 3 deg mean for the fast mode's
     normals (the default low-pass, then cross) on the demo's first frame, from its exact
     depth with Gaussian noise of a quarter footprint (the bench's noise model)."""
-    from datasets_synth.generate import virtual_ground_truth
-    from datasets_synth.recipe import load_recipe
+    from hullsplat.datasets_synth.generate import virtual_ground_truth
+    from hullsplat.datasets_synth.recipe import load_recipe
 
     cam, gt = virtual_ground_truth(load_recipe("demo"), 0)
     mask = gt.mask & np.isfinite(gt.depth)

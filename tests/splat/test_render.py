@@ -5,6 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hullsplat.hull.camera import Camera
+from hullsplat.lighting.lights import LightSet
+from hullsplat.lighting.shading import shade
+from hullsplat.splat import _reference as ref
+from hullsplat.splat.normals import NormalMap, estimate_normals
+from hullsplat.splat.render import RenderConfig, render_surfels
+from hullsplat.splat.surfels import SurfelConfig, Surfels, make_surfels
 from splat_scenes import (
     AMBIENT,
     MATERIAL,
@@ -15,14 +22,6 @@ from splat_scenes import (
     seen_by,
     sphere_scene,
 )
-
-from hull.camera import Camera
-from lighting.lights import LightSet
-from lighting.shading import shade
-from splat import _reference as ref
-from splat.normals import NormalMap, estimate_normals
-from splat.render import RenderConfig, render_surfels
-from splat.surfels import SurfelConfig, Surfels, make_surfels
 
 # Unless a comment says otherwise, tolerances of 1e-7 to 1e-6 (absolute, on unit vectors and
 # values ~1) or rtol 1e-6 to 1e-5 are float32 rounding: the kernels compute in float32 (a few
@@ -374,7 +373,7 @@ def test_bad_inputs_rejected():
 
 
 def test_feather_outline_fades_the_outline_and_keeps_the_frame_edge():
-    from splat.render import feather_outline
+    from hullsplat.splat.render import feather_outline
 
     h, w = 40, 50
     mask = np.zeros((h, w), bool)
@@ -397,8 +396,8 @@ def test_feather_outline_fades_the_outline_and_keeps_the_frame_edge():
 
 
 def test_fade_outline_kernel_matches_reference():
-    from splat import _kernels
-    from splat import _reference as ref
+    from hullsplat.splat import _kernels
+    from hullsplat.splat import _reference as ref
 
     rng = np.random.default_rng(3)
     image = rng.random((30, 40, 3), dtype=np.float32)

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hullsplat.hull.camera import Camera
+from hullsplat.splat import _reference as ref
+from hullsplat.splat.normals import NormalMap, estimate_normals
+from hullsplat.splat.render import RenderConfig, render_surfels
+from hullsplat.splat.simplify import SimplifyConfig, simplify_surfels
 from splat_scenes import AMBIENT, MATERIAL, bump_scene, gt_image, psnr, scene_lights, sphere_scene
-
-from hull.camera import Camera
-from splat import _reference as ref
-from splat.normals import NormalMap, estimate_normals
-from splat.render import RenderConfig, render_surfels
-from splat.simplify import SimplifyConfig, simplify_surfels
 
 # Unless a comment says otherwise, tolerances of 1e-7 to 1e-6 (absolute, on unit vectors and
 # values ~1) or rtol 1e-6 to 1e-5 are float32 rounding: the kernels compute in float32 (a few

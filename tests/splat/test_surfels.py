@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hullsplat.hull.camera import Camera
+from hullsplat.splat import _reference as ref
+from hullsplat.splat.normals import NormalMap, estimate_normals
+from hullsplat.splat.surfels import SurfelConfig, Surfels, make_surfels
 from splat_scenes import sphere_scene
-
-from hull.camera import Camera
-from splat import _reference as ref
-from splat.normals import NormalMap, estimate_normals
-from splat.surfels import SurfelConfig, Surfels, make_surfels
 
 # Unless a comment says otherwise, tolerances of 1e-7 to 1e-6 (absolute, on unit vectors and
 # values ~1) or rtol 1e-6 to 1e-5 are float32 rounding: the kernels compute in float32 (a few

@@ -3,9 +3,8 @@
 from pathlib import Path
 
 import pytest
-
-from datasets_synth.generate import generate
-from datasets_synth.recipe import load_recipe
+from hullsplat.datasets_synth.generate import generate
+from hullsplat.datasets_synth.recipe import load_recipe
 
 
 @pytest.fixture(scope="session")

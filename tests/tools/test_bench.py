@@ -1,6 +1,6 @@
 import json
 
-from tools.bench import Bench
+from hullsplat.tools.bench import Bench
 
 
 def test_bench_json_schema_and_merge(tmp_path):

@@ -11,13 +11,25 @@ import time
 
 import numpy as np
 import pytest
-
-from hull.dataset import Dataset, image_path, linear_to_srgb8, mask_path, probe_path, srgb_to_linear
-from lighting.hdr_io import read_exr
-from tools.cli import main
-from tools.modes import apply_overrides, preset
-from tools.pipeline import FrameInput, Pipeline, ProbeSource, VideoProbeSource, dataset_frames
-from tools.video import VideoWriter
+from hullsplat.hull.dataset import (
+    Dataset,
+    image_path,
+    linear_to_srgb8,
+    mask_path,
+    probe_path,
+    srgb_to_linear,
+)
+from hullsplat.lighting.hdr_io import read_exr
+from hullsplat.tools.cli import main
+from hullsplat.tools.modes import apply_overrides, preset
+from hullsplat.tools.pipeline import (
+    FrameInput,
+    Pipeline,
+    ProbeSource,
+    VideoProbeSource,
+    dataset_frames,
+)
+from hullsplat.tools.video import VideoWriter
 
 # Per-frame gains of the probe video's frames: each frame is clearly unlike the others, so a
 # frame decoded out of order (or the wrong one) cannot pass for the right one.
@@ -164,7 +176,7 @@ def test_run_with_a_video_probe_matches_the_same_frames_as_images(tiny, probe_vi
     assert timings["psnr_mean_db"] is None and "psnr_db" not in timings["frames"][0]
     # relit with the lossless PNGs of the same 8-bit frames
     pipe = Pipeline(ds.virtual_camera, ds.probe.camera, "fast")
-    from tools.pipeline import ProbeWarning
+    from hullsplat.tools.pipeline import ProbeWarning
 
     folder = ProbeSource.from_folder(pngs, ds.probe.camera)
     with pytest.warns(ProbeWarning, match="an 8-bit image, not HDR"):  # said once, as it should
@@ -393,7 +405,7 @@ def test_run_renders_another_virtual_camera_without_ground_truth(tiny, tmp_path)
 
 
 def test_report_samples_of_a_run_of_unknown_length():
-    from tools.relight import _Samples
+    from hullsplat.tools.relight import _Samples
 
     samples = _Samples(None)
     buffer = np.zeros(4, np.float32)  # one buffer the "pipeline" reuses for every frame

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-
-from hull.dataset import Dataset
-from tools.framepool import FramePool
-from tools.modes import ModeSchedule
-from tools.pipeline import Pipeline, ProbeSource, dataset_frames
+from hullsplat.hull.dataset import Dataset
+from hullsplat.tools.framepool import FramePool
+from hullsplat.tools.modes import ModeSchedule
+from hullsplat.tools.pipeline import Pipeline, ProbeSource, dataset_frames
 
 
 @pytest.mark.slow
@@ -48,8 +47,8 @@ def test_pooled_frames_equal_the_pipeline_and_follow_the_schedule(tiny):
     for name in ("depth", "normals", "color"):
         np.testing.assert_array_equal(getattr(got[1], name), getattr(expected[1], name))
     # the exact relit images, made by the workers with each frame's material
-    from datasets_synth.evaluate import reference_relit
-    from tools.modes import preset
+    from hullsplat.datasets_synth.evaluate import reference_relit
+    from hullsplat.tools.modes import preset
 
     assert all(r.reference is None for r in got)
     for r in with_refs:
@@ -59,7 +58,7 @@ def test_pooled_frames_equal_the_pipeline_and_follow_the_schedule(tiny):
 
 @pytest.mark.slow
 def test_pooled_frames_take_the_configs_of_the_scheduled_modes(tiny):
-    from tools.modes import apply_overrides, preset
+    from hullsplat.tools.modes import apply_overrides, preset
 
     ds = Dataset(tiny)
     configs = {m: apply_overrides(preset(m), ["lights=8"]) for m in ("fast", "quality")}

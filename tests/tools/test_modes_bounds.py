@@ -4,9 +4,8 @@ command line and from TOML, and a group of settings given a value."""
 from __future__ import annotations
 
 import pytest
-
-from hull.visual_hull import HullConfig
-from tools.modes import PipelineConfig, apply_overrides, preset
+from hullsplat.hull.visual_hull import HullConfig
+from hullsplat.tools.modes import PipelineConfig, apply_overrides, preset
 
 BOX = ((-1.0, 1.0), (-2.0, 2.5), (0.0, 3.0))
 
@@ -141,9 +140,9 @@ def test_optional_groups_still_turn_off_and_on():
 
 def test_bounds_through_the_run_command_line(tmp_path):
     # argparse hands --set and --config over as they are typed; every scheduled mode gets them
-    from tools.cli import build_parser
-    from tools.modes import ModeSchedule
-    from tools.relight import _configs
+    from hullsplat.tools.cli import build_parser
+    from hullsplat.tools.modes import ModeSchedule
+    from hullsplat.tools.relight import _configs
 
     toml = tmp_path / "run.toml"
     toml.write_text("[hull]\nmin_views = 3\n")

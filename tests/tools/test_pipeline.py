@@ -6,11 +6,10 @@ import subprocess
 
 import numpy as np
 import pytest
-
-from hull.dataset import Dataset
-from tools.cli import main
-from tools.modes import ModeSchedule, apply_overrides, preset
-from tools.pipeline import Pipeline, ProbeSource, dataset_frames
+from hullsplat.hull.dataset import Dataset
+from hullsplat.tools.cli import main
+from hullsplat.tools.modes import ModeSchedule, apply_overrides, preset
+from hullsplat.tools.pipeline import Pipeline, ProbeSource, dataset_frames
 
 # The `tiny` fixture (the tiny recipe's data set) is in conftest.py.
 
@@ -164,8 +163,8 @@ def test_follow_frames_relights_a_folder_while_it_is_filled(tiny, tmp_path):
     import threading
     import time
 
-    from hull.dataset import atomic_write, image_path, mask_path, probe_path
-    from tools.pipeline import follow_frames
+    from hullsplat.hull.dataset import atomic_write, image_path, mask_path, probe_path
+    from hullsplat.tools.pipeline import follow_frames
 
     ds = Dataset(tiny)
     live = tmp_path / "live"
@@ -216,7 +215,7 @@ def test_follow_frames_waits_for_a_rig_file_that_is_still_being_written(tiny, tm
     import threading
     import time
 
-    from tools.pipeline import follow_frames
+    from hullsplat.tools.pipeline import follow_frames
 
     ds = Dataset(tiny)
     probe = ProbeSource(ds.probe.camera, pattern=str(tmp_path / "probe" / "{:06d}.exr"))
@@ -241,7 +240,7 @@ def test_follow_frames_waits_for_a_rig_file_that_is_still_being_written(tiny, tm
 
 
 def test_object_window_is_aligned_with_a_margin_and_clamped():
-    from tools.pipeline import WINDOW_ALIGN, WINDOW_MARGIN, object_window
+    from hullsplat.tools.pipeline import WINDOW_ALIGN, WINDOW_MARGIN, object_window
 
     mask = np.zeros((100, 120), bool)
     assert object_window(mask) is None
@@ -258,13 +257,13 @@ def test_object_window_is_aligned_with_a_margin_and_clamped():
 def test_the_object_window_gives_the_whole_views_results(tiny):
     """The pipeline runs the per-pixel stages on the window around the object; the same
     stages on the whole view give the same maps and the same image, bit for bit."""
-    from hull.texture import texture
-    from hull.visual_hull import hull_depth, prepare_frame
-    from splat.lowpass import lowpass_depth
-    from splat.normals import estimate_normals
-    from splat.render import feather_outline, render_surfels
-    from splat.simplify import simplify_surfels
-    from tools.pipeline import object_window
+    from hullsplat.hull.texture import texture
+    from hullsplat.hull.visual_hull import hull_depth, prepare_frame
+    from hullsplat.splat.lowpass import lowpass_depth
+    from hullsplat.splat.normals import estimate_normals
+    from hullsplat.splat.render import feather_outline, render_surfels
+    from hullsplat.splat.simplify import simplify_surfels
+    from hullsplat.tools.pipeline import object_window
 
     ds = Dataset(tiny)
     probe = ProbeSource.from_dataset(ds)

@@ -11,27 +11,26 @@ import warnings
 
 import numpy as np
 import pytest
-
-from hull.dataset import Dataset, env_path, linear_to_srgb8
-from lighting.envmap import (
+from hullsplat.hull.dataset import Dataset, env_path, linear_to_srgb8
+from hullsplat.lighting.envmap import (
     EnvironmentMap,
     angular_to_latlong,
     latlong_to_angular,
     load_environment,
     texel_directions,
 )
-from lighting.hdr_io import read_exr, write_exr, write_hdr
-from lighting.mirrorball import srgb8_to_linear_lut
-from lighting.sampling import (
+from hullsplat.lighting.hdr_io import read_exr, write_exr, write_hdr
+from hullsplat.lighting.mirrorball import srgb8_to_linear_lut
+from hullsplat.lighting.sampling import (
     exact_irradiance,
     fibonacci_sphere,
     light_irradiance,
     relative_rms,
     sample_lights,
 )
-from tools.cli import main
-from tools.modes import apply_overrides, preset
-from tools.pipeline import (
+from hullsplat.tools.cli import main
+from hullsplat.tools.modes import apply_overrides, preset
+from hullsplat.tools.pipeline import (
     LATLONG_PROBE,
     EnvProbeSource,
     FrameInput,
@@ -44,7 +43,7 @@ from tools.pipeline import (
     open_probe,
     turned_camera,
 )
-from tools.video import VideoWriter
+from hullsplat.tools.video import VideoWriter
 
 RUN = ["--quiet", "--workers", "1"]
 

@@ -17,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from datasets_synth.generate import generate
-from datasets_synth.recipe import load_recipe
-from hull.dataset import MANIFEST, DatasetError, read_manifest, verify_dataset
-from tools.cli import main as cli_main
-from tools.regenerate import (
+from hullsplat.datasets_synth.generate import generate
+from hullsplat.datasets_synth.recipe import load_recipe
+from hullsplat.hull.dataset import MANIFEST, DatasetError, read_manifest, verify_dataset
+from hullsplat.tools.cli import main as cli_main
+from hullsplat.tools.regenerate import (
     INCOMPLETE,
     STATE_DIR,
     PlanError,
@@ -68,8 +67,7 @@ def disk_hashes(root: Path) -> dict[str, str]:
 def client():
     """One embedded 2-worker cluster shared by the tests that do not test cluster start-up."""
     from distributed import Client
-
-    from tools.regenerate import local_cluster
+    from hullsplat.tools.regenerate import local_cluster
 
     cluster = local_cluster(2)
     c = Client(cluster, set_as_default=False)
@@ -179,7 +177,7 @@ def test_bad_plans_are_refused_with_one_clear_line(tmp_path, text, message):
 
 
 def test_relight_jobs_expand_and_are_refused_without_the_pipeline(tmp_path, monkeypatch):
-    import tools.regenerate as regenerate
+    import hullsplat.tools.regenerate as regenerate
 
     text = (
         PLAN
@@ -267,8 +265,8 @@ def test_bad_run_arguments(tmp_path, kwargs, message):
 
 # --------------------------------------------------------------- running
 def test_one_and_two_workers_write_identical_files(tmp_path, client):
-    from lighting.hdr_io import read_exr
-    from tools.pipeline import relight_frame
+    from hullsplat.lighting.hdr_io import read_exr
+    from hullsplat.tools.pipeline import relight_frame
 
     # Five generation tasks, then two relighting tasks (one data set under the other's light).
     text = PLAN + '[[relight]]\ndataset = "small-seed8"\nprobe = "tiny"\n'
@@ -464,7 +462,7 @@ def _start_client(plan: Path, out: Path, address: str) -> subprocess.Popen:
         [
             sys.executable,
             "-m",
-            "tools.cli",
+            "hullsplat",
             "regenerate",
             str(plan),
             "--out",

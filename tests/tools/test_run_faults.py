@@ -17,9 +17,8 @@ import time
 from pathlib import Path
 
 import pytest
-
-from hull.dataset import sha256_file
-from tools.outputs import INCOMPLETE, RUN_MANIFEST
+from hullsplat.hull.dataset import sha256_file
+from hullsplat.tools.outputs import INCOMPLETE, RUN_MANIFEST
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="needs /proc, /dev/shm and RLIMIT_FSIZE"
@@ -52,7 +51,7 @@ def beside(out: Path) -> list[str]:
 def hullsplat(*args, cwd, preexec_fn=None, **kw) -> subprocess.Popen:
     """``hullsplat ARGS`` in a child process of its own (stdout and stderr piped)."""
     return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", *map(str, args)],
+        [sys.executable, "-m", "hullsplat", *map(str, args)],
         cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -322,7 +321,7 @@ def test_a_second_run_is_refused_naming_the_first_and_a_killed_ones_lock_is_take
 def test_kill_9_of_generate_overwrite_leaves_the_old_data_set_valid(tiny, tmp_path):
     import shutil
 
-    from hull.dataset import verify_dataset
+    from hullsplat.hull.dataset import verify_dataset
 
     root = tmp_path / "ds"
     shutil.copytree(tiny, root)

@@ -11,10 +11,9 @@ import os
 import shutil
 
 import pytest
-
-from hull.dataset import MANIFEST, image_path, sha256_file, verify_dataset
-from tools.cli import main
-from tools.outputs import INCOMPLETE, RUN_MANIFEST, RunLock, RunOutput
+from hullsplat.hull.dataset import MANIFEST, image_path, sha256_file, verify_dataset
+from hullsplat.tools.cli import main
+from hullsplat.tools.outputs import INCOMPLETE, RUN_MANIFEST, RunLock, RunOutput
 
 RUN = ["--quiet", "--workers", "1"]
 
@@ -130,7 +129,7 @@ def test_the_chosen_view_is_written_with_the_outputs(tiny, tmp_path):
 def test_a_data_set_inside_the_output_is_kept_as_the_demo_has_it(tiny, tmp_path):
     """``hullsplat demo`` keeps its data set in ``OUT/dataset``: the run's swap carries it
     into the new output (hard links), valid, and a rerun replaces only the run's files."""
-    from tools.relight import run_dataset
+    from hullsplat.tools.relight import run_dataset
 
     out = tmp_path / "demo"
     shutil.copytree(tiny, out / "dataset")
@@ -328,8 +327,8 @@ def test_a_full_disk_at_any_output_is_one_line_and_leaves_the_output(
 def test_generate_overwrite_keeps_the_old_data_set_valid_until_the_new_one_is_done(
     tiny, tmp_path, monkeypatch
 ):
-    import datasets_synth.generate as generate
-    from datasets_synth.recipe import load_recipe
+    import hullsplat.datasets_synth.generate as generate
+    from hullsplat.datasets_synth.recipe import load_recipe
 
     root = tmp_path / "ds"
     shutil.copytree(tiny, root)
@@ -364,7 +363,7 @@ def test_generate_overwrite_keeps_the_old_data_set_valid_until_the_new_one_is_do
 def test_swap_into_place_replaces_a_folder_whole(tmp_path, monkeypatch, exchange):
     import sys
 
-    import hull.dataset as d
+    import hullsplat.hull.dataset as d
 
     if exchange and not (sys.platform.startswith("linux") and d._renameat2() is not None):
         pytest.skip("no renameat2 here")
@@ -382,7 +381,7 @@ def test_swap_into_place_replaces_a_folder_whole(tmp_path, monkeypatch, exchange
 
 
 def test_carry_over_links_what_is_not_the_writers_own(tmp_path):
-    from hull.dataset import carry_over
+    from hullsplat.hull.dataset import carry_over
 
     old, new = tmp_path / "old", tmp_path / "new"
     (old / "sub").mkdir(parents=True)

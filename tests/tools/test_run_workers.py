@@ -9,11 +9,10 @@ import shutil
 
 import numpy as np
 import pytest
-
-from hull.dataset import image_path, sha256_file
-from lighting.hdr_io import read_exr
-from tools.cli import main
-from tools.relight import check_workers, default_workers
+from hullsplat.hull.dataset import image_path, sha256_file
+from hullsplat.lighting.hdr_io import read_exr
+from hullsplat.tools.cli import main
+from hullsplat.tools.relight import check_workers, default_workers
 
 
 def _decoded(mp4) -> list[np.ndarray]:
@@ -35,7 +34,7 @@ def _sample_images(report) -> list[str]:
 
 @pytest.mark.slow
 def test_run_on_two_workers_equals_one_process(tiny, tmp_path, monkeypatch):
-    from tools.video import VideoWriter
+    from hullsplat.tools.video import VideoWriter
 
     # The frames handed to the video encoder, per run. (Not the decoded MP4: x264 has been
     # seen to encode the same frames a little differently from one run to the next, by up

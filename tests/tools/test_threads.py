@@ -8,8 +8,7 @@ import sys
 
 import numba
 import pytest
-
-from tools import threads
+from hullsplat.tools import threads
 
 # A child process that runs one parallel kernel and prints the layer numba loaded for it.
 _PROBE = """

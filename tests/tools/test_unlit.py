@@ -8,16 +8,15 @@ were.
 import numpy as np
 import pytest
 import scipy.ndimage as ndi
-
-from hull.camera import Camera
-from hull.dataset import Dataset, linear_to_srgb8
-from lighting.hdr_io import read_exr
-from lighting.lights import LightSet
-from splat.render import RenderConfig, render_surfels
-from splat.surfels import Surfels
-from tools.cli import main
-from tools.modes import PipelineConfig, apply_overrides, preset
-from tools.pipeline import FrameInput, Pipeline, ProbeSource, dataset_frames
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import Dataset, linear_to_srgb8
+from hullsplat.lighting.hdr_io import read_exr
+from hullsplat.lighting.lights import LightSet
+from hullsplat.splat.render import RenderConfig, render_surfels
+from hullsplat.splat.surfels import Surfels
+from hullsplat.tools.cli import main
+from hullsplat.tools.modes import PipelineConfig, apply_overrides, preset
+from hullsplat.tools.pipeline import FrameInput, Pipeline, ProbeSource, dataset_frames
 
 # The `tiny` fixture (the tiny recipe's data set) is in conftest.py.
 

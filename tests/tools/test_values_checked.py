@@ -12,10 +12,9 @@ import warnings
 
 import numpy as np
 import pytest
-
-from hull.dataset import MANIFEST, MaskWarning, encode_png, mask_path, sha256_file
-from tools.cli import main
-from tools.viewpoint import ViewWarning
+from hullsplat.hull.dataset import MANIFEST, MaskWarning, encode_png, mask_path, sha256_file
+from hullsplat.tools.cli import main
+from hullsplat.tools.viewpoint import ViewWarning
 
 RUN = ["--quiet", "--workers", "1", "--frames", "1", "--overwrite"]
 

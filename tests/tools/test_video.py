@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-
-from tools.video import VideoWriter
+from hullsplat.tools.video import VideoWriter
 
 
 def test_writes_a_browser_playable_h264_mp4(tmp_path):

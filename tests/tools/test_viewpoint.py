@@ -13,13 +13,11 @@ import json
 import cv2
 import numpy as np
 import pytest
-
-from hull import _reference as ref
-from hull.camera import Camera
-from hull.dataset import MANIFEST, Dataset
-from hull.importers import import_dataset
-from tests.hull import d3dgs_layout as d3
-from tools.viewpoint import (
+from hullsplat.hull import _reference as ref
+from hullsplat.hull.camera import Camera
+from hullsplat.hull.dataset import MANIFEST, Dataset
+from hullsplat.hull.importers import import_dataset
+from hullsplat.tools.viewpoint import (
     DEFAULT_SIZE,
     FILL,
     between,
@@ -29,6 +27,8 @@ from tools.viewpoint import (
     resolve_view,
     rig_view,
 )
+
+from tests.hull import d3dgs_layout as d3
 
 NAMES = ["cam_01", "cam_02", "cam_05", "cam_07", "cam_08"]
 
