@@ -25,8 +25,10 @@ coordinates (x right, y down).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 from numba.typed import List
+
+from hullsplat.jit import kernel
 
 MODEL_PIXEL = 0
 MODEL_LINEAR = 1
@@ -40,7 +42,7 @@ _INF = np.inf
 
 
 # ----------------------------------------------------------------------------- contours
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _f32_threshold(thr):
     """The float32 ``t`` with ``v >= t`` exactly when ``v >= thr``, for every float32 ``v``
     (so the tests on float32 masks need no conversion to float64)."""
@@ -50,7 +52,7 @@ def _f32_threshold(thr):
     return t
 
 
-@njit(cache=True, error_model="numpy", nogil=True, inline="always")
+@kernel(error_model="numpy", nogil=True, inline="always")
 def _grow_box(row, t, i, i0, i1, j0, j1):
     """The box (i0, i1, j0, j1) grown by row ``i``'s values ``>= t`` (the row has at least
     one; rows come in ascending order)."""
@@ -63,7 +65,7 @@ def _grow_box(row, t, i, i0, i1, j0, j1):
     return min(i0, i), i, min(j0, lo), max(j1, hi)
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def mask_bbox(mask, thr):
     """Inclusive bounding box (i0, i1, j0, j1) of ``mask >= thr``; i0 > i1 when empty."""
     H, W = mask.shape
@@ -80,7 +82,7 @@ def mask_bbox(mask, thr):
     return i0, i1, j0, j1
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def unit_mask(src, scale, thr, out):
     """A silhouette as 0..1 float32 values, its box and its bad values, in one pass.
 
@@ -122,7 +124,7 @@ def unit_mask(src, scale, thr, out):
     return i0, i1, j0, j1, n_bad
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def inside_cells(mask, thr, bbox, out):
     """Which cells of a silhouette lie wholly inside it, for the hull's lazy point tests.
 
@@ -152,7 +154,7 @@ def inside_cells(mask, thr, bbox, out):
             o[j] = np.uint8(min(min(a[j], a[j + 1]), min(b[j], b[j + 1])) > t)
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def unit_mask_bool(src, out):
     """:func:`unit_mask` of a bool silhouette whose width is a multiple of 8 (its level in
     (0, 1]): the same values and box, without a pass per pixel.
@@ -204,7 +206,7 @@ def unit_mask_bool(src, out):
     return i0, i1, j0, j1
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _val(mask, i, j):
     H, W = mask.shape
     if i < 0 or j < 0 or i >= H or j >= W:
@@ -212,7 +214,7 @@ def _val(mask, i, j):
     return np.float64(mask[i, j])
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def contour_pixel(mask, thr):
     """Oriented boundary edges of the pixel-square silhouette.
 
@@ -226,7 +228,7 @@ def contour_pixel(mask, thr):
     return contour_pixel_in(mask, thr, np.array([i0, i1, j0, j1], np.int64))
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def contour_pixel_in(mask, thr, bbox):
     """:func:`contour_pixel` given the box ``bbox`` (4,) int64 of ``mask >= thr``."""
     i0, i1, j0, j1 = bbox[0], bbox[1], bbox[2], bbox[3]
@@ -283,21 +285,21 @@ def contour_pixel_in(mask, thr, bbox):
     return verts[:nv].copy(), edges[:ne].copy(), bbox
 
 
-@njit(cache=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _grow2(a):
     b = np.empty((2 * a.shape[0], a.shape[1]), a.dtype)
     b[: a.shape[0]] = a
     return b
 
 
-@njit(cache=True, error_model="numpy")
+@kernel(error_model="numpy")
 def _grow2i(a):
     b = np.empty((2 * a.shape[0], a.shape[1]), a.dtype)
     b[: a.shape[0]] = a
     return b
 
 
-@njit(cache=True, error_model="numpy", nogil=True, inline="always")
+@kernel(error_model="numpy", nogil=True, inline="always")
 def _row_classes(mask, t, ii, j0, out):
     """out[b] = 1 where pixel (ii, j0 - 1 + b) is at or above the float32 threshold ``t``
     (0 beyond the image)."""
@@ -342,7 +344,7 @@ def _marching_table() -> np.ndarray:
 _MARCHING = _marching_table()
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def contour_linear(mask, thr):
     """Oriented isoline edges of the linearly interpolated silhouette (marching triangles).
 
@@ -362,7 +364,7 @@ def contour_linear(mask, thr):
     return contour_linear_in(mask, thr, np.array([i0, i1, j0, j1], np.int64))
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def contour_linear_in(mask, thr, bbox):
     """:func:`contour_linear` given the box ``bbox`` (4,) int64 of ``mask >= thr``."""
     i0, i1, j0, j1 = bbox[0], bbox[1], bbox[2], bbox[3]
@@ -380,7 +382,7 @@ def contour_linear_in(mask, thr, bbox):
         cap *= 4
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def _marching_rows(mask, thr, i0, i1, j0, j1, verts, edges):
     """The marching triangles of :func:`contour_linear` over the box (i0, i1, j0, j1),
     into ``verts`` and ``edges``: returns their counts, or (-1, -1) when they do not fit."""
@@ -481,7 +483,7 @@ def _marching_rows(mask, thr, i0, i1, j0, j1, verts, edges):
 
 
 # ------------------------------------------------------------------------- contour loops
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def chain_loops(verts, edges):
     """Order a contour's oriented edges into closed loops.
 
@@ -548,7 +550,7 @@ def chain_loops(verts, edges):
     return slots[:ns].copy(), is_edge[:ns].copy()
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def merge_collinear(slots, is_edge):
     """Loops of :func:`chain_loops` without the vertices that sit inside a straight run.
 
@@ -615,7 +617,7 @@ def merge_collinear(slots, is_edge):
     return out[:no].copy(), out_edge[:no].copy()
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def contour_loops(mask, thr, subpixel, bbox, merge=True):
     """A silhouette's contour as closed loops, ready for the epipolar bins.
 
@@ -678,7 +680,7 @@ def contour_loops(mask, thr, subpixel, bbox, merge=True):
     return slots, is_edge, lines, bbox, extents
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def prepare_masks(src, is_bool, scale, thr, subpixel, merge, out, cells):
     """Every camera's silhouette made ready for the hull, the cameras in parallel.
 
@@ -733,7 +735,7 @@ def prepare_masks(src, is_bool, scale, thr, subpixel, merge, out, cells):
 
 
 # ------------------------------------------------------------------ epipolar binning
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _pencil(gx, gy, rx, ry):
     """Pseudo-angle in [-1, 1] of the line with direction (gx, gy), relative to (rx, ry).
 
@@ -751,7 +753,7 @@ def _pencil(gx, gy, rx, ry):
     return dy / den
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def _bin_ranges(slots, is_edge, lines, e, ref_dir, nbins, rec_out, b_lo, b_hi):
     """First half of :func:`build_bins`: edge records and each edge's bin range.
 
@@ -842,7 +844,7 @@ def _bin_ranges(slots, is_edge, lines, e, ref_dir, nbins, rec_out, b_lo, b_hi):
     return p_min, scale, n_items
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def _bin_fill(
     slots, ref_dir, nbins, p_min, scale, b_lo, b_hi, slot_base, counts, items, bin_dir, item_r
 ):
@@ -916,7 +918,7 @@ def _bin_fill(
             items[u] = kk
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def build_bins(slots, is_edge, lines, e, ref_dir, nbins, slot_base, rec_out):
     """Sort a contour's edges into bins of the pencil of epipolar lines through ``e``.
 
@@ -960,7 +962,7 @@ def build_bins(slots, is_edge, lines, e, ref_dir, nbins, slot_base, rec_out):
     return p_min, scale, counts, items, bin_dir, item_r
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def build_all_bins(slots, is_edge, lines, slot_off, order, cam_e, cam_ref, cam_nbins, recs):
     """:func:`build_bins` for several cameras at once, in parallel, into concatenated arrays.
 
@@ -1055,7 +1057,7 @@ def build_all_bins(slots, is_edge, lines, slot_off, order, cam_e, cam_ref, cam_n
 
 
 # ------------------------------------------------------------------------ interval lists
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
     """Intersection of two sorted, disjoint interval lists; returns the count written."""
     i = 0
@@ -1076,7 +1078,7 @@ def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
     return n
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _push(Klo, Khi, nK, lo, hi):
     """Append [lo, hi) to a sorted keep-list, merging with its last entry when they touch."""
     if not lo < hi:
@@ -1094,7 +1096,7 @@ def _push(Klo, Khi, nK, lo, hi):
 
 # ---------------------------------------------------------------------------- the hull
 # (fused multiply-adds: 3-4 % of the view's time, the same float32 depths on the benchmarks)
-@njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract"})
+@kernel(parallel=True, error_model="numpy", fastmath={"contract"})
 def ibvh_depth(
     H,
     W,
@@ -1521,7 +1523,7 @@ def ibvh_depth(
                     start_inside[y, x] = True
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _mask_value(masks, off, h, w, u, v, model):
     """A silhouette's value at image point (u, v) in the given model (0 beyond the image)."""
     if model == MODEL_PIXEL:
@@ -1547,7 +1549,7 @@ def _mask_value(masks, off, h, w, u, v, model):
     return f00 + fy * (f10 - f00) + fx * (f11 - f10)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _in_image(mx, my, mw, e, rect):
     """The ray's depth range [a, b] in front of a camera and inside its image rectangle."""
     ex, ey, ew = e[0], e[1], e[2]
@@ -1580,7 +1582,7 @@ def _in_image(mx, my, mw, e, rect):
 
 
 # --------------------------------------------------------------- bounding polyhedron
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def clip_polyhedron(box, planes):
     """Vertices of ``box`` cut by half-spaces ``planes[k] . (x, y, z, 1) >= 0``.
 
@@ -1727,7 +1729,7 @@ def clip_polyhedron(box, planes):
 
 
 # ---------------------------------------------------------------------------- texture
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _bilinear_rgb(img, off, h, w, u, v, out):
     """Bilinear sample of image rows ``img[off : off + h * w]`` (clamped at the border)."""
     uu = min(max(u, 0.0), w - 1.0)
@@ -1744,7 +1746,7 @@ def _bilinear_rgb(img, off, h, w, u, v, out):
         out[c] = a * (1 - fy) + b * fy
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn):
     """1 - cos of the angle between camera i's ray to X and the virtual ray (rx, ry, rz) of
     length rn: the unstructured-lumigraph penalty, clamped at 0."""
@@ -1755,7 +1757,7 @@ def _ray_penalty(cam_c, i, X0, X1, X2, rx, ry, rz, rn):
     return max(1.0 - (cx * rx + cy * ry + cz * rz) / (cn * rn), 0.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _insert_by_penalty(pen, idx, us, vs, n, p, i, u, v):
     """Insert camera i (penalty p, image point (u, v)) into the first ``n`` slots, which stay
     sorted by penalty (ties in insertion order)."""
@@ -1772,7 +1774,7 @@ def _insert_by_penalty(pen, idx, us, vs, n, p, i, u, v):
     vs[pos] = v
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def pool_visibility(depth, off, hw, out, out_off):
     """Pool depth maps for the texture's visibility test: one read instead of four.
 
@@ -1837,7 +1839,7 @@ def pool_visibility(depth, off, hw, out, out_off):
                 out[o + b] = m
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def zbuffer_view(depth, normals, origin, dmat, rot, eyes, projs, hw, off, out):
     """Z-buffers of a view's hull points in several cameras (the texture's "points" test).
 
@@ -1884,7 +1886,7 @@ def zbuffer_view(depth, normals, origin, dmat, rot, eyes, projs, hw, off, out):
         zbuffer_points(pts, nrm, eyes[c], projs[c], zb)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def blend_texture(
     depth,
     origin,
@@ -2085,7 +2087,7 @@ def blend_texture(
 
 
 # ------------------------------------------------------------------ voxel grid (mesh, baseline)
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def carve_grid(
     lo, step, shape, cam_p, masks, mask_off, mask_hw, carve_outside, thr, min_views, soft, out
 ):
@@ -2167,7 +2169,7 @@ def carve_grid(
                     out[ix, iy, iz] = 0.0 if (carved or cnt < min_views) else 1.0
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def march_grid(H, W, origin, dmat, lo, step, occ, depth_out):
     """First occupied voxel along each pixel ray (3-D DDA through the grid's cells).
 
@@ -2254,7 +2256,7 @@ def march_grid(H, W, origin, dmat, lo, step, occ, depth_out):
                     break
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def convex_hull_2d(pts):
     """Convex hull of points (Andrew's monotone chain), counter-clockwise, no repeats.
 
@@ -2303,7 +2305,7 @@ def convex_hull_2d(pts):
     return out[:h].copy()
 
 
-@njit(cache=True, error_model="numpy")
+@kernel(error_model="numpy")
 def polygon_spans(poly, H, W, spans):
     """Per image row, the columns a convex polygon can cover (one pixel of margin).
 
@@ -2344,7 +2346,7 @@ def polygon_spans(poly, H, W, spans):
             spans[y, 1] = int(min(hi, W - 1.0))
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def fill_between_rays(depth, starts, rel_tol, exact):
     """Fill a hull depth map traced at every other row and column, or mark pixels to trace.
 
@@ -2413,7 +2415,7 @@ def fill_between_rays(depth, starts, rel_tol, exact):
     return n_exact
 
 
-@njit(cache=True, error_model="numpy")
+@kernel(error_model="numpy")
 def coincident_lookup(hm, masks, off, h, w, model, thr, rect, unknown, pre_ok, extra_cov):
     """Apply a camera whose centre is the virtual camera's: each ray is wholly in or out.
 
@@ -2448,7 +2450,7 @@ def coincident_lookup(hm, masks, off, h, w, model, thr, rect, unknown, pre_ok, e
                 pre_ok[y, x] = False
 
 
-@njit(cache=True)
+@kernel
 def zbuffer_points(points, normals, eye, P, out):
     """Nearest depth of points per pixel: a point z-buffer (serial: pixels are shared).
 
@@ -2482,7 +2484,7 @@ def zbuffer_points(points, normals, eye, P, out):
 
 
 # --------------------------------------------------------------- photo-consistent outline
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _project(P, i, X0, X1, X2):
     """(u, v, z): the image of world point X in camera ``P[i]`` (3, 4) and its depth there
     (u, v are meaningless where z <= 0)."""
@@ -2492,7 +2494,7 @@ def _project(P, i, X0, X1, X2):
     return u, v, z
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(error_model="numpy", inline="always")
 def _inside_near(masks, off, h, w, u, v, thr):
     """Whether a silhouette pixel at or above ``thr`` lies within one pixel of (u, v)."""
     j = int(np.floor(u + 0.5))
@@ -2504,7 +2506,7 @@ def _inside_near(masks, off, h, w, u, v, thr):
     return False
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@kernel(parallel=True, error_model="numpy")
 def photo_carve(
     depth,
     band,
@@ -2635,7 +2637,7 @@ def photo_carve(
 SRGB_TABLE_STEPS = 65536  # buckets of [0, 1] in the sRGB encoding tables
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def srgb8_encode(x, start_code, thresholds, out):
     """Linear values -> 8-bit sRGB codes, exactly as the formula rounds them.
 
@@ -2664,7 +2666,7 @@ def srgb8_encode(x, start_code, thresholds, out):
             out[i] = c
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@kernel(nogil=True, error_model="numpy")
 def srgb_display(x, table, out):
     """Linear values -> sRGB-encoded values in [0, 1] by a linearly interpolated table.
 
@@ -2692,7 +2694,7 @@ def srgb_display(x, table, out):
 
 
 # ------------------------------------------------------------ bounds against silhouettes
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(error_model="numpy", nogil=True)
 def silhouette_cut(poly, P, slots, off, nonempty, eps_scale, tol, share, max_points):
     """True where the convex polyhedron ``poly`` leaves out part of a silhouette.
 

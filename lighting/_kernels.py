@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import platform
 
-import numba as nb
 import numpy as np
 from llvmlite import ir
 from numba import prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from hullsplat.jit import kernel
 
 _CHUNK = 256
 # Row padding of the per-chunk buffers (floats): keeps rows from sitting 4 KiB apart.
@@ -118,7 +119,7 @@ def _set_fpcsr(typingctx, value):
 # Vectorisable scalar maths.
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _log2f(x):
     """log2 of a positive, finite float32 (cephes-style polynomial, ~2e-7 relative)."""
     bits = _f32_bits(x)
@@ -142,7 +143,7 @@ def _log2f(x):
     return expo + ln * np.float32(1.4426950408889634)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _exp2f_neg(x):
     """2**x for x <= 0 (float32, ~2e-7 relative); x below -100 is clamped to -100."""
     x = max(x, np.float32(-100.0))
@@ -159,7 +160,7 @@ def _exp2f_neg(x):
     return p * _bits_f32((ni + 127) << 23)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pow_ladder(s, smin, e_int):
     """max(0, s)^e for an integer exponent 0 <= e_int <= LADDER_MAX, by repeated squaring
     (eight levels); s is clamped below at ``smin`` (callers zero results with s <= smin)."""
@@ -183,7 +184,7 @@ def _pow_ladder(s, smin, e_int):
     return r
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pow_float(s, smin, e_flt):
     """max(0, s)^e for any exponent e >= 0 as ``exp2(e log2 s)``; s clamped as in
     :func:`_pow_ladder`."""
@@ -194,7 +195,7 @@ def _pow_float(s, smin, e_flt):
 # Octahedral maps (the glossy residual).
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _unit_index(t, n):
     """(i, f) with i = floor(t) in [0, n - 1] and f = t - i, for t in [0, n]; NaN and
     values outside are clamped first, so the index is always in bounds."""
@@ -206,7 +207,7 @@ def _unit_index(t, n):
     return i, t - np.float32(i)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _glossy_at(glossy, tables, nx, ny, nz, mx, my, mz):
     """H(c) G(m + beta(c) n), c = n . m, of a glossy residual at the unit mirror direction m
     (RGB, float32).
@@ -263,7 +264,7 @@ def _glossy_at(glossy, tables, nx, ny, nz, mx, my, mz):
     return h * gr, h * gg, h * gb
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, ladder):
     """sum_t max(0, d . l_t)^n C_t over the texels (rows x, y, z, r, g, b of ``tex``);
     ``ladder``: the integer exponent ``e_int`` by :func:`_pow_ladder`, else ``e_flt``."""
@@ -282,7 +283,7 @@ def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, ladder):
     return ar, ag, ab
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _prefilter_range(dirs, tex, ns, out, p0, p1):
     """Rows p0..p1-1 of :func:`glossy_prefilter` (denormals flushed meanwhile)."""
     n_tex = tex.shape[1]
@@ -305,7 +306,7 @@ def _prefilter_range(dirs, tex, ns, out, p0, p1):
 _PREFILTER_BLOCK = 64
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def glossy_prefilter(dirs, tex, ns, out):
     """The normalised Phong lobe applied to a set of texels, at P directions.
 
@@ -332,7 +333,7 @@ def glossy_prefilter(dirs, tex, ns, out):
         _prefilter_range(dirs, tex, ns, out, p0, min(n_dirs, p0 + _PREFILTER_BLOCK))
 
 
-@nb.njit(fastmath=_FM, cache=True)
+@kernel(fastmath=_FM)
 def glossy_prefilter_serial(dirs, tex, ns, out):
     """:func:`glossy_prefilter` on one core."""
     _prefilter_range(dirs, tex, ns, out, 0, dirs.shape[0])
@@ -342,7 +343,7 @@ def glossy_prefilter_serial(dirs, tex, ns, out):
 # Shading.
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _lights4(ld, lc, k, m, buf, smin, e_int):
     """Accumulate lights k..k+3 into the chunk's irradiance and specular sums (integer
     exponent ``e_int``)."""
@@ -385,7 +386,7 @@ def _lights4(ld, lc, k, m, buf, smin, e_int):
         sb[j] += p1 * ab + p2 * bb + p3 * cb + p4 * db
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _light1(ld, lc, k, m, buf, smin, e_flt):
     """Accumulate light k alone, any exponent ``e_flt``."""
     zero = np.float32(0.0)
@@ -421,7 +422,7 @@ def pad_lights(light_dirs, light_colors):
     return d, c
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def shade_points(
     normals,
     view_dirs,
@@ -551,7 +552,7 @@ def shade_points(
         _set_fpcsr(csr)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _add_glossy(glossy, tables, ks_g, buf, i0, m, out):
     """out[i0 + j] += ks H G(r) for the chunk's points (normals and mirrors in ``buf``)."""
     for j in range(m):
@@ -567,13 +568,13 @@ def _add_glossy(glossy, tables, ks_g, buf, i0, m, out):
 # Median cut (Debevec 2005) on a summed-area table.
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _sat_sum(sat, r0, r1, c0, c1):
     """Sum of the cells [r0, r1) x [c0, c1) from an (H+1, W+1) summed-area table."""
     return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
 
 
-@nb.njit(cache=True)
+@kernel
 def _best_cut(sat, r0, r1, c0, c1, along_rows):
     """The cut index that halves the region's energy (rows or columns); -1 if unsplittable."""
     if along_rows:
@@ -597,7 +598,7 @@ def _best_cut(sat, r0, r1, c0, c1, along_rows):
     return best
 
 
-@nb.njit(cache=True)
+@kernel
 def median_cut_regions(energy, k, row_sin, by_extent):
     """Partition a lat-long energy map into ``k`` rectangles by median cuts.
 
@@ -688,7 +689,7 @@ def median_cut_regions(energy, k, row_sin, by_extent):
     return regions[:n]
 
 
-@nb.njit(cache=True)
+@kernel
 def _region_priority(sat, r0, r1, c0, c1, row_sin, dtheta, dphi, by_extent):
     if r1 - r0 < 2 and c1 - c0 < 2:
         return -1.0
@@ -704,7 +705,7 @@ def _region_priority(sat, r0, r1, c0, c1, row_sin, dtheta, dphi, by_extent):
 # Ball frames: per-pixel cell sums (LL / CA sampling straight from the probe image).
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def accumulate_cells_u8(frame, pix, start, weight, lut, clip_level):
     """Weighted sums of linear radiance per cell from an 8-bit sRGB frame.
 
@@ -755,7 +756,7 @@ def accumulate_cells_u8(frame, pix, start, weight, lut, clip_level):
     return out, clipped.sum()
 
 
-@nb.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def accumulate_cells_f32(frame, pix, start, weight):
     """As :func:`accumulate_cells_u8` for a linear float32 frame (H, W, 3).
 
@@ -787,7 +788,7 @@ def accumulate_cells_f32(frame, pix, start, weight):
     return out, bad.sum()
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def accumulate_pixels_u8(frame, pix, cell, weight, n_cells, lut, clip_level):
     """:func:`accumulate_cells_u8` on one thread, the pixels in image order.
 
@@ -833,7 +834,7 @@ def accumulate_pixels_u8(frame, pix, cell, weight, n_cells, lut, clip_level):
     return out, n
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def accumulate_pixels_f32(frame, pix, cell, weight, n_cells):
     """As :func:`accumulate_pixels_u8` for a linear float32 frame (H, W, 3).
 
@@ -856,7 +857,7 @@ def accumulate_pixels_f32(frame, pix, cell, weight, n_cells):
     return out, n
 
 
-@nb.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _luminance(px):
     """Rec. 709 luminance of a float32 RGB pixel; NaN, Inf and negative values as 0."""
     y = np.float32(0.2126) * px[0] + np.float32(0.7152) * px[1] + np.float32(0.0722) * px[2]
@@ -864,7 +865,7 @@ def _luminance(px):
     return y if (y > 0 and y < np.inf) else np.float32(0.0)
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def detection_gray_hdr(frame, y0, x0, scale_stride, cx, cy, r_lo, r_hi, out):
     """The gray image edge finding sees in a linear HDR frame, tone-mapped into [0, 1).
 
@@ -922,7 +923,7 @@ def detection_gray_hdr(frame, y0, x0, scale_stride, cx, cy, r_lo, r_hi, out):
     return out
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _reflect(i, n):
     """Index ``i`` reflected into ``0 .. n - 1`` (OpenCV's BORDER_REFLECT: ``cba|abc|cba``)."""
     while i < 0 or i >= n:
@@ -930,7 +931,7 @@ def _reflect(i, n):
     return i
 
 
-@nb.njit(cache=True)
+@kernel
 def edge_candidates(gray, cx, cy, r, search, n_rays, x_out, y_out, s_out):
     """Sub-pixel edge candidates along radial probes around a rough circle.
 
@@ -1013,7 +1014,7 @@ def edge_candidates(gray, cx, cy, r, search, n_rays, x_out, y_out, s_out):
             n_found += 1
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _nearest_candidate(x, y, good, k, cx, cy, r):
     """Distance from circle (cx, cy, r) to probe k's nearest good candidate, and its index."""
     best = np.inf
@@ -1027,7 +1028,7 @@ def _nearest_candidate(x, y, good, k, cx, cy, r):
     return best, jb
 
 
-@nb.njit(cache=True)
+@kernel
 def _kasa_circle(x, y):
     """Algebraic (Kasa) least-squares circle through points: (cx, cy, r)."""
     m = x.shape[0]
@@ -1044,7 +1045,7 @@ def _kasa_circle(x, y):
     return cx, cy, np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
 
 
-@nb.njit(cache=True)
+@kernel
 def _centre_fixed_radius(x, y, cx, cy, r):
     """Gauss-Newton (5 steps at most) for the centre of a circle of radius r through points."""
     m = x.shape[0]
@@ -1090,7 +1091,7 @@ def _centre_fixed_radius(x, y, cx, cy, r):
     return cx, cy
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def shade_points_visible(
     normals,
     view_dirs,
@@ -1205,7 +1206,7 @@ def shade_points_visible(
         _set_fpcsr(csr)
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def shadow_rays(origins, normals, light_dirs, start):
     """The shadow rays of every point toward every light above its surface.
 
@@ -1254,7 +1255,7 @@ def shadow_rays(origins, normals, light_dirs, start):
     return rays, pairs
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def disc_polygons(centers, normals, radii, segments, out):
     """Oriented discs as regular polygons of the same area, each cut into ``segments - 2``
     triangles that share its first corner.
@@ -1309,7 +1310,7 @@ def disc_polygons(centers, normals, radii, segments, out):
 # Finding the ball: the luminance the edges are found on, and centre votes.
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _ring_spans(i, w, cx, cy, r_lo, r_hi):
     """The columns of row ``i`` of a ``w``-wide window in the ring ``r_lo <= |p - c| <= r_hi``
     (widened by a pixel for rounding): two spans ``(a0, a1), (b0, b1)`` (inclusive; an empty
@@ -1326,7 +1327,7 @@ def _ring_spans(i, w, cx, cy, r_lo, r_hi):
     return a0, b1, 1, 0
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def ring_luminance_f32(frame, y0, x0, cx, cy, r_lo, r_hi, out):
     """Rec. 709 luminance of a linear float32 RGB frame (NaN, Inf and negative values as 0)
     in the window ``frame[y0:y0 + h, x0:x0 + w]`` (``out`` (h, w) float32, written), only
@@ -1345,7 +1346,7 @@ def ring_luminance_f32(frame, y0, x0, cx, cy, r_lo, r_hi, out):
     return out
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def ring_luminance_u8(frame, lut, y0, x0, cx, cy, r_lo, r_hi, out):
     """:func:`ring_luminance_f32` of an 8-bit sRGB frame, decoded by ``lut`` ((256,) float32,
     the linear value of every code)."""
@@ -1365,7 +1366,7 @@ def ring_luminance_u8(frame, lut, y0, x0, cx, cy, r_lo, r_hi, out):
     return out
 
 
-@nb.njit(cache=True)
+@kernel
 def hough_centre_votes(ex, ey, ux, uy, rmin, rmax, acc):
     """Votes for circle centres: every edge point casts one vote at each whole-pixel
     distance ``rmin, rmin + 1, ... <= rmax`` along its gradient, both ways (the ball may be
@@ -1393,7 +1394,7 @@ def hough_centre_votes(ex, ey, ux, uy, rmin, rmax, acc):
     return acc
 
 
-@nb.njit(cache=True)
+@kernel
 def circle_consensus_msac(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
     """The ball's circle from edge candidates: hypotheses (the circle through each row of
     ``hx, hy``, and the rough circle) within ``search`` of the rough circle's centre and
@@ -1513,7 +1514,7 @@ def circle_consensus_msac(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search
 # pixels, the split at a threshold, and the moment cut of the excess.
 
 
-@nb.njit(cache=True)
+@kernel
 def _sat2(a):
     """(H+1, W+1) summed-area table of an (H, W) array."""
     h, w = a.shape
@@ -1526,7 +1527,7 @@ def _sat2(a):
     return s
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _spread(se, sx, sy, sz, r0, r1, c0, c1):
     """A rectangle's energy less the length of its moment (>= 0): what a point light at the
     energy centroid misses of the region's angular spread. Below 1e-12 of the energy (the
@@ -1539,7 +1540,7 @@ def _spread(se, sx, sy, sz, r0, r1, c0, c1):
     return v if v > 1e-12 * e else 0.0
 
 
-@nb.njit(cache=True)
+@kernel
 def _best_moment_cut(se, sx, sy, sz, r0, r1, c0, c1):
     """(cut, children's spread): the cut of [r0, r1) x [c0, c1) whose two halves have the
     least spread in all; cut > 0 is a row, < 0 minus a column, 0 none (a single texel).
@@ -1559,7 +1560,7 @@ def _best_moment_cut(se, sx, sy, sz, r0, r1, c0, c1):
     return cut, best
 
 
-@nb.njit(cache=True)
+@kernel
 def moment_cut_regions(energy, moment, k):
     """Partition a lat-long map into at most ``k`` rectangles, splitting where the energy is
     most spread out.
@@ -1630,7 +1631,7 @@ def moment_cut_regions(energy, moment, k):
     return regions[:n]
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
+@kernel(nogil=True, inline="always")
 def _add_moments(out, c, wa, wb, wd, dirs, p):
     """Add one pixel's weighted RGB and its luminance times its direction to cell ``c``."""
     y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd
@@ -1642,7 +1643,7 @@ def _add_moments(out, c, wa, wb, wd, dirs, p):
     out[c, 5] += y * dirs[p, 2]
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def accumulate_moments_f32(frame, pix, cell, weight, dirs, n_cells):
     """Per-cell sums of radiance x weight and of its luminance moment, pixels in order.
 
@@ -1684,7 +1685,7 @@ def accumulate_moments_f32(frame, pix, cell, weight, dirs, n_cells):
     return out, n
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def accumulate_moments_u8(frame, pix, cell, weight, dirs, n_cells, lut, clip_level):
     """:func:`accumulate_moments_f32` for an 8-bit sRGB frame decoded through ``lut``
     ((256,) float32); returns the sums and the number of pixels with a channel at or
@@ -1703,7 +1704,7 @@ def accumulate_moments_u8(frame, pix, cell, weight, dirs, n_cells, lut, clip_lev
     return out, n
 
 
-@nb.njit(cache=True, nogil=True)
+@kernel(nogil=True)
 def split_region_sums(power, moment, omega, tau, k):
     """The fast hybrid's split and its lights, on an H x W grid of cells.
 

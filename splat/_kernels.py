@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 from numba import prange
+
+from hullsplat.jit import kernel
 
 # Fast-math flags without nnan/ninf, so that NaN tests keep working inside the kernels.
 _FM = {"contract", "arcp", "nsz", "afn", "reassoc"}
@@ -26,7 +27,7 @@ _NONE, _LEFT, _RIGHT, _BOTH = 0, 1, 2, 3
 
 
 # ---------------------------------------------------------------------------------- input checks
-@nb.njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def depth_stats(depth, mask):
     """Check the depths inside ``mask``: counts of bad values, and the range of the good ones.
 
@@ -70,7 +71,7 @@ def depth_stats(depth, mask):
     return stats[:, 0].sum(), stats[:, 1].sum(), stats[:, 2].sum(), lo.min(), hi.max()
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def count_bad_surfels(positions, normals, radii, albedo):
     """Count surfels with a non-finite value, a radius <= 0, or a normal not of unit length.
 
@@ -108,7 +109,7 @@ def count_bad_surfels(positions, normals, radii, albedo):
 
 
 # ----------------------------------------------------------------------------------- low-pass
-@nb.njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def masked_median_at(depth, mask, where, radius, out):
     """Median of the in-mask depths of the (2 radius + 1)^2 window, at the pixels of ``where``.
 
@@ -147,7 +148,7 @@ def masked_median_at(depth, mask, where, radius, out):
                 out[i, j] = np.float32(0.5) * (buf[n // 2 - 1] + buf[n // 2])
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pair_term(depth, mask, ip, jp, im, jm, z0, ws, inv_r):
     """The pair's weight and its weighted ``dz+ + dz-``; (0, 0) unless both pixels are inside."""
     if not (mask[ip, jp] and mask[im, jm]):
@@ -158,7 +159,7 @@ def _pair_term(depth, mask, ip, jp, im, jm, z0, ws, inv_r):
     return wt, wt * (dp + dm)
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
     """Bilateral mean over pairs of opposite neighbours, both inside the mask.
 
@@ -205,7 +206,7 @@ def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
 
 
 # ------------------------------------------------------------------------------------ normals
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _pick(z5, zl, okl, zr, okr, thr):
     """Which differences of one axis to use: one-sided, central, or none.
 
@@ -228,14 +229,14 @@ def _pick(z5, zl, okl, zr, okr, thr):
     return _NONE, dl, dr
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _atan_tab(s, tab, half):
     """atan(s) by nearest lookup; the table samples u = s / (1 + |s|) uniformly on [-1, 1]."""
     u = s / (np.float32(1.0) + abs(s))
     return tab[int((u + np.float32(1.0)) * half + np.float32(0.5))]
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _psi(mode, dl, dr, a, method, tab, half):
     """Slope angle psi (radians) of one axis: depth change per metre of footprint ``a``."""
     if mode == _NONE:
@@ -256,7 +257,7 @@ def _psi(mode, dl, dr, a, method, tab, half):
     return _atan_tab(dr / a, tab, half)
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def normals_grid(
     depth, mask, kinv, method, paper_combine, perspective, disc, edge_order, atan_tab, sc_tab, out
 ):
@@ -444,7 +445,7 @@ _W_AXIAL = np.float32(math.exp(-0.5))
 _W_DIAGONAL = np.float32(math.exp(-1.0))
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pair_weight(depth, mask, ia, ja, ib, jb, z2, step, wt):
     """``wt`` where both pixels of the pair are inside and on the centre's surface (the
     pair's second difference ``|z_a + z_b - 2 z0|`` at most ``step``; ``z2 = 2 z0``), else 0."""
@@ -453,7 +454,7 @@ def _pair_weight(depth, mask, ia, ja, ib, jb, z2, step, wt):
     return np.float32(0.0)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pair_sum(normals, i, j, k, cr, cc, cd, ca, jr, jl, ib, ia):
     """Component ``k`` of the centre's normal plus the weighted normals of its four pairs."""
     return (
@@ -465,7 +466,7 @@ def _pair_sum(normals, i, j, k, cr, cc, cd, ca, jr, jl, ib, ia):
     )
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def symmetric_normal_mean(normals, depth, mask, step, out):
     """Unit mean of the normals over the 3x3 window's pairs of opposite neighbours.
 
@@ -531,7 +532,7 @@ _STEP_BOUND = 2.0
 _STEP_BOUND2 = _STEP_BOUND * _STEP_BOUND
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _any_tangent(nx, ny, nz):
     """A unit vector perpendicular to the unit vector n: ``e_x x n``, or ``e_y x n`` where n
     is near the x axis."""
@@ -543,7 +544,7 @@ def _any_tangent(nx, ny, nz):
     return ux * il, uy * il, uz * il
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _axis_out(m2, cmz, okm, inm, p2, cpz, okp, inp):
     """Which sides of one image axis face outward from a contour pixel: +1 the side after,
     -1 the side before, 0 neither (or both). A side faces outward where its neighbour lies
@@ -559,7 +560,7 @@ def _axis_out(m2, cmz, okm, inm, p2, cpz, okp, inp):
     return int(inp and not okp) - int(inm and not okm)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _tangent_step(z, rx, ry, nx, ny, nz, e0, e1, lim2):
     """The move of the point where the ray meets the tangent plane as the ray moves by
     ``(e0, e1, 0)`` (one column: ``(k00, 0)``, one row: ``(k01, k11)``):
@@ -572,7 +573,7 @@ def _tangent_step(z, rx, ry, nx, ny, nz, e0, e1, lim2):
     return z * (e0 - c * rx), z * (e1 - c * ry), -z * c
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos):
     """Radius of the disc, centred at the pixel's surface point in the tangent plane, that
     covers the pixel's footprint (a parallelogram with edges dP/du, dP/dv): half the
@@ -585,7 +586,7 @@ def _pixel_radius(z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos):
     return 0.5 * math.sqrt(max(d1, d2))
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _axis_vector(
     cmx, cmy, cmz, okm, cpx, cpy, cpz, okp, z, rx, ry, nx, ny, nz, e0, e1, rn2, mc2, reach
 ):
@@ -637,7 +638,7 @@ def _axis_vector(
     return f * sx, f * sy, f * sz, m2, p2
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _pixel_ellipse(depth, mask, i, j, z, rx, ry, nx, ny, nz, k00, k01, k11, min_cos, reach):
     """The surfel ellipse of pixel (i, j) on its tangent plane, float32 in and out.
 
@@ -703,7 +704,7 @@ def _pixel_ellipse(depth, mask, i, j, z, rx, ry, nx, ny, nz, k00, k01, k11, min_
     return ax, ay, az, bx, by, bz, major, du, dv
 
 
-@nb.njit(cache=True)
+@kernel
 def _row_offsets(mask):
     h = mask.shape[0]
     counts = np.zeros(h + 1, np.int64)
@@ -718,13 +719,13 @@ def _row_offsets(mask):
     return counts
 
 
-@nb.njit(cache=True)
+@kernel
 def row_offsets(mask):
     """(H + 1,) int64 — start of each row's valid pixels in row-major order of ``mask``."""
     return _row_offsets(mask)
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def surfels_grid(
     depth,
     mask,
@@ -852,7 +853,7 @@ def surfels_grid(
     return n_bad_n, n_bad_a, c_off[h]
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _write_surfel(
     s, px, py, pz, nx, ny, nz, ax, ay, az, bx, by, bz, major, rs, c2w, center, ar, ag, ab,
     pos, nrm, rad, alb, axes,
@@ -875,7 +876,7 @@ _CONTOUR_STEPS = 2.5  # at most this many inner depth steps from a contour pixel
 _CONTOUR_MARGIN = 4.0  # footprints of depth added beyond the limb (at most the depth itself)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _outward(depth, mask, i, j, z, rx, ry, k00, k01, k11):
     """Outward image direction (du, dv) of pixel (i, j) (:func:`_axis_out` of each axis,
     from the chords of :func:`_pixel_ellipse`); (0, 0): not a contour pixel. Float32."""
@@ -911,7 +912,7 @@ def _outward(depth, mask, i, j, z, rx, ry, k00, k01, k11):
     return du, dv
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _limb_depth(depth, mask, z, i1, j1, i2, j2):
     """Depth from a contour pixel (depth ``z``) back to its limb along its ray, extrapolated
     from the pixels one and two steps inward, (i1, j1) and (i2, j2): the lateral position ``x``
@@ -943,7 +944,7 @@ def _limb_depth(depth, mask, z, i1, j1, i2, j2):
     return min(s, cap)
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _contour_surfel(depth, mask, i, j, du, dv, z, rx, ry, k00, k01, k11):
     """The contour surfel of a contour pixel with outward direction (du, dv), camera space.
 
@@ -1001,7 +1002,7 @@ def _contour_surfel(depth, mask, i, j, du, dv, z, rx, ry, k00, k01, k11):
     )
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def contour_codes(depth, mask, kinv, code):
     """Mark the contour pixels (:func:`_outward`) of a depth map.
 
@@ -1031,7 +1032,7 @@ def contour_codes(depth, mask, kinv, code):
     return counts
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def contour_grid(
     depth, mask, albedo, code, kinv, c2w, center, radius_scale, offsets, pos, nrm, rad, alb, axes
 ):
@@ -1079,7 +1080,7 @@ _S_ERR = 14  # the block's merge error (degrees; inf where the block may not mer
 _NSTAT = 15
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _angle_deg(c):
     """acos(c) in degrees, polynomial (Abramowitz & Stegun 4.4.45: |error| <= 6.7e-5 rad,
     0.004 deg), a third of ``math.acos``'s cost; c is clamped to [-1, 1]."""
@@ -1090,7 +1091,7 @@ def _angle_deg(c):
     return a * (180.0 / math.pi)
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def simplify_level1(depth, mask, normals, albedo, kinv, max_plane_px, max_albedo, st):
     """Statistics of the 2x2 blocks (from the pixels). ``st``: (H // 2, W // 2, _NSTAT) float32."""
     hb, wb = st.shape[0], st.shape[1]
@@ -1173,7 +1174,7 @@ def simplify_level1(depth, mask, normals, albedo, kinv, max_plane_px, max_albedo
                 row[_S_ERR] = np.inf
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def simplify_parent(child, kinv, max_plane_px, max_albedo, st):
     """Statistics of the next level's blocks from their four children's (conservative bounds).
 
@@ -1257,7 +1258,7 @@ def simplify_parent(child, kinv, max_plane_px, max_albedo, st):
                 row[_S_ERR] = np.inf
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _block_merged(lv1, lv2, lv3, level, bi, bj, tau):
     if level == 1:
         return lv1[bi, bj, _S_ERR] <= tau
@@ -1266,7 +1267,7 @@ def _block_merged(lv1, lv2, lv3, level, bi, bj, tau):
     return lv3[bi, bj, _S_ERR] <= tau
 
 
-@nb.njit(inline="always", cache=True)
+@kernel(inline="always")
 def _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, emit, h, w, stack):
     """Walk the quadtree of top block (ti, tj): each surfel it yields goes into ``emit``
     ((K, 3) int64) as (level, block row, block column); returns how many. ``stack``:
@@ -1309,7 +1310,7 @@ def _visit_top(mask, lv1, lv2, lv3, levels, ti, tj, tau, emit, h, w, stack):
     return n
 
 
-@nb.njit(cache=True)
+@kernel
 def compact_segments(starts, counts, pos, nrm, rad, alb, axes, lvl, extra):
     """Gather the rows ``starts[k] .. starts[k] + counts[k] - 1`` of the six arrays, in order.
 
@@ -1338,7 +1339,7 @@ def compact_segments(starts, counts, pos, nrm, rad, alb, axes, lvl, extra):
     return p2, n2, r2, a2, x2, l2
 
 
-@nb.njit(cache=True)
+@kernel
 def finite_errors(lv1, lv2, lv3, levels):
     """(M,) float32 — the finite merge errors of the blocks of levels 1..``levels``."""
     total = lv1.shape[0] * lv1.shape[1]
@@ -1359,7 +1360,7 @@ def finite_errors(lv1, lv2, lv3, levels):
     return out[:q]
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def simplify_emit(
     depth,
     mask,
@@ -1495,7 +1496,7 @@ _NG = 20
 _EDGE_ON = 2e-3
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def splat_setup(
     positions,
     normals,
@@ -1658,7 +1659,7 @@ def splat_setup(
         box[s, 0], box[s, 1], box[s, 2], box[s, 3] = i0, i1, j0, j1
 
 
-@nb.njit(cache=True)
+@kernel
 def bin_rows(box, band_rows, n_bands):
     """Bucket surfels by the bands of ``band_rows`` image rows their boxes touch.
 
@@ -1694,7 +1695,7 @@ def bin_rows(box, band_rows, n_bands):
     return counts, items
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _plane_hit(g, dx, dy):
     """Ray (dx, dy, 1) against the surfel plane, division-free.
 
@@ -1712,7 +1713,7 @@ def _plane_hit(g, dx, dy):
     return den, ea * ea + eb * eb
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, tbuf, ids):
     """Flat opaque discs (no blending): per-pixel ray-disc intersection, the front one wins.
 
@@ -1767,7 +1768,7 @@ def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, tbuf, id
                             ids[i, j] = s
 
 
-@nb.njit(inline="always", fastmath=_FM, cache=True)
+@kernel(inline="always", fastmath=_FM)
 def _ewa_sample(g, dx, dy, i, j, pf2i, cov2):
     """(rho^2, depth, covered) of a pixel for an EWA splat: rho^2 the smaller of the
     object-space one (ray-ellipse hit over the support ellipse) and the screen-space one
@@ -1796,7 +1797,7 @@ def _ewa_sample(g, dx, dy, i, j, pf2i, cov2):
     return ro, tt, ro <= cov2
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def raster_ewa(
     geom, box, offsets, items, band_rows, kinv, prefilter, cov2, wtab, albedo, zbuf, tbuf, acc
 ):
@@ -1872,7 +1873,7 @@ def raster_ewa(
                         a[7] += wt * tt
 
 
-@nb.njit(cache=True)
+@kernel
 def row_offsets_ids(ids):
     """(H + 1,) int64 — start of each row's pixels with ``ids >= 0``, row-major."""
     h, w = ids.shape
@@ -1886,7 +1887,7 @@ def row_offsets_ids(ids):
     return counts
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def resolve_disc(ids, zbuf, geom, albedo, kinv, offsets, g_n, g_v, g_a, g_d, g_i):
     """The front disc's attributes at the covered pixels, compact, in row-major order:
     normals ``g_n``, view directions ``g_v`` (unit, toward the camera), albedo ``g_a`` (all
@@ -1925,7 +1926,7 @@ def resolve_disc(ids, zbuf, geom, albedo, kinv, offsets, g_n, g_v, g_a, g_d, g_i
             m += 1
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def row_offsets_acc(acc):
     """(H + 1,) int64 — start of each row's pixels with a positive weight sum, row-major."""
     h, w = acc.shape[0], acc.shape[1]
@@ -1941,7 +1942,7 @@ def row_offsets_acc(acc):
     return counts
 
 
-@nb.njit(parallel=True, fastmath=_FM, cache=True)
+@kernel(parallel=True, fastmath=_FM)
 def resolve_ewa(acc, kinv, offsets, g_n, g_v, g_a, g_d, g_i):
     """Normalise the blended sums (see :func:`resolve_disc` for the compact outputs)."""
     h, w = acc.shape[0], acc.shape[1]
@@ -1978,7 +1979,7 @@ def resolve_ewa(acc, kinv, offsets, g_n, g_v, g_a, g_d, g_i):
             m += 1
 
 
-@nb.njit(cache=True)
+@kernel
 def fill_uncovered(image, background):
     """Give every pixel of ``image`` (H, W, 3) the ``background`` before the shaded colours
     of the covered ones are scattered in (:func:`scatter_shaded`)."""
@@ -1990,7 +1991,7 @@ def fill_uncovered(image, background):
         img[p, 2] = b2
 
 
-@nb.njit(cache=True)
+@kernel
 def fade_outline(image, inside, alpha, y0, x0, background):
     """``image[y0 + i, x0 + j] = bg + max(alpha, 0) (image - bg)`` at the pixels of the box
     where ``inside`` holds and ``alpha < 1`` (in place; the others stay as they are).
@@ -2010,7 +2011,7 @@ def fade_outline(image, inside, alpha, y0, x0, background):
                     image[y0 + i, x0 + j, c] = b + a * (image[y0 + i, x0 + j, c] - b)
 
 
-@nb.njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def scatter_shaded(shaded, g_i, image):
     """Write ``shaded`` (M, 3) into ``image`` (H, W, 3) at the row-major pixel indices ``g_i``."""
     w = image.shape[1]
