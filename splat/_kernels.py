@@ -1942,9 +1942,14 @@ def row_offsets_acc(acc):
     return counts
 
 
-@kernel(parallel=True, fastmath=_FM)
+@kernel(parallel=True)
 def resolve_ewa(acc, kinv, offsets, g_n, g_v, g_a, g_d, g_i):
-    """Normalise the blended sums (see :func:`resolve_disc` for the compact outputs)."""
+    """Normalise the blended sums (see :func:`resolve_disc` for the compact outputs).
+
+    Strict IEEE arithmetic (no fastmath): with approximate reciprocals and square roots
+    the result depended on how LLVM vectorised the row, which differs between the
+    parallel and the serial (one-thread, :mod:`hullsplat.jit`) compilation by about 1e-6.
+    """
     h, w = acc.shape[0], acc.shape[1]
     k00, k01, k02 = kinv[0, 0], kinv[0, 1], kinv[0, 2]
     k11, k12 = kinv[1, 1], kinv[1, 2]

@@ -123,12 +123,20 @@ def _watch_parent(parent: int, slots_name: str) -> None:
 
 
 def _worker(
-    root: str, virtual, preload: tuple, tasks, results, slots_name: str, parent: int = 0
+    root: str,
+    virtual,
+    preload: tuple,
+    tasks,
+    results,
+    slots_name: str,
+    parent: int = 0,
+    warm: tuple | None = None,
 ) -> None:
     """A worker process: relight the frames named in ``tasks`` until it gets None.
 
     ``parent``: the caller's pid; the worker ends (:func:`_watch_parent`) when that
-    process has gone, so no worker outlives a killed run.
+    process has gone, so no worker outlives a killed run. ``warm``: ``(share, everything,
+    barrier)`` of :func:`tools.warmup.warm_worker`, done before the first task.
     """
     import signal
     import threading
@@ -147,6 +155,10 @@ def _worker(
     frames = {f.index: f for f in dataset_frames(ds, _NoProbe(), preload)}
     pipe = Pipeline(virtual, None, "fast")
     slots = _ImageSlots.attach(slots_name, (int(virtual.height), int(virtual.width), 3))
+    if warm is not None:
+        from .warmup import warm_worker
+
+        warm_worker(*warm)
     try:
         while True:
             task = tasks.get()
@@ -180,6 +192,22 @@ def _worker(
                 results.put((seq, None, error))
     finally:
         slots.close()
+
+
+def _warm_plan(ctx, mode: str, workers: int) -> tuple | None:
+    """The workers' warm-up (:mod:`tools.warmup`): each worker's share of the mode's
+    kernels, all of them, and the barrier; None with one worker or without a kernel cache
+    (the workers could not share what they compile)."""
+    from hullsplat.jit import cache_root
+
+    from .warmup import load_signatures, shares
+
+    if workers < 2 or cache_root() is None:
+        return None
+    entries = load_signatures([mode])
+    if not entries:
+        return None
+    return shares(entries, workers), [e[:2] for e in entries], ctx.Barrier(workers)
 
 
 _IN_FLIGHT = 2  # frames per worker handed out ahead of the results
@@ -321,6 +349,8 @@ class FramePool:
             for _ in range(workers)
         ]
         self._unread = 0  # tasks handed out whose results have not come back
+        # kept: the barrier's semaphores must outlive the workers' start
+        self._warm = warm = _warm_plan(ctx, self.config.name, workers)
         env = dict(os.environ)
         # read by the children when numba loads (tools.threads: one thread runs on OpenMP)
         os.environ.update(worker_environment(threads))
@@ -336,6 +366,7 @@ class FramePool:
                         self._results,
                         self._slots[k].name,
                         os.getpid(),
+                        None if warm is None else (warm[0][k], *warm[1:]),
                     ),
                     daemon=True,
                     name=f"hullsplat-frame-{k}",

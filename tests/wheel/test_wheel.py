@@ -36,6 +36,7 @@ def test_wheel_holds_hullsplat_alone_with_every_module(tmp_path):
     missing = _sources() - set(names)
     assert not missing, f"modules left out of the wheel: {sorted(missing)[:5]}"
     assert "hullsplat/datasets_synth/recipes/demo.toml" in names
+    assert "hullsplat/tools/kernel_signatures.json" in names
     entry = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("entry_points.txt")))
     assert b"hullsplat = hullsplat.tools.cli:main" in entry
 

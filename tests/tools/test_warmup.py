@@ -1,0 +1,61 @@
+"""The frame workers' warm-up: the recorded kernels cover a frame, shared out evenly."""
+
+from __future__ import annotations
+
+import pytest
+from hullsplat.tools import warmup
+
+
+def test_shares_hold_every_kernel_once_longest_first_to_the_least_loaded():
+    entries = [("a", "s", 5.0), ("b", "s", 4.0), ("c", "s", 3.0), ("d", "s", 3.0), ("e", "s", 1)]
+    parts = warmup.shares(entries, 2)
+    assert sorted(e for p in parts for e in p) == sorted(e[:2] for e in entries)
+    seconds = {name: s for name, _, s in entries}
+    loads = sorted(sum(seconds[n] for n, _ in p) for p in parts)
+    assert loads == [8.0, 8.0]  # a+c | b+d+e: as even as it gets here
+    assert warmup.shares(entries[:1], 3) == [[("a", "s")], [], []]
+
+
+def test_signatures_file_lists_each_mode_and_a_bad_file_reads_as_none(tmp_path):
+    for mode in ("fast", "quality"):
+        entries = warmup.load_signatures([mode])
+        assert len(entries) >= 20, mode  # every stage's kernels: hull, splat, shading
+        assert all(s > 0 for _, _, s in entries)
+    both = warmup.load_signatures(["fast", "quality"])
+    assert len({(n, s) for n, s, _ in both}) == len(both)  # each once
+    bad = tmp_path / "sig.json"
+    bad.write_text("{not json")
+    assert warmup.load_signatures(["fast"], bad) == []
+    assert warmup.load_signatures(["fast"], tmp_path / "missing.json") == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["fast", "quality"])
+def test_recorded_signatures_cover_what_a_frame_worker_calls(tiny, mode):
+    # in a fresh interpreter (a kernel compiled earlier in this one would not show)
+    have = {(n, s) for n, s, _ in warmup.load_signatures([mode])}
+    calls = warmup.fresh_process_calls(tiny, mode)
+    assert calls, "a frame calls kernels"
+    missing = [name for name, sig, _ in calls if (name, sig) not in have]
+    assert not missing, (
+        f"{mode}: kernels or signatures not in {warmup.SIGNATURES.name}: {missing}; "
+        "rerun `python -m hullsplat.tools.warmup record --dataset <demo> <tiny>`"
+    )
+
+
+def test_no_warm_up_without_a_cache_to_share_or_with_one_worker(monkeypatch):
+    import multiprocessing as mp
+
+    from hullsplat.tools import framepool
+
+    from hullsplat import jit
+
+    ctx = mp.get_context("spawn")
+    assert framepool._warm_plan(ctx, "fast", 1) is None
+    monkeypatch.setattr(jit, "cache_root", lambda: None)
+    assert framepool._warm_plan(ctx, "fast", 2) is None
+    monkeypatch.undo()
+    if jit.cache_root() is not None:
+        parts, everything, barrier = framepool._warm_plan(ctx, "fast", 2)
+        assert len(parts) == 2 and sorted(parts[0] + parts[1]) == sorted(everything)
+        assert barrier.parties == 2
