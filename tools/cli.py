@@ -14,6 +14,8 @@ from pathlib import Path
 from .bench import STAGES, Bench
 
 DEFAULT_DEMO_OUT = Path("out/demo")
+#: Benchmarks ``bench all`` leaves out: they take minutes (``bench coldstart``: a fresh clone).
+SLOW_STAGES = ("coldstart",)
 
 
 def _cmd_generate(args) -> int:
@@ -87,6 +89,8 @@ def _cmd_import(args) -> int:
 
 def _cmd_bench(args) -> int:
     stages = STAGES if args.stage == "all" else (args.stage,)
+    if (args.with_tests or args.keep) and args.stage != "coldstart":
+        raise ValueError("--with-tests, --keep: only with bench coldstart")
     bench = Bench(quick=args.quick)
     ran = []
     for stage in stages:
@@ -97,7 +101,10 @@ def _cmd_bench(args) -> int:
                 continue
             raise
         print(f"== bench {stage}")
-        module.run(bench, quick=args.quick)
+        if stage == "coldstart":
+            module.run(bench, quick=args.quick, with_tests=args.with_tests, keep=args.keep)
+        else:
+            module.run(bench, quick=args.quick)
         ran.append(stage)
     if args.json:
         path = bench.save(args.json)
@@ -222,19 +229,20 @@ def _virtual_camera(args, follow_root: Path | None = None):
 
 
 def _print_summary(summary) -> None:
+    from .relight import describe_warmup
+
     total = summary.median_ms.get("total")
+    # the warm-up (compilation, each worker's first frame) apart from the steady rate: a
+    # rate over the whole run would be mostly the compiler's
+    line = f"relit {summary.frames} frames"
     if summary.workers > 1:
-        # on a pool one frame's own time says nothing of the rate: lead with the run's
-        line = (
-            f"relit {summary.frames} frames on {summary.workers} workers in "
-            f"{summary.wall_s:.1f} s ({summary.frames / summary.wall_s:.1f} frames/s, writing "
-            f"and the ground-truth comparison included; one frame: median {total:.1f} ms)"
-        )
-    else:
-        line = (
-            f"relit {summary.frames} frames: median {total:.1f} ms/frame "
-            f"({1000 / total:.1f} frames/s)"
-        )
+        line += f" on {summary.workers} workers"
+    line += f": {describe_warmup(summary)}"
+    if summary.steady_fps is not None:
+        line += " (writing" + (" and the ground-truth comparison" if summary.psnr else "")
+        line += " included)"
+    if total is not None:
+        line += f"; one frame: median {total:.1f} ms"
     if summary.psnr:
         line += f", PSNR {sum(summary.psnr) / len(summary.psnr):.2f} dB"
     print(line)
@@ -431,10 +439,20 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(func=_cmd_import)
 
     b = sub.add_parser("bench", help="run benchmarks, print medians, save JSON")
-    b.add_argument("stage", nargs="?", default="all", choices=(*STAGES, "all"))
+    b.add_argument("stage", nargs="?", default="all", choices=(*STAGES, *SLOW_STAGES, "all"))
     b.add_argument("--json", help="write (merge) results into this JSON file")
     b.add_argument(
         "--quick", action="store_true", help="few repeats: check that the benchmarks run"
+    )
+    b.add_argument(
+        "--with-tests",
+        action="store_true",
+        help="coldstart only: also time make test in a second fresh clone (several minutes)",
+    )
+    b.add_argument(
+        "--keep",
+        action="store_true",
+        help="coldstart only: keep the temporary clones, logs and kernel caches",
     )
     b.set_defaults(func=_cmd_bench)
 

@@ -46,8 +46,9 @@ class RunSummary:
         The output folder (``relit.mp4``, ``report.html``, ``timings.json``).
     frames : int
     median_ms : dict[str, float]
-        Median milliseconds per stage and ``total``, over the frames after the first
-        (the first pays for compilation).
+        Median milliseconds per stage and ``total``, over the frames after the warm-up
+        (each worker's first frame pays for compilation; all frames where there are no
+        others).
     psnr, ssim : list[float]
         Per frame against the ground truth, where the data set has one (else empty).
     peak_rss_mb : float
@@ -61,6 +62,27 @@ class RunSummary:
         What lit the run (:func:`tools.pipeline.describe_probe`): ``path``, ``kind``
         (``ball``, ``latlong`` or ``angular``), ``rotation_deg``, ``frames``, and
         ``held_from_frame`` where the probe was shorter than the capture.
+    first_frame_s : float
+        Seconds from the run's start (:func:`run_dataset` called) to the first frame
+        finished (relit, compared with the ground truth where there is one, and written):
+        start-up, reading, compilation and warm-up included.
+    first_frame_unix : float or None
+        ``time.time()`` when the first frame was finished (seconds since the epoch), so
+        that a benchmark can count from the launch of the process.
+    warm_s : float
+        Seconds from the run's start until every worker had finished its first frame (the
+        warm-up: each worker compiles on its own first frame); ``first_frame_s`` with one.
+    steady_fps : float or None
+        Frames per second after the warm-up: the frames after ``steady_start`` over the
+        seconds from its finishing to the last frame's (this process's work per frame
+        included: writing, the ground-truth comparison). None where no frame came after
+        it: too few frames to measure a rate.
+    steady_frames : int
+        The frames ``steady_fps`` is measured over (0: none).
+    steady_start : int
+        The frame from whose finishing ``steady_fps`` is timed (:func:`steady_start_frame`):
+        the first in one process; on a frame pool the last one that the warm workers may
+        have relit while the last worker was still warming up.
     """
 
     out: Path
@@ -72,6 +94,80 @@ class RunSummary:
     workers: int = 1
     wall_s: float = 0.0
     probe: dict | None = None
+    first_frame_s: float = 0.0
+    first_frame_unix: float | None = None
+    warm_s: float = 0.0
+    steady_fps: float | None = None
+    steady_frames: int = 0
+    steady_start: int = 0
+
+
+def steady_start_frame(workers: int) -> int:
+    """The frame from whose finishing a run's steady rate is timed (:func:`steady_rate`).
+
+    In one process, the first: each next frame is relit after it. On a frame pool of
+    ``workers`` (frames handed to the workers in turn, ``_IN_FLIGHT`` each ahead of the
+    results, :mod:`tools.framepool`), the warm-up ends with the last worker's first frame,
+    ``workers - 1``; but the other workers, warm sooner, may have relit up to
+    ``_IN_FLIGHT * workers - 1`` frames after it meanwhile, which then come at once. The
+    rate is timed from the last of those, so that every frame it counts was relit after
+    the warm-up: a rate from the warm-up's end would count them as made in no time.
+    """
+    if workers <= 1:
+        return 0
+    from .framepool import _IN_FLIGHT
+
+    return (workers - 1) + (_IN_FLIGHT * workers - 1)
+
+
+def steady_rate(done_s, start: int) -> tuple[float | None, int]:
+    """The rate after the warm-up, from when each frame was finished.
+
+    Parameters
+    ----------
+    done_s : (n,) float
+        Seconds (any one clock) at which frames 0 .. n-1 were finished, in order.
+    start : int
+        The frame from whose finishing the rate is timed (:func:`steady_start_frame`).
+
+    Returns
+    -------
+    fps : float or None
+        The frames after ``start`` over the seconds from its finishing to the last frame's;
+        None where no frame came after it (or no time passed).
+    frames : int
+        The frames after ``start`` (0: none).
+    """
+    done_s = [float(t) for t in done_s]
+    start = max(0, int(start))
+    frames = max(0, len(done_s) - 1 - start)
+    if frames == 0:
+        return None, 0
+    span = done_s[-1] - done_s[start]
+    return (frames / span if span > 0 else None), frames
+
+
+def describe_warmup(summary: RunSummary) -> str:
+    """The warm-up and the steady rate of a run, in words, for its summary and its report:
+    "compiled and warmed up in 21.3 s (first frame); 47 frames at 38.2 frames/s after it"."""
+    if summary.workers > 1:
+        text = (
+            f"compiled and warmed up in {summary.warm_s:.1f} s (each of the {summary.workers} "
+            f"workers' first frame; the first frame at {summary.first_frame_s:.1f} s)"
+        )
+        after = "after them"
+    else:
+        text = f"compiled and warmed up in {summary.first_frame_s:.1f} s (first frame)"
+        after = "after it"
+    if summary.steady_fps is None:
+        need = summary.steady_start + 2
+        return (
+            f"{text}; too few frames {after} to measure a steady rate (a run of {need} "
+            f"frames or more on {summary.workers} worker{'s' if summary.workers > 1 else ''} "
+            "has one)"
+        )
+    plural = "s" if summary.steady_frames != 1 else ""
+    return f"{text}; {summary.steady_frames} frame{plural} at {summary.steady_fps:.1f} frames/s {after}"
 
 
 def default_workers() -> int:
@@ -149,13 +245,15 @@ def _normal_image(normals: np.ndarray) -> np.ndarray:
     return img
 
 
-def _error_image(image: np.ndarray, reference: np.ndarray) -> np.ndarray:
+def _error_image(image: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, float]:
+    """The colour-coded mean absolute difference of two (H, W, 3) images, and the
+    difference at the top of its colour scale (the 99.5th percentile)."""
     import cv2
 
     err = np.abs(image - reference).mean(axis=-1)
     scale = float(np.percentile(err, 99.5)) or 1.0
     grey = np.clip(err / scale * 255, 0, 255).astype(np.uint8)
-    return cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO)[..., ::-1].copy()
+    return cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO)[..., ::-1].copy(), scale
 
 
 def run_dataset(
@@ -219,6 +317,7 @@ def run_dataset(
     save_view : bool
         Also write the view rendered as ``virtual_camera.json`` (``Camera.to_dict``).
     """
+    started = time.perf_counter()  # the warm-up is counted from here (RunSummary.first_frame_s)
     workers = check_workers(workers)
     if isinstance(schedule, str):
         schedule = ModeSchedule.parse(schedule)
@@ -292,13 +391,14 @@ def run_dataset(
             fps=fps or int(ds.manifest.get("fps", 24) or 24),
             progress=progress,
             reference=reference,
-            env=(lambda: _probe_env(probe)) if env_probe else (lambda: frame_zero_env(ds)),
+            env=_run_env(ds, probe, env_probe, own_light),
             schedule=schedule,
             configs=configs,
             workers=workers,
             worker_rss=worker_rss,
             probe_info=lambda: describe_probe(probe),
             ball=lambda i: ball_record(probe, i),
+            started=started,
         )
         output.commit({"dataset": str(ds.root), "frames": summary.frames, "exr": bool(exr)})
         return summary
@@ -322,7 +422,41 @@ def _probe_env(probe):
     """The first map of an environment-map probe, for the report's sampler table."""
     from hullsplat.lighting.envmap import EnvironmentMap
 
-    return EnvironmentMap(probe.frame(0))
+    return EnvironmentMap(probe.frame(0)), "the probe's first map"
+
+
+def _run_env(ds: Dataset, probe, env_probe: bool, own_light: bool):
+    """``env`` for :func:`_relight`: the map the report's sampler table is of.
+
+    An environment-map probe's first map; the data set's own frame-0 environment where it
+    has one and its own ball lit the run; else None (:func:`_relight` then unwraps the
+    mirror ball of the run's first probe frame: another ball's light is not the data set's).
+    """
+    if env_probe:
+        return lambda: _probe_env(probe)
+    if own_light:
+        return lambda: _labelled(frame_zero_env(ds))
+    return lambda: None
+
+
+def _labelled(env):
+    """``env`` (a frame-0 environment map, or None) with the sampler table's words for it."""
+    return None if env is None else (env, "frame 0's environment")
+
+
+def _unwrapped_ball(frame: np.ndarray, ball: dict):
+    """The lat-long map of a mirror-ball probe frame (linear RGB), unwrapped on the circle
+    the run found or was given for it (``ball``: :func:`tools.pipeline.ball_record`)."""
+    from hullsplat.lighting.mirrorball import (
+        BallCircle,
+        UnwrapConfig,
+        ball_from_circle,
+        unwrap_ball,
+    )
+
+    c = ball["circle"]
+    geom = ball_from_circle(ball["camera"], BallCircle(c["cx"], c["cy"], c["radius"]))
+    return unwrap_ball(frame, geom, UnwrapConfig(), name="probe frame 0").env
 
 
 def follow_dataset(
@@ -380,6 +514,7 @@ def follow_dataset(
 
     from .pipeline import follow_frames
 
+    started = time.perf_counter()  # the warm-up is counted from here, as run_dataset's
     if isinstance(schedule, str):
         schedule = ModeSchedule.parse(schedule)
     root = Path(root)
@@ -407,7 +542,7 @@ def follow_dataset(
         from hullsplat.lighting.envmap import EnvironmentMap
         from hullsplat.lighting.hdr_io import read_exr
 
-        return EnvironmentMap(read_exr(path))
+        return EnvironmentMap(read_exr(path)), "frame 0's environment"
 
     from .outputs import RunOutput
 
@@ -431,6 +566,7 @@ def follow_dataset(
                 f"{root}: no complete frame came within {idle_timeout_s} s (expected "
                 f"{root / image_path(0, 0)} ..., the masks and probe frame 0 at {probe.path(0)})"
             ),
+            started=started,
         )
         output.commit({"dataset": str(root), "frames": summary.frames, "exr": bool(exr)})
     return summary
@@ -490,6 +626,11 @@ class _Samples:
 def _sample_images(raw: dict) -> dict:
     reference = raw["reference"]
     ball = raw.get("ball")
+    error, error_scale = (None, None)
+    if reference is not None:  # of the exposed images, as the PSNR
+        error, error_scale = _error_image(
+            raw["image"] * raw["exposure"], reference * raw["exposure"]
+        )
     return {
         "frame": raw["frame"],
         "capture": raw["capture"],
@@ -497,7 +638,9 @@ def _sample_images(raw: dict) -> dict:
         "normals": _normal_image(raw["normals"]),
         "relit": raw["relit"],
         "reference": None if reference is None else linear_to_srgb8(reference * raw["exposure"]),
-        "error": None if reference is None else _error_image(raw["image"], reference),
+        "error": error,
+        "error_scale": error_scale,
+        "psnr_db": raw.get("psnr_db"),
         "probe": None if ball is None else _ball_overlay(raw["probe8"], ball),
         "ball": ball,
     }
@@ -618,18 +761,27 @@ def _relight(
     worker_rss=None,
     probe_info=None,
     ball=None,
+    started: float | None = None,
 ) -> RunSummary:
     """Write the video, EXR frames, report and timings of the frames ``relit`` yields into
     ``output`` (a :class:`tools.outputs.RunOutput`'s staging folder; the caller commits).
 
     ``reference(index, material)`` gives the exact relit image where there is ground truth
-    (else None); ``env()`` frame 0's environment map for the sampler table (or None);
+    (else None); ``env()`` the environment map for the sampler table and the words for it
+    (``(EnvironmentMap, "frame 0's environment")``), or None: the table is then of the
+    first frame's mirror ball, unwrapped;
     ``worker_rss()`` the frame pool's workers' peak memory in MB (a list), where there
     is a pool; ``probe_info()`` what lit the run (:func:`tools.pipeline.describe_probe`),
     asked for once all frames are relit; ``ball(index)`` the mirror ball's circle and lights
     of a frame (:func:`tools.pipeline.ball_record`; None for environment maps): the circle
     goes into the frame's ``timings.json`` entry (``probe_circle``), both onto the report's
-    probe frames.
+    probe frames. ``started``: ``time.perf_counter()`` when the run started, from which
+    the warm-up is counted (default: now).
+
+    Each frame counts as finished once it is written (and compared); the first ``workers``
+    frames are the warm-up (a frame pool hands frames to its workers in turn, so they are
+    each worker's first), the steady rate is timed after it (:func:`steady_start_frame`,
+    :func:`steady_rate`).
     """
     from hullsplat.hull.dataset import atomic_write
     from hullsplat.lighting.hdr_io import write_exr
@@ -646,6 +798,10 @@ def _relight(
     num_cameras = 0
     preview = (None, None)  # (probe array, its preview): a static map is tone-mapped once
     start = time.perf_counter()
+    started = start if started is None else started
+    done_s: list[float] = []  # perf_counter when each frame was finished
+    first_unix = None  # time.time() when the first one was
+    first_probe = None  # the first frame's probe image: the sampler table's, for a ball
     video = VideoWriter(out / "relit.mp4", fps=fps)  # opens its file at the first frame
     try:
         bar = tqdm(total=total, desc="relighting", unit="frame", disable=not progress)
@@ -654,6 +810,8 @@ def _relight(
             num_cameras = frame.num_cameras
             if exposure is None:
                 exposure = _exposure(result)
+                # held, not copied: the probe sources read each frame into a new array
+                first_probe = frame.probe
             relit8 = linear_to_srgb8(result.image * exposure)
             capture8 = linear_to_srgb8(frame.capture)
             if preview[0] is not frame.probe:
@@ -697,8 +855,12 @@ def _relight(
                     "exposure": exposure,
                     "probe8": preview[1],
                     "ball": ball_info,
+                    "psnr_db": entry.get("psnr_db"),
                 },
             )
+            done_s.append(time.perf_counter())
+            if first_unix is None:
+                first_unix = time.time()
             bar.update(1)
             postfix = {"ms": f"{result.timings['total']:.0f}", "mode": result.mode}
             if psnrs:
@@ -715,7 +877,19 @@ def _relight(
         raise ValueError(nothing_came)
 
     n = len(results)
-    steady = results[1:] or results
+    warm_frames = min(max(1, workers), n)
+    timed_from = steady_start_frame(workers)
+    steady_fps, steady_frames = steady_rate(done_s, timed_from)
+    warmup = {
+        "first_frame_s": done_s[0] - started,
+        "first_frame_unix": first_unix,
+        "steady_fps": steady_fps,
+        "steady_frames": steady_frames,
+        "warm_s": done_s[warm_frames - 1] - started,
+        "warm_frames": warm_frames,
+        "steady_start": timed_from,
+    }
+    steady = results[warm_frames:] or results
     median_ms = {
         stage: float(np.median([r["timings_ms"].get(stage, 0.0) for r in steady]))
         for stage in (*STAGES, "total")
@@ -723,15 +897,26 @@ def _relight(
     }
     probe = probe_info() if probe_info is not None else None
     final = output.given  # where the outputs will be once committed
-    summary = RunSummary(final, n, median_ms, psnrs, ssims, 0.0, workers, wall_s, probe)
+    measured = dict(
+        first_frame_s=warmup["first_frame_s"],
+        first_frame_unix=first_unix,
+        warm_s=warmup["warm_s"],
+        steady_fps=steady_fps,
+        steady_frames=steady_frames,
+        steady_start=timed_from,
+    )
+    summary = RunSummary(final, n, median_ms, psnrs, ssims, 0.0, workers, wall_s, probe, **measured)
     shown = [_sample_images(raw) for raw in samples.pick(results[-1]["frame"])]
+    light_map = _sampler_env(env, first_probe, ball(0) if ball is not None else None)
     report = _write_report(
-        out / "report.html", name, virtual, num_cameras, results, summary, shown, configs, env()
+        out / "report.html", name, virtual, num_cameras, results, summary, shown, configs, light_map
     )
     with output.writing("report.html"):
         report.save(out / "report.html")
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    summary = RunSummary(final, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s, probe)
+    summary = RunSummary(
+        final, n, median_ms, psnrs, ssims, peak_rss_mb, workers, wall_s, probe, **measured
+    )
     timings = dumps_json(
         {
             "dataset": name,
@@ -745,12 +930,27 @@ def _relight(
             "peak_rss_workers_mb": worker_rss() if worker_rss is not None else [],
             "wall_s": wall_s,
             "fps_wall": n / wall_s if wall_s > 0 else None,
+            "warmup": warmup,
             "probe": probe,
         }
     ).encode()
     with output.writing("timings.json"):
         atomic_write_bytes(out / "timings.json", timings)
     return summary
+
+
+def _sampler_env(env, first_probe, ball0):
+    """The sampler table's map and its words: ``env()``'s; else the first probe frame's
+    mirror ball unwrapped; else ``(None, why)``."""
+    got = env() if env is not None else None
+    if got is not None:
+        return got
+    if first_probe is None or ball0 is None:
+        return None, "the run sampled no lights from a mirror ball"
+    try:
+        return _unwrapped_ball(first_probe, ball0), "probe frame 0's mirror ball, unwrapped"
+    except ValueError as e:
+        return None, f"probe frame 0's mirror ball could not be unwrapped: {e}"
 
 
 def frame_zero_env(ds: Dataset):
@@ -811,16 +1011,25 @@ def _write_report(
     configs,
     env,
 ):
-    """The report (a :class:`tools.report.Report`, to be saved at ``path`` by the caller)."""
+    """The report (a :class:`tools.report.Report`, to be saved at ``path`` by the caller).
+
+    ``env``: ``(EnvironmentMap or None, words for it)``, the sampler table's map (or,
+    where there is none, why); None: no table."""
     from .report import Report, new_figure
 
     rep = Report(f"hullsplat — relighting of {name}")
     total = summary.median_ms.get("total")
     fps = 1000.0 / total if total else float("nan")
+    warm = "the first" if summary.workers == 1 else "each worker's first"
     rep.paragraph(
         f"{summary.frames} frames, virtual view {virtual.width}x{virtual.height}, "
-        f"{num_cameras} cameras; median {total:.1f} ms per frame ({fps:.1f} frames/s) after the "
-        f"first; peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MB."
+        f"{num_cameras} cameras; median {total:.1f} ms per frame ({fps:.1f} frames/s) after "
+        f"{warm}; peak memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0:.0f} MB."
+    )
+    rep.paragraph(
+        "Warm-up and steady rate (from the run's start; a frame counts once it is written"
+        + (" and compared with the ground truth" if summary.psnr else "")
+        + f"): {describe_warmup(summary)}."
     )
     if summary.workers > 1:
         rep.paragraph(
@@ -891,10 +1100,18 @@ def _write_report(
         ],
     )
 
+    env, env_what = env if env is not None else (None, "no map")
     if env is not None:
-        rep.heading("Light samplers on frame 0's environment (irradiance relative RMS)")
+        rep.heading(f"Light samplers on {env_what} (irradiance relative RMS)")
+        rep.paragraph(
+            "Each sampler's lights against the exact irradiance of the same map, over 2000 "
+            "normals: no ground truth needed."
+        )
         header, rows = _sampler_table(env)
         rep.table(header, rows)
+    else:
+        rep.heading("Light samplers")
+        rep.paragraph(f"No sampler table: {env_what}.")
 
     rep.heading("Frames")
     for s in samples:
@@ -905,7 +1122,11 @@ def _write_report(
             (s["relit"], "relit"),
         ]
         if s["reference"] is not None:
-            items += [(s["reference"], "ground truth"), (s["error"], "error (|difference|)")]
+            caption = "error |relit - ground truth|"
+            if s.get("psnr_db") is not None:
+                caption += f": PSNR {s['psnr_db']:.2f} dB"
+            caption += f" (colour scale 0 to {s['error_scale']:.3g}, linear)"
+            items += [(s["reference"], "ground truth"), (s["error"], caption)]
         if s.get("probe") is not None:
             c = s["ball"]["circle"]
             how = "given" if c["given"] else f"found, confidence {c['confidence']:.2f}"
@@ -921,4 +1142,12 @@ def _write_report(
     return rep
 
 
-__all__ = ["RunSummary", "default_workers", "follow_dataset", "run_dataset"]
+__all__ = [
+    "RunSummary",
+    "default_workers",
+    "describe_warmup",
+    "follow_dataset",
+    "run_dataset",
+    "steady_rate",
+    "steady_start_frame",
+]
