@@ -213,7 +213,10 @@ def kernel(fn: Callable | None = None, **options):
     **options
         numba's ``njit`` options. ``cache`` defaults to True (the folder of
         :func:`cache_root`; in memory where there is none); ``parallel=True`` compiles
-        serially in a one-thread process (:func:`serial_process`).
+        serially in a one-thread process (:func:`serial_process`), unless ``serial=False``:
+        a kernel whose serial compilation runs slower than numba's parallel one on one
+        thread (seen where a prange loop calls inlined helpers with array arguments:
+        ``symmetric_bilateral`` 5.8 ms against 1.2).
 
     Returns
     -------
@@ -225,7 +228,8 @@ def kernel(fn: Callable | None = None, **options):
     options.setdefault("cache", True)
     if options["cache"] and _cache_root() is None:
         options["cache"] = False
-    if options.get("parallel") and serial_process():
+    serial = options.pop("serial", True)
+    if options.get("parallel") and serial and serial_process():
         options["parallel"] = False
         fn = _renamed(fn, "__serial")
     dispatcher = numba.njit(**options)(fn)

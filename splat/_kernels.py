@@ -159,7 +159,9 @@ def _pair_term(depth, mask, ip, jp, im, jm, z0, ws, inv_r):
     return wt, wt * (dp + dm)
 
 
-@kernel(parallel=True, fastmath=_FM)
+# serial=False: compiled without numba's parallel passes it ran slower on one thread
+# (a demo frame: 5.8 against 1.2 ms; hullsplat.jit)
+@kernel(parallel=True, fastmath=_FM, serial=False)
 def symmetric_bilateral(depth, mask, radius, sigma_space, sigma_depth, out):
     """Bilateral mean over pairs of opposite neighbours, both inside the mask.
 
@@ -466,7 +468,9 @@ def _pair_sum(normals, i, j, k, cr, cc, cd, ca, jr, jl, ib, ia):
     )
 
 
-@kernel(parallel=True, fastmath=_FM)
+# serial=False: compiled without numba's parallel passes it ran slower on one thread
+# (a demo frame: 0.90 against 0.12 ms; hullsplat.jit)
+@kernel(parallel=True, fastmath=_FM, serial=False)
 def symmetric_normal_mean(normals, depth, mask, step, out):
     """Unit mean of the normals over the 3x3 window's pairs of opposite neighbours.
 
@@ -725,7 +729,9 @@ def row_offsets(mask):
     return _row_offsets(mask)
 
 
-@kernel(parallel=True, fastmath=_FM)
+# serial=False: compiled without numba's parallel passes it ran slower on one thread
+# (a demo frame: 0.47 against 0.33 ms; hullsplat.jit)
+@kernel(parallel=True, fastmath=_FM, serial=False)
 def surfels_grid(
     depth,
     mask,
@@ -1002,7 +1008,9 @@ def _contour_surfel(depth, mask, i, j, du, dv, z, rx, ry, k00, k01, k11):
     )
 
 
-@kernel(parallel=True, fastmath=_FM)
+# serial=False: compiled without numba's parallel passes it ran slower on one thread
+# (a demo frame: 0.27 against 0.08 ms; hullsplat.jit)
+@kernel(parallel=True, fastmath=_FM, serial=False)
 def contour_codes(depth, mask, kinv, code):
     """Mark the contour pixels (:func:`_outward`) of a depth map.
 

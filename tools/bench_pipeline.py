@@ -12,6 +12,9 @@ temporary folder unless ``out/demo/dataset`` already holds it:
   per relit frame (half the gap between frames two apart) over >= 30 frames, with
   ``pipeline/latency_fast_ms`` (one frame's time) and the workers' per-stage medians
   ``pipeline/stage_fast/<stage>_ms``.
+- ``pipeline/fps_fast_720p``, ``pipeline/latency_fast_720p_ms``: the same frame pool on
+  the demo at 1280x720 (8 cameras and the view; :func:`demo_720p`), with the stage medians
+  ``pipeline/stage_fast_720p/<stage>_ms``.
 - ``pipeline/frame_quality``: the same in quality mode (Embree shadows); ``pipeline/fps_quality``.
 - ``pipeline/psnr_fast_mean``, ``pipeline/ssim_fast_mean``: fast-mode frames against the
   ground-truth relit images. Where their error lies
@@ -158,6 +161,39 @@ def _pooled_fast(bench, root: Path, quick: bool) -> None:
     _stage_medians(bench, "fast", timings)
 
 
+def demo_720p(tmp: Path, frames: int = 24) -> Path:
+    """The demo at 1280x720: 8 cameras and the virtual view of 1280x720 (the same rig,
+    motion and light; the view's field of view as the demo's, so the object covers about
+    (720 / 512)^2 = 2 times the pixels)."""
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.datasets_synth.recipe import load_recipe
+
+    recipe = load_recipe(
+        "demo",
+        {"name": "demo_720p", "num_frames": frames, "rig": {"width": 1280, "height": 720}},
+    )
+    root = tmp / "demo_720p"
+    generate(recipe, root, progress=False)
+    return root
+
+
+def _pooled_fast_720p(bench, tmp: Path, quick: bool) -> None:
+    """Fast mode at 720p on the two-worker frame pool: ``pipeline/fps_fast_720p``,
+    ``pipeline/latency_fast_720p_ms`` and the stage medians ``pipeline/stage_fast_720p/``."""
+    root = demo_720p(tmp, 16 if quick else 24)
+    per_frame, timings, n, _ = pool_rate(root, quick)
+    bench.echo(
+        f"   720p, frame pool, 2 workers: {n} frames, median time per frame "
+        f"{np.median(per_frame):.1f} ms, median latency "
+        f"{np.median([t['total'] for t in timings]):.1f} ms"
+    )
+    bench.metric("pipeline/fps_fast_720p", 1000.0 / float(np.median(per_frame)), "frames/s")
+    bench.metric(
+        "pipeline/latency_fast_720p_ms", float(np.median([t["total"] for t in timings])), "ms"
+    )
+    _stage_medians(bench, "fast_720p", timings)
+
+
 def _true_outline_psnr(image, ref, hull, truth) -> float:
     """PSNR of ``image`` against ``ref`` with the pixels the hull covers and the object does
     not given the background (0): what an exact outline would leave."""
@@ -240,6 +276,7 @@ def run(bench, quick: bool) -> None:
             bench.metric(f"pipeline/fps_{key}", 1000.0 / entry["median_ms"], "frames/s")
             _stage_medians(bench, key, [r.timings for r in results[2:]])
         _pooled_fast(bench, root, quick)
+        _pooled_fast_720p(bench, Path(tmp), quick)
 
         pipe = Pipeline(ds.virtual_camera, probe.camera, "fast")
         psnrs, ssims, parts, angles, outlined = [], [], [], [], []

@@ -59,3 +59,13 @@ def test_no_warm_up_without_a_cache_to_share_or_with_one_worker(monkeypatch):
         parts, everything, barrier = framepool._warm_plan(ctx, "fast", 2)
         assert len(parts) == 2 and sorted(parts[0] + parts[1]) == sorted(everything)
         assert barrier.parties == 2
+
+
+def test_no_kernel_is_compiled_for_two_sets_of_types():
+    # a kernel called with one set of argument types is compiled once; a second set (an
+    # int32 where an int64 came before, a non-contiguous array) compiles it again
+    by_name: dict[str, set[str]] = {}
+    for name, sig, _ in warmup.load_signatures(["fast", "quality"]):
+        by_name.setdefault(name, set()).add(sig)
+    twice = {name: len(sigs) for name, sigs in by_name.items() if len(sigs) > 1}
+    assert not twice, f"kernels compiled for several signatures: {twice}"
