@@ -255,7 +255,7 @@ def _bilinear(img, u, v):
 
 
 def texture_loop(depth, virtual, cameras, images, vis_maps, k_blend=3, tol=0.02):
-    """Per-pixel loop twin of :func:`hull._kernels.blend_texture`.
+    """Per-pixel loop twin of :func:`hull._kernels.texture.blend_texture`.
 
     Parameters
     ----------
@@ -382,7 +382,8 @@ def ellipsoid_outline_masks(camera, centres, radii, rotations=None, factor=1):
 
 
 def zbuffer_points_reference(points, normals, eye, P, shape: tuple[int, int]) -> np.ndarray:
-    """Twin of ``_kernels.zbuffer_points``: (h, w) float32 nearest depth per pixel, NaN where empty."""
+    """Twin of ``_kernels.texture.zbuffer_points``: (h, w) float32 nearest depth per pixel,
+    NaN where empty."""
     h, w = shape
     points = np.asarray(points, np.float64)
     points = points[np.sum(np.asarray(normals) * (np.asarray(eye) - points), axis=1) > 0]
@@ -399,7 +400,7 @@ def zbuffer_points_reference(points, normals, eye, P, shape: tuple[int, int]) ->
 
 
 def inside_cells_reference(mask: np.ndarray, thr: float) -> np.ndarray:
-    """Twin of :func:`hull._kernels.inside_cells`: (H, W) uint8, 1 where the cell between
+    """Twin of :func:`hull._kernels.masks.inside_cells`: (H, W) uint8, 1 where the cell between
     pixel centres (i, j) and (i + 1, j + 1) has all four corners strictly above ``thr``."""
     m = np.asarray(mask, np.float64) > thr
     out = np.zeros(m.shape, np.uint8)
@@ -462,7 +463,7 @@ def photo_carve_reference(
     step,
     n_steps,
 ):
-    """Twin of :func:`hull._kernels.photo_carve`, one point at a time.
+    """Twin of :func:`hull._kernels.photo.photo_carve`, one point at a time.
 
     ``images`` (N, H, W, 3) linear RGB, ``masks`` (N, H, W) float, ``vis_maps`` the cameras'
     own hull depths (:class:`hull.visual_hull.HullDepth`, any resolution). Returns the
@@ -542,7 +543,7 @@ def photo_carve_reference(
 
 
 def srgb8_encode_reference(x: np.ndarray) -> np.ndarray:
-    """Twin of :func:`hull._kernels.srgb8_encode`: the IEC 61966-2-1 formula in float32,
+    """Twin of :func:`hull._kernels.srgb.srgb8_encode`: the IEC 61966-2-1 formula in float32,
     rounded to 8 bits (NaN as 0)."""
     x = np.clip(np.nan_to_num(np.asarray(x, np.float32), nan=0.0), 0.0, 1.0)
     y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
@@ -550,13 +551,13 @@ def srgb8_encode_reference(x: np.ndarray) -> np.ndarray:
 
 
 def srgb_display_reference(x: np.ndarray) -> np.ndarray:
-    """Twin of :func:`hull._kernels.srgb_display`: the formula in float64 (NaN kept)."""
+    """Twin of :func:`hull._kernels.srgb.srgb_display`: the formula in float64 (NaN kept)."""
     x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
 def unit_mask_reference(src: np.ndarray, scale: float, thr: float):
-    """Twin of :func:`hull._kernels.unit_mask`: ``(out, (i0, i1, j0, j1), n_bad)`` with
+    """Twin of :func:`hull._kernels.masks.unit_mask`: ``(out, (i0, i1, j0, j1), n_bad)`` with
     ``out = float32(src) * float32(scale)``, the box of ``out >= thr`` ((H, -1, W, -1)
     when empty) and the count of NaN or infinite values."""
     a = np.asarray(src)
@@ -572,7 +573,7 @@ def unit_mask_reference(src: np.ndarray, scale: float, thr: float):
 
 
 def fill_between_rays_reference(depth: np.ndarray, starts: np.ndarray, rel_tol: float):
-    """Loop twin of :func:`hull._kernels.fill_between_rays`: (depth, starts, exact), new
+    """Loop twin of :func:`hull._kernels.ibvh.fill_between_rays`: (depth, starts, exact), new
     arrays, from a map traced at the even rows' even columns (NaN / False elsewhere)."""
     depth = depth.astype(np.float32).copy()
     starts = starts.astype(bool).copy()
@@ -601,7 +602,7 @@ def fill_between_rays_reference(depth: np.ndarray, starts: np.ndarray, rel_tol: 
 
 
 def merge_collinear_reference(slots: np.ndarray, is_edge: np.ndarray):
-    """Loop twin of :func:`hull._kernels.merge_collinear`: (slots, is_edge), new arrays.
+    """Loop twin of :func:`hull._kernels.contours.merge_collinear`: (slots, is_edge), new arrays.
 
     Each loop is cut out as its list of vertices; a vertex goes where the edges before and
     after it (cyclically) are parallel and point the same way; the loop restarts at its
@@ -629,7 +630,7 @@ def merge_collinear_reference(slots: np.ndarray, is_edge: np.ndarray):
 
 
 def silhouette_cut_reference(poly, P, slots, nonempty, eps_scale, tol, share, max_points) -> bool:
-    """:func:`hull._kernels.silhouette_cut` in whole-array numpy, one camera at a time
+    """:func:`hull._kernels.polyhedra.silhouette_cut` in whole-array numpy, one camera at a time
     (``slots``: a list of each camera's (S_i, 2) contour points)."""
     for i in np.flatnonzero(nonempty):
         h = poly @ P[i, :, :3].T + P[i, :, 3]

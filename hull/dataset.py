@@ -200,7 +200,7 @@ def _srgb8_formula(x: np.ndarray) -> np.ndarray:
 
 @functools.cache
 def srgb_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The tables of the sRGB encoding kernels (:mod:`hull._kernels`), made once.
+    """The tables of the sRGB encoding kernels (:mod:`hull._kernels.srgb`), made once.
 
     Returns
     -------

@@ -148,7 +148,7 @@ def photo_outline(
 
 def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, band) -> np.ndarray:
     """(H, W) bool: the pixels of ``band`` (inside the hull) that
-    :func:`hull._kernels.photo_carve` carves; ``img``, ``img_hw`` as
+    :func:`hull._kernels.photo.photo_carve` carves; ``img``, ``img_hw`` as
     :func:`hull.texture._as_images` gives them."""
     key = ("visibility_arrays", float(cfg.visibility_scale))
     if key not in frame._cache:

@@ -165,7 +165,7 @@ def reference_depths(frame: HullFrame, scale: float = 0.5) -> tuple[HullDepth, .
 
 def _visibility_arrays(refs) -> tuple:
     """The reference depth maps packed for the blending kernel: projections, pooled depths
-    (:func:`hull._kernels.pool_visibility`), their offsets, and the maps' sizes."""
+    (:func:`hull._kernels.texture.pool_visibility`), their offsets, and the maps' sizes."""
     vis_hw = np.array([r.depth.shape for r in refs], np.int64)
     off = np.concatenate([[0], np.cumsum(vis_hw[:, 0] * vis_hw[:, 1])[:-1]]).astype(np.int64)
     depth = np.concatenate([r.depth.ravel() for r in refs]).astype(np.float32, copy=False)

@@ -203,8 +203,9 @@ class HullFrame:
     masks : tuple of (H_i, W_i) float32, the silhouettes as 0..1 values
     cfg : HullConfig
     slots, is_edge, lines : tuple of (S_i, 2) float64, (S_i,) bool, (S_i, 3) float64
-        The contour of each silhouette as closed loops (see :func:`hull._kernels.chain_loops`),
-        in image coordinates relative to the image centre, and each edge's homogeneous line
+        The contour of each silhouette as closed loops (see
+        :func:`hull._kernels.contours.chain_loops`), in image coordinates relative to the
+        image centre, and each edge's homogeneous line
     fully_seen : (N,) bool, True where the silhouette lies wholly inside its image
     carve_outside : (N,) bool, True where outside the image (and behind the camera) is carved:
         every camera with ``outside="empty"``; with "unknown" and automatic bounds, the cameras
@@ -294,8 +295,8 @@ _MASK_SCALE = {np.dtype(np.uint8): 1.0 / 255.0, np.dtype(np.uint16): 1.0 / 65535
 def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.ndarray:
     """Write a mask as 0..1 float32 values (bool as 0/1, uint8 / 255, uint16 / 65535, other
     integers and floats as given) and return the (4,) int64 box of ``out >= thr``
-    (:func:`hull._kernels.unit_mask`; a bool mask of a width that is a multiple of 8,
-    :func:`hull._kernels.unit_mask_bool`). A float mask with NaN or Inf raises ValueError
+    (:func:`hull._kernels.masks.unit_mask`; a bool mask of a width that is a multiple of 8,
+    :func:`hull._kernels.masks.unit_mask_bool`). A float mask with NaN or Inf raises ValueError
     naming ``where``."""
     if arr.dtype == np.bool_ and arr.shape[1] % 8 == 0 and 0.0 < thr <= 1.0:
         return np.array(K.unit_mask_bool(np.ascontiguousarray(arr), out), np.int64)
@@ -464,7 +465,7 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
     inside cells into the flat ``cells`` (where not None), then contoured
     (:func:`_contour_loops`).
 
-    Masks of one dtype go through :func:`hull._kernels.prepare_masks`, the cameras on
+    Masks of one dtype go through :func:`hull._kernels.masks.prepare_masks`, the cameras on
     numba's threads; a mixed set one camera at a time. A mask with NaN or Inf raises
     ValueError naming it."""
     from numba.typed import List
@@ -525,8 +526,8 @@ def _contour_loops(mask: np.ndarray, thr: float, subpixel: bool, box: np.ndarray
     return sl, ie, ln, tuple(int(b) for b in bbox), ext, mask.shape
 
 
-# The contours join the edges of straight runs (:func:`hull._kernels.merge_collinear`); the
-# tests switch it off to compare.
+# The contours join the edges of straight runs (:func:`hull._kernels.contours.merge_collinear`);
+# the tests switch it off to compare.
 _MERGE = True
 
 
@@ -547,7 +548,7 @@ def _octagon_lines(extents: np.ndarray, margin: float) -> np.ndarray:
     """(8, 3) image lines l (l . (u, v, 1) >= 0 inside) of a contour's bounding octagon.
 
     ``extents`` (4, 2) are the contour's [min, max] along x, y, x + y and x - y in image
-    coordinates (from :func:`hull._kernels.contour_loops`), widened by ``margin`` pixels.
+    coordinates (from :func:`hull._kernels.contours.contour_loops`), widened by ``margin`` pixels.
     """
     lines = np.empty((8, 3))
     for r, (a, b) in enumerate(((1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (1.0, -1.0))):
@@ -622,7 +623,7 @@ def _cuts_a_silhouette(poly, cameras, slots, nonempty, tol_px: float) -> bool:
     """True where the polyhedron ``poly`` leaves out part of a silhouette: some camera sees
     contour points (``slots``, centred image coordinates) more than ``tol_px`` outside the
     polyhedron's outline in its image, so the cones that made it did not see all of the
-    object (:func:`hull._kernels.silhouette_cut`). More than 0.5 % of a contour's points
+    object (:func:`hull._kernels.polyhedra.silhouette_cut`). More than 0.5 % of a contour's points
     (every n-th, about 256 of them) must lie outside: a stray pixel of a real mask does
     not count."""
     scale = float(np.ptp(poly, axis=0).max()) + 1e-12
@@ -696,7 +697,7 @@ def _centred_projections(frame: HullFrame) -> np.ndarray:
 
 
 def _flat_cells(frame: HullFrame) -> np.ndarray:
-    """The frame's :func:`hull._kernels.inside_cells` maps, flat uint8 in the layout of
+    """The frame's :func:`hull._kernels.masks.inside_cells` maps, flat uint8 in the layout of
     :func:`_flat_masks` (made by :func:`prepare_frame`; here where a frame lacks them)."""
     if "flat_cells" not in frame._cache:
         flat, off, hw = _flat_masks(frame)
@@ -734,7 +735,7 @@ def _flat_contours(frame: HullFrame):
 
 
 def _view_setup(frame: HullFrame, virtual):
-    """Everything :func:`hull._kernels.ibvh_depth` needs for one virtual view."""
+    """Everything :func:`hull._kernels.ibvh.ibvh_depth` needs for one virtual view."""
     cfg = frame.cfg
     H, W = int(virtual.height), int(virtual.width)
     Kv = np.asarray(virtual.K, np.float64)
@@ -835,7 +836,7 @@ def _empty_depth(virtual) -> HullDepth:
 
 
 # Where every camera sees the whole bounding box, a camera cuts a ray only where the ray's
-# first candidate point lies outside its silhouette (:func:`hull._kernels.ibvh_depth`, the
+# first candidate point lies outside its silhouette (:func:`hull._kernels.ibvh.ibvh_depth`, the
 # same depths); the tests switch it off to compare.
 _LAZY = True
 
@@ -843,7 +844,7 @@ _LAZY = True
 def _run_kernel(frame: HullFrame, virtual):
     """(depth, starts_inside) of ``virtual``: every ray traced, or with ``cfg.ray_step == 2``
     the grid of every other row and column first, then the pixels between that
-    :func:`hull._kernels.fill_between_rays` cannot fill."""
+    :func:`hull._kernels.ibvh.fill_between_rays` cannot fill."""
     cfg = frame.cfg
     trace = _tracer(frame, virtual)
     if cfg.ray_step == 1:

@@ -112,14 +112,14 @@ def _module_file(name: str) -> Path | None:
 def _imports(name: str, path: Path, package: str) -> set[str]:
     """The modules of ``package`` a module's source imports (absolute or relative)."""
     tree = ast.parse(path.read_bytes(), str(path))
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    parent = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                base = parent.rsplit(".", node.level - 1)[0] if node.level > 1 else parent
                 mod = f"{base}.{node.module}" if node.module else base
             else:
                 mod = node.module or ""

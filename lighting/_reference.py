@@ -92,7 +92,7 @@ def octahedral_point_reference(d) -> tuple[float, float]:
 
 def glossy_lookup_reference(glossy, normal, mirror) -> np.ndarray:
     """(3,) float64 ``H(c) G(r + beta(c) n)``, c = n . r, of a ``GlossyResidual`` at one unit
-    mirror direction r (twin of the lookup in ``lighting._kernels``): H and beta linear in
+    mirror direction r (twin of the lookup in ``lighting._kernels.glossy``): H and beta linear in
     their tables, G bilinear between the four octahedral vertices around the bent r."""
     g = np.asarray(glossy.radiance, np.float64)
     size = g.shape[0] - 1
@@ -118,7 +118,7 @@ def glossy_lookup_reference(glossy, normal, mirror) -> np.ndarray:
 
 
 def glossy_prefilter_reference(dirs, texel_dirs, texel_colors, shininess) -> np.ndarray:
-    """Twin of ``lighting._kernels.glossy_prefilter``: (P, 3) float64
+    """Twin of ``lighting._kernels.glossy.glossy_prefilter``: (P, 3) float64
     ``(n + 2) / (2 pi) sum_t max(0, d . l_t)^n C_t``, one direction at a time."""
     ld = np.asarray(texel_dirs, np.float64).reshape(-1, 3)
     lc = np.asarray(texel_colors, np.float64).reshape(-1, 3)
@@ -129,7 +129,7 @@ def glossy_prefilter_reference(dirs, texel_dirs, texel_colors, shininess) -> np.
 
 
 def median_cut_regions_reference(energy, k, row_sin, by_extent):
-    """Plain-numpy twin of ``lighting._kernels.median_cut_regions`` (direct sums, no SAT)."""
+    """Plain-numpy twin of ``lighting._kernels.sampling.median_cut_regions`` (direct sums, no SAT)."""
     energy = np.asarray(energy, np.float64)
     h, w = energy.shape
     dtheta, dphi = np.pi / h, 2 * np.pi / w
@@ -239,7 +239,7 @@ def shade_visible_reference(
 
 
 def accumulate_cells_reference(linear_pixels, cell, weight, n_cells):
-    """Twin of ``lighting._kernels.accumulate_cells_*``: (n_cells, 3) weighted sums, given
+    """Twin of ``lighting._kernels.sampling.accumulate_cells_*``: (n_cells, 3) weighted sums, given
     the linear radiance (P, 3) of the listed pixels."""
     lin = np.asarray(linear_pixels, np.float64)
     w = np.asarray(weight, np.float64)
@@ -247,7 +247,7 @@ def accumulate_cells_reference(linear_pixels, cell, weight, n_cells):
 
 
 def detection_gray_hdr_reference(frame, scale_stride):
-    """(H, W) float32: :func:`lighting._kernels.detection_gray_hdr`, in numpy."""
+    """(H, W) float32: :func:`lighting._kernels.detect.detection_gray_hdr`, in numpy."""
     f = np.asarray(frame, np.float64)
     y = 0.2126 * f[..., 0] + 0.7152 * f[..., 1] + 0.0722 * f[..., 2]
     y = np.where(np.isfinite(y) & (y > 0), y, 0.0)
@@ -258,7 +258,7 @@ def detection_gray_hdr_reference(frame, scale_stride):
 
 
 def shadow_rays_reference(origins, normals, light_dirs, start=0.0):
-    """Twin of :func:`lighting._kernels.shadow_rays`: ``(rays (M, 6) float32, pairs (M,))``."""
+    """Twin of :func:`lighting._kernels.shadows.shadow_rays`: ``(rays (M, 6) float32, pairs (M,))``."""
     o = np.asarray(origins, np.float32)
     n = np.asarray(normals, np.float32)
     ld = np.asarray(light_dirs, np.float32)
@@ -274,7 +274,7 @@ def shadow_rays_reference(origins, normals, light_dirs, start=0.0):
 
 
 def disc_triangles_reference(centers, normals, radii, segments: int) -> np.ndarray:
-    """Twin of :func:`lighting._kernels.disc_polygons`: (N * (segments - 2), 3, 3) float32."""
+    """Twin of :func:`lighting._kernels.shadows.disc_polygons`: (N * (segments - 2), 3, 3) float32."""
     c = np.asarray(centers, np.float64)
     n = np.asarray(normals, np.float64)
     r = np.broadcast_to(np.asarray(radii, np.float64), (len(c),))
@@ -315,7 +315,7 @@ def _bilinear_reflect(gray, u, v):
 
 
 def edge_candidates_reference(gray, cx, cy, r, search, n_rays, n_cand=3):
-    """Twin of :func:`lighting._kernels.edge_candidates`: ``(x, y, strength)``, each
+    """Twin of :func:`lighting._kernels.circle_fit.edge_candidates`: ``(x, y, strength)``, each
     (n_rays, n_cand), in numpy (a stable sort ranks the maxima)."""
     step = 0.5
     radii = r + np.arange(-search, search + step / 2, step)
@@ -358,7 +358,7 @@ def _fit_center_fixed_radius(x, y, cx, cy, r, iters: int = 5):
 
 
 def ring_luminance_reference(frame, lut=None):
-    """(H, W) float32: :func:`lighting._kernels.ring_luminance_f32` / ``_u8`` over every
+    """(H, W) float32: :func:`lighting._kernels.detect.ring_luminance_f32` / ``_u8`` over every
     pixel, in numpy (8-bit frames decoded through ``lut``)."""
     f = np.asarray(frame)
     if f.dtype == np.uint8:
@@ -369,7 +369,7 @@ def ring_luminance_reference(frame, lut=None):
 
 
 def hough_centre_votes_reference(ex, ey, ux, uy, rmin, rmax, shape):
-    """(H, W) float64: :func:`lighting._kernels.hough_centre_votes` into zeros, in numpy."""
+    """(H, W) float64: :func:`lighting._kernels.detect.hough_centre_votes` into zeros, in numpy."""
     acc = np.zeros(shape, np.float64)
     radii = rmin + np.arange(int(np.floor(rmax - rmin)) + 1 if rmax >= rmin else 0)
     for sgn in (-1.0, 1.0):
@@ -382,7 +382,7 @@ def hough_centre_votes_reference(ex, ey, ux, uy, rmin, rmax, shape):
 
 
 def circle_consensus_msac_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radius, search, tol):
-    """Twin of :func:`lighting._kernels.circle_consensus_msac`, in numpy: the same tuple."""
+    """Twin of :func:`lighting._kernels.circle_fit.circle_consensus_msac`, in numpy: the same tuple."""
     from .mirrorball import _fit_circle  # the algebraic (Kasa) fit, in numpy
 
     ax, ay, bx, by, qx, qy = hx[:, 0], hy[:, 0], hx[:, 1], hy[:, 1], hx[:, 2], hy[:, 2]
@@ -438,7 +438,7 @@ def circle_consensus_msac_reference(x, y, good, hx, hy, cx0, cy0, r0, fixed_radi
 
 
 def moment_cut_regions_reference(energy, moment, k):
-    """Plain-numpy twin of ``lighting._kernels.moment_cut_regions`` (direct sums, no SAT).
+    """Plain-numpy twin of ``lighting._kernels.hybrid.moment_cut_regions`` (direct sums, no SAT).
 
     A region's spread is ``sum e - |sum m|``; the region of largest spread is split by the
     cut (rows tried before columns, the first minimum kept) whose halves have the least
@@ -485,7 +485,7 @@ def moment_cut_regions_reference(energy, moment, k):
 
 
 def accumulate_moments_reference(linear_pixels, cell, weight, dirs, n_cells):
-    """Twin of ``lighting._kernels.accumulate_moments_*``: (n_cells, 6) float64 per-cell sums
+    """Twin of ``lighting._kernels.hybrid.accumulate_moments_*``: (n_cells, 6) float64 per-cell sums
     of ``w L`` (RGB) and of ``w Y(L) d`` (Y the Rec. 709 luminance), given the linear
     radiance (P, 3) of the listed pixels."""
     lin = np.asarray(linear_pixels, np.float64)
@@ -497,7 +497,7 @@ def accumulate_moments_reference(linear_pixels, cell, weight, dirs, n_cells):
 
 
 def split_region_sums_reference(power, moment, omega, tau, k):
-    """Twin of ``lighting._kernels.split_region_sums``: (colors, moments, residual) of the
+    """Twin of ``lighting._kernels.hybrid.split_region_sums``: (colors, moments, residual) of the
     excess above ``tau`` (luminance radiance) cut by :func:`moment_cut_regions_reference`."""
     power = np.asarray(power, np.float64)
     moment = np.asarray(moment, np.float64)

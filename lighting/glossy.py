@@ -15,7 +15,7 @@ mirror direction, scaled by the fraction of the lobe above the surface
 (:func:`horizon_fraction_table`) and bent toward the normal as the clipped lobe is
 (:func:`horizon_bend_table`).
 
-Kernels: ``lighting._kernels.glossy_prefilter`` (twin:
+Kernels: ``lighting._kernels.glossy.glossy_prefilter`` (twin:
 ``lighting._reference.glossy_prefilter_reference``) and the per-point lookup inside the
 shading kernels (twin: ``lighting._reference.glossy_lookup_reference``).
 """
@@ -144,7 +144,7 @@ def _check_table_args(shininess, entries) -> None:
 def prefilter_lobe(directions, texel_dirs, texel_colors, shininess: float) -> np.ndarray:
     """``(n_s + 2) / (2 pi) * sum_t max(0, d . l_t)^n_s C_t`` at every direction d.
 
-    Runs ``lighting._kernels.glossy_prefilter`` (float32, both cores; one core for small
+    Runs ``lighting._kernels.glossy.glossy_prefilter`` (float32, both cores; one core for small
     calls). Texels with zero colour are skipped.
 
     Parameters

@@ -401,7 +401,7 @@ def frame_luminance(frame, box=None, ring=None) -> np.ndarray:
     """(h, w) float32 linear Rec. 709 luminance of a frame or of its window ``box = (x0, y0,
     x1, y1)``: 8-bit frames decoded from sRGB, NaN / Inf / negative values as 0; with
     ``ring = (cx, cy, r_lo, r_hi)`` (window coordinates) only the ring's pixels (0 elsewhere;
-    kernels :func:`lighting._kernels.ring_luminance_u8` / ``_f32``)."""
+    kernels :func:`lighting._kernels.detect.ring_luminance_u8` / ``_f32``)."""
     from . import _kernels
 
     arr = np.asarray(frame)
@@ -476,8 +476,8 @@ def refine_circle(
     per probe (the ball's reflection has edges of its own); a RANSAC consensus over circles
     through three candidates picks the outline (scored by MSAC: tight fits count more),
     then a least-squares fit to its inliers (only the centre for ``fixed_radius``) refines
-    it (kernels :func:`lighting._kernels.edge_candidates` and
-    :func:`lighting._kernels.circle_consensus_msac`). Probes whose point on the rough circle is outside the image take no part (a ball cut by
+    it (kernels :func:`lighting._kernels.circle_fit.edge_candidates` and
+    :func:`lighting._kernels.circle_fit.circle_consensus_msac`). Probes whose point on the rough circle is outside the image take no part (a ball cut by
     the image border); with fewer than a quarter of them inside, nothing is found.
 
     Parameters
@@ -582,7 +582,7 @@ def ball_candidates(
     Edge points: OpenCV's Canny on the image (its upper threshold the 90th percentile of
     the gradient and ``min_gradient`` per pixel at least, the lower half of that). Each votes
     for centres along its gradient, both ways, at every distance ``rmin .. rmax``
-    (:func:`lighting._kernels.hough_centre_votes`); the ``n_centres`` strongest peaks of the
+    (:func:`lighting._kernels.detect.hough_centre_votes`); the ``n_centres`` strongest peaks of the
     smoothed votes (at least ``max(rmin, 4)`` apart) are the centres. For each, the radii at
     which the edges whose gradient points at the centre (within 18 degrees) cover most of
     the circumference give up to ``n_radii`` circles.

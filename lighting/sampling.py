@@ -754,7 +754,7 @@ def hybrid_fast(source, k: int, cfg: SamplerConfig | None = None) -> LightSet:
     2. Each cell's radiance above ``cfg.fast_threshold`` times the map's mean luminance is
        its excess, the rest its residual (as :func:`split_at_threshold`).
     3. The excess is partitioned by a *moment cut*
-       (:func:`lighting._kernels.moment_cut_regions`): the region whose energy is most spread
+       (:func:`lighting._kernels.hybrid.moment_cut_regions`): the region whose energy is most spread
        out (``energy - |moment|``) is split next, where its halves are least spread, so a
        compact source ends up alone in its region whatever its size, and the lights go where
        the excess is broad. Each region is one light: its excess power (RGB) at its energy

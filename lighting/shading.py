@@ -53,7 +53,7 @@ def shade(
     its exponent must be the material's.
     LightSets without SH or glossy terms shade exactly as before these terms existed.
 
-    Runs the parallel float32 kernel ``lighting._kernels.shade_points`` (numpy twin:
+    Runs the parallel float32 kernel ``lighting._kernels.shading.shade_points`` (numpy twin:
     ``lighting._reference.shade_reference``). Non-finite inputs propagate to the output.
 
     Parameters

@@ -17,7 +17,7 @@ Two ways to reach Embree, chosen per :class:`ShadowScene`:
   process that traces half of the points (``workers=2``).
 
 Both give the same answers (a test traces the same rays with both). The rays of all pairs
-are made by one kernel (:func:`lighting._kernels.shadow_rays`).
+are made by one kernel (:func:`lighting._kernels.shadows.shadow_rays`).
 """
 
 from __future__ import annotations

@@ -317,8 +317,8 @@ def pixel_radius_reference(z, ray, n, kinv, min_cos):
     return 0.5 * max(np.linalg.norm(a + b), np.linalg.norm(a - b))
 
 
-# Constants of the kernels (splat/_kernels.py), restated: the reference is written from the
-# rules, not from the kernel's code.
+# Constants of the kernels (splat/_kernels/: footprint.py, contour.py, raster.py), restated:
+# the reference is written from the rules, not from the kernel's code.
 EDGE_RATIO = 3.0  # a chord this many times the other side's crosses a depth edge
 STEP_BOUND = 2.0  # a boundary's tangent-plane step is at most this many inner chords
 CONTOUR_STEPS = 2.5  # a contour surfel reaches at most this many inner depth steps back
@@ -747,7 +747,7 @@ def render_reference(
 
 
 def fade_outline_reference(image, inside, alpha, y0, x0, background):
-    """Twin of :func:`splat._kernels.fade_outline`: a faded copy of ``image``."""
+    """Twin of :func:`splat._kernels.resolve.fade_outline`: a faded copy of ``image``."""
     out = np.array(image, dtype=np.float32)
     ys, xs = np.nonzero(inside & (alpha < 1.0))
     a = np.maximum(alpha[ys, xs], 0.0)[:, None]

@@ -371,7 +371,7 @@ def test_the_rig_fallback_takes_any_object_with_a_camera_s_fields():
 
 
 def test_silhouette_cut_kernel_matches_its_reference():
-    """hull._kernels.silhouette_cut against the numpy twin, on random convex polyhedra
+    """hull._kernels.polyhedra.silhouette_cut against the numpy twin, on random convex polyhedra
     (some reaching behind the cameras) and random contours, cut and not."""
     from hullsplat.hull import _kernels as K
     from hullsplat.hull import _reference as R

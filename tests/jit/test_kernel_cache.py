@@ -38,7 +38,7 @@ def _probe(cache, **env):
 
 
 def _index(cache: Path) -> Path:
-    (index,) = cache.glob("hullsplat.hull._kernels/*/_kernels.mask_bbox-*.nbi")
+    (index,) = cache.glob("hullsplat.hull._kernels._common/*/_common.mask_bbox-*.nbi")
     return index
 
 
@@ -48,8 +48,8 @@ def test_second_process_loads_what_the_first_compiled_under_a_content_key(tmp_pa
     index = _index(tmp_path)
     # the folder is named by module and source stamp, not by the clone's path: another
     # clone of the same sources finds it
-    assert index.parent.name == jit.source_stamp("hullsplat.hull._kernels")
-    assert index.parent.parent.name == "hullsplat.hull._kernels"
+    assert index.parent.name == jit.source_stamp("hullsplat.hull._kernels._common")
+    assert index.parent.parent.name == "hullsplat.hull._kernels._common"
     assert str(Path(jit.__file__).parents[1]) not in str(index)
 
 
@@ -90,22 +90,27 @@ def test_a_cache_folder_that_cannot_be_written_compiles_in_memory_and_says_so_on
 
 def test_stamp_covers_the_modules_imported_and_nothing_else(tmp_path, monkeypatch):
     pkg = tmp_path / "stamppkg"
-    pkg.mkdir()
+    (pkg / "kernels").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
-    (pkg / "kern.py").write_text("from . import consts\nfrom stamppkg.more import helper\n")
-    (pkg / "consts.py").write_text("LIMIT = 1\n")
+    (pkg / "kernels" / "__init__.py").write_text("")
+    # a kernel module in a sub-package: its siblings (relative) and the package's other
+    # modules (absolute, like hullsplat.jit) both count
+    (pkg / "kernels" / "kern.py").write_text(
+        "from . import consts\nfrom stamppkg.more import helper\n"
+    )
+    (pkg / "kernels" / "consts.py").write_text("LIMIT = 1\n")
     (pkg / "more.py").write_text("def helper():\n    return 1\n")
     (pkg / "unrelated.py").write_text("X = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
 
     def stamp():
         jit.source_stamp.cache_clear()
-        return jit.source_stamp("stamppkg.kern", package="stamppkg")
+        return jit.source_stamp("stamppkg.kernels.kern", package="stamppkg")
 
     first = stamp()
     (pkg / "unrelated.py").write_text("X = 2\n")
     assert stamp() == first
-    (pkg / "consts.py").write_text("LIMIT = 2\n")  # a constant frozen into compiled code
+    (pkg / "kernels" / "consts.py").write_text("LIMIT = 2\n")  # frozen into compiled code
     second = stamp()
     assert second != first
     (pkg / "more.py").write_text("def helper():\n    return 2\n")
@@ -136,8 +141,11 @@ def test_every_kernel_is_registered_under_its_module():
     for module in (hk, sk, lk):
         names = [n for n, v in vars(module).items() if hasattr(v, "py_func")]
         assert names
-        for n in names:
-            assert jit.KERNELS[f"{module.__name__}.{n}"] is getattr(module, n)
+        for n in names:  # each kernel lives in one of the package's stage modules
+            k = getattr(module, n)
+            where = k.py_func.__module__
+            assert where == module.__name__ or where.startswith(module.__name__ + ".")
+            assert jit.KERNELS[f"{where}.{n}"] is k
 
 
 def test_signatures_round_trip_through_text():
