@@ -281,6 +281,9 @@ def fake_steps(tmp_path, monkeypatch):
         return cs.Step(name, 10.0 + len(seen), launch, log)
 
     fail_at = None
+    # as a user's shell would be (make test inside this bench sets them for its clone)
+    monkeypatch.delenv("HULLSPLAT_KERNEL_CACHE", raising=False)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     monkeypatch.setattr(cs.tempfile, "mkdtemp", mkdtemp)
     monkeypatch.setattr(cs, "clone", fake_clone)
     monkeypatch.setattr(cs, "run_step", fake_step)
