@@ -6,7 +6,14 @@ import os
 from pathlib import Path
 
 import pytest
-from hullsplat.tools.threads import SHARED, prefer
+
+# One numba thread per test process (pytest-xdist runs one per core; the command lines the
+# tests start inherit it): every kernel is compiled as the frame workers compile it
+# (hullsplat.jit's serial variants), once for the whole suite, instead of once per thread
+# count. tests/tools/test_parallel_variants.py compares the multi-thread compilation with it.
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+from hullsplat.tools.threads import SHARED, prefer  # noqa: E402
 
 # pytest-xdist runs several test processes on the cores: workqueue first (tools/threads.py)
 prefer(SHARED)

@@ -372,6 +372,11 @@ def test_kill_9_at_20_random_moments_leaves_the_previous_or_the_new_output_whole
     it mapped is left."""
     out, hashes = copy_of(previous, tmp_path)
     args = ["run", tiny, "--out", out, "--exr", "--frames", "2", "--quiet"]
+    # a first run compiles (or loads) the kernels: the span below is a warm run's, as the
+    # killed runs are (measured cold, it took the compiling and the kills fell after the end)
+    for w in (1, 2):
+        warm = hullsplat(*args[:3], tmp_path / f"warm{w}", *args[4:], "--workers", w, cwd=tmp_path)
+        assert finish(warm)[0] == 0
     ref = tmp_path / "ref"  # the span from staging folder to end, uninterrupted
     p = hullsplat(*args[:3], ref, *args[4:], "--workers", 1, cwd=tmp_path)
     _, _, seen = _watch(p, ref, time.monotonic() + 60)
