@@ -66,7 +66,10 @@ def _push(Klo, Khi, nK, lo, hi):
 
 # ------------------------------------------------------------------------------ the hull
 # (fused multiply-adds: 3-4 % of the view's time, the same float32 depths on the benchmarks)
-@kernel(parallel=True, error_model="numpy", fastmath={"contract"})
+# serial=False: compiled without numba's parallel passes it ran slower on one thread
+# (a demo frame: 2.85 against 2.03 ms; the frame pool 115-127 against 130-134 frames/s;
+# hullsplat.jit)
+@kernel(parallel=True, error_model="numpy", fastmath={"contract"}, serial=False)
 def ibvh_depth(
     H,
     W,

@@ -121,10 +121,10 @@ def test_stamp_covers_the_modules_imported_and_nothing_else(tmp_path, monkeypatc
 def test_one_thread_processes_compile_parallel_kernels_serially():
     code = (
         "from hullsplat.hull import _kernels as K\n"
-        "d = K.ibvh_depth\n"
+        "d = K.blend_texture\n"
         "print(d.targetoptions.get('parallel', False), d.py_func.__qualname__)\n"
     )
-    for threads, expected in (("1", "False ibvh_depth__serial"), ("2", "True ibvh_depth")):
+    for threads, expected in (("1", "False blend_texture__serial"), ("2", "True blend_texture")):
         env = {**os.environ, "NUMBA_NUM_THREADS": threads}
         r = subprocess.run(
             [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
@@ -160,3 +160,16 @@ def test_signatures_round_trip_through_text():
         types.UniTuple(types.int64, 2),
     )
     assert jit.parse_signature(jit.signature_text(sig)) == sig
+
+
+def test_a_kernel_may_keep_its_parallel_compilation_on_one_thread():
+    code = (
+        "from hullsplat.hull import _kernels as K\n"
+        "d = K.ibvh_depth\n"
+        "print(d.targetoptions.get('parallel', False), d.py_func.__qualname__)\n"
+    )
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    r = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert r.stdout.strip() == "True ibvh_depth"  # serial=False: slower compiled serially
