@@ -540,7 +540,9 @@ def load_recipe(name_or_path: str, overrides: dict | None = None) -> Recipe:
                 f"{text}: expected a shipped recipe ({', '.join(SHIPPED)}) or a .toml/.json file"
             )
         if not path.is_file():
-            raise RecipeError(f"{path}: recipe file not found")
+            from hullsplat.fsio import why_not_a_file
+
+            raise RecipeError(f"{path}: {why_not_a_file(path, 'recipe file')}")
     raw = path.read_bytes()
     try:
         if path.suffix.lower() == ".json":

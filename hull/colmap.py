@@ -154,7 +154,9 @@ def export_colmap(
 
 def _data_lines(path: Path) -> list[tuple[int, str]]:
     if not path.is_file():
-        raise ValueError(f"{path}: file not found")
+        from hullsplat.fsio import why_not_a_file
+
+        raise ValueError(f"{path}: {why_not_a_file(path)}")
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:

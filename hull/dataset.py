@@ -135,10 +135,13 @@ def read_png(path: str | os.PathLike, *, grey: bool = False) -> np.ndarray:
     """
     import cv2
 
+    from hullsplat.fsio import imread, why_not_a_file
+
     path = Path(path)
     if not path.is_file():
-        raise DatasetError(f"{path}: file not found")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
+        raise DatasetError(f"{path}: {why_not_a_file(path)}")
+
+    img = imread(path, cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
     if img is None:
         raise DatasetError(f"{path}: not a readable image (corrupt or unknown format)")
     return img if grey else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -668,7 +671,11 @@ def check_frame_files(ds: Dataset, frames) -> None:
         for rel in frame_files(ds, f):
             path = ds.root / rel
             if not path.is_file():
-                raise DatasetError(f"{path}: missing (listed in {ds.root / MANIFEST})")
+                from hullsplat.fsio import why_not_a_file
+
+                why = why_not_a_file(path)
+                why = "missing" if why == "file not found" else why
+                raise DatasetError(f"{path}: {why} (listed in {ds.root / MANIFEST})")
             if sha256_file(path) != ds.manifest["files"][rel]:
                 raise DatasetError(
                     f"{path}: changed since the data set was written (its sha256 differs from "

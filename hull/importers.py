@@ -241,7 +241,9 @@ class Capture:
 # ---------------------------------------------------------------- file helpers
 def _read_bytes(path: Path) -> np.ndarray:
     if not path.is_file():
-        raise DatasetError(f"{path}: image not found")
+        from hullsplat.fsio import why_not_a_file
+
+        raise DatasetError(f"{path}: {why_not_a_file(path, 'image')}")
     data = np.fromfile(path, dtype=np.uint8)
     if data.size == 0:
         raise DatasetError(f"{path}: empty file, expected an image")
@@ -866,7 +868,9 @@ def _read_cv_file(path: Path) -> list[_CvCamera]:
     import cv2
 
     if not path.is_file():
-        raise DatasetError(f"{path}: calibration file not found")
+        from hullsplat.fsio import why_not_a_file
+
+        raise DatasetError(f"{path}: {why_not_a_file(path, 'calibration file')}")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
         opened = fs.isOpened()
@@ -1229,8 +1233,10 @@ def _read_json(path: Path):
 
     try:
         return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file not found") from None
+    except (FileNotFoundError, IsADirectoryError):
+        from hullsplat.fsio import why_not_a_file
+
+        raise DatasetError(f"{path}: {why_not_a_file(path)}") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DatasetError(f"{path}: not valid JSON ({e})") from None
 

@@ -177,7 +177,9 @@ def read_transforms(path: str | os.PathLike) -> Transforms:
     """Read a nerfstudio ``transforms.json`` (errors name the file and the entry)."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: file not found")
+        from hullsplat.fsio import why_not_a_file
+
+        raise ValueError(f"{path}: {why_not_a_file(path)}")
     try:
         body = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:

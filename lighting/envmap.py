@@ -588,9 +588,13 @@ def read_map_image(path) -> tuple[np.ndarray, bool]:
     import cv2
 
     if not path.is_file():
-        raise ValueError(f"{path}: file not found")
+        from hullsplat.fsio import why_not_a_file
+
+        raise ValueError(f"{path}: {why_not_a_file(path)}")
     with _quiet_cv2():
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        from hullsplat.fsio import imread
+
+        raw = imread(path, cv2.IMREAD_UNCHANGED)
     if raw is None:
         # formats OpenCV does not read (TGA, some TIFF and BMP flavours): Pillow, as RGB(A)
         raw = _read_with_pillow(path)

@@ -7,6 +7,7 @@ path and rename (``hull.dataset.atomic_write`` does).
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -36,8 +37,15 @@ def write_exr(path: str | os.PathLike, image: np.ndarray, *, half: bool = False)
         raise ValueError(f"image: expected shape (H, W, 3) or (H, W), got {arr.shape}")
     arr = np.ascontiguousarray(arr, dtype=np.float16 if half else np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    from hullsplat.fsio import native
+
+    text = native(path)
     with OpenEXR.File(header, {name: arr}) as f:
-        f.write(str(path))
+        if text is not None:
+            f.write(text)
+        else:  # a name OpenEXR cannot take: written through Python's file
+            with open(path, "wb") as stream:
+                f.write(stream)
 
 
 def read_exr(path: str | os.PathLike) -> np.ndarray:
@@ -49,11 +57,17 @@ def read_exr(path: str | os.PathLike) -> np.ndarray:
     """
     import OpenEXR
 
+    from hullsplat.fsio import native, why_not_a_file
+
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: file not found")
+        raise ValueError(f"{path}: {why_not_a_file(path)}")
+    text = native(path)
     try:
-        with OpenEXR.File(str(path)) as f:
+        # a name OpenEXR cannot take: read through Python's file
+        with open(path, "rb") if text is None else contextlib.nullcontext(text) as source:
+            f = OpenEXR.File(source)
+        with f:
             channels = f.channels()
             if "RGB" in channels:
                 return np.asarray(channels["RGB"].pixels, dtype=np.float32)
@@ -76,8 +90,12 @@ def read_hdr(path: str | os.PathLike) -> np.ndarray:
         import cv2
 
         if not path.is_file():
-            raise ValueError(f"{path}: file not found")
-        bgr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            from hullsplat.fsio import why_not_a_file
+
+            raise ValueError(f"{path}: {why_not_a_file(path)}")
+        from hullsplat.fsio import imread
+
+        bgr = imread(path, cv2.IMREAD_UNCHANGED)
         if bgr is None or bgr.ndim != 3 or bgr.shape[2] < 3:
             raise ValueError(f"{path}: not a readable RGB HDR image")
         img = np.ascontiguousarray(bgr[..., 2::-1], dtype=np.float32)

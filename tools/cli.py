@@ -122,10 +122,12 @@ def _read_camera(path: str, option: str, manifest_key: str):
     cam_path = Path(path)
     try:
         body = json.loads(cam_path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{option}: {cam_path}: file not found") from None
-    except IsADirectoryError:
-        raise ValueError(f"{option}: {cam_path}: expected a JSON file, got a folder") from None
+    except OSError as e:
+        if isinstance(e, IsADirectoryError):
+            raise ValueError(f"{option}: {cam_path}: expected a JSON file, got a folder") from None
+        from hullsplat.fsio import why_not_a_file
+
+        raise ValueError(f"{option}: {cam_path}: {why_not_a_file(cam_path)}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{option}: {cam_path}: not valid JSON ({e})") from None
     where = f"{option}: {cam_path}"
@@ -235,6 +237,16 @@ def _print_summary(summary) -> None:
     # the warm-up (compilation, each worker's first frame) apart from the steady rate: a
     # rate over the whole run would be mostly the compiler's
     line = f"relit {summary.frames} frames"
+    kept = getattr(summary, "resumed_from", 0)
+    if kept >= summary.frames:
+        print(f"all {summary.frames} frames were finished by the stopped run (checked)")
+        print(f"video:  {summary.out / 'relit.mp4'}")
+        print(f"report: {summary.out / 'report.html'}")
+        return
+    if kept:
+        first = "frame 0" if kept == 1 else f"frames 0-{kept - 1}"
+        line = f"relit frames {kept}-{summary.frames - 1} of {summary.frames} ({first} kept "
+        line += "from the stopped run)"
     if summary.workers > 1:
         line += f" on {summary.workers} workers"
     line += f": {describe_warmup(summary)}"
@@ -287,6 +299,10 @@ def _cmd_run(args) -> int:
         progress=not args.quiet,
     )
     if args.follow:
+        if args.resume:
+            raise ValueError(
+                "--resume: not with --follow (a followed capture is relit as it comes)"
+            )
         root = Path(args.dataset)
         if not root.is_dir():
             raise ValueError(
@@ -305,6 +321,7 @@ def _cmd_run(args) -> int:
             raise ValueError(
                 "--idle-timeout: only with --follow (a finished data set does not grow)"
             )
+        common.update(resume=args.resume, note=None if args.quiet else print)
         from .modes import ModeSchedule
 
         ModeSchedule.parse(args.mode_schedule or args.mode)  # a bad schedule before any file
@@ -532,6 +549,13 @@ def build_parser() -> argparse.ArgumentParser:
         "outputs (relit.mp4, report.html, timings.json, frames/, virtual_camera.json, "
         "run.json) replace files of those names, the others are kept",
     )
+    r.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue a run into the same --out that was killed or interrupted, with the "
+        "same data set, frames and settings: its finished frames (checked by sha256) are "
+        "kept, the rest relit; the outputs are the same bytes as an uninterrupted run's",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
 
@@ -574,8 +598,9 @@ def main(argv: list[str] | None = None) -> int:
             f"hullsplat: error: {msg.splitlines()[0] if msg else type(e).__name__}", file=sys.stderr
         )
         return 2
-    except KeyboardInterrupt:
-        print("hullsplat: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        said = f" ({e.args[0]})" if e.args and isinstance(e.args[0], str) else ""
+        print(f"hullsplat: interrupted{said}", file=sys.stderr)
         return 130
 
 

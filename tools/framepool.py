@@ -396,6 +396,7 @@ class FramePool:
         maps: Iterable[int] = (),
         capture: bool = False,
         reference: bool = False,
+        lights_only: Iterable[int] = (),
     ) -> Iterator[PooledResult]:
         """Relight ``frames`` (frame numbers) in order, up to two frames per worker in flight
         (a worker that hands in a frame finds the next one waiting: it never idles while this
@@ -418,6 +419,9 @@ class FramePool:
         reference : bool
             Also return each frame's exact relit image (the data set must have ground
             truth): the workers make them, in parallel, instead of the caller.
+        lights_only : iterable of int
+            Frames of ``frames`` whose lights are sampled (in order, as for the others) but
+            which are not relit and do not come back (a resumed run's finished frames).
 
         Raises
         ------
@@ -428,9 +432,19 @@ class FramePool:
         """
         # the workers hold the cores: this process's own kernels (the lights) take one
         with one_thread():
-            yield from self._run(frames, schedule, configs, frozenset(maps), capture, reference)
+            yield from self._run(
+                frames,
+                schedule,
+                configs,
+                frozenset(maps),
+                capture,
+                reference,
+                frozenset(lights_only),
+            )
 
-    def _run(self, frames, schedule, configs, maps, capture, reference) -> Iterator[PooledResult]:
+    def _run(
+        self, frames, schedule, configs, maps, capture, reference, lights_only
+    ) -> Iterator[PooledResult]:
         import time
 
         pending: deque = deque()
@@ -462,6 +476,8 @@ class FramePool:
                     ball = self.probe.frame(index)
                 lights = self._lights._lights(cfg, ball, index)
                 lights_ms = (time.perf_counter() - t0) * 1e3
+                if index in lights_only:
+                    continue
                 # results are matched to tasks by the task's number (a frame may be in
                 # flight twice)
                 seq = self._next

@@ -292,11 +292,17 @@ def apply_overrides(
     if toml_path:
         path = Path(toml_path)
         if not path.is_file():
-            raise ValueError(f"{path}: settings file not found")
+            from hullsplat.fsio import why_not_a_file
+
+            raise ValueError(f"{path}: {why_not_a_file(path, 'settings file')}")
         try:
-            table = tomllib.loads(path.read_text())
+            table = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as e:
             raise ValueError(f"{path}: not valid TOML ({e})") from None
+        except UnicodeDecodeError as e:
+            raise ValueError(
+                f"{path}: not a TOML settings file (not UTF-8 text: byte {e.start})"
+            ) from None
         for key, value in _flatten(table):
             try:
                 cfg = override(cfg, key, value)

@@ -9,9 +9,10 @@ A run never damages what is already in its output folder. Beside ``OUT`` it hold
 and at the end it writes ``run.json`` (the files it wrote, their sizes and sha256) into the
 staging folder and swaps the staging folder with ``OUT`` in one atomic step
 (:func:`hull.dataset.swap_into_place`). A run that fails removes its staging folder; one
-that is killed leaves it, marked, and the next run into ``OUT`` removes it. ``OUT`` is at
-every moment either the previous output, whole, or the new one, whole; a rerun with fewer
-frames leaves no stale frames.
+that is killed (or interrupted with Ctrl-C) leaves it, marked, and the next run into
+``OUT`` removes it, or with ``--resume`` continues it where its key (:mod:`tools.resume`)
+is the new run's. ``OUT`` is at every moment either the previous output, whole, or the new
+one, whole; a rerun with fewer frames leaves no stale frames.
 
 Files in ``OUT`` that no run wrote (not listed in its ``run.json``) are carried into the
 new output (hard links) unless the new output has a file of the same name: the command
@@ -27,6 +28,8 @@ import shutil
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+
+from .resume import PROGRESS, key_difference, key_digest
 
 RUN_MANIFEST = "run.json"
 RUN_SCHEMA = "hullsplat.run/1"
@@ -281,18 +284,29 @@ class RunOutput:
         The output folder.
     inputs : iterable of path
         Folders the run reads (the data set): ``out`` may not be one or lie inside one.
+    key : dict, optional
+        What the run makes (:func:`tools.resume.run_key`), written into ``incomplete.json``:
+        a run with a key can be continued after a kill, and one interrupted with Ctrl-C
+        keeps its staging folder for that.
+    resume : bool
+        Take over the newest staging folder a killed run of the same ``key`` left beside
+        ``out`` (:attr:`adopted`), instead of removing it; :attr:`notes` says why none was.
     """
 
-    def __init__(self, out, inputs: Iterable = ()):
+    def __init__(self, out, inputs: Iterable = (), *, key: dict | None = None, resume=False):
         self.given = Path(out)
         self.out = resolve_out(out)
         self.inputs = [Path(p) for p in inputs]
+        self.key = key
+        self.resume = bool(resume)
         self.root: Path | None = None
         self.committed = False
         self.existed = False
+        self.adopted = False  # whether root is a killed run's staging folder, taken over
         self._lock: RunLock | None = None
         self._created: Path | None = None
         self.removed: list[Path] = []  # leftovers of killed runs removed on the way in
+        self.notes: list[str] = []  # what was found beside out: a run taken over or not
 
     # -- entering and leaving
     def __enter__(self) -> RunOutput:
@@ -312,20 +326,27 @@ class RunOutput:
             raise OutputError(f"{self.given}: cannot write there ({e.strerror})") from None
         try:
             self._lock = RunLock(self.out).acquire()
-            self._clean_leftovers()
+            adopt = self._resumable() if self.resume else None
+            self._clean_leftovers(keep=adopt)
             self.existed = self.out.is_dir()
-            try:
-                self.root, _ = make_staging_folder(self.out, STAGING_TAG)
-            except DatasetError as e:
-                raise OutputError(str(e)) from None
+            if adopt is not None:
+                self.root, self.adopted = adopt, True
+            else:
+                try:
+                    self.root, _ = make_staging_folder(self.out, STAGING_TAG)
+                except DatasetError as e:
+                    raise OutputError(str(e)) from None
             body = {
                 "schema": INCOMPLETE_SCHEMA,
                 "out": str(self.out),
                 "pid": os.getpid(),
                 "started": time.strftime("%Y-%m-%d %H:%M:%S"),
                 "note": "an unfinished hullsplat run, not an output: the next run into "
-                "the folder removes it",
+                "the folder removes it, or continues it with --resume",
             }
+            if self.key is not None:
+                body["key"] = self.key
+                body["key_sha256"] = key_digest(self.key)
             with self.writing(INCOMPLETE, shown=self.root / INCOMPLETE):
                 atomic_write_bytes(self.root / INCOMPLETE, dumps_json(body).encode())
         except BaseException:
@@ -334,11 +355,20 @@ class RunOutput:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self._leave()
+        keep = (
+            exc_type is not None
+            and issubclass(exc_type, KeyboardInterrupt)
+            and self.key is not None
+            and self.root is not None
+            and not self.committed
+        )
+        if keep:  # Ctrl-C: kept, marked, for --resume
+            exc.args = (f"{self.given} is left as it was; --resume continues the run",)
+        self._leave(keep_staging=keep)
 
-    def _leave(self) -> None:
+    def _leave(self, keep_staging: bool = False) -> None:
         try:
-            if not self.committed and self.root is not None:
+            if not self.committed and self.root is not None and not keep_staging:
                 shutil.rmtree(self.root, ignore_errors=True)
         finally:
             if self._lock is not None:
@@ -355,20 +385,58 @@ class RunOutput:
                     break
                 p = p.parent
 
-    def _clean_leftovers(self) -> None:
-        """Under the lock: what killed runs left beside ``out`` (staging folders, an old
-        output renamed aside by a swap cut short, which is put back if ``out`` is gone)."""
+    def _staging_leftovers(self) -> list[Path]:
+        """The staging folders killed runs left beside ``out``."""
+        import glob
+
+        name = glob.escape(self.out.name)
+        found = self.out.parent.glob(f".{name}.{STAGING_TAG}-*")
+        return sorted(p for p in found if p.is_dir() and not p.is_symlink())
+
+    def _resumable(self) -> Path | None:
+        """Under the lock: the newest staging folder a killed run of the same key left
+        (None: none; :attr:`notes` says why)."""
+        if self.key is None:
+            return None
+        digest = key_digest(self.key)
+        best, why = None, []
+        for p in self._staging_leftovers():
+            try:
+                body = json.loads((p / INCOMPLETE).read_text())
+            except (OSError, ValueError):
+                why.append(f"{p.name} has no readable {INCOMPLETE}")
+                continue
+            if not isinstance(body, dict) or "key" not in body:
+                why.append(f"{p.name} was not a run that can be continued")
+            elif body.get("key_sha256") != digest:
+                diff = (
+                    key_difference(body["key"], self.key) if isinstance(body["key"], dict) else ""
+                )
+                why.append(f"{p.name} was another run ({diff or 'its key differs'})")
+            elif best is None or p.stat().st_mtime > best.stat().st_mtime:
+                best = p
+        if best is None:
+            reason = "; ".join(why) if why else "no unfinished run is there"
+            self.notes.append(
+                f"--resume: nothing to continue beside {self.given} ({reason}): "
+                "relighting every frame"
+            )
+        return best
+
+    def _clean_leftovers(self, keep: Path | None = None) -> None:
+        """Under the lock: what killed runs left beside ``out`` (staging folders but
+        ``keep``, an old output renamed aside by a swap cut short, which is put back if
+        ``out`` is gone)."""
         import glob
 
         from hullsplat.hull.dataset import restore_replaced
 
         restore_replaced(self.out)
         name = glob.escape(self.out.name)
-        for pattern in (f".{name}.{STAGING_TAG}-*", f".{name}.replaced-*"):
-            for p in self.out.parent.glob(pattern):
-                if p.is_dir() and not p.is_symlink():
-                    shutil.rmtree(p, ignore_errors=True)
-                    self.removed.append(p)
+        for p in [*self._staging_leftovers(), *self.out.parent.glob(f".{name}.replaced-*")]:
+            if p != keep and p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+                self.removed.append(p)
 
     # -- writing
     def path(self, rel: str) -> Path:
@@ -418,6 +486,7 @@ class RunOutput:
             swap_into_place,
         )
 
+        shutil.rmtree(self.root / PROGRESS, ignore_errors=True)  # what --resume would need
         files = {}
         for p in sorted(self.root.rglob("*")):
             rel = p.relative_to(self.root).as_posix()

@@ -375,6 +375,13 @@ class Pipeline:
         """Switch the mode; the next frame uses it (nothing is restarted)."""
         self.config = preset(config) if isinstance(config, str) else config
 
+    def sample_lights(self, config: PipelineConfig, probe: np.ndarray | None, index: int):
+        """The lights of frame ``index`` sampled from its probe frame ``probe`` with
+        ``config``, as :meth:`process` would, without relighting the frame: the ball
+        tracker and the temporal sampler advance as if it had been (a resumed run samples
+        the frames it does not relight again, in order). None for an unlit mode."""
+        return self._lights(config, probe, index)
+
     def _lights(self, cfg: PipelineConfig, probe: np.ndarray | None, index: int):
         """The lights of frame ``index`` sampled from ``probe``; None for an unlit mode
         (nothing is sampled)."""

@@ -397,7 +397,9 @@ def load_plan(path) -> Plan:
     """Read and validate a plan file (TOML). Raises :class:`PlanError` naming the file."""
     path = Path(path)
     if not path.is_file():
-        raise PlanError(f"{path}: plan file not found")
+        from hullsplat.fsio import why_not_a_file
+
+        raise PlanError(f"{path}: {why_not_a_file(path, 'plan file')}")
     try:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:

@@ -82,7 +82,11 @@ class RunSummary:
     steady_start : int
         The frame from whose finishing ``steady_fps`` is timed (:func:`steady_start_frame`):
         the first in one process; on a frame pool the last one that the warm workers may
-        have relit while the last worker was still warming up.
+        have relit while the last worker was still warming up (counted among the frames
+        this run relit).
+    resumed_from : int
+        The frames a killed run had finished, which this one (``--resume``) kept: the
+        warm-up and the rate are of the frames after them.
     """
 
     out: Path
@@ -100,6 +104,7 @@ class RunSummary:
     steady_fps: float | None = None
     steady_frames: int = 0
     steady_start: int = 0
+    resumed_from: int = 0
 
 
 def steady_start_frame(workers: int) -> int:
@@ -168,6 +173,19 @@ def describe_warmup(summary: RunSummary) -> str:
         )
     plural = "s" if summary.steady_frames != 1 else ""
     return f"{text}; {summary.steady_frames} frame{plural} at {summary.steady_fps:.1f} frames/s {after}"
+
+
+def describe_resumed(summary: RunSummary) -> str | None:
+    """For a run that continued a stopped one (``--resume``), which frames it kept, in
+    words, for its report; else None."""
+    kept = summary.resumed_from
+    if not kept:
+        return None
+    first = "frame 0" if kept == 1 else f"frames 0-{kept - 1}"
+    return (
+        f"This run continued a stopped one (--resume): {first} of {summary.frames} were "
+        "kept from it, checked by sha256; the warm-up and the rate are of the frames after."
+    )
 
 
 def default_workers() -> int:
@@ -271,6 +289,8 @@ def run_dataset(
     virtual: Camera | None = None,
     workers: int = 1,
     save_view: bool = False,
+    resume: bool = False,
+    note=None,
 ) -> RunSummary:
     """Relight every frame of a data set and write ``relit.mp4``, ``report.html``, ``timings.json``.
 
@@ -316,6 +336,14 @@ def run_dataset(
         frame order; the outputs are the same, bit for bit, but for the times.
     save_view : bool
         Also write the view rendered as ``virtual_camera.json`` (``Camera.to_dict``).
+    resume : bool
+        Continue the run a kill (or Ctrl-C) stopped, if its staging folder beside ``out``
+        is of the same data set, frames and settings (:mod:`tools.resume`): its finished
+        frames, checked by sha256, are kept, the lights of frames 0 on sampled again, the
+        rest relit. The outputs are the same bytes as an uninterrupted run's (but for the
+        times in ``timings.json`` and the report).
+    note : callable, optional
+        Called with a line for the user (what ``resume`` found); default: not said.
     """
     started = time.perf_counter()  # the warm-up is counted from here (RunSummary.first_frame_s)
     workers = check_workers(workers)
@@ -356,15 +384,32 @@ def run_dataset(
 
     workers = min(workers, n)
     from .outputs import RunOutput
+    from .resume import RunProgress
+    from .video import segment_frames
 
+    fps = fps or int(ds.manifest.get("fps", 24) or 24)
+    segment = segment_frames(n)
+    key = _run_key(ds, n, exr, fps, schedule, configs, probe, view, save_view, segment)
     with contextlib.ExitStack() as stack:
         # first in, last out: the workers have stopped before a failed run's files go
-        output = stack.enter_context(RunOutput(out, inputs=[ds.root]))
+        output = stack.enter_context(RunOutput(out, inputs=[ds.root], key=key, resume=resume))
+        if output.adopted:
+            record = RunProgress.load(output.root, segment, n)
+            output.notes += record.notes
+            output.notes.append(
+                f"--resume: continuing {output.root.name} from frame {record.done} of {n} "
+                f"({record.done} frames finished and checked)"
+            )
+        else:
+            record = RunProgress.start(output.root, segment)
+        for line in output.notes if note is not None else ():
+            note(line)
         if save_view:
             _write_view(output, view)
         worker_rss = None
         if workers == 1:
-            relit = _relit_here(dataset_frames(ds, probe, range(n)), view, probe, schedule, configs)
+            shown = _Samples(n).want
+            relit = _resumed_here(ds, n, record.done, shown, view, probe, schedule, configs)
         else:
             from .framepool import FramePool
 
@@ -378,7 +423,13 @@ def run_dataset(
             )
             stack.enter_context(pool)  # stops the workers on the way out, error or not
             relit = _relit_on_pool(
-                pool, n, ds.num_cameras, schedule, configs, reference=reference is not None
+                pool,
+                n,
+                ds.num_cameras,
+                schedule,
+                configs,
+                reference=reference is not None,
+                done=record.done,
             )
             worker_rss = pool.peak_rss_mb
         summary = _relight(
@@ -388,7 +439,7 @@ def run_dataset(
             virtual=view,
             total=n,
             exr=exr,
-            fps=fps or int(ds.manifest.get("fps", 24) or 24),
+            fps=fps,
             progress=progress,
             reference=reference,
             env=_run_env(ds, probe, env_probe, own_light),
@@ -399,9 +450,33 @@ def run_dataset(
             probe_info=lambda: describe_probe(probe),
             ball=lambda i: ball_record(probe, i),
             started=started,
+            record=record,
         )
         output.commit({"dataset": str(ds.root), "frames": summary.frames, "exr": bool(exr)})
         return summary
+
+
+def _run_key(ds: Dataset, n, exr, fps, schedule, configs, probe, view, save_view, segment):
+    """What a run of :func:`run_dataset` makes (:func:`tools.resume.run_key`): a killed
+    run is continued only by one of the same key."""
+    from hullsplat.hull.dataset import MANIFEST, sha256_file
+
+    from .resume import run_key
+
+    return run_key(
+        dataset=str(ds.root.resolve()),
+        manifest_sha256=sha256_file(ds.root / MANIFEST),
+        frames=n,
+        exr=bool(exr),
+        fps=fps,
+        schedule=[list(schedule.starts), list(schedule.modes)],
+        configs={name: repr(cfg) for name, cfg in sorted(configs.items())},
+        probe=describe_probe(probe),
+        probe_circle=repr(getattr(probe.camera, "circle", None)),
+        view=view.to_dict(),
+        save_view=bool(save_view),
+        segment=segment,
+    )
 
 
 def _write_view(output, view: Camera) -> None:
@@ -710,6 +785,8 @@ class _Relit:
     reference : (H, W, 3) float32 or None
         The exact relit image, where a frame pool's worker made it (else the caller's
         ``reference`` makes it, where there is ground truth).
+    done : bool
+        A frame a killed run had finished, relit again only for the report (``--resume``).
     """
 
     index: int
@@ -718,6 +795,7 @@ class _Relit:
     probe: np.ndarray
     result: object
     reference: np.ndarray | None = None
+    done: bool = False
 
 
 def _relit_here(
@@ -730,16 +808,50 @@ def _relit_here(
         yield _Relit(frame.index, len(frame.cameras), frame.images[0], frame.probe, result)
 
 
+def _resumed_here(
+    ds: Dataset, n: int, done: int, shown: set, virtual: Camera, probe, schedule, configs
+) -> Iterator[_Relit]:
+    """Frames ``done`` .. n-1 of ``ds`` relit in this process, in order, after the lights
+    of frames 0 .. done-1 are sampled again (the ball tracker's and the temporal sampler's
+    state); of those, the frames in ``shown`` are relit too, marked ``done``."""
+    pipe = Pipeline(virtual, probe.camera, configs[schedule.mode_at(0)])
+    for index in range(n):
+        cfg = configs[schedule.mode_at(index)]
+        if index < done and index not in shown:
+            pipe.sample_lights(cfg, probe.frame(index), index)
+            continue
+        (frame,) = dataset_frames(ds, probe, [index])
+        result = pipe.process(frame, cfg)
+        yield _Relit(
+            index, len(frame.cameras), frame.images[0], frame.probe, result, done=index < done
+        )
+
+
 def _relit_on_pool(
-    pool, n: int, num_cameras: int, schedule: ModeSchedule, configs: dict, reference: bool
+    pool,
+    n: int,
+    num_cameras: int,
+    schedule: ModeSchedule,
+    configs: dict,
+    reference: bool,
+    done: int = 0,
 ) -> Iterator[_Relit]:
     """Frames 0 .. n-1 relit on a frame pool, in order; the maps only of the report's
-    samples; with ``reference``, the workers make each frame's exact relit image too."""
+    samples; with ``reference``, the workers make each frame's exact relit image too.
+    Frames before ``done`` (a killed run's, ``--resume``): only their lights are sampled,
+    but those the report shows are relit, marked ``done``."""
     maps = _Samples(n).want  # frame 0 among them: the exposure
+    skip = frozenset(i for i in range(done) if i not in maps)
     for r in pool.run(
-        range(n), schedule, configs=configs, maps=maps, capture=True, reference=reference
+        range(n),
+        schedule,
+        configs=configs,
+        maps=maps,
+        capture=True,
+        reference=reference,
+        lights_only=skip,
     ):
-        yield _Relit(r.index, num_cameras, r.capture, r.probe, r, r.reference)
+        yield _Relit(r.index, num_cameras, r.capture, r.probe, r, r.reference, r.index < done)
 
 
 def _relight(
@@ -762,6 +874,7 @@ def _relight(
     probe_info=None,
     ball=None,
     started: float | None = None,
+    record=None,
 ) -> RunSummary:
     """Write the video, EXR frames, report and timings of the frames ``relit`` yields into
     ``output`` (a :class:`tools.outputs.RunOutput`'s staging folder; the caller commits).
@@ -778,21 +891,31 @@ def _relight(
     probe frames. ``started``: ``time.perf_counter()`` when the run started, from which
     the warm-up is counted (default: now).
 
+    ``record`` (a :class:`tools.resume.RunProgress`) holds the frames a killed run had
+    finished (their timings entries; their video segments and EXR files in the staging
+    folder): ``relit`` yields the frames after them, and those before that the report
+    shows, relit again and marked ``done`` (only shown); each segment finished is recorded
+    in it. Default: a fresh record in the staging folder.
+
     Each frame counts as finished once it is written (and compared); the first ``workers``
     frames are the warm-up (a frame pool hands frames to its workers in turn, so they are
     each worker's first), the steady rate is timed after it (:func:`steady_start_frame`,
     :func:`steady_rate`).
     """
-    from hullsplat.hull.dataset import atomic_write
+    from hullsplat.hull.dataset import atomic_write, sha256_file
     from hullsplat.lighting.hdr_io import write_exr
     from tqdm import tqdm
 
-    from .video import VideoWriter
+    from .resume import RunProgress
+    from .video import SegmentedVideo, segment_frames
 
     out = output.root  # the staging folder; errors name the files where they belong
-    results: list[dict] = []
-    psnrs: list[float] = []
-    ssims: list[float] = []
+    if record is None:
+        record = RunProgress.start(out, segment_frames(total))
+    resumed_from = record.done
+    results: list[dict] = list(record.entries)  # the frames a killed run had finished
+    psnrs: list[float] = [e["psnr_db"] for e in results if "psnr_db" in e]
+    ssims: list[float] = [e["ssim"] for e in results if "ssim" in e]
     samples = _Samples(total)
     exposure = None
     num_cameras = 0
@@ -802,9 +925,12 @@ def _relight(
     done_s: list[float] = []  # perf_counter when each frame was finished
     first_unix = None  # time.time() when the first one was
     first_probe = None  # the first frame's probe image: the sampler table's, for a ball
-    video = VideoWriter(out / "relit.mp4", fps=fps)  # opens its file at the first frame
+    # in segments, each recorded when closed (a killed run keeps them), joined at the end
+    video = SegmentedVideo(record.video_folder, fps, record.segment, start=resumed_from)
+    bar = tqdm(
+        total=total, initial=resumed_from, desc="relighting", unit="frame", disable=not progress
+    )
     try:
-        bar = tqdm(total=total, desc="relighting", unit="frame", disable=not progress)
         for frame in relit:
             result = frame.result
             num_cameras = frame.num_cameras
@@ -816,12 +942,37 @@ def _relight(
             capture8 = linear_to_srgb8(frame.capture)
             if preview[0] is not frame.probe:
                 preview = (frame.probe, _probe_preview(frame.probe))
-            with output.writing("relit.mp4"):
-                video.write(_side_by_side(capture8, relit8, preview[1]))
+            if frame.done:  # finished before a kill: relit again only for the report
+                entry = results[frame.index]
+                truth = None
+                if reference is not None:
+                    truth = frame.reference
+                    if truth is None:
+                        material = configs[schedule.mode_at(frame.index)].material
+                        truth = reference(frame.index, material)
+                samples.offer(
+                    frame.index,
+                    {
+                        "frame": frame.index,
+                        "capture": capture8,
+                        "relit": relit8,
+                        "depth": result.depth,
+                        "normals": result.normals,
+                        "image": result.image,
+                        "reference": truth,
+                        "exposure": exposure,
+                        "probe8": preview[1],
+                        "ball": ball(frame.index) if ball is not None else None,
+                        "psnr_db": entry.get("psnr_db"),
+                    },
+                )
+                continue
+            files = {}
             if exr:
                 rel = f"frames/{frame.index:06d}.exr"
                 with output.writing(rel):
                     atomic_write(out / rel, lambda p, r=result: write_exr(p, r.image))
+                    files[rel] = sha256_file(out / rel)
             entry = {
                 "frame": frame.index,
                 "mode": result.mode,
@@ -842,6 +993,11 @@ def _relight(
                 psnrs.append(entry["psnr_db"])
                 ssims.append(entry["ssim"])
             results.append(entry)
+            record.frame_done(entry, files)
+            with output.writing("relit.mp4"):
+                closed = video.write(_side_by_side(capture8, relit8, preview[1]))
+                if closed is not None:
+                    record.segment_closed(closed)
             samples.offer(
                 frame.index,
                 {
@@ -868,28 +1024,43 @@ def _relight(
             bar.set_postfix(postfix)
         bar.close()
         with output.writing("relit.mp4"):
-            video.close()
+            closed = video.close_segment()
+            if closed is not None:
+                record.segment_closed(closed)
+            if results:
+                video.join(out / "relit.mp4")
+    except BaseException:
+        bar.leave = False  # erased, so that the error is the last line (not redrawn after it)
+        raise
     finally:
+        bar.close()
         with contextlib.suppress(Exception):  # after an error: its temporary file goes
-            video.close(keep=False)
+            video.discard()
     wall_s = time.perf_counter() - start
     if not results:
         raise ValueError(nothing_came)
 
     n = len(results)
-    warm_frames = min(max(1, workers), n)
+    new = len(done_s)  # the frames relit by this run (all but a killed run's)
+    warm_frames = min(max(1, workers), new)
     timed_from = steady_start_frame(workers)
     steady_fps, steady_frames = steady_rate(done_s, timed_from)
     warmup = {
-        "first_frame_s": done_s[0] - started,
+        "first_frame_s": done_s[0] - started if new else 0.0,
         "first_frame_unix": first_unix,
         "steady_fps": steady_fps,
         "steady_frames": steady_frames,
-        "warm_s": done_s[warm_frames - 1] - started,
+        "warm_s": done_s[warm_frames - 1] - started if new else 0.0,
         "warm_frames": warm_frames,
         "steady_start": timed_from,
+        "resumed_from": resumed_from,
     }
-    steady = results[warm_frames:] or results
+    # each process's first frames are the warm-up: this run's, and a killed run's
+    warm = {
+        *range(min(max(1, workers), resumed_from)),
+        *range(resumed_from, resumed_from + warm_frames),
+    }
+    steady = [r for i, r in enumerate(results) if i not in warm] or results
     median_ms = {
         stage: float(np.median([r["timings_ms"].get(stage, 0.0) for r in steady]))
         for stage in (*STAGES, "total")
@@ -904,6 +1075,7 @@ def _relight(
         steady_fps=steady_fps,
         steady_frames=steady_frames,
         steady_start=timed_from,
+        resumed_from=resumed_from,
     )
     summary = RunSummary(final, n, median_ms, psnrs, ssims, 0.0, workers, wall_s, probe, **measured)
     shown = [_sample_images(raw) for raw in samples.pick(results[-1]["frame"])]
@@ -1031,6 +1203,9 @@ def _write_report(
         + (" and compared with the ground truth" if summary.psnr else "")
         + f"): {describe_warmup(summary)}."
     )
+    resumed = describe_resumed(summary)
+    if resumed is not None:
+        rep.paragraph(resumed)
     if summary.workers > 1:
         rep.paragraph(
             f"Relit on {summary.workers} worker processes, whole frames at a time (the times "
@@ -1145,6 +1320,7 @@ def _write_report(
 __all__ = [
     "RunSummary",
     "default_workers",
+    "describe_resumed",
     "describe_warmup",
     "follow_dataset",
     "run_dataset",

@@ -84,7 +84,9 @@ class Report:
         )
 
     def save(self, path: str | os.PathLike) -> Path:
-        return atomic_write_bytes(path, self.html().encode())
+        # a name that is not UTF-8 (a folder's, in the text) is shown with U+FFFD in its place
+        text = self.html().encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+        return atomic_write_bytes(path, text.encode())
 
 
 def new_figure(width_in: float = 8.0, height_in: float = 3.2):

@@ -107,3 +107,130 @@ class VideoWriter:
             if self._tmp is not None and self._tmp.exists():
                 self._tmp.unlink()
         return None
+
+
+#: The most frames in one segment of a :class:`SegmentedVideo` (about a second).
+MAX_SEGMENT_FRAMES = 32
+
+
+def segment_frames(total: int | None) -> int:
+    """Frames per video segment for a run of ``total`` frames (None: not known).
+
+    A run of up to 256 frames is cut into about 8 segments, a longer one (or one of unknown
+    length) into segments of :data:`MAX_SEGMENT_FRAMES`: a killed run redoes at most one
+    segment's frames, and a segment's first frame is a key frame (about a tenth more
+    bytes a key frame than an uncut video, at 8 key frames).
+    """
+    if total is None:
+        return MAX_SEGMENT_FRAMES
+    return max(1, min(MAX_SEGMENT_FRAMES, -(-int(total) // 8)))
+
+
+class SegmentedVideo:
+    """An MP4 written as closed segments, joined into one file at the end.
+
+    Each run of ``segment`` frames is encoded on its own (starting with a key frame) into
+    ``folder/SSSSSS.mp4`` and closed, so that a killed run keeps every segment it finished
+    and a resumed one encodes only the rest: the same frames give the same segments, and
+    the same segments the same joined file, whether the run was interrupted or not.
+
+    Parameters
+    ----------
+    folder : path
+        Where the segments are written (made if missing).
+    fps : int
+        Frames per second.
+    segment : int
+        Frames per segment.
+    start : int
+        The first frame to write (a multiple of ``segment``): the segments before it are
+        already in ``folder``.
+    crf : int
+        x264 constant rate factor (:class:`VideoWriter`).
+    """
+
+    def __init__(
+        self, folder: str | os.PathLike, fps: int, segment: int, start: int = 0, crf: int = 20
+    ):
+        if segment < 1 or start % segment:
+            raise ValueError(f"segment: {segment} frames cannot start at frame {start}")
+        self.folder = Path(folder)
+        self.fps = int(fps)
+        self.segment = int(segment)
+        self.crf = int(crf)
+        self.frames = int(start)
+        self._writer: VideoWriter | None = None
+
+    def segment_path(self, number: int) -> Path:
+        """The file of segment ``number`` (frames ``number * segment`` onward)."""
+        return self.folder / f"{number:06d}.mp4"
+
+    def write(self, frame: np.ndarray) -> Path | None:
+        """Append one (H, W, 3) uint8 RGB frame; returns the segment it closed, if any."""
+        if self._writer is None:
+            self._writer = VideoWriter(
+                self.segment_path(self.frames // self.segment), fps=self.fps, crf=self.crf
+            )
+        self._writer.write(frame)
+        self.frames += 1
+        if self.frames % self.segment == 0:
+            return self.close_segment()
+        return None
+
+    def close_segment(self) -> Path | None:
+        """Close the open segment (a last one of fewer frames); returns it, or None."""
+        writer, self._writer = self._writer, None
+        return None if writer is None else writer.close()
+
+    def discard(self) -> None:
+        """Drop the open segment (its temporary file); the closed ones stay."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.close(keep=False)
+
+    def join(self, path: str | os.PathLike) -> Path:
+        """Close the open segment and join every segment of the frames written into the
+        MP4 ``path`` (atomically; the packets are copied, not encoded again)."""
+        self.close_segment()
+        count = -(-self.frames // self.segment)
+        return join_segments([self.segment_path(s) for s in range(count)], path, self.fps)
+
+
+def join_segments(segments: list[Path], path: str | os.PathLike, fps: int) -> Path:
+    """Copy the packets of the MP4 ``segments`` (the same encoder settings and size), one
+    after the other, into the MP4 ``path``: written under a temporary name and moved into
+    place. Each segment's time stamps are shifted by the frames before it."""
+    import av
+
+    path = Path(path)
+    if not segments:
+        raise ValueError(f"{path}: no video segments to join")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.mp4", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        with av.open(str(tmp), mode="w", options={"movflags": "+faststart"}) as out:
+            stream = None
+            offset = 0  # frames before the segment
+            for seg in segments:
+                with av.open(str(seg)) as src:
+                    video = src.streams.video[0]
+                    if stream is None:
+                        stream = out.add_stream_from_template(video)
+                    shift = int(Fraction(offset, fps) / video.time_base)
+                    count = 0
+                    for packet in src.demux(video):
+                        if packet.dts is None:  # the demuxer's empty packet at the end
+                            continue
+                        packet.pts += shift
+                        packet.dts += shift
+                        packet.stream = stream
+                        out.mux(packet)
+                        count += 1
+                offset += count
+        os.chmod(tmp, FILE_MODE)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path

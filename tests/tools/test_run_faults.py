@@ -11,6 +11,7 @@ import os
 import random
 import resource
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -64,6 +65,12 @@ def hullsplat(*args, cwd, preexec_fn=None, **kw) -> subprocess.Popen:
 def finish(p: subprocess.Popen, timeout: float = 120) -> tuple[int, str]:
     _, err = p.communicate(timeout=timeout)
     return p.returncode, err
+
+
+def frames_and_video(out: Path) -> dict[str, str]:
+    """sha256 of the outputs whose bytes hold no times: the EXR frames and the video."""
+    files = [*sorted(out.glob("frames/*.exr")), out / "relit.mp4"]
+    return {p.relative_to(out).as_posix(): sha256_file(p) for p in files}
 
 
 def is_complete_new(out: Path, frames: int) -> bool:
@@ -364,12 +371,17 @@ def test_kill_9_at_20_random_moments_leaves_the_previous_or_the_new_output_whole
     previous, tiny, tmp_path
 ):
     """kill -9 of ``run --exr --frames 2`` 20 times (seed 22), at a delay after its staging
-    folder appears drawn uniformly over the span an uninterrupted run takes from there to its
-    end (2 workers: 1.6 times that), so the kills fall among the frames, the video, the
-    report and the commit, a few after the end; every 5th with 2 workers. After each:
+    folder appears drawn uniformly over 1.1 times the span an uninterrupted run takes from
+    there to its end (2 workers: 1.6 times that at first), so the kills fall among the
+    frames, the video, the report and the commit, a few after the end; every 5th with 2
+    workers. The span is the median of the last 5 seen, from the runs that ended before
+    their kill and the resumed ones that relit every frame: the machine's load changes
+    during the suite (measured: 1.6 s alone, 7 s while the other tests compiled). After each:
     ``OUT`` is the output it held before (hashes unchanged) or the new one whole (run.json
     lists exactly what is there), no process of the run (by pid) runs and no /dev/shm file
-    it mapped is left."""
+    it mapped is left; and where the kill left the run's staging folder, ``--resume`` then
+    gives the same frames and video, byte for byte, as an uninterrupted run (the next
+    kill's previous output)."""
     out, hashes = copy_of(previous, tmp_path)
     args = ["run", tiny, "--out", out, "--exr", "--frames", "2", "--quiet"]
     # a first run compiles (or loads) the kernels: the span below is a warm run's, as the
@@ -383,18 +395,20 @@ def test_kill_9_at_20_random_moments_leaves_the_previous_or_the_new_output_whole
     assert finish(p)[0] == 0
     span = time.monotonic() - seen
     # 2 workers: their start-up on top (measured: 4.7 s a run against 3.0 s)
-    spans = {1: span, 2: 1.6 * span}
+    spans = {1: [span], 2: [1.6 * span]}
     rng = random.Random(22)
     current = hashes
     outcomes = []
     for k in range(20):
         w = 2 if k % 5 == 4 else 1
-        delay = rng.uniform(0, 1.1 * spans[w])
+        delay = rng.uniform(0, 1.1 * statistics.median(spans[w][-5:]))
         p = hullsplat(*args, "--workers", w, cwd=tmp_path)
         pids, shm, seen = _watch(p, out, time.monotonic() + 60, ready=True)
         assert seen is not None or p.poll() is not None, "no staging folder within 60 s"
         more = _watch(p, out, time.monotonic() + delay)
         pids, shm = pids | more[0], shm | more[1]
+        if p.poll() is not None and seen is not None:  # it ended before its kill: a span
+            spans[w].append(time.monotonic() - seen)
         killed = time.monotonic()
         p.kill()
         p.wait()
@@ -408,8 +422,24 @@ def test_kill_9_at_20_random_moments_leaves_the_previous_or_the_new_output_whole
             outcomes.append(f"{delay:.2f}s w{w}: new (rc {rc})")
             current = now  # the previous good output of the next kill
         assert not (out / INCOMPLETE).exists()
+        if not any(n.startswith(".out.run-") for n in beside(out)):
+            continue  # killed after its commit (or its end): nothing to resume
+        resumed = hullsplat(*args, "--workers", w, "--resume", cwd=tmp_path)
+        _, _, taken = _watch(resumed, out, time.monotonic() + 60)  # to its end
+        ended = time.monotonic()
+        rc, err = finish(resumed)
+        assert rc == 0, err
+        assert is_complete_new(out, frames=2)
+        assert frames_and_video(out) == frames_and_video(ref), f"kill {k}: resumed differs"
+        kept = json.loads((out / "timings.json").read_text())["warmup"]["resumed_from"]
+        if kept == 0 and taken is not None:  # it relit both frames: a span
+            spans[w].append(ended - taken)
+        outcomes[-1] += f"; resumed, {kept} frames kept"
+        current = tree(out)
     print(spans, *outcomes, sep="\n")
     assert sum("old" in o for o in outcomes) >= 10  # most kills did land inside a run
+    # and some left finished frames for --resume to keep (measured: 6 of the 12 resumed)
+    assert any(o.endswith("frames kept") and "0 frames" not in o for o in outcomes)
     rc, err = finish(hullsplat(*args, "--workers", 1, cwd=tmp_path))
     assert rc == 0, err
     assert is_complete_new(out, frames=2)
