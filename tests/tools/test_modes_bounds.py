@@ -120,9 +120,10 @@ def test_a_group_of_settings_given_a_value(pair, name, optional):
     assert "\n" not in msg
 
 
-def test_a_group_of_settings_given_a_value_in_toml(tmp_path):
+@pytest.mark.parametrize("value", ["3", '"angle"'])
+def test_a_group_of_settings_given_a_value_in_toml(tmp_path, value):
     toml = tmp_path / "g.toml"
-    toml.write_text("normals = 3\n")
+    toml.write_text(f"normals = {value}\n")
     with pytest.raises(ValueError, match=r"g\.toml: normals: is a group of settings"):
         apply_overrides(preset("fast"), [], str(toml))
 
