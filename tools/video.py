@@ -109,21 +109,22 @@ class VideoWriter:
         return None
 
 
-#: The most frames in one segment of a :class:`SegmentedVideo` (about a second).
-MAX_SEGMENT_FRAMES = 32
+#: The most frames in one segment of a :class:`SegmentedVideo` (5 s at 24 frames/s).
+MAX_SEGMENT_FRAMES = 120
 
 
 def segment_frames(total: int | None) -> int:
     """Frames per video segment for a run of ``total`` frames (None: not known).
 
-    A run of up to 256 frames is cut into about 8 segments, a longer one (or one of unknown
+    A run of up to 480 frames is cut into 4 segments, a longer one (or one of unknown
     length) into segments of :data:`MAX_SEGMENT_FRAMES`: a killed run redoes at most one
-    segment's frames, and a segment's first frame is a key frame (about a tenth more
-    bytes a key frame than an uncut video, at 8 key frames).
+    segment's frames (seconds of work), and each segment starts with a key frame.
+    Measured on the demo's relit frames: 4 segments of 12 frames make the video 10 % larger
+    than one (163 kB), segments of 120 frames 0.9 % on 240 frames (30: 6 %).
     """
     if total is None:
         return MAX_SEGMENT_FRAMES
-    return max(1, min(MAX_SEGMENT_FRAMES, -(-int(total) // 8)))
+    return max(1, min(MAX_SEGMENT_FRAMES, -(-int(total) // 4)))
 
 
 class SegmentedVideo:

@@ -20,9 +20,10 @@ from hullsplat.tools.outputs import INCOMPLETE, RUN_MANIFEST
 from hullsplat.tools.relight import run_dataset
 from hullsplat.tools.video import SegmentedVideo, VideoWriter, segment_frames
 
-#: Frames of the data set below: 8 give 1-frame segments and a report that shows 3 of them
-#: (0, 4, 7), so a resumed run both skips frames (lights only) and relights shown ones.
+#: Frames of the data set below: 8 give 4 segments of 2 frames and a report that shows 3 of
+#: them (0, 4, 7), so a resumed run both skips frames (lights only) and relights shown ones.
 FRAMES = 8
+SEGMENT = segment_frames(FRAMES)
 #: Median cut carries its partition from frame to frame (lighting/temporal.py): a resumed
 #: run that did not sample the lights of the frames it keeps again would light the rest
 #: otherwise (the fast preset's hybrid_fast has no such state).
@@ -78,11 +79,11 @@ def stopped_run(eight, out, monkeypatch, after: int, **kw):
 
 
 # ------------------------------------------------------------------------- the segments
-def test_segment_frames_cuts_a_run_into_about_8_segments_of_at_most_32():
-    assert [segment_frames(n) for n in (1, 3, 8, 9, 48, 256, 257, 10_000)] == [
-        1, 1, 1, 2, 6, 32, 32, 32,
+def test_segment_frames_cuts_a_run_into_4_segments_of_at_most_120():
+    assert [segment_frames(n) for n in (1, 3, 8, 9, 48, 480, 481, 10_000)] == [
+        1, 1, 2, 3, 12, 120, 120, 120,
     ]  # fmt: skip
-    assert segment_frames(None) == 32
+    assert segment_frames(None) == 120
 
 
 def _frames(count: int) -> list[np.ndarray]:
@@ -152,7 +153,7 @@ def test_a_segmented_video_is_as_one_writer_s_up_to_the_key_frames(tmp_path):
 
 
 # -------------------------------------------------------------------------- --resume
-@pytest.mark.parametrize("after", [1, 5])
+@pytest.mark.parametrize("after", [1, 3])
 def test_a_stopped_run_resumed_gives_the_same_frames_and_video(
     eight, reference, tmp_path, monkeypatch, after
 ):
@@ -163,15 +164,16 @@ def test_a_stopped_run_resumed_gives_the_same_frames_and_video(
     summary = run_dataset(
         eight, out, exr=True, progress=False, settings=SETTINGS, resume=True, note=notes.append
     )
+    kept = after * SEGMENT
     assert notes == [
-        f"--resume: continuing {staging.name} from frame {after} of {FRAMES} "
-        f"({after} frames finished and checked)"
+        f"--resume: continuing {staging.name} from frame {kept} of {FRAMES} "
+        f"({kept} frames finished and checked)"
     ]
-    assert summary.resumed_from == after and summary.frames == FRAMES
+    assert summary.resumed_from == kept and summary.frames == FRAMES
     assert outputs(out) == reference
     timings = json.loads((out / "timings.json").read_text())
     assert [f["frame"] for f in timings["frames"]] == list(range(FRAMES))
-    assert timings["warmup"]["resumed_from"] == after
+    assert timings["warmup"]["resumed_from"] == kept
     assert "continued a stopped one" in (out / "report.html").read_text()
     listed = json.loads((out / RUN_MANIFEST).read_text())["files"]
     assert not any(rel.startswith(".resume") for rel in listed)
@@ -183,7 +185,7 @@ def test_a_run_stopped_on_workers_is_resumed_on_one_process_the_same(
     eight, reference, tmp_path, monkeypatch
 ):
     out = tmp_path / "out"
-    stopped_run(eight, out, monkeypatch, after=3, workers=2)
+    stopped_run(eight, out, monkeypatch, after=3, workers=2)  # frames 0-5 kept
     run_dataset(eight, out, exr=True, progress=False, settings=SETTINGS, resume=True, workers=1)
     assert outputs(out) == reference
     out2 = tmp_path / "out2"
@@ -196,16 +198,16 @@ def test_a_changed_frame_in_the_staging_folder_is_relit_again(
     eight, reference, tmp_path, monkeypatch
 ):
     out = tmp_path / "out"
-    staging = stopped_run(eight, out, monkeypatch, after=4)
-    (staging / "frames" / "000002.exr").write_bytes(b"not the frame")
+    staging = stopped_run(eight, out, monkeypatch, after=3)
+    (staging / "frames" / "000003.exr").write_bytes(b"not the frame")
     notes = []
     summary = run_dataset(
         eight, out, exr=True, progress=False, settings=SETTINGS, resume=True, note=notes.append
     )
     assert notes[0] == (
-        "frames/000002.exr is missing or differs from its record: frames from 2 on are relit again"
+        "frames/000003.exr is missing or differs from its record: frames from 2 on are relit again"
     )
-    assert summary.resumed_from == 2
+    assert summary.resumed_from == SEGMENT  # the changed frame's segment starts there
     assert outputs(out) == reference
 
 
@@ -217,7 +219,7 @@ def test_a_lost_video_segment_is_relit_again(eight, reference, tmp_path, monkeyp
     (staging / ".resume" / "video" / ".000003.1a2b3c4d.tmp.mp4").write_bytes(b"\0" * 100)
     (staging / ".resume" / ".segment-000003.json.5e6f.tmp").write_bytes(b"{")
     summary = run_dataset(eight, out, exr=True, progress=False, settings=SETTINGS, resume=True)
-    assert summary.resumed_from == 1
+    assert summary.resumed_from == SEGMENT  # segment 1's first frame
     assert outputs(out) == reference
 
 
@@ -267,7 +269,7 @@ def test_a_run_whose_frames_were_all_finished_writes_the_rest(
     eight, reference, tmp_path, monkeypatch
 ):
     out = tmp_path / "out"
-    stopped_run(eight, out, monkeypatch, after=FRAMES)  # stopped before the report
+    stopped_run(eight, out, monkeypatch, after=FRAMES // SEGMENT)  # before the report
     summary = run_dataset(eight, out, exr=True, progress=False, settings=SETTINGS, resume=True)
     assert summary.resumed_from == FRAMES
     assert outputs(out) == reference
@@ -277,7 +279,7 @@ def test_a_run_whose_frames_were_all_finished_writes_the_rest(
 # ----------------------------------------------------------------------- command line
 def test_the_command_line_resumes_and_says_so(eight, reference, tmp_path, monkeypatch, capsys):
     out = tmp_path / "out"
-    stopped_run(eight, out, monkeypatch, after=3)
+    stopped_run(eight, out, monkeypatch, after=2)
     capsys.readouterr()
     argv = ["run", str(eight), "--out", str(out), "--exr", "--workers", "1", "--resume"]
     argv += ["--set", *SETTINGS]
@@ -285,7 +287,7 @@ def test_the_command_line_resumes_and_says_so(eight, reference, tmp_path, monkey
     printed = capsys.readouterr().out.splitlines()
     assert printed[0].startswith("--resume: continuing .out.run-")
     assert printed[1].startswith(
-        f"relit frames 3-7 of {FRAMES} (frames 0-2 kept from the stopped run)"
+        f"relit frames 4-7 of {FRAMES} (frames 0-3 kept from the stopped run)"
     )
     assert outputs(out) == reference
 
