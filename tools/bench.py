@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("generate", "hull", "lighting", "splat", "pipeline", "regenerate", "real")
+STAGES = ("generate", "hull", "lighting", "splat", "pipeline", "regenerate", "real", "view")
 
 _PACKAGES = (
     "hullsplat",

@@ -559,9 +559,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_cmd_run)
 
-    from . import regenerate
+    from . import regenerate, view
 
     regenerate.add_parser(sub)
+    view.add_parser(sub)
 
     d = sub.add_parser("demo", help="run the main job on the embedded demo recipe")
     d.add_argument("--out", default=str(DEFAULT_DEMO_OUT))
