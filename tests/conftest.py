@@ -18,6 +18,37 @@ from hullsplat.tools.threads import SHARED, prefer  # noqa: E402
 # pytest-xdist runs several test processes on the cores: workqueue first (tools/threads.py)
 prefer(SHARED)
 
+
+def pytest_sessionstart(session):
+    """Under pytest-xdist, the test processes share the kernels' compiling as the frame
+    workers do (:mod:`hullsplat.tools.warmup`): each compiles its share of the recorded
+    kernels into the kernel cache, waits for the others, then loads the rest, so that no
+    kernel is compiled by two processes at once. Nothing to do without a kernel cache or
+    with one process."""
+    import tempfile
+    import time
+
+    from hullsplat.tools.warmup import load_signatures, shares
+
+    from hullsplat.jit import cache_root, compile_signatures
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if worker is None or count < 2 or run is None or cache_root() is None:
+        return
+    entries = load_signatures(("fast", "quality"))
+    mine = shares(entries, count)[int(worker.removeprefix("gw")) % count]
+    compile_signatures(mine)
+    meeting = Path(tempfile.gettempdir()) / f"hullsplat-warmup-{run}"
+    meeting.mkdir(exist_ok=True)
+    (meeting / worker).touch()
+    deadline = time.monotonic() + 300  # a late process: the others go on, compiling as needed
+    while len(list(meeting.iterdir())) < count and time.monotonic() < deadline:
+        time.sleep(0.05)
+    compile_signatures([(name, sig) for name, sig, _ in entries])
+
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -942,62 +942,42 @@ def _relight(
             capture8 = linear_to_srgb8(frame.capture)
             if preview[0] is not frame.probe:
                 preview = (frame.probe, _probe_preview(frame.probe))
-            if frame.done:  # finished before a kill: relit again only for the report
-                entry = results[frame.index]
-                truth = None
-                if reference is not None:
-                    truth = frame.reference
-                    if truth is None:
-                        material = configs[schedule.mode_at(frame.index)].material
-                        truth = reference(frame.index, material)
-                samples.offer(
-                    frame.index,
-                    {
-                        "frame": frame.index,
-                        "capture": capture8,
-                        "relit": relit8,
-                        "depth": result.depth,
-                        "normals": result.normals,
-                        "image": result.image,
-                        "reference": truth,
-                        "exposure": exposure,
-                        "probe8": preview[1],
-                        "ball": ball(frame.index) if ball is not None else None,
-                        "psnr_db": entry.get("psnr_db"),
-                    },
-                )
-                continue
-            files = {}
-            if exr:
-                rel = f"frames/{frame.index:06d}.exr"
-                with output.writing(rel):
-                    atomic_write(out / rel, lambda p, r=result: write_exr(p, r.image))
-                    files[rel] = sha256_file(out / rel)
-            entry = {
-                "frame": frame.index,
-                "mode": result.mode,
-                "timings_ms": result.timings,
-                **result.stats,
-            }
             ball_info = ball(frame.index) if ball is not None else None
-            if ball_info is not None:
-                entry["probe_circle"] = ball_info["circle"]
             truth = None
             if reference is not None:
-                from hullsplat.datasets_synth.evaluate import compare
-
                 truth = frame.reference
                 if truth is None:
                     truth = reference(frame.index, configs[schedule.mode_at(frame.index)].material)
-                entry["psnr_db"], entry["ssim"] = compare(result.image * exposure, truth * exposure)
-                psnrs.append(entry["psnr_db"])
-                ssims.append(entry["ssim"])
-            results.append(entry)
-            record.frame_done(entry, files)
-            with output.writing("relit.mp4"):
-                closed = video.write(_side_by_side(capture8, relit8, preview[1]))
-                if closed is not None:
-                    record.segment_closed(closed)
+            if frame.done:  # finished before a kill: relit again only for the report
+                entry = results[frame.index]
+            else:
+                files = {}
+                if exr:
+                    rel = f"frames/{frame.index:06d}.exr"
+                    with output.writing(rel):
+                        atomic_write(out / rel, lambda p, r=result: write_exr(p, r.image))
+                        files[rel] = sha256_file(out / rel)
+                entry = {
+                    "frame": frame.index,
+                    "mode": result.mode,
+                    "timings_ms": result.timings,
+                    **result.stats,
+                }
+                if ball_info is not None:
+                    entry["probe_circle"] = ball_info["circle"]
+                if truth is not None:
+                    from hullsplat.datasets_synth.evaluate import compare
+
+                    psnr, ssim = compare(result.image * exposure, truth * exposure)
+                    entry["psnr_db"], entry["ssim"] = psnr, ssim
+                    psnrs.append(psnr)
+                    ssims.append(ssim)
+                results.append(entry)
+                record.frame_done(entry, files)
+                with output.writing("relit.mp4"):
+                    closed = video.write(_side_by_side(capture8, relit8, preview[1]))
+                    if closed is not None:
+                        record.segment_closed(closed)
             samples.offer(
                 frame.index,
                 {
@@ -1014,6 +994,8 @@ def _relight(
                     "psnr_db": entry.get("psnr_db"),
                 },
             )
+            if frame.done:
+                continue
             done_s.append(time.perf_counter())
             if first_unix is None:
                 first_unix = time.time()

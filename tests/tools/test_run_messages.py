@@ -126,3 +126,21 @@ def test_an_error_mid_run_is_the_last_line_the_bar_not_redrawn_after_it(
     )
     assert "relighting" in err  # the bar was drawn, before the error
     assert not out.exists()
+
+
+# ------------------------------------------------------- settings of the wrong kind
+@pytest.mark.parametrize("how", ["--set", "--config"])
+def test_a_group_of_settings_given_a_value_is_one_line_and_exit_2(tiny, tmp_path, capsys, how):
+    out = tmp_path / "out"
+    if how == "--set":
+        args, where, value = ["--set", "normals=3"], "", "3"
+    else:
+        config = tmp_path / "s.toml"
+        config.write_text('normals = "angle"\n')
+        args, where, value = ["--config", str(config)], f"{config}: ", "angle"
+    assert main(["run", str(tiny), "--out", str(out), *args, *RUN]) == 2
+    assert one_line(capsys) == (
+        f"hullsplat: error: {where}normals: is a group of settings, not a value; set its "
+        f"fields (normals.NAME=VALUE), got '{value}'"
+    )
+    assert not out.exists()
