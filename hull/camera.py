@@ -21,7 +21,9 @@ _CV_TO_GL = np.diag([1.0, -1.0, -1.0])
 
 
 def _as_matrix(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array stays writable
+    # a copy (the caller's array stays writable), in C order: a kernel is compiled once per
+    # memory layout, and a transposed rotation (an importer's R.T) would be another
+    arr = np.array(value, dtype=np.float64, order="C")
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -81,8 +83,11 @@ class Camera:
         the derived cameras of :meth:`scaled` and :meth:`cropped`."""
         self = object.__new__(cls)
         for name, value in (("K", K), ("R", R), ("t", t), ("width", width), ("height", height)):
-            if isinstance(value, np.ndarray) and value.flags.writeable:
-                value.setflags(write=False)
+            if isinstance(value, np.ndarray):
+                if not value.flags.c_contiguous:  # one memory layout (see _as_matrix)
+                    value = np.ascontiguousarray(value)
+                if value.flags.writeable:
+                    value.setflags(write=False)
             object.__setattr__(self, name, value)
         return self
 

@@ -141,9 +141,13 @@ def kernel_compiles() -> Iterator[list[Entry]]:
         Dispatcher.compile = original
 
 
-def frame_worker_calls(dataset_root, mode: str) -> list[Entry]:
+def frame_worker_calls(dataset_root, mode: str, probe: str | None = None) -> list[Entry]:
     """The kernels a frame worker calls to relight frame 0 of a data set in ``mode``
     (in this process: what its lights take is left out, the caller samples them).
+
+    ``probe``: the light (:func:`tools.pipeline.open_probe`: an HDR file, ...) where the
+    data set has no mirror ball of its own (an imported capture); the view is the data
+    set's, or the one ``run`` chooses (:func:`tools.viewpoint.default_view`).
 
     Returns
     -------
@@ -153,14 +157,16 @@ def frame_worker_calls(dataset_root, mode: str) -> list[Entry]:
     from hullsplat.datasets_synth.evaluate import reference_relit
     from hullsplat.hull.dataset import Dataset
     from hullsplat.tools.modes import preset
-    from hullsplat.tools.pipeline import Pipeline, ProbeSource, dataset_frames
+    from hullsplat.tools.pipeline import Pipeline, ProbeSource, dataset_frames, open_probe
+    from hullsplat.tools.viewpoint import default_view
 
     ds = Dataset(dataset_root)
-    probe = ProbeSource.from_dataset(ds)
-    frame = next(iter(dataset_frames(ds, probe, [0])))
+    source = ProbeSource.from_dataset(ds) if ds.probe is not None else open_probe(probe)
+    frame = next(iter(dataset_frames(ds, source, [0])))
+    view = ds.virtual_camera or default_view(ds)[0]
     cfg = preset(mode)
-    pipe = Pipeline(ds.virtual_camera, probe.camera, cfg)
-    lights = pipe._lights(cfg, frame.probe, 0)
+    pipe = Pipeline(view, source.camera, cfg)
+    lights = pipe.sample_lights(cfg, frame.probe, 0)
     with kernel_compiles() as calls:
         pipe.process(frame, cfg, lights=lights)
         try:  # the worker's reference image, where the run compares with the ground truth
@@ -173,7 +179,9 @@ def frame_worker_calls(dataset_root, mode: str) -> list[Entry]:
     return [(name, sig, round(s, 3)) for (name, sig), s in first.items()]
 
 
-def fresh_process_calls(dataset_root, mode: str, cache: str | None = None) -> list[Entry]:
+def fresh_process_calls(
+    dataset_root, mode: str, cache: str | None = None, probe: str | None = None
+) -> list[Entry]:
     """:func:`frame_worker_calls` in a fresh interpreter on one thread, as a frame worker.
 
     Parameters
@@ -183,6 +191,8 @@ def fresh_process_calls(dataset_root, mode: str, cache: str | None = None) -> li
     cache : str, optional
         ``HULLSPLAT_KERNEL_CACHE`` for it (``"off"``: compile everything, in memory, and
         time it); default: this process's.
+    probe : str, optional
+        The light, for a data set without its own (:func:`frame_worker_calls`).
 
     Raises
     ------
@@ -195,10 +205,11 @@ def fresh_process_calls(dataset_root, mode: str, cache: str | None = None) -> li
     code = (
         "import json, sys\n"
         "from hullsplat.tools.warmup import frame_worker_calls\n"
-        "json.dump(frame_worker_calls(sys.argv[1], sys.argv[2]), sys.stdout)\n"
+        "probe = sys.argv[3] or None\n"
+        "json.dump(frame_worker_calls(sys.argv[1], sys.argv[2], probe), sys.stdout)\n"
     )
     r = subprocess.run(
-        [sys.executable, "-c", code, str(dataset_root), mode],
+        [sys.executable, "-c", code, str(dataset_root), mode, str(probe or "")],
         env=env,
         capture_output=True,
         text=True,
@@ -215,7 +226,7 @@ def _record(args) -> int:
         for dataset in args.dataset:
             print(f"recording {mode} on {dataset} (compiles every kernel: a minute or so)")
             try:
-                calls = fresh_process_calls(dataset, mode, cache="off")
+                calls = fresh_process_calls(dataset, mode, cache="off", probe=args.probe)
             except RuntimeError as e:
                 print(e, file=sys.stderr)
                 return 1
@@ -244,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         required=True,
         help="data sets (e.g. the demo's and tiny's): the kernels any of them calls",
+    )
+    r.add_argument(
+        "--probe",
+        help="the light where a data set has no mirror ball of its own (an imported capture): "
+        "an HDR file",
     )
     r.add_argument("--modes", nargs="+", default=["fast", "quality"])
     r.add_argument("--out", type=Path, default=SIGNATURES)

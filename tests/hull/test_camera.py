@@ -138,3 +138,16 @@ def test_dict_round_trip_and_missing_fields():
     del d["R"]
     with pytest.raises(ValueError, match="cams/3: missing field"):
         Camera.from_dict(d, "cams/3")
+
+
+def test_a_camera_holds_its_matrices_in_c_order_read_only():
+    """One memory layout whatever the caller gave (a kernel compiles once per layout)."""
+    rot = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    K = np.array([[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]])
+    cam = Camera(np.asfortranarray(K), rot.T, np.zeros(3), 64, 48)  # rot.T: Fortran order
+    for name in ("K", "R", "t"):
+        arr = getattr(cam, name)
+        assert arr.flags.c_contiguous and not arr.flags.writeable, name
+    np.testing.assert_array_equal(cam.R, rot.T)
+    half = cam.scaled(0.5)
+    assert half.R.flags.c_contiguous and half.K.flags.c_contiguous

@@ -43,6 +43,26 @@ def test_recorded_signatures_cover_what_a_frame_worker_calls(tiny, mode):
     )
 
 
+@pytest.mark.slow
+def test_a_real_capture_calls_only_recorded_kernels(real_data, tmp_path):
+    """The Panoptic capture, imported as a user would and lit by an HDR file, calls no
+    kernel with types the demo and tiny did not (its importer's rotations came transposed,
+    in Fortran order, and compiled 5 kernels again in every worker: 5 s of a cold run)."""
+    from hullsplat.hull.importers import import_dataset
+
+    src = real_data / "multiview_video" / "panoptic_basketball"
+    probe = real_data / "probes" / "latlong" / "pisa_256x128.hdr"
+    if not (src / "train_meta.json").is_file() or not probe.is_file():
+        pytest.skip(f"the Panoptic capture or the Pisa probe is not under {real_data}")
+    ds = tmp_path / "panoptic"
+    import_dataset(src, "d3dgs", ds, frames=range(0, 1))
+    have = {(n, s) for n, s, _ in warmup.load_signatures(["fast", "quality"])}
+    for mode in ("fast", "quality"):
+        calls = warmup.fresh_process_calls(ds, mode, probe=str(probe))
+        missing = [name for name, sig, _ in calls if (name, sig) not in have]
+        assert calls and not missing, f"{mode}: not in {warmup.SIGNATURES.name}: {missing}"
+
+
 def test_no_warm_up_without_a_cache_to_share_or_with_one_worker(monkeypatch):
     import multiprocessing as mp
 
