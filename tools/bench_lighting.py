@@ -72,8 +72,10 @@ absent): 24 8-bit photographs of a dark chrome sphere under 12 known point light
   :func:`lighting.mirrorball.highlight_direction`, in the photo-metric-stereo camera frame)
   and ``light_directions.txt``, the ball found by :func:`lighting.mirrorball.find_ball` in
   each photograph on its own (no circle given); ``..._given_circle``: the same on the
-  sphere's ``circle_data.txt``. ``lighting/psbox_found``: photographs whose ball was found.
-  The camera: :func:`psbox_camera`.
+  sphere's ``circle_data.txt``; ``..._tracked``: the ball followed from photograph to
+  photograph of a capture by :class:`lighting.mirrorball.BallTracker`, as ``hullsplat run
+  --probe FOLDER`` reads a folder of ball photographs. ``lighting/psbox_found``: photographs
+  whose ball was found. The camera: :func:`psbox_camera`.
 """
 
 from __future__ import annotations
@@ -422,25 +424,33 @@ def psbox_captures(root) -> list[dict]:
     return out
 
 
-def psbox_direction_errors(capture: dict, given: bool) -> tuple[list, list]:
+def psbox_direction_errors(capture: dict, given: bool, tracked: bool = False) -> tuple[list, list]:
     """Degrees between the brightest light found on each photograph's ball and the true
-    light (``given``: on ``circle_data.txt``'s circle, else on the circle found); and the
-    circles used (None where no ball was found: no error for that photograph then)."""
+    light (``given``: on ``circle_data.txt``'s circle, else on the circle found in each
+    photograph, or with ``tracked`` followed over them in order as a probe folder is); and
+    the circles used (None where no ball was found: no error for that photograph then)."""
     import cv2
     from hullsplat.lighting.mirrorball import (
         BallNotFoundError,
+        BallTracker,
         ball_from_circle,
         find_ball,
         highlight_direction,
     )
 
+    tracker = BallTracker()
     errors, circles = [], []
     for path, truth in zip(capture["images"], capture["directions"], strict=False):
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         rgb = np.ascontiguousarray(bgr[..., ::-1])
         cam = psbox_camera(rgb.shape[1], rgb.shape[0])
         try:
-            circle = capture["circle"] if given else find_ball(rgb, name=str(path))
+            if given:
+                circle = capture["circle"]
+            elif tracked:
+                circle = tracker.update(rgb, name=str(path))
+            else:
+                circle = find_ball(rgb, name=str(path))
         except BallNotFoundError:
             circles.append(None)
             continue
@@ -463,10 +473,14 @@ def _psbox(bench, quick: bool) -> None:
         return
     caps = psbox_captures(root)
     total = sum(len(c["images"]) for c in caps)
-    for given, suffix in ((False, ""), (True, "_given_circle")):
+    for given, tracked, suffix in (
+        (False, False, ""),
+        (False, True, "_tracked"),
+        (True, False, "_given_circle"),
+    ):
         every = []
         for cap in caps:
-            errors, circles = psbox_direction_errors(cap, given)
+            errors, circles = psbox_direction_errors(cap, given, tracked)
             every += errors
             found = sum(c is not None for c in circles)
             bench.echo(
@@ -474,14 +488,14 @@ def _psbox(bench, quick: bool) -> None:
                 f"mean {np.mean(errors):.2f} max {np.max(errors):.2f} deg; per image: "
                 + " ".join(f"{e:.2f}" for e in errors)
             )
-            if not given:
+            if not given and not tracked:
                 t = cap["circle"]
                 off = [np.hypot(c.cx - t.cx, c.cy - t.cy) for c in circles if c is not None]
                 bench.echo(
                     f"  psbox {cap['name']}: circle found vs circle_data: centre off by "
                     f"median {np.median(off):.1f} max {np.max(off):.1f} px"
                 )
-        if not given:
+        if not given and not tracked:
             bench.metric("lighting/psbox_found", len(every), f"of {total} images")
         bench.metric(f"lighting/psbox_direction_err_mean_deg{suffix}", np.mean(every), "deg")
         bench.metric(f"lighting/psbox_direction_err_max_deg{suffix}", np.max(every), "deg")
