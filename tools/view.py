@@ -276,6 +276,7 @@ class LightOption:
 
     label: str
     path: Path
+    camera: object = None  # the camera filming the ball of a folder of frames or a video
 
 
 @dataclass
@@ -296,7 +297,7 @@ def open_light(option: LightOption, rotation_deg: float = 0.0):
     be read."""
     from .pipeline import open_probe
 
-    return open_probe(option.path, rotation_deg=rotation_deg)
+    return open_probe(option.path, option.camera, rotation_deg=rotation_deg)
 
 
 # --------------------------------------------------------------------- per-client session
@@ -969,15 +970,22 @@ def _one_line(e: BaseException) -> str:
 
 
 # --------------------------------------------------------------------- command line
-def light_options(dataset, probes: list[str]) -> list[LightOption]:
+#: Files that are environment maps (the rest of what ``--probe`` names: ball frames or video)
+_MAP_SUFFIXES = (".hdr", ".pic", ".exr")
+
+
+def light_options(dataset, probes: list[str], probe_camera=None) -> list[LightOption]:
     """The lights of ``hullsplat view``: each ``--probe`` (checked to exist), then the data
-    set's own mirror-ball video (if it has one)."""
+    set's own mirror-ball video (if it has one). ``probe_camera`` (a Camera) films the
+    ball of the ``--probe`` folders and video files (as ``run --probe-camera``); an
+    environment map file needs none."""
     options = []
     for p in probes:
         path = Path(p)
         if not path.exists():
             raise ValueError(f"--probe: {path}: no such file or folder")
-        options.append(LightOption(path.name, path))
+        is_map = path.is_file() and path.suffix.lower() in _MAP_SUFFIXES
+        options.append(LightOption(path.name, path, None if is_map else probe_camera))
     if dataset.probe is not None:
         options.append(LightOption("data set mirror ball", Path(dataset.root)))
     return options
@@ -1002,10 +1010,17 @@ def make_viewer(args) -> Viewer:
     port = int(args.port)
     if not 0 <= port <= 65535:
         raise ValueError(f"--port: expected 0..65535, got {args.port}")
+    probe_camera = None
+    if args.probe_camera:
+        from .cli import _read_camera
+
+        if not args.probe:
+            raise ValueError("--probe-camera: only with --probe FOLDER or VIDEO of ball frames")
+        probe_camera = _read_camera(args.probe_camera, "--probe-camera", "probe")
     return Viewer(
         ds,
         camera,
-        light_options(ds, args.probe),
+        light_options(ds, args.probe, probe_camera),
         size=size,
         host=args.host,
         port=port,
@@ -1060,7 +1075,14 @@ def add_parser(subparsers) -> None:
         default=[],
         metavar="FILE",
         help="a light to offer: an HDR environment map (.hdr / .exr) or a folder of them, "
-        "or another data set's mirror ball; repeatable (the data set's own ball is offered too)",
+        "another data set's mirror ball, or a folder of ball frames or a ball video (with "
+        "--probe-camera); repeatable (the data set's own ball is offered too)",
+    )
+    p.add_argument(
+        "--probe-camera",
+        metavar="FILE",
+        help="JSON camera (K, R, t, width, height; or a dataset.json: its probe camera) filming "
+        "the ball of the --probe folders of frames and videos, as for hullsplat run",
     )
     p.add_argument(
         "--port", type=int, default=8080, help="the port (default 8080; taken: the next free one)"

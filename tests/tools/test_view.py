@@ -102,6 +102,32 @@ def test_a_port_in_use_is_skipped_with_a_note(tiny):
         busy.close()
 
 
+def test_a_folder_of_ball_frames_is_offered_with_its_probe_camera(tiny, tmp_path, capsys):
+    """``--probe FOLDER --probe-camera CAM``: the folder's ball frames lit through the
+    camera given, as ``run`` reads them; an HDR file beside it needs no camera."""
+    import shutil
+
+    from hullsplat.tools.view import light_options, open_light
+
+    ds = Dataset(tiny)
+    frames = tmp_path / "ball"
+    shutil.copytree(tiny / "probe", frames)
+    hdr = tmp_path / "sky.hdr"
+    from hullsplat.lighting.hdr_io import write_hdr
+
+    write_hdr(hdr, np.full((16, 32, 3), 0.5, np.float32))
+    options = light_options(ds, [str(frames), str(hdr)], ds.probe.camera)
+    assert [o.camera is ds.probe.camera for o in options[:2]] == [True, False]
+    source = open_light(options[0])
+    np.testing.assert_array_equal(source.frame(1), ProbeSource.from_dataset(ds).frame(1))
+    # without --probe, --probe-camera has nothing to film
+    assert main(["view", str(tiny), "--probe-camera", str(tiny / "dataset.json")]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line == (
+        "hullsplat: error: --probe-camera: only with --probe FOLDER or VIDEO of ball frames"
+    )
+
+
 def test_listens_on_loopback_and_serves_no_data_set_file(tiny):
     viewer = _viewer(Dataset(tiny), [])
     try:
