@@ -15,8 +15,8 @@ frames, the segments and so the joined video are the same bytes as an uninterrup
 run's. ``.resume/`` is removed before the outputs are committed.
 
 Which unfinished run may be continued is decided by its *key* (:func:`run_key`): the data
-set's manifest, the frames, the settings, the light, the view and the version; another
-key's staging folder is not taken.
+set's manifest, the frames, the settings, the light, the view, the version and a hash of
+the code; another key's staging folder is not taken.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PROGRESS = ".resume"
+#: hullsplat's sub-packages (the repository's folders, installed under ``hullsplat.``)
+SUBPACKAGES = ("hull", "splat", "lighting", "datasets_synth", "tools")
 RECORD_SCHEMA = "hullsplat.run.segment/1"
 
 
@@ -38,13 +40,31 @@ def key_digest(key: dict) -> str:
 
 
 def run_key(**fields) -> dict:
-    """A run's key: the JSON-able ``fields`` (sorted); see the module's docstring."""
+    """A run's key: the JSON-able ``fields`` (sorted), hullsplat's version and a hash of
+    its code (:func:`code_stamp`), so that a run is never continued by other code; see the
+    module's docstring."""
     import hullsplat
 
     return {
         "hullsplat": getattr(hullsplat, "__version__", "unknown"),
+        "code": code_stamp(),
         **dict(sorted(fields.items())),
     }
+
+
+def code_stamp() -> str:
+    """sha256 (32 hex digits) of every Python file of hullsplat's packages, by path."""
+    import importlib
+
+    digest = hashlib.sha256()
+    for name in ("hullsplat", *(f"hullsplat.{p}" for p in SUBPACKAGES)):
+        for folder in importlib.import_module(name).__path__:
+            root = Path(folder)
+            files = root.glob("*.py") if name == "hullsplat" else root.rglob("*.py")
+            for path in sorted(files):
+                digest.update(f"{name}/{path.relative_to(root).as_posix()}".encode() + b"\0")
+                digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()[:32]
 
 
 def key_difference(a: dict, b: dict) -> str:

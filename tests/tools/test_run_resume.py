@@ -244,6 +244,21 @@ def test_resume_with_other_settings_takes_nothing_and_says_why(eight, tmp_path, 
     assert not staging.exists() and beside(out) == []
 
 
+def test_a_run_stopped_under_other_code_is_not_continued(eight, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    staging = stopped_run(eight, out, monkeypatch, after=2)
+    monkeypatch.setattr(resume_mod, "code_stamp", lambda: "0" * 32)  # hullsplat was changed
+    notes = []
+    summary = run_dataset(
+        eight, out, exr=True, progress=False, settings=SETTINGS, resume=True, note=notes.append
+    )
+    assert notes == [
+        f"--resume: nothing to continue beside {out} ({staging.name} was another run "
+        "(its code differs)): relighting every frame"
+    ]
+    assert summary.resumed_from == 0 and not staging.exists()
+
+
 def test_resume_with_nothing_there_relights_every_frame(eight, reference, tmp_path):
     out = tmp_path / "out"
     notes = []
