@@ -351,6 +351,11 @@ class BallDetectConfig:
         change size while the probe camera stands still) and fits only the centre.
     radius_window : int
         Number of recent radii the steady radius is the median of.
+    recheck : float
+        A tracked frame whose local fit's confidence falls below this fraction of the
+        recent frames' median is searched whole as well (:func:`find_ball`), that circle
+        fitted again at the steady radius, and the more confident of the two kept: a local
+        fit can slide along a rim that is dark on a dark background (0 turns it off).
     """
 
     min_radius_px: float = 10.0
@@ -367,6 +372,7 @@ class BallDetectConfig:
     max_radius_change: float = 0.1
     steady_radius: bool = True
     radius_window: int = 15
+    recheck: float = 0.75
 
     def __post_init__(self):
         if not (self.min_radius_px > 0 and self.max_radius_px >= 0):
@@ -377,6 +383,10 @@ class BallDetectConfig:
             )
         if self.n_rays < 8:
             raise ValueError(f"BallDetectConfig.n_rays: expected >= 8, got {self.n_rays}")
+        if not 0 <= self.recheck <= 1:
+            raise ValueError(
+                f"BallDetectConfig.recheck: expected a value in [0, 1], got {self.recheck}"
+            )
         if not 0 <= self.min_confidence <= 1:
             raise ValueError("BallDetectConfig.min_confidence: expected a value in [0, 1]")
         if not self.log_stops > 0:
@@ -783,6 +793,7 @@ class BallTracker:
         self.cfg = cfg
         self.last = initial
         self._radii: list[float] = [] if initial is None else [initial.radius]
+        self._confidences: list[float] = []  # of the recent frames' circles
 
     @property
     def steady_radius(self) -> float | None:
@@ -818,6 +829,8 @@ class BallTracker:
                 c = refine_circle(gray, local, cfg, fixed_radius=fixed, n_hypotheses=32)
                 if c.confidence >= cfg.min_confidence:
                     circle = BallCircle(c.cx + x0, c.cy + y0, c.radius, c.confidence, c.residual_px)
+                if circle is not None and fixed is not None and self._doubtful(circle):
+                    circle = self._recheck(arr, circle, fixed, name)
         if circle is None:
             # First frame, or lost locally: search the whole frame.
             circle = find_ball(arr, cfg, name=name)
@@ -831,6 +844,7 @@ class BallTracker:
                 f"{circle.confidence:.2f}; more than {100 * cfg.max_radius_change:g}% and 2 px): "
                 "not the ball, or the probe camera zoomed"
             )
+        self._confidences = (self._confidences + [circle.confidence])[-cfg.radius_window :]
         if cfg.steady_radius:
             self._radii = (self._radii + [circle.radius])[-cfg.radius_window :]
             r = self.steady_radius
@@ -838,6 +852,23 @@ class BallTracker:
                 circle = BallCircle(circle.cx, circle.cy, r, circle.confidence, circle.residual_px)
         self.last = circle
         return circle
+
+    def _doubtful(self, circle: BallCircle) -> bool:
+        """Whether a local fit is less confident than the recent frames' (``cfg.recheck``)."""
+        recent = self._confidences
+        return len(recent) >= 2 and circle.confidence < self.cfg.recheck * _median(recent)
+
+    def _recheck(self, arr, local: BallCircle, radius: float, name: str) -> BallCircle:
+        """The more confident of ``local`` and the whole-frame search's circle, fitted again
+        with the steady ``radius`` (both then score the same outline model)."""
+        try:
+            found = find_ball(arr, self.cfg, name=name)
+        except BallNotFoundError:
+            return local
+        gray = detection_gray(arr, self.cfg)
+        start = BallCircle(found.cx, found.cy, radius)
+        c = refine_circle(gray, start, self.cfg, fixed_radius=radius, n_hypotheses=32)
+        return c if c.confidence > local.confidence else local
 
 
 def highlight_point(frame, circle: BallCircle, *, core: float = 0.95, rim_px: float = 2.0):

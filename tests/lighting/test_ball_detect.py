@@ -305,3 +305,17 @@ def test_msac_consensus_matches_its_reference():
         np.testing.assert_allclose(got[:3], want[:3], atol=1e-6)
         assert got[3] == want[3]
         assert abs(got[0] - true.cx) < 0.5 and abs(got[1] - true.cy) < 0.5
+
+
+def test_the_tracker_doubts_a_fit_less_confident_than_the_recent_frames():
+    from hullsplat.lighting.mirrorball import BallCircle, BallDetectConfig, BallTracker
+
+    t = BallTracker(BallDetectConfig())
+    weak = BallCircle(10.0, 10.0, 5.0, confidence=0.5)
+    assert not t._doubtful(weak)  # no recent frames to compare with
+    t._confidences = [0.8, 0.7, 0.9]
+    assert t._doubtful(weak)  # below 0.75 of their median, 0.8
+    assert not t._doubtful(BallCircle(10.0, 10.0, 5.0, confidence=0.65))
+    off = BallTracker(BallDetectConfig(recheck=0.0))
+    off._confidences = [0.8, 0.7, 0.9]
+    assert not off._doubtful(weak)

@@ -47,13 +47,13 @@ def test_the_ball_is_found_in_every_photograph(captures, which):
 @pytest.mark.parametrize("which", [0, 1])
 def test_the_ball_followed_over_the_photographs_as_a_folder_is_read(captures, which):
     # BallTracker, as `run --probe FOLDER` reads the photographs: each from the last one's
-    # circle, its radius held steady
+    # circle, its radius held steady, a doubtful local fit checked by a whole-frame search
     errors, circles = psbox_direction_errors(captures[which], given=False, tracked=True)
     assert len(errors) == 12 and all(c is not None for c in circles)
-    # measured mean 1.12 / 1.45 deg, max 2.94 / 2.54 deg (the darkest photograph of
-    # LightProbe-2, 5.54 deg on its own, is 2.15 followed); the margin is for other CPUs'
-    # rounding, not for a worse tracker
-    assert np.mean(errors) < 1.6 and np.max(errors) < 3.2
+    # measured mean 1.02 / 1.29 deg, max 1.51 / 2.23 deg (without the whole-frame check:
+    # 1.12 / 1.45 and 2.94 / 2.54; the darkest photograph of LightProbe-2, 5.54 deg found on
+    # its own, is 1.59 followed); the margin is for other CPUs' rounding
+    assert np.mean(errors) < 1.4 and np.max(errors) < 2.6
 
 
 def test_a_folder_of_the_photographs_lights_a_run(captures):
