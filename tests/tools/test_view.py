@@ -8,6 +8,7 @@ server rendered for that camera with a direct :meth:`Pipeline.process` of it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -222,6 +223,21 @@ def _session_of(viewer, before: set):
     raise TimeoutError("no session for the new page")
 
 
+@contextlib.contextmanager
+def _opened(live):
+    """A new page on the live viewer: (viewer, page, its image watch, its session, its first
+    image)."""
+    viewer, browser = live
+    before = set(viewer.sessions)
+    page, watch = _page(browser)
+    try:
+        bv.open_viewer(page, viewer, watch)
+        s = _session_of(viewer, before)
+        yield viewer, page, watch, s, _started(viewer, s, page)
+    finally:
+        page.close()
+
+
 def _settled(viewer, session, page, after_seq: int, timeout=120.0):
     """The session's last image once its camera is still and the image is in the chosen
     mode, newer than ``after_seq``."""
@@ -369,13 +385,7 @@ def _pick(page, label: str, option: str):
 
 
 def test_an_unreadable_probe_keeps_the_last_light_and_says_why(live, tmp_path):
-    viewer, browser = live
-    before = set(viewer.sessions)
-    page, watch = _page(browser)
-    try:
-        bv.open_viewer(page, viewer, watch)
-        s = _session_of(viewer, before)
-        first = _started(viewer, s, page)
+    with _opened(live) as (viewer, page, watch, s, first):
         _pick(page, "Probe", "sky.hdr")
         sky = _settled(viewer, s, page, first.seq)
         assert sky.light_index == 1
@@ -393,18 +403,10 @@ def test_an_unreadable_probe_keeps_the_last_light_and_says_why(live, tmp_path):
         after = _settled(viewer, s, page, sky.seq)
         assert after.light_index == 1
         _screenshot(page, tmp_path / "broken_probe.png")
-    finally:
-        page.close()
 
 
 def test_step_settings_and_show_change_the_next_image(live):
-    viewer, browser = live
-    before = set(viewer.sessions)
-    page, watch = _page(browser)
-    try:
-        bv.open_viewer(page, viewer, watch)
-        s = _session_of(viewer, before)
-        first = _started(viewer, s, page)
+    with _opened(live) as (viewer, page, watch, s, first):
         assert first.frame == 0
         page.get_by_role("button", name="Step").click()
         stepped = _settled(viewer, s, page, first.seq)
@@ -420,39 +422,23 @@ def test_step_settings_and_show_change_the_next_image(live):
         grey = depth.picture[..., 0].astype(int)
         assert np.array_equal(grey, depth.picture[..., 2].astype(int))  # a grey picture
         assert grey.max() == 255  # the nearest surface point is white
-    finally:
-        page.close()
 
 
 def test_camera_from_viser_matches_the_session_camera(live):
     """What the server keeps as the session's camera is camera_from_viser of the browser's."""
-    viewer, browser = live
-    before = set(viewer.sessions)
-    page, watch = _page(browser)
-    try:
-        bv.open_viewer(page, viewer, watch)
-        s = _session_of(viewer, before)
-        last = _started(viewer, s, page)
+    with _opened(live) as (viewer, page, watch, s, last):
         cam = s.client.camera
         again = camera_from_viser(cam.position, cam.wxyz, cam.fov, cam.aspect, SIZE)
         np.testing.assert_allclose(again.R, last.camera.R, atol=1e-12)  # the same numbers
         assert (last.camera.width, last.camera.height) == SIZE
-    finally:
-        page.close()
 
 
 def test_a_frustum_click_jumps_there_and_the_light_turns(live):
     """A click on a capture camera's frustum (its apex, where its lines meet) moves the
     browser's camera to that camera, and the server renders from there; the rotation
     slider turns the light, and the image changes with it."""
-    viewer, browser = live
-    ds = viewer.dataset
-    before = set(viewer.sessions)
-    page, watch = _page(browser)
-    try:
-        bv.open_viewer(page, viewer, watch)
-        s = _session_of(viewer, before)
-        first = _started(viewer, s, page)
+    ds = live[0].dataset
+    with _opened(live) as (viewer, page, watch, s, first):
         _close_toasts(page)
         page.mouse.move(300, 400)
         for _ in range(10):  # zoom out until the rig's frusta are in view
@@ -522,18 +508,10 @@ def test_a_frustum_click_jumps_there_and_the_light_turns(live):
         # sees); a quarter turn by 0.48, and a quarter turn of a sun 25 times dimmer
         # (a third of the light) by 0.03
         assert change > 0.2
-    finally:
-        page.close()
 
 
 def test_play_advances_the_frames_and_pause_stops_them(live):
-    viewer, browser = live
-    before = set(viewer.sessions)
-    page, watch = _page(browser)
-    try:
-        bv.open_viewer(page, viewer, watch)
-        s = _session_of(viewer, before)
-        _started(viewer, s, page)
+    with _opened(live) as (viewer, page, watch, s, _):
         play = page.get_by_role("button", name="Play / pause")
         n = watch.count()
         play.click()
@@ -551,5 +529,3 @@ def test_play_advances_the_frames_and_pause_stops_them(live):
         assert s.frame == still  # paused
         assert s.frame_slider.value == still  # the slider follows the frames
         assert len(images) > n
-    finally:
-        page.close()
