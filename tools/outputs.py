@@ -331,6 +331,7 @@ class RunOutput:
             self.existed = self.out.is_dir()
             if adopt is not None:
                 self.root, self.adopted = adopt, True
+                _remove_temporaries(adopt)  # writes the kill cut short
             else:
                 try:
                     self.root, _ = make_staging_folder(self.out, STAGING_TAG)
@@ -487,6 +488,7 @@ class RunOutput:
         )
 
         shutil.rmtree(self.root / PROGRESS, ignore_errors=True)  # what --resume would need
+        _remove_temporaries(self.root)  # none of them is an output
         files = {}
         for p in sorted(self.root.rglob("*")):
             rel = p.relative_to(self.root).as_posix()
@@ -522,6 +524,15 @@ class RunOutput:
         self.committed = True
         self.root = self.out
         return self.out
+
+
+def _remove_temporaries(root: Path) -> None:
+    """Remove the files of interrupted atomic writes (``.NAME.*.tmp.EXT``) under ``root``."""
+    from hullsplat.hull.dataset import is_temporary
+
+    for p in list(root.rglob(".*")):
+        if is_temporary(p.name) and (p.is_file() or p.is_symlink()):
+            p.unlink(missing_ok=True)
 
 
 __all__ = [

@@ -223,6 +223,21 @@ def test_a_lost_video_segment_is_relit_again(eight, reference, tmp_path, monkeyp
     assert outputs(out) == reference
 
 
+def test_writes_a_kill_cut_short_are_not_carried_into_the_output(
+    eight, reference, tmp_path, monkeypatch
+):
+    out = tmp_path / "out"
+    staging = stopped_run(eight, out, monkeypatch, after=2)
+    # an EXR, the joined video and a record, each cut short by the kill mid-write
+    (staging / "frames" / ".000004.1a2b3c4d.tmp.exr").write_bytes(b"\0" * 64)
+    (staging / ".relit.5e6f7a8b.tmp.mp4").write_bytes(b"\0" * 64)
+    run_dataset(eight, out, exr=True, progress=False, settings=SETTINGS, resume=True)
+    listed = json.loads((out / RUN_MANIFEST).read_text())["files"]
+    on_disk = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    assert on_disk == {*listed, RUN_MANIFEST}  # nothing but what run.json lists
+    assert outputs(out) == reference
+
+
 def test_resume_with_other_settings_takes_nothing_and_says_why(eight, tmp_path, monkeypatch):
     out = tmp_path / "out"
     staging = stopped_run(eight, out, monkeypatch, after=2)
