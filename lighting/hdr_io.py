@@ -65,9 +65,10 @@ def read_exr(path: str | os.PathLike) -> np.ndarray:
     text = native(path)
     try:
         # a name OpenEXR cannot take: read through Python's file
-        with open(path, "rb") if text is None else contextlib.nullcontext(text) as source:
-            f = OpenEXR.File(source)
-        with f:
+        with (
+            open(path, "rb") if text is None else contextlib.nullcontext(text) as source,
+            OpenEXR.File(source) as f,
+        ):
             channels = f.channels()
             if "RGB" in channels:
                 return np.asarray(channels["RGB"].pixels, dtype=np.float32)

@@ -19,18 +19,50 @@ from hullsplat.tools.threads import SHARED, prefer  # noqa: E402
 prefer(SHARED)
 
 
+class _FileBarrier:
+    """A barrier of ``parties`` processes that share a folder (pytest-xdist's workers): the
+    ``wait``/``abort`` that :func:`hullsplat.tools.warmup.warm_worker` calls."""
+
+    def __init__(self, folder: Path, name: str, parties: int):
+        self.folder, self.name, self.parties = folder, name, parties
+        folder.mkdir(exist_ok=True)
+
+    def wait(self, timeout_s: float) -> None:
+        import time
+
+        (self.folder / self.name).touch()
+        deadline = time.monotonic() + timeout_s  # a late process: the others go on
+        while len(list(self.folder.iterdir())) < self.parties and time.monotonic() < deadline:
+            time.sleep(0.05)
+
+    def abort(self) -> None:
+        (self.folder / self.name).touch()  # this one's share failed: nobody waits for it
+
+
+def _meeting(run: str) -> Path:
+    import tempfile
+
+    return Path(tempfile.gettempdir()) / f"hullsplat-warmup-{run}"
+
+
+def pytest_sessionfinish(session):
+    """The warm-up's meeting folder goes with the run (every process met long before)."""
+    import shutil
+
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is not None:
+        shutil.rmtree(_meeting(run), ignore_errors=True)
+
+
 def pytest_sessionstart(session):
     """Under pytest-xdist, the test processes share the kernels' compiling as the frame
-    workers do (:mod:`hullsplat.tools.warmup`): each compiles its share of the recorded
-    kernels into the kernel cache, waits for the others, then loads the rest, so that no
-    kernel is compiled by two processes at once. Nothing to do without a kernel cache or
-    with one process."""
-    import tempfile
-    import time
+    workers do (:func:`hullsplat.tools.warmup.warm_worker`): each compiles its share of the
+    recorded kernels into the kernel cache, waits for the others, then loads the rest, so
+    that no kernel is compiled by two processes at once. Nothing to do without a kernel
+    cache or with one process."""
+    from hullsplat.tools.warmup import load_signatures, shares, warm_worker
 
-    from hullsplat.tools.warmup import load_signatures, shares
-
-    from hullsplat.jit import cache_root, compile_signatures
+    from hullsplat.jit import cache_root
 
     worker = os.environ.get("PYTEST_XDIST_WORKER")
     count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
@@ -39,14 +71,9 @@ def pytest_sessionstart(session):
         return
     entries = load_signatures(("fast", "quality"))
     mine = shares(entries, count)[int(worker.removeprefix("gw")) % count]
-    compile_signatures(mine)
-    meeting = Path(tempfile.gettempdir()) / f"hullsplat-warmup-{run}"
-    meeting.mkdir(exist_ok=True)
-    (meeting / worker).touch()
-    deadline = time.monotonic() + 300  # a late process: the others go on, compiling as needed
-    while len(list(meeting.iterdir())) < count and time.monotonic() < deadline:
-        time.sleep(0.05)
-    compile_signatures([(name, sig) for name, sig, _ in entries])
+    meeting = _meeting(run)
+    everything = [(name, sig) for name, sig, _ in entries]
+    warm_worker(mine, everything, _FileBarrier(meeting, worker, count), timeout_s=300)
 
 
 ROOT = Path(__file__).resolve().parents[1]

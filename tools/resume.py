@@ -53,7 +53,12 @@ def run_key(**fields) -> dict:
 
 
 def code_stamp() -> str:
-    """sha256 (32 hex digits) of every Python file of hullsplat's packages, by path."""
+    """sha256 (32 hex digits) of every Python file of hullsplat's packages, by path.
+
+    Every file, not only those ``tools.relight`` imports (:func:`hullsplat.jit.source_stamp`
+    follows the imports, parsing each module: 0.6 s a run against 4 ms here); a change
+    anywhere only costs the resumption.
+    """
     import importlib
 
     digest = hashlib.sha256()

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 from hullsplat.hull.camera import Camera
+from hullsplat.hull.colmap import quaternion_to_rotation, rotation_to_quaternion
 
 #: Seconds without a camera update after which the chosen mode renders (the camera "stopped").
 SETTLE_S = 0.3
@@ -55,44 +56,6 @@ RENDER_THREADS = 1
 
 
 # --------------------------------------------------------------------- camera conversion
-def _quat_to_matrix(wxyz: np.ndarray) -> np.ndarray:
-    w, x, y, z = wxyz
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def _matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """(4,) unit quaternion (w, x, y, z), w >= 0, of the rotation matrix ``m`` (Shepperd)."""
-    tr = np.trace(m)
-    if tr > 0:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = np.array(
-            [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-        )
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array(
-            [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-        )
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array(
-            [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-        )
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array(
-            [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-        )
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
 def _vector(name: str, value, n: int) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64).reshape(-1)
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
@@ -146,7 +109,7 @@ def camera_from_viser(position, wxyz, fov: float, aspect: float, size) -> Camera
     width, height = (int(v) for v in size)
     if width < 1 or height < 1:
         raise ValueError(f"size: expected a width and height >= 1 pixel, got {tuple(size)!r}")
-    r_c2w = _quat_to_matrix(q / norm)
+    r_c2w = quaternion_to_rotation(q / norm)
     R = r_c2w.T
     t = -R @ pos
     half = math.tan(fov / 2.0)
@@ -178,7 +141,7 @@ def viser_from_camera(camera: Camera) -> tuple[np.ndarray, np.ndarray, float, fl
     camera whose principal point is off the image's centre comes back centred.
     """
     position = -camera.R.T @ camera.t
-    wxyz = _matrix_to_quat(camera.R.T)
+    wxyz = rotation_to_quaternion(camera.R.T)
     fov = 2.0 * math.atan(camera.height / (2.0 * camera.fy))
     aspect = (camera.width / camera.fx) / (camera.height / camera.fy)
     return position, wxyz, fov, aspect
