@@ -18,6 +18,8 @@ Every kernel of ``hull``, ``splat`` and ``lighting`` is declared with :func:`ker
   compiled without numba's parallel passes, which take about half of its compile time and
   buy nothing on one thread; ``prange`` runs as ``range``, the results are the same bit
   for bit (no kernel reduces across threads). The variant is cached under its own name.
+- **Faster parallel compiling**: numba's copy propagation, a third of ``ibvh_depth``'s
+  compile time, is replaced by one with the same results (:mod:`hullsplat._copyprop`).
 - **A registry** (:data:`KERNELS`) of every kernel by name, from which
   :func:`compile_signatures` compiles a list of ``(kernel, signature)`` without running
   anything: the frame pool hands each worker a share of a mode's kernels to compile into
@@ -40,6 +42,10 @@ from pathlib import Path
 
 import numba
 from numba.core import caching, config
+
+from . import _copyprop
+
+_copyprop.install()  # numba's parallel passes, faster (the same results)
 
 CACHE_ENV = "HULLSPLAT_KERNEL_CACHE"
 _WARNED_ENV = "HULLSPLAT_KERNEL_CACHE_WARNED"  # set once warned: spawned children stay quiet

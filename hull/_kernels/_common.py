@@ -16,7 +16,7 @@ from hullsplat.jit import kernel
 _INF = np.inf
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _f32_threshold(thr):
     """The float32 ``t`` with ``v >= t`` exactly when ``v >= thr``, for every float32 ``v``
     (so the tests on float32 masks need no conversion to float64)."""
@@ -26,7 +26,7 @@ def _f32_threshold(thr):
     return t
 
 
-@kernel(error_model="numpy", nogil=True, inline="always")
+@kernel(error_model="numpy", nogil=True)
 def _grow_box(row, t, i, i0, i1, j0, j1):
     """The box (i0, i1, j0, j1) grown by row ``i``'s values ``>= t`` (the row has at least
     one; rows come in ascending order)."""
@@ -44,7 +44,7 @@ def mask_bbox(mask, thr):
     """Inclusive bounding box (i0, i1, j0, j1) of ``mask >= thr``; i0 > i1 when empty."""
     H, W = mask.shape
     t = _f32_threshold(thr)
-    i0, i1, j0, j1 = H, -1, W, -1
+    i0, i1, j0, j1 = H, np.int64(-1), W, np.int64(-1)  # typed: one compile of _grow_box
     for i in range(H):
         row = mask[i]
         cnt = np.int32(0)

@@ -14,7 +14,7 @@ from numba import prange
 from hullsplat.jit import kernel
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _pencil(gx, gy, rx, ry):
     """Pseudo-angle in [-1, 1] of the line with direction (gx, gy), relative to (rx, ry).
 

@@ -16,7 +16,7 @@ from hullsplat.jit import kernel
 from ._common import _INF, _f32_threshold, mask_bbox
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _val(mask, i, j):
     H, W = mask.shape
     if i < 0 or j < 0 or i >= H or j >= W:
@@ -98,18 +98,24 @@ def contour_pixel_in(mask, thr, bbox):
 @kernel(error_model="numpy")
 def _grow2(a):
     b = np.empty((2 * a.shape[0], a.shape[1]), a.dtype)
-    b[: a.shape[0]] = a
+    # element by element: a slice assignment compiles numba's shape-mismatch message (2 s)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            b[i, j] = a[i, j]
     return b
 
 
 @kernel(error_model="numpy")
 def _grow2i(a):
     b = np.empty((2 * a.shape[0], a.shape[1]), a.dtype)
-    b[: a.shape[0]] = a
+    # element by element: a slice assignment compiles numba's shape-mismatch message (2 s)
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            b[i, j] = a[i, j]
     return b
 
 
-@kernel(error_model="numpy", nogil=True, inline="always")
+@kernel(error_model="numpy", nogil=True)
 def _row_classes(mask, t, ii, j0, out):
     """out[b] = 1 where pixel (ii, j0 - 1 + b) is at or above the float32 threshold ``t``
     (0 beyond the image)."""

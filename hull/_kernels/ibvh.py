@@ -27,7 +27,7 @@ MAX_INTERVALS = 16
 
 
 # ------------------------------------------------------------------------ interval lists
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
     """Intersection of two sorted, disjoint interval lists; returns the count written."""
     i = 0
@@ -48,7 +48,7 @@ def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
     return n
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _push(Klo, Khi, nK, lo, hi):
     """Append [lo, hi) to a sorted keep-list, merging with its last entry when they touch."""
     if not lo < hi:
@@ -66,9 +66,10 @@ def _push(Klo, Khi, nK, lo, hi):
 
 # ------------------------------------------------------------------------------ the hull
 # (fused multiply-adds: 3-4 % of the view's time, the same float32 depths on the benchmarks)
-# serial=False: compiled without numba's parallel passes it ran slower on one thread
-# (a demo frame: 2.85 against 2.03 ms; the frame pool 115-127 against 130-134 frames/s;
-# hullsplat.jit)
+# serial=False: compiled without numba's parallel passes it runs slower on one thread
+# (the demo's hull stage 6.6-7.1 against 5.8-6.4 ms a frame; hullsplat.jit). Its helpers
+# are left to LLVM to inline: inlined by numba, they cost 4 s of its 12 s of compiling
+# and bought no speed.
 @kernel(parallel=True, error_model="numpy", fastmath={"contract"}, serial=False)
 def ibvh_depth(
     H,
@@ -410,7 +411,7 @@ def ibvh_depth(
                         cx[u] = xv
                     # keep-set of camera k over the extent: inside the silhouette within [a, b],
                     # and (unknown policy) everything outside [a, b]
-                    nK = 0
+                    nK = np.int64(0)  # typed: one compile of _push
                     if unknown and a > -_INF:
                         nK = _push(Klo, Khi, nK, -_INF, a)
                     inside = inside0
@@ -496,7 +497,7 @@ def ibvh_depth(
                     start_inside[y, x] = True
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _mask_value(masks, off, h, w, u, v, model):
     """A silhouette's value at image point (u, v) in the given model (0 beyond the image)."""
     if model == MODEL_PIXEL:
@@ -522,7 +523,7 @@ def _mask_value(masks, off, h, w, u, v, model):
     return f00 + fy * (f10 - f00) + fx * (f11 - f10)
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _in_image(mx, my, mw, e, rect):
     """The ray's depth range [a, b] in front of a camera and inside its image rectangle."""
     ex, ey, ew = e[0], e[1], e[2]

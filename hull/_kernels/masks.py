@@ -40,7 +40,7 @@ def unit_mask(src, scale, thr, out):
     t = _f32_threshold(thr)
     sc = np.float32(scale)
     inf = np.float32(np.inf)
-    i0, i1, j0, j1 = H, -1, W, -1
+    i0, i1, j0, j1 = H, np.int64(-1), W, np.int64(-1)  # typed: one compile of _grow_box
     n_bad = 0
     for i in range(H):
         s_row = src[i]

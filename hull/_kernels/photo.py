@@ -16,7 +16,7 @@ from hullsplat.jit import kernel
 from ._common import _bilinear_rgb, _ray_penalty
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _insert_by_penalty(pen, idx, us, vs, n, p, i, u, v):
     """Insert camera i (penalty p, image point (u, v)) into the first ``n`` slots, which stay
     sorted by penalty (ties in insertion order)."""
@@ -33,7 +33,7 @@ def _insert_by_penalty(pen, idx, us, vs, n, p, i, u, v):
     vs[pos] = v
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _project(P, i, X0, X1, X2):
     """(u, v, z): the image of world point X in camera ``P[i]`` (3, 4) and its depth there
     (u, v are meaningless where z <= 0)."""
@@ -43,7 +43,7 @@ def _project(P, i, X0, X1, X2):
     return u, v, z
 
 
-@kernel(error_model="numpy", inline="always")
+@kernel(error_model="numpy")
 def _inside_near(masks, off, h, w, u, v, thr):
     """Whether a silhouette pixel at or above ``thr`` lies within one pixel of (u, v)."""
     j = int(np.floor(u + 0.5))
@@ -136,7 +136,7 @@ def photo_carve(
                 X1 = origin[1] + s * ry
                 X2 = origin[2] + s * rz
                 inside = True
-                n_vis = 0
+                n_vis = np.int64(0)  # typed: one compile of _insert_by_penalty
                 for i in range(N):
                     u, v, hz = _project(cam_p, i, X0, X1, X2)
                     if not hz > 0.0:

@@ -14,6 +14,53 @@ from hullsplat.jit import kernel
 
 
 @kernel(error_model="numpy", nogil=True)
+def argsort_lex(major, minor):
+    """Indices that sort by ``major``, then ``minor``, equal keys in their given order.
+
+    A bottom-up merge sort (stable, as ``np.lexsort((minor, major))``); numba's own
+    ``argsort`` compiles its generic sorts for each array type (2 s for the two here).
+
+    Parameters
+    ----------
+    major, minor : (n,) float64
+
+    Returns
+    -------
+    (n,) int64
+    """
+    n = major.shape[0]
+    a = np.arange(n)
+    b = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i = lo
+            j = mid
+            for k in range(lo, hi):
+                take_right = False
+                if i >= mid:
+                    take_right = True
+                elif j < hi:
+                    p = a[i]
+                    q = a[j]
+                    # right first only when strictly smaller: equal keys keep their order
+                    take_right = major[q] < major[p] or (
+                        major[q] == major[p] and minor[q] < minor[p]
+                    )
+                if take_right:
+                    b[k] = a[j]
+                    j += 1
+                else:
+                    b[k] = a[i]
+                    i += 1
+        a, b = b, a
+        width *= 2
+    return a
+
+
+@kernel(error_model="numpy", nogil=True)
 def clip_polyhedron(box, planes):
     """Vertices of ``box`` cut by half-spaces ``planes[k] . (x, y, z, 1) >= 0``.
 
@@ -119,7 +166,8 @@ def clip_polyhedron(box, planes):
                 dy = cap[c, 1] - cy
                 dz = cap[c, 2] - cz
                 ang[c] = np.arctan2(dx * vx + dy * vy + dz * vz, dx * ux + dy * uy + dz * uz)
-            order = np.argsort(ang[:ncap])
+            key = ang[:ncap].copy()
+            order = argsort_lex(key, key)
             m = 0
             for c in range(ncap):
                 o = order[c]
@@ -174,9 +222,7 @@ def convex_hull_2d(pts):
     points themselves when there are at most two.
     """
     n = pts.shape[0]
-    o1 = np.argsort(pts[:, 1], kind="mergesort")
-    o2 = np.argsort(pts[o1, 0], kind="mergesort")
-    order = o1[o2]  # by x, then y
+    order = argsort_lex(pts[:, 0].copy(), pts[:, 1].copy())  # by x, then y
     p = np.empty((n, 2))
     m = 0
     for k in range(n):

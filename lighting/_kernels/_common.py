@@ -105,7 +105,7 @@ def _set_fpcsr(typingctx, value):
 # Vectorisable scalar maths.
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _log2f(x):
     """log2 of a positive, finite float32 (cephes-style polynomial, ~2e-7 relative)."""
     bits = _f32_bits(x)
@@ -129,7 +129,7 @@ def _log2f(x):
     return expo + ln * np.float32(1.4426950408889634)
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _exp2f_neg(x):
     """2**x for x <= 0 (float32, ~2e-7 relative); x below -100 is clamped to -100."""
     x = max(x, np.float32(-100.0))
@@ -146,7 +146,7 @@ def _exp2f_neg(x):
     return p * _bits_f32((ni + 127) << 23)
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _pow_ladder(s, smin, e_int):
     """max(0, s)^e for an integer exponent 0 <= e_int <= LADDER_MAX, by repeated squaring
     (eight levels); s is clamped below at ``smin`` (callers zero results with s <= smin)."""
@@ -170,7 +170,7 @@ def _pow_ladder(s, smin, e_int):
     return r
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _pow_float(s, smin, e_flt):
     """max(0, s)^e for any exponent e >= 0 as ``exp2(e log2 s)``; s clamped as in
     :func:`_pow_ladder`."""

@@ -11,7 +11,7 @@ import numpy as np
 from hullsplat.jit import kernel
 
 
-@kernel(inline="always")
+@kernel
 def _reflect(i, n):
     """Index ``i`` reflected into ``0 .. n - 1`` (OpenCV's BORDER_REFLECT: ``cba|abc|cba``)."""
     while i < 0 or i >= n:
@@ -102,7 +102,7 @@ def edge_candidates(gray, cx, cy, r, search, n_rays, x_out, y_out, s_out):
             n_found += 1
 
 
-@kernel(inline="always")
+@kernel
 def _nearest_candidate(x, y, good, k, cx, cy, r):
     """Distance from circle (cx, cy, r) to probe k's nearest good candidate, and its index."""
     best = np.inf
@@ -118,19 +118,73 @@ def _nearest_candidate(x, y, good, k, cx, cy, r):
 
 @kernel
 def _kasa_circle(x, y):
-    """Algebraic (Kasa) least-squares circle through points: (cx, cy, r)."""
+    """Algebraic (Kasa) least-squares circle through points: (cx, cy, r).
+
+    The least-squares solution of ``x^2 + y^2 = a x + b y + c``, solved about the points'
+    mean, where ``c`` drops out of the other two normal equations: a 2x2 system in closed
+    form (numba's ``lstsq`` cost 2.6 s of compiling). NaN for points on one line.
+    """
     m = x.shape[0]
-    a = np.empty((m, 3))
-    b = np.empty(m)
+    mx = 0.0
+    my = 0.0
     for i in range(m):
-        a[i, 0] = x[i]
-        a[i, 1] = y[i]
-        a[i, 2] = 1.0
-        b[i] = x[i] * x[i] + y[i] * y[i]
-    sol = np.linalg.lstsq(a, b)[0]
-    cx = sol[0] / 2.0
-    cy = sol[1] / 2.0
-    return cx, cy, np.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
+        mx += x[i]
+        my += y[i]
+    mx /= m
+    my /= m
+    suu = 0.0
+    suv = 0.0
+    svv = 0.0
+    ru = 0.0  # sum of u (u^2 + v^2)
+    rv = 0.0  # sum of v (u^2 + v^2)
+    for i in range(m):
+        u = x[i] - mx
+        v = y[i] - my
+        w = u * u + v * v
+        suu += u * u
+        suv += u * v
+        svv += v * v
+        ru += u * w
+        rv += v * w
+    det = suu * svv - suv * suv
+    if not det > 1e-12 * suu * svv:
+        return np.nan, np.nan, np.nan
+    uc = 0.5 * (svv * ru - suv * rv) / det
+    vc = 0.5 * (suu * rv - suv * ru) / det
+    return mx + uc, my + vc, np.sqrt(uc * uc + vc * vc + (suu + svv) / m)
+
+
+@kernel
+def _min_norm_2x2(a, b, c, gx, gy):
+    """The minimum-norm least-squares solution of ``[[a, b], [b, c]] s = (gx, gy)`` for a
+    symmetric positive semi-definite matrix (the normal equations of a Gauss-Newton step):
+    its eigenvalues below ``1e-24`` of the largest count as zero, as ``lstsq`` drops
+    singular values of the Jacobian below ``1e-12`` of the largest."""
+    half = 0.5 * (a + c)
+    rad = np.hypot(0.5 * (a - c), b)
+    l1 = half + rad
+    l2 = half - rad
+    if not l1 > 0.0:
+        return 0.0, 0.0
+    # the eigenvector of l1, from the better conditioned of the two rows of (M - l1 I)
+    if a >= c:
+        ex, ey = l1 - c, b
+    else:
+        ex, ey = b, l1 - a
+    en = np.hypot(ex, ey)
+    if en == 0.0:
+        ex, ey = 1.0, 0.0
+    else:
+        ex /= en
+        ey /= en
+    p1 = (ex * gx + ey * gy) / l1
+    sx = p1 * ex
+    sy = p1 * ey
+    if l2 > 1e-24 * l1:
+        p2 = (-ey * gx + ex * gy) / l2
+        sx -= p2 * ey
+        sy += p2 * ex
+    return sx, sy
 
 
 @kernel
@@ -160,18 +214,7 @@ def _centre_fixed_radius(x, y, cx, cy, r):
             sx = (c * gx - b * gy) / det
             sy = (a * gy - b * gx) / det
         else:
-            jac = np.empty((m, 2))
-            res_v = np.empty(m)
-            for i in range(m):
-                dx = x[i] - cx
-                dy = y[i] - cy
-                dist = max(np.hypot(dx, dy), 1e-9)
-                jac[i, 0] = -dx / dist
-                jac[i, 1] = -dy / dist
-                res_v[i] = -(dist - r)
-            st = np.linalg.lstsq(jac, res_v)[0]
-            sx = st[0]
-            sy = st[1]
+            sx, sy = _min_norm_2x2(a, b, c, gx, gy)
         cx += sx
         cy += sy
         if max(abs(sx), abs(sy)) < 1e-4:

@@ -14,7 +14,7 @@ from hullsplat.jit import kernel
 # Finding the ball: the luminance the edges are found on, and centre votes.
 
 
-@kernel(inline="always")
+@kernel
 def _luminance(px):
     """Rec. 709 luminance of a float32 RGB pixel; NaN, Inf and negative values as 0."""
     y = np.float32(0.2126) * px[0] + np.float32(0.7152) * px[1] + np.float32(0.0722) * px[2]
@@ -80,7 +80,7 @@ def detection_gray_hdr(frame, y0, x0, scale_stride, cx, cy, r_lo, r_hi, out):
     return out
 
 
-@kernel(inline="always")
+@kernel
 def _ring_spans(i, w, cx, cy, r_lo, r_hi):
     """The columns of row ``i`` of a ``w``-wide window in the ring ``r_lo <= |p - c| <= r_hi``
     (widened by a pixel for rounding): two spans ``(a0, a1), (b0, b1)`` (inclusive; an empty

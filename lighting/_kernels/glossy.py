@@ -25,7 +25,7 @@ from ._common import (
 # Octahedral maps (the glossy residual).
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _unit_index(t, n):
     """(i, f) with i = floor(t) in [0, n - 1] and f = t - i, for t in [0, n]; NaN and
     values outside are clamped first, so the index is always in bounds."""
@@ -37,7 +37,7 @@ def _unit_index(t, n):
     return i, t - np.float32(i)
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _glossy_at(glossy, tables, nx, ny, nz, mx, my, mz):
     """H(c) G(m + beta(c) n), c = n . m, of a glossy residual at the unit mirror direction m
     (RGB, float32).
@@ -94,7 +94,7 @@ def _glossy_at(glossy, tables, nx, ny, nz, mx, my, mz):
     return h * gr, h * gg, h * gb
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, ladder):
     """sum_t max(0, d . l_t)^n C_t over the texels (rows x, y, z, r, g, b of ``tex``);
     ``ladder``: the integer exponent ``e_int`` by :func:`_pow_ladder`, else ``e_flt``."""
@@ -113,7 +113,7 @@ def _prefilter_one(x, y, z, tex, n_tex, smin, e_int, e_flt, ladder):
     return ar, ag, ab
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _prefilter_range(dirs, tex, ns, out, p0, p1):
     """Rows p0..p1-1 of :func:`glossy_prefilter` (denormals flushed meanwhile)."""
     n_tex = tex.shape[1]

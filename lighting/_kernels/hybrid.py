@@ -28,7 +28,7 @@ def _sat2(a):
     return s
 
 
-@kernel(inline="always")
+@kernel
 def _spread(se, sx, sy, sz, r0, r1, c0, c1):
     """A rectangle's energy less the length of its moment (>= 0): what a point light at the
     energy centroid misses of the region's angular spread. Below 1e-12 of the energy (the
@@ -132,7 +132,7 @@ def moment_cut_regions(energy, moment, k):
     return regions[:n]
 
 
-@kernel(nogil=True, inline="always")
+@kernel(nogil=True)
 def _add_moments(out, c, wa, wb, wd, dirs, p):
     """Add one pixel's weighted RGB and its luminance times its direction to cell ``c``."""
     y = np.float32(0.2126) * wa + np.float32(0.7152) * wb + np.float32(0.0722) * wd

@@ -16,7 +16,7 @@ from hullsplat.jit import kernel
 # Median cut (Debevec 2005) on a summed-area table.
 
 
-@kernel(inline="always")
+@kernel
 def _sat_sum(sat, r0, r1, c0, c1):
     """Sum of the cells [r0, r1) x [c0, c1) from an (H+1, W+1) summed-area table."""
     return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]

@@ -31,7 +31,7 @@ _PAD = 24
 # Shading.
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _lights4(ld, lc, k, m, buf, smin, e_int):
     """Accumulate lights k..k+3 into the chunk's irradiance and specular sums (integer
     exponent ``e_int``)."""
@@ -74,7 +74,7 @@ def _lights4(ld, lc, k, m, buf, smin, e_int):
         sb[j] += p1 * ab + p2 * bb + p3 * cb + p4 * db
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _light1(ld, lc, k, m, buf, smin, e_flt):
     """Accumulate light k alone, any exponent ``e_flt``."""
     zero = np.float32(0.0)
@@ -240,7 +240,7 @@ def shade_points(
         _set_fpcsr(csr)
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _add_glossy(glossy, tables, ks_g, buf, i0, m, out):
     """out[i0 + j] += ks H G(r) for the chunk's points (normals and mirrors in ``buf``)."""
     for j in range(m):

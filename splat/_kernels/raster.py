@@ -231,7 +231,7 @@ def bin_rows(box, band_rows, n_bands):
     return counts, items
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _plane_hit(g, dx, dy):
     """Ray (dx, dy, 1) against the surfel plane, division-free.
 
@@ -304,7 +304,7 @@ def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, tbuf, id
                             ids[i, j] = s
 
 
-@kernel(inline="always", fastmath=_FM)
+@kernel(fastmath=_FM)
 def _ewa_sample(g, dx, dy, i, j, pf2i, cov2):
     """(rho^2, depth, covered) of a pixel for an EWA splat: rho^2 the smaller of the
     object-space one (ray-ellipse hit over the support ellipse) and the screen-space one

@@ -267,6 +267,18 @@ def test_bounding_polyhedron_of_a_cube_cut_by_a_plane():
     assert K.clip_polyhedron(box, np.array([[1.0, 0.0, 0.0, -2.0]])).shape == (0, 3)
 
 
+def test_argsort_lex_is_numpys_stable_lexsort():
+    from hullsplat.hull._kernels.polyhedra import argsort_lex
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 3, 7, 16, 33, 100):
+        for ties in (False, True):
+            # integer keys: many ties, where a sort that is not stable would show
+            major = rng.integers(0, 4, n).astype(float) if ties else rng.normal(size=n)
+            minor = rng.integers(0, 3, n).astype(float) if ties else rng.normal(size=n)
+            np.testing.assert_array_equal(argsort_lex(major, minor), np.lexsort((minor, major)))
+
+
 @pytest.mark.parametrize("grid", [True, False])
 def test_convex_hull_kernel_matches_the_reference(grid):
     rng = np.random.default_rng(7)

@@ -301,10 +301,37 @@ def test_msac_consensus_matches_its_reference():
         got = _kernels.circle_consensus_msac(*args)
         want = circle_consensus_msac_reference(*args)
         assert got[5] and want[5]
-        # the same hypotheses and inliers; the refits differ by rounding (lstsq vs. numpy)
+        # the same hypotheses and inliers; the refits differ by rounding (closed form vs.
+        # numpy's lstsq)
         np.testing.assert_allclose(got[:3], want[:3], atol=1e-6)
         assert got[3] == want[3]
         assert abs(got[0] - true.cx) < 0.5 and abs(got[1] - true.cy) < 0.5
+
+
+def test_the_closed_form_circle_fits_match_numpys_least_squares():
+    from hullsplat.lighting._kernels import circle_fit
+
+    rng = np.random.default_rng(7)
+    for n, arc in ((5, 0.4), (40, 2 * np.pi), (200, 1.0)):
+        t = rng.uniform(0, arc, n)
+        x = 310.0 + 170.0 * np.cos(t) + rng.normal(0, 0.3, n)
+        y = 240.0 + 170.0 * np.sin(t) + rng.normal(0, 0.3, n)
+        a = np.stack([x, y, np.ones(n)], axis=1)
+        sol = np.linalg.lstsq(a, x * x + y * y, rcond=None)[0]
+        cx, cy = sol[0] / 2, sol[1] / 2
+        want = (cx, cy, np.sqrt(sol[2] + cx * cx + cy * cy))
+        # the same least-squares problem solved two ways: rounding apart (the short arc's
+        # normal equations are the worst conditioned, about 1e-9 px there)
+        np.testing.assert_allclose(circle_fit._kasa_circle(x, y), want, rtol=0, atol=1e-6)
+    line = np.arange(6.0)
+    assert np.isnan(circle_fit._kasa_circle(line, 2 * line + 1)).all()  # no circle
+    for m in ([[2.0, 1.0], [1.0, 3.0]], [[4.0, 2.0], [2.0, 1.0]], [[0.0, 0.0], [0.0, 5.0]]):
+        m = np.array(m)
+        g = np.array([0.7, -1.3])
+        want = np.linalg.lstsq(m, g, rcond=None)[0]  # minimum norm where m is singular
+        got = circle_fit._min_norm_2x2(m[0, 0], m[0, 1], m[1, 1], g[0], g[1])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert circle_fit._min_norm_2x2(0.0, 0.0, 0.0, 1.0, 2.0) == (0.0, 0.0)
 
 
 def test_the_tracker_doubts_a_fit_less_confident_than_the_recent_frames():
