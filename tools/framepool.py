@@ -195,19 +195,20 @@ def _worker(
 
 
 def _warm_plan(ctx, mode: str, workers: int) -> tuple | None:
-    """The workers' warm-up (:mod:`tools.warmup`): each worker's share of the mode's
-    kernels, all of them, and the barrier; None with one worker or without a kernel cache
-    (the workers could not share what they compile)."""
+    """The workers' warm-up (:mod:`tools.warmup`): the queue the workers take the mode's
+    kernels from (:class:`~tools.warmup.TakeTurns`), all of them, and the barrier; None
+    with one worker or without a kernel cache (the workers could not share what they
+    compile)."""
     from hullsplat.jit import cache_root
 
-    from .warmup import load_signatures, shares
+    from .warmup import TakeTurns, load_signatures
 
     if workers < 2 or cache_root() is None:
         return None
     entries = load_signatures([mode])
     if not entries:
         return None
-    return shares(entries, workers), [e[:2] for e in entries], ctx.Barrier(workers)
+    return TakeTurns(entries, ctx), [e[:2] for e in entries], ctx.Barrier(workers)
 
 
 _IN_FLIGHT = 2  # frames per worker handed out ahead of the results
@@ -366,7 +367,7 @@ class FramePool:
                         self._results,
                         self._slots[k].name,
                         os.getpid(),
-                        None if warm is None else (warm[0][k], *warm[1:]),
+                        warm,
                     ),
                     daemon=True,
                     name=f"hullsplat-frame-{k}",

@@ -6,6 +6,10 @@ demo: about 50 s of compiling, twice over). Instead each worker compiles a share
 kernels a frame of the mode calls into the kernel cache (:mod:`hullsplat.jit`), waits for
 the others, and loads theirs from the cache: the compiling is done once, on all cores.
 
+The frame pool's workers take the kernels from one queue, longest first
+(:class:`TakeTurns`): the times recorded are each kernel's own, but a kernel compiles the
+kernels it calls that are not compiled yet, so fixed shares came out seconds apart.
+
 Which kernels a frame's worker calls, with which argument types, is recorded in
 ``kernel_signatures.json`` beside this module, per mode, with each one's compile time on
 one thread (to balance the shares). ``python -m hullsplat.tools.warmup record`` rewrites
@@ -76,13 +80,47 @@ def shares(entries: list[Entry], n: int) -> list[list[tuple[str, str]]]:
     return out
 
 
+class TakeTurns:
+    """Kernels handed out one at a time, longest compile first, to whichever worker asks
+    next (a counter the workers share): each is compiled once, and no worker idles while
+    another still has a list to work through.
+
+    Iterating gives this process's next ``(kernel, signature)`` until none is left, so a
+    :class:`TakeTurns` passed to several processes at their start is every worker's share.
+
+    Parameters
+    ----------
+    entries : list of (str, str, float)
+        ``(kernel, signature, seconds)`` (:func:`load_signatures`).
+    ctx : multiprocessing context
+        That of the worker processes (the counter is made in it).
+    """
+
+    def __init__(self, entries: list[Entry], ctx):
+        order = sorted(entries, key=lambda e: (-e[2], e[0], e[1]))
+        self.entries = [e[:2] for e in order]
+        self._next = ctx.Value("l", 0)
+
+    def __iter__(self) -> Iterator[tuple[str, str]]:
+        while True:
+            with self._next.get_lock():
+                i = self._next.value
+                self._next.value = i + 1
+            if i >= len(self.entries):
+                return
+            yield self.entries[i]
+
+
 def warm_worker(share, everything, barrier, timeout_s: float = 600.0) -> None:
     """A worker's warm-up: compile ``share``, wait for the others, load ``everything``.
 
     Parameters
     ----------
-    share, everything : list of (str, str)
-        This worker's kernels and all workers' (``(kernel, signature)``).
+    share : list of (str, str), or TakeTurns
+        This worker's kernels (``(kernel, signature)``), or the queue all workers take
+        theirs from.
+    everything : list of (str, str)
+        All workers' kernels.
     barrier : multiprocessing Barrier
         Shared by the workers. A worker that fails breaks it: the others go on, compiling
         what is missing as they need it.

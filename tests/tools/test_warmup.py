@@ -16,11 +16,45 @@ def test_shares_hold_every_kernel_once_longest_first_to_the_least_loaded():
     assert warmup.shares(entries[:1], 3) == [[("a", "s")], [], []]
 
 
+def _take_all(turns, out, delay):
+    import time
+
+    for entry in turns:
+        out.put(entry)
+        time.sleep(delay)  # a long compile: the other worker takes the next ones
+    out.put(None)
+
+
+def test_take_turns_hands_every_kernel_out_once_longest_first_to_whoever_asks():
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    entries = [(f"k{i}", "s", float(i)) for i in range(12)]
+    turns = warmup.TakeTurns(entries, ctx)
+    assert turns.entries[0] == ("k11", "s")  # longest first
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_take_all, args=(turns, out, d)) for d in (0.3, 0.0)]
+    for p in procs:
+        p.start()
+    got, done = [], 0
+    while done < 2:
+        entry = out.get(timeout=60)
+        done += entry is None
+        got += [tuple(entry)] if entry is not None else []
+    for p in procs:
+        p.join(60)
+    assert sorted(got) == sorted(e[:2] for e in entries)  # each once, none lost
+    assert list(turns) == []  # and none left for a late worker
+
+
 def test_signatures_file_lists_each_mode_and_a_bad_file_reads_as_none(tmp_path):
     for mode in ("fast", "quality"):
         entries = warmup.load_signatures([mode])
         assert len(entries) >= 20, mode  # every stage's kernels: hull, splat, shading
-        assert all(s > 0 for _, _, s in entries)
+        # a helper the recording process had compiled for its lights before the frame
+        # (the lights' kernels call it too) records 0 s; the frame's kernels take seconds
+        assert all(s >= 0 for _, _, s in entries)
+        assert sum(s for _, _, s in entries) > 10, mode
     both = warmup.load_signatures(["fast", "quality"])
     assert len({(n, s) for n, s, _ in both}) == len(both)  # each once
     bad = tmp_path / "sig.json"
@@ -76,8 +110,8 @@ def test_no_warm_up_without_a_cache_to_share_or_with_one_worker(monkeypatch):
     assert framepool._warm_plan(ctx, "fast", 2) is None
     monkeypatch.undo()
     if jit.cache_root() is not None:
-        parts, everything, barrier = framepool._warm_plan(ctx, "fast", 2)
-        assert len(parts) == 2 and sorted(parts[0] + parts[1]) == sorted(everything)
+        queue, everything, barrier = framepool._warm_plan(ctx, "fast", 2)
+        assert sorted(queue.entries) == sorted(everything)
         assert barrier.parties == 2
 
 
