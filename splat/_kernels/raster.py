@@ -304,7 +304,7 @@ def raster_disc(geom, box, offsets, items, band_rows, kinv, zbuf, rbuf, tbuf, id
                             ids[i, j] = s
 
 
-@kernel(fastmath=_FM)
+@kernel(inline="always", fastmath=_FM)  # inlined by numba: the EWA raster ran 6-16 % slower without
 def _ewa_sample(g, dx, dy, i, j, pf2i, cov2):
     """(rho^2, depth, covered) of a pixel for an EWA splat: rho^2 the smaller of the
     object-space one (ray-ellipse hit over the support ellipse) and the screen-space one
