@@ -91,11 +91,6 @@ class Camera:
             object.__setattr__(self, name, value)
         return self
 
-    def __reduce__(self):
-        # unpickled (a frame worker's camera) as it was made: read-only arrays, so the
-        # kernels it is passed to see the argument types they were compiled for
-        return type(self)._valid, (self.K, self.R, self.t, self.width, self.height)
-
     # ------------------------------------------------------------------ basics
     # (a camera never changes: what is derived from it is computed once)
     @functools.cached_property

@@ -151,17 +151,3 @@ def test_a_camera_holds_its_matrices_in_c_order_read_only():
     np.testing.assert_array_equal(cam.R, rot.T)
     half = cam.scaled(0.5)
     assert half.R.flags.c_contiguous and half.K.flags.c_contiguous
-
-
-def test_a_pickled_camera_comes_back_equal_and_read_only():
-    # a frame worker's camera arrives pickled: writeable arrays would be another argument
-    # type for the kernels, compiled again in every worker
-    import pickle
-
-    cam = Camera.look_at([0.0, 1.0, 3.0], [0.0, 0.0, 0.0], width=64, height=48, fov_y_deg=40)
-    back = pickle.loads(pickle.dumps(cam))
-    for name in ("K", "R", "t"):
-        np.testing.assert_array_equal(getattr(back, name), getattr(cam, name))
-        assert not getattr(back, name).flags.writeable, name
-    assert (back.width, back.height) == (64, 48)
-    np.testing.assert_array_equal(back.center, cam.center)
