@@ -22,8 +22,8 @@ Every kernel of ``hull``, ``splat`` and ``lighting`` is declared with :func:`ker
   compile time, is replaced by one with the same results (:mod:`hullsplat._copyprop`).
 - **A registry** (:data:`KERNELS`) of every kernel by name, from which
   :func:`compile_signatures` compiles a list of ``(kernel, signature)`` without running
-  anything: the frame pool hands each worker a share of a mode's kernels to compile into
-  the cache before any frame (:mod:`hullsplat.tools.warmup`).
+  anything: the frame pool's workers take a mode's kernels from one queue and compile
+  them into the cache before any frame (:mod:`hullsplat.tools.warmup`).
 """
 
 from __future__ import annotations

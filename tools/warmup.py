@@ -9,11 +9,13 @@ the others, and loads theirs from the cache: the compiling is done once, on all 
 The frame pool's workers take the kernels from one queue, longest first
 (:class:`TakeTurns`): the times recorded are each kernel's own, but a kernel compiles the
 kernels it calls that are not compiled yet, so fixed shares came out seconds apart.
+Processes that share no memory (the test processes, meeting through files) split the
+kernels into fixed shares instead (:func:`shares`).
 
 Which kernels a frame's worker calls, with which argument types, is recorded in
 ``kernel_signatures.json`` beside this module, per mode, with each one's compile time on
-one thread (to balance the shares). ``python -m hullsplat.tools.warmup record`` rewrites
-it; ``tests/jit/test_warmup.py`` fails, naming the kernel, when a frame calls a kernel or a
+one thread (to order the queue and balance the shares). ``python -m hullsplat.tools.warmup record`` rewrites
+it; ``tests/tools/test_warmup.py`` fails, naming the kernel, when a frame calls a kernel or a
 signature the file does not hold. A kernel the file misses still works: it compiles on its
 first call, in every worker.
 """
@@ -63,6 +65,11 @@ def load_signatures(modes: Iterable[str], path: Path = SIGNATURES) -> list[Entry
     return [(name, sig, s) for (name, sig), s in seen.items()]
 
 
+def _longest_first(entries: list[Entry]) -> list[Entry]:
+    """``entries`` by compile time, longest first (then by name: the same order everywhere)."""
+    return sorted(entries, key=lambda e: (-e[2], e[0], e[1]))
+
+
 def shares(entries: list[Entry], n: int) -> list[list[tuple[str, str]]]:
     """Split kernels over ``n`` workers, longest compile first to the least loaded.
 
@@ -73,7 +80,7 @@ def shares(entries: list[Entry], n: int) -> list[list[tuple[str, str]]]:
     """
     load = [0.0] * n
     out: list[list[tuple[str, str]]] = [[] for _ in range(n)]
-    for name, sig, seconds in sorted(entries, key=lambda e: (-e[2], e[0], e[1])):
+    for name, sig, seconds in _longest_first(entries):
         k = min(range(n), key=load.__getitem__)
         out[k].append((name, sig))
         load[k] += seconds
@@ -97,8 +104,7 @@ class TakeTurns:
     """
 
     def __init__(self, entries: list[Entry], ctx):
-        order = sorted(entries, key=lambda e: (-e[2], e[0], e[1]))
-        self.entries = [e[:2] for e in order]
+        self.entries = [e[:2] for e in _longest_first(entries)]
         self._next = ctx.Value("l", 0)
 
     def __iter__(self) -> Iterator[tuple[str, str]]:
