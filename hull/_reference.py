@@ -542,6 +542,105 @@ def photo_carve_reference(
     return carved
 
 
+def sweep_costs_reference(
+    depth, virtual, cameras, images, masks, mask_thr, vis_maps, tol, n_cams, step, n_steps
+):
+    """Twin of :func:`hull._kernels.refine.sweep_costs`, one point at a time.
+
+    ``images`` (N, H, W, 3) linear RGB, ``masks`` (N, H, W) float, ``vis_maps`` the cameras'
+    own hull depths (:class:`hull.visual_hull.HullDepth`, any resolution). Returns the
+    (H, W, n_steps) float costs and bool validity.
+    """
+    R = np.asarray(virtual.R, np.float64)
+    origin = -R.T @ np.asarray(virtual.t, np.float64).reshape(3)
+    Kinv = np.linalg.inv(np.asarray(virtual.K, np.float64))
+    Ps = [
+        np.asarray(c.K) @ np.hstack([np.asarray(c.R), np.asarray(c.t).reshape(3, 1)])
+        for c in cameras
+    ]
+    Vs = [
+        np.asarray(m.camera.K)
+        @ np.hstack([np.asarray(m.camera.R), np.asarray(m.camera.t).reshape(3, 1)])
+        for m in vis_maps
+    ]
+    centres = [-np.asarray(c.R).T @ np.asarray(c.t).reshape(3) for c in cameras]
+
+    def image_point(i, X):
+        h = Ps[i] @ np.append(X, 1.0)
+        if not h[2] > 0:
+            return None
+        u, v = h[0] / h[2], h[1] / h[2]
+        hh, ww = masks[i].shape
+        if u < -0.5 or v < -0.5 or u > ww - 0.5 or v > hh - 0.5:
+            return None
+        return u, v, h[2]
+
+    def bilinear(i, u, v):
+        hh, ww = images[i].shape[:2]
+        uu, vv = min(max(u, 0.0), ww - 1.0), min(max(v, 0.0), hh - 1.0)
+        j0, i0 = min(int(uu), ww - 2), min(int(vv), hh - 2)
+        fx, fy = uu - j0, vv - i0
+        im = images[i].astype(np.float64)
+        return (im[i0, j0] * (1 - fx) + im[i0, j0 + 1] * fx) * (1 - fy) + (
+            im[i0 + 1, j0] * (1 - fx) + im[i0 + 1, j0 + 1] * fx
+        ) * fy
+
+    H, W = depth.shape
+    cost = np.zeros((H, W, n_steps))
+    valid = np.zeros((H, W, n_steps), bool)
+    for y, x in zip(*np.nonzero(np.isfinite(depth)), strict=True):
+        ray = R.T @ (Kinv @ np.array([x, y, 1.0]))
+        X = origin + float(depth[y, x]) * ray
+        seen = []
+        for i in range(len(cameras)):
+            p = image_point(i, X)
+            if p is None:
+                continue
+            q = Vs[i] @ np.append(X, 1.0)
+            vd = vis_maps[i].depth
+            r0, c0 = int(np.floor(q[1] / q[2])), int(np.floor(q[0] / q[2]))
+            taps = [
+                vd[min(max(r, 0), vd.shape[0] - 1), min(max(c, 0), vd.shape[1] - 1)]
+                for r in (r0, r0 + 1)
+                for c in (c0, c0 + 1)
+            ]
+            taps = [t for t in taps if np.isfinite(t)]
+            if not taps or not p[2] <= max(taps) * (1.0 + tol):
+                continue
+            to_x = X - centres[i]
+            pen = max(1.0 - to_x @ ray / (np.linalg.norm(to_x) * np.linalg.norm(ray)), 0.0)
+            seen.append((pen, i))
+        seen.sort(key=lambda s: s[0])  # stable: ties keep camera order
+        chosen = [i for _, i in seen[:n_cams]]
+        if len(chosen) < 2:
+            valid[y, x, 0] = True
+            continue
+        for k in range(n_steps):
+            X = origin + (float(depth[y, x]) + k * step) * ray
+            left = False
+            for i in range(len(cameras)):
+                p = image_point(i, X)
+                if p is None:
+                    continue
+                hh, ww = masks[i].shape
+                i0 = min(max(int(np.floor(p[1] + 0.5)), 0), hh - 1)
+                j0 = min(max(int(np.floor(p[0] + 0.5)), 0), ww - 1)
+                if not (
+                    masks[i][max(i0 - 1, 0) : i0 + 2, max(j0 - 1, 0) : j0 + 2] >= mask_thr
+                ).any():
+                    left = True
+                    break
+            if left:
+                break
+            cols = []
+            for i in chosen:
+                h = Ps[i] @ np.append(X, 1.0)
+                cols.append(np.sqrt(np.maximum(bilinear(i, h[0] / h[2], h[1] / h[2]), 0.0)))
+            cost[y, x, k] = np.array(cols).var(axis=0).mean()
+            valid[y, x, k] = True
+    return cost, valid
+
+
 def srgb8_encode_reference(x: np.ndarray) -> np.ndarray:
     """Twin of :func:`hull._kernels.srgb.srgb8_encode`: the IEC 61966-2-1 formula in float32,
     rounded to 8 bits (NaN as 0)."""

@@ -11,6 +11,15 @@ ray meets no consistent point: those are carved, the rest keep their depth.
 
 On the demo (8 cameras, the virtual view between two of them) this removes about half of
 the excess outline and adds 1 to 1.5 dB of PSNR; uniform regions keep their excess.
+
+The excess shrinks fast as cameras are added: the hull of a disc seen by ``n`` cameras
+evenly around it is a polygon of ``2n`` sides, ``r (sec(pi / 2n) - 1)``, about
+``r pi^2 / 8 n^2``, outside it. So the band is ``band_px`` for a rig of ``rig_cameras``
+(8) and narrower, as ``1 / n^2``, for a denser one; under a pixel nothing is carved. On a
+dense real rig the test's false carvings cost far more than the excess it removes: on
+the shipped 27-camera Panoptic capture (a camera held out, the other 26 rendered into
+it, the capture's own colours) a 1-pixel band still took the PSNR from 21.2 to 19.6 dB,
+an 8-pixel one to 15.2 dB.
 """
 
 from __future__ import annotations
@@ -39,7 +48,10 @@ class PhotoConfig:
     ----------
     band_px : float
         Only hull pixels within this many pixels of the hull's outline are tested
-        (default 8: the excess of an 8-camera rig is a few pixels wide).
+        (default 8: the excess of an 8-camera rig is a few pixels wide), for a rig of
+        ``rig_cameras``; see :meth:`band_width` for other rigs.
+    rig_cameras : int
+        The number of cameras ``band_px`` is for (default 8).
     cameras : int
         How many of the cameras that see a point, nearest in ray angle, must agree on its
         colour (default 4).
@@ -65,6 +77,7 @@ class PhotoConfig:
     """
 
     band_px: float = 8.0
+    rig_cameras: int = 8
     cameras: int = 4
     min_cameras: int = 2
     threshold: float = 0.04
@@ -74,7 +87,7 @@ class PhotoConfig:
     visibility_scale: float = 0.5
 
     def __post_init__(self):
-        for name in ("cameras", "min_cameras"):
+        for name in ("cameras", "min_cameras", "rig_cameras"):
             v = getattr(self, name)
             if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"{name}: expected an integer >= 1, got {v!r}")
@@ -90,6 +103,13 @@ class PhotoConfig:
             raise ValueError(
                 f"visibility_scale: expected a value in (0, 1], got {self.visibility_scale!r}"
             )
+
+    def band_width(self, n_views: int) -> float:
+        """The band's width in pixels for a rig whose ``n_views`` cameras see the object:
+        ``band_px`` up to ``rig_cameras`` of them, ``band_px (rig_cameras / n_views)^2``
+        beyond (the hull's excess falls as ``1 / n^2``; module docstring)."""
+        n = max(int(n_views), 1)
+        return self.band_px if n <= self.rig_cameras else self.band_px * (self.rig_cameras / n) ** 2
 
 
 def outline_band(mask: np.ndarray, width_px: float) -> np.ndarray:
@@ -136,7 +156,10 @@ def photo_outline(
     img, img_hw = _as_images(images, frame.cameras)
     if not hull.mask.any() or frame.empty:
         return hull
-    carved = _carved(frame, img, img_hw, hull, cfg, outline_band(hull.mask, cfg.band_px))
+    band = outline_band(hull.mask, cfg.band_width(_views_of_object(frame)))
+    if not band.any():
+        return hull  # a dense rig: the hull's excess is under a pixel
+    carved = _carved(frame, img, img_hw, hull, cfg, band)
     depth = np.where(carved, np.float32(np.nan), hull.depth).astype(np.float32, copy=False)
     return HullDepth(
         depth=depth,
@@ -144,6 +167,14 @@ def photo_outline(
         camera=hull.camera,
         starts_inside=hull.starts_inside & ~carved,
     )
+
+
+def _views_of_object(frame: HullFrame) -> int:
+    """How many of the frame's cameras see some of the object (a silhouette pixel)."""
+    if "views_of_object" not in frame._cache:
+        thr = np.float32(frame.cfg.threshold)
+        frame._cache["views_of_object"] = sum(bool((m >= thr).any()) for m in frame.masks)
+    return frame._cache["views_of_object"]
 
 
 def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, band) -> np.ndarray:

@@ -11,9 +11,10 @@ Dynamic-3D-Gaussians layout, 27 cameras with masks, 640x360) is imported as a us
   cameras (default :class:`~hull.visual_hull.HullConfig`) rendered into the 27th at full
   resolution and compared with its mask by intersection over union, for each camera, at
   frames 0, 20 and 39 (``real/panoptic_loo_iou_frame{F}`` per frame);
-- ``real/panoptic_loo_psnr_fg`` and ``_nearest``: six spread cameras held out one at a
-  time, rendered unlit from the other 26 and compared with their own images (8-bit sRGB
-  PSNR inside the union of the real and the rendered masks; :func:`loo_psnr_fg`);
+- ``real/panoptic_loo_psnr_fg``, ``_fast`` and ``_nearest``: six spread cameras held out
+  one at a time, rendered unlit from the other 26 by the quality preset (``_fast``: the
+  fast preset) and compared with their own images (8-bit sRGB PSNR inside the union of
+  the real and the rendered masks; :func:`loo_psnr_fg`);
 - ``real/panoptic_fps_fast``: fast mode on the frame pool (two workers), the default
   virtual camera (:func:`tools.viewpoint.default_view`, 512x512), lit by a shared real
   light probe, as ``pipeline/fps_fast`` measures it (half the gap between frames two
@@ -67,13 +68,16 @@ def loo_psnr_fg(bench, ds, frames) -> None:
     :func:`tools.viewpoint.camera_names`) is held out in turn: the hull and the texture
     of the other 26 (:meth:`tools.pipeline.FrameInput.restricted`) are rendered unlit
     (``shading="unlit"``: the capture's own colours) into it, with its own K, R, t and
-    640x360, by the fast preset with ``feather_px=0`` (the fade would darken the outline
-    toward a black background the capture does not have). The PSNR is of 8-bit sRGB codes
-    (peak 255, as the capture's images are stored), over the three channels of the pixels
-    in the union of the camera's real mask and the splats' coverage: missed object and
-    overhanging hull both count. The mean is over cameras and ``frames``; a table per
-    camera is printed. ``_nearest``: the same with each pixel coloured by the one camera
-    nearest in angle that sees it (``texture.blend_cameras=1``) instead of a blend of 3.
+    640x360, by the quality preset (the photo-consistent depth; its photo-consistent
+    outline stands aside on a rig this dense, :meth:`hull.photo.PhotoConfig.band_width`)
+    with ``feather_px=0`` (the fade would darken the outline toward a black background
+    the capture does not have). The PSNR is of 8-bit sRGB codes (peak 255, as the
+    capture's images are stored), over the three channels of the pixels in the union of
+    the camera's real mask and the splats' coverage: missed object and overhanging hull
+    both count. The mean is over cameras and ``frames``; a table per camera is printed.
+    ``_fast``: the same by the fast preset (the hull's own depth). ``_nearest``: the
+    quality preset with each pixel coloured by the one camera nearest in angle that sees
+    it (``texture.blend_cameras=1``) instead of a blend of 3.
     """
     from hullsplat.hull.dataset import linear_to_srgb8
     from hullsplat.hull.visual_hull import HullWarning
@@ -92,8 +96,13 @@ def loo_psnr_fg(bench, ds, frames) -> None:
 
     names = camera_names(ds)
     held = [names.index(f"cam_{c:02d}") for c in (1, 5, 9, 14, 20, 27)]
-    base = apply_overrides(preset("fast"), ["shading=unlit", "feather_px=0"])
-    variants = {"blend": base, "nearest": apply_overrides(base, ["texture.blend_cameras=1"])}
+    unlit = ["shading=unlit", "feather_px=0"]
+    base = apply_overrides(preset("quality"), unlit)
+    variants = {
+        "blend": base,
+        "fast": apply_overrides(preset("fast"), unlit),
+        "nearest": apply_overrides(base, ["texture.blend_cameras=1"]),
+    }
     psnr = {v: np.empty((len(held), len(frames))) for v in variants}
     for j, f in enumerate(frames):
         full = FrameInput(f, ds.cameras, ds.masks(f), ds.images(f), None)  # unlit: no probe
@@ -108,14 +117,17 @@ def loo_psnr_fg(bench, ds, frames) -> None:
                     linear_to_srgb8(r.image), real8, full.masks[k], r.coverage
                 )
     bench.echo("   held-out novel views, PSNR (dB, 8-bit sRGB, in the union of the masks):")
-    bench.echo("   camera  " + "  ".join(f"frame {f:>2d}" for f in frames) + "   mean  nearest")
+    bench.echo(
+        "   camera  " + "  ".join(f"frame {f:>2d}" for f in frames) + "   mean    fast  nearest"
+    )
     for i, k in enumerate(held):
         row = "  ".join(f"{x:8.2f}" for x in psnr["blend"][i])
         bench.echo(
             f"   {names[k]:<7s} {row}  {psnr['blend'][i].mean():6.2f}  "
-            f"{psnr['nearest'][i].mean():7.2f}"
+            f"{psnr['fast'][i].mean():6.2f}  {psnr['nearest'][i].mean():7.2f}"
         )
     bench.metric("real/panoptic_loo_psnr_fg", float(psnr["blend"].mean()), "dB")
+    bench.metric("real/panoptic_loo_psnr_fg_fast", float(psnr["fast"].mean()), "dB")
     bench.metric("real/panoptic_loo_psnr_fg_nearest", float(psnr["nearest"].mean()), "dB")
 
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hullsplat.hull.photo import PhotoConfig
+from hullsplat.hull.refine import RefineConfig
 from hullsplat.hull.texture import TextureConfig
 from hullsplat.hull.visual_hull import HullConfig
 from hullsplat.lighting.lights import Material
@@ -45,6 +46,10 @@ class PipelineConfig:
     name : str
         The mode's name (reported per frame).
     hull, texture, lowpass, normals, surfels : stage configs
+    refine : RefineConfig or None
+        The photo-consistent depth (:func:`hull.refine.refine_depth`): the hull's surface
+        moved to where the cameras agree on its colour, before the low-pass. None (the
+        fast preset): the hull's depth as it is.
     photo : PhotoConfig or None
         The photo-consistent outline (:func:`hull.photo.photo_outline`); None: the hull's
         outline as it is. It needs every camera's own view of the hull, which the
@@ -80,6 +85,7 @@ class PipelineConfig:
     lowpass: LowpassConfig = field(default_factory=LowpassConfig)
     normals: NormalConfig = field(default_factory=NormalConfig)
     surfels: SurfelConfig = field(default_factory=SurfelConfig)
+    refine: RefineConfig | None = None
     photo: PhotoConfig | None = None
     simplify: SimplifyConfig | None = field(default_factory=SimplifyConfig)
     lights: int = 64
@@ -135,6 +141,10 @@ def preset(name: str) -> PipelineConfig:
             # and the photo-consistent outline (one set of maps): on the demo 50-60 ms a
             # frame less than at half size, and 29.31 against 29.26 dB
             texture=TextureConfig(visibility_scale=0.25),
+            # the photo-consistent depth (the same maps): on the demo 29.38 against 29.26 dB
+            # relit; on the shipped Panoptic capture, its own colours rendered unlit into
+            # six held-out cameras, 22.14 against 21.21 dB
+            refine=RefineConfig(visibility_scale=0.25),
             photo=PhotoConfig(visibility_scale=0.25),
             simplify=None,
             lights=96,

@@ -458,6 +458,11 @@ class Pipeline:
             hd = hd_full.cropped(x0, y0, x1 - x0, y1 - y0)
         view = hd.camera
         clock.lap("hull")
+        if cfg.refine is not None:
+            from hullsplat.hull.refine import refine_depth
+
+            hd = refine_depth(hull_frame, frame.images, hd, cfg.refine)
+            clock.lap("refine")
         depth = lowpass_depth(hd.depth, hd.mask, cfg.lowpass)
         clock.lap("lowpass")
         normals = estimate_normals(depth, hd.mask, view, cfg.normals)

@@ -20,6 +20,7 @@ kernel lives in its stage's module:
   :func:`pool_visibility`, :func:`zbuffer_view`, :func:`zbuffer_points`.
 - :mod:`.grid` — the voxel grid baseline: :func:`carve_grid`, :func:`march_grid`.
 - :mod:`.photo` — photo-consistency carving of the outline: :func:`photo_carve`.
+- :mod:`.refine` — photo-consistency costs along the rays inside the hull: :func:`sweep_costs`.
 - :mod:`.srgb` — sRGB encoding: :func:`srgb8_encode`, :func:`srgb_display`.
 
 Every kernel here has a slow, obviously-correct twin in :mod:`hull._reference`; the tests
@@ -73,6 +74,7 @@ from .ibvh import (
 from .masks import inside_cells, prepare_masks, unit_mask, unit_mask_bool
 from .photo import photo_carve
 from .polyhedra import clip_polyhedron, convex_hull_2d, polygon_spans, silhouette_cut
+from .refine import sweep_costs
 from .srgb import SRGB_TABLE_STEPS, srgb8_encode, srgb_display
 from .texture import blend_texture, pool_visibility, zbuffer_points, zbuffer_view
 
@@ -106,6 +108,7 @@ __all__ = [
     "prepare_masks",
     "silhouette_cut",
     "srgb8_encode",
+    "sweep_costs",
     "srgb_display",
     "unit_mask",
     "unit_mask_bool",

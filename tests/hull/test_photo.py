@@ -125,6 +125,28 @@ def test_a_uniformly_coloured_object_keeps_its_outline(capture):
     np.testing.assert_array_equal(out.mask, hd.mask)
 
 
+def test_a_dense_rig_narrows_the_band_and_then_skips_it(capture):
+    cfg = PhotoConfig()
+    # the hull's excess falls as 1 / n^2: 8 px for 8 cameras, 2 for 16, under 1 for 27
+    assert cfg.band_width(4) == cfg.band_width(8) == 8.0
+    assert cfg.band_width(16) == pytest.approx(2.0)
+    assert cfg.band_width(27) < 1.0
+    ds = capture
+    # each camera twice: 16 views of the object, a 2-pixel band, carving only there
+    cams, masks = list(ds.cameras) * 2, np.concatenate([ds.masks(1)] * 2)
+    images = np.concatenate([ds.images(1)] * 2)
+    frame = prepare_frame(cams, masks)
+    hd = hull_depth(frame, ds.virtual_camera)
+    out = photo_outline(frame, images, hd)
+    carved = hd.mask & ~out.mask
+    assert carved.any() and not (carved & ~outline_band(hd.mask, 2.0)).any()
+    # four times: 32 views, the band under a pixel, nothing carved
+    frame = prepare_frame(list(ds.cameras) * 4, np.concatenate([ds.masks(1)] * 4))
+    hd = hull_depth(frame, ds.virtual_camera)
+    out = photo_outline(frame, np.concatenate([ds.images(1)] * 4), hd)
+    np.testing.assert_array_equal(out.mask, hd.mask)
+
+
 def test_bad_settings_and_inputs():
     with pytest.raises(ValueError, match="cameras: expected an integer >= 1"):
         PhotoConfig(cameras=0)

@@ -1,0 +1,254 @@
+"""Photo-consistent depth: move the hull's surface to where the cameras agree on its colour.
+
+The visual hull is an outer bound: wherever no camera sees along a concavity, or the rig
+is sparse, its surface lies in front of the object's, and a texture blended from several
+cameras at the hull's depth reads each of them at a slightly different point of the
+object (ghosted, smeared detail). Like a plane sweep restricted to the hull, each pixel's
+ray is stepped from the hull's surface into the hull; at each step the cameras that see
+the surface point, nearest in ray angle, are compared (:func:`hull._kernels.refine.sweep_costs`);
+the costs are averaged over a small window (one colour is not enough to tell depths apart,
+a patch is), a small prior keeps flat or uniform regions on the hull, and the depth of the
+lowest cost, refined between steps by a parabola, replaces the hull's.
+
+Measured (``shading=unlit``, the capture's colours into a view): on the shipped Panoptic
+capture, each of six held-out cameras rendered from the other 26, the PSNR inside the
+object rises from 24.4 to 26.0 dB (frame 0); on the synthetic demo, against its exact
+albedo, from 21.4 to 23.0 dB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from .texture import _as_images, _visibility_arrays, reference_depths
+from .visual_hull import (
+    HullDepth,
+    HullFrame,
+    _centre,
+    _flat_masks,
+    _projection,
+    _row_order,
+)
+
+#: Most points tested along a ray: the steps are the channels of one image when their costs
+#: are averaged over the window (OpenCV's limit).
+MAX_STEPS = 512
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the photo-consistent depth.
+
+    Attributes
+    ----------
+    cameras : int
+        How many cameras, of those that see a hull point, nearest in ray angle, are
+        compared (default 4; at least 2).
+    step_m : float
+        Step along each ray, metres (default 0.005).
+    depth_m : float
+        How far behind the hull's surface the search goes, metres (default 0.15: the
+        excess of a rig's hull over a person is a few centimetres, more in concavities).
+    window_px : int
+        Side of the square window the costs are averaged over, pixels, odd (default 5).
+    prior : float
+        Cost added per metre behind the hull's surface (default 0.1: a step of 5 mm costs
+        5e-4, against colour variances of 1e-3 to 1e-2 on real captures), so that where
+        the colours cannot tell depths apart the hull's own depth stays.
+    visibility_tolerance : float
+        Relative depth tolerance of the test that a camera sees the hull point (default
+        0.02, as the texture's).
+    visibility_scale : float
+        Resolution of each camera's own hull depth for that test, relative to its images
+        (default 0.5, the texture's, so the texture's maps are used again).
+    """
+
+    cameras: int = 4
+    step_m: float = 0.005
+    depth_m: float = 0.15
+    window_px: int = 5
+    prior: float = 0.1
+    visibility_tolerance: float = 0.02
+    visibility_scale: float = 0.5
+
+    def __post_init__(self):
+        if not (
+            isinstance(self.cameras, int | np.integer)
+            and not isinstance(self.cameras, bool)
+            and self.cameras >= 2
+        ):
+            raise ValueError(f"cameras: expected an integer >= 2, got {self.cameras!r}")
+        w = self.window_px
+        if not (isinstance(w, int | np.integer) and not isinstance(w, bool) and w >= 1 and w % 2):
+            raise ValueError(f"window_px: expected an odd integer >= 1, got {w!r}")
+        for name in ("step_m", "depth_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a positive number of metres, got {v!r}")
+        for name in ("prior", "visibility_tolerance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a number >= 0, got {v!r}")
+        if not 0 < self.visibility_scale <= 1:
+            raise ValueError(
+                f"visibility_scale: expected a value in (0, 1], got {self.visibility_scale!r}"
+            )
+        if self.steps > MAX_STEPS:
+            raise ValueError(
+                f"depth_m / step_m: expected at most {MAX_STEPS - 1} steps along a ray, got "
+                f"{self.depth_m!r} / {self.step_m!r} = {self.steps - 1}"
+            )
+
+    @property
+    def steps(self) -> int:
+        """Number of points tested along each ray (the hull's surface included)."""
+        return int(np.floor(self.depth_m / self.step_m + 1e-9)) + 1
+
+
+def refine_depth(
+    frame: HullFrame, images, hull: HullDepth, cfg: RefineConfig = RefineConfig()
+) -> HullDepth:
+    """The virtual view's hull depth moved to the photo-consistent surface.
+
+    Parameters
+    ----------
+    frame : HullFrame
+        The frame the hull was computed from; each camera's own hull depth (for the
+        visibility test) is computed once and cached in it, shared with
+        :func:`hull.texture.texture` at the same ``visibility_scale``.
+    images : sequence of N (H_i, W_i, 3) float32, or (N, H, W, 3)
+        The reference images, linear RGB (uint8 is read as sRGB).
+    hull : HullDepth
+        The virtual view's hull depth (:func:`~hull.visual_hull.hull_depth`), or a crop of
+        it (:meth:`~hull.visual_hull.HullDepth.cropped`).
+    cfg : RefineConfig
+
+    Returns
+    -------
+    HullDepth
+        ``hull`` with each pixel's depth (metres along the camera's z) at or behind the
+        hull's, by at most ``cfg.depth_m``; the same mask.
+    """
+    if not isinstance(frame, HullFrame):
+        raise TypeError(
+            f"frame: expected a HullFrame from prepare_frame(), got {type(frame).__name__}"
+        )
+    if not isinstance(hull, HullDepth):
+        raise TypeError(f"hull: expected a HullDepth from hull_depth(), got {type(hull).__name__}")
+    if not isinstance(cfg, RefineConfig):
+        raise TypeError(f"cfg: expected a RefineConfig, got {type(cfg).__name__}")
+    img, img_hw = _as_images(images, frame.cameras)
+    if not hull.mask.any() or frame.empty:
+        return hull
+    cost, valid = sweep(frame, img, img_hw, hull, cfg)
+    shift = pick_depth(cost, valid, cfg)
+    depth = np.where(hull.mask, hull.depth + shift, np.float32(np.nan)).astype(np.float32)
+    return HullDepth(
+        depth=depth, mask=hull.mask, camera=hull.camera, starts_inside=hull.starts_inside
+    )
+
+
+def sweep(
+    frame: HullFrame, img, img_hw, hull: HullDepth, cfg: RefineConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, S) float32 costs and bool validity of each step of each pixel
+    (:func:`hull._kernels.refine.sweep_costs`); ``img``, ``img_hw`` as
+    :func:`hull.texture._as_images` gives them."""
+    key = ("visibility_arrays", float(cfg.visibility_scale))
+    if key not in frame._cache:
+        frame._cache[key] = _visibility_arrays(reference_depths(frame, cfg.visibility_scale))
+    vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
+    near, mask_off, mask_hw = _near_masks(frame)
+    img_off = np.concatenate([[0], np.cumsum(img_hw[:, 0] * img_hw[:, 1])[:-1]]).astype(np.int64)
+    if not (np.array_equal(mask_off, img_off) and np.array_equal(mask_hw, img_hw)):
+        raise ValueError("images: expected each image to be the size of its camera's mask")
+    virtual = hull.camera
+    Kv = np.asarray(virtual.K, np.float64)
+    Rv = np.asarray(virtual.R, np.float64)
+    H, W = hull.depth.shape
+    cost = np.empty((H, W, cfg.steps), np.float32)
+    valid = np.empty((H, W, cfg.steps), bool)
+    K.sweep_costs(
+        np.ascontiguousarray(hull.depth, dtype=np.float32),
+        _centre(virtual),
+        Rv.T @ np.linalg.inv(Kv),
+        np.array([_projection(c) for c in frame.cameras]),
+        np.array([_centre(c) for c in frame.cameras]),
+        img,
+        img_off,
+        img_hw,
+        near,
+        float(frame.cfg.threshold),
+        vis_p,
+        vis_depth,
+        vis_off,
+        vis_hw,
+        float(cfg.visibility_tolerance),
+        int(cfg.cameras),
+        float(cfg.step_m),
+        _row_order(H),
+        cost,
+        valid,
+    )
+    return cost, valid
+
+
+def _near_masks(frame: HullFrame):
+    """The frame's silhouettes dilated by one pixel (3x3 maximum within the image), as one
+    float32 array with offsets and sizes like :func:`hull.visual_hull._flat_masks` (cached)."""
+    if "near_masks" not in frame._cache:
+        import cv2
+
+        flat, off, hw = _flat_masks(frame)
+        near = np.empty_like(flat)
+        box = np.ones((3, 3), np.uint8)
+        for o, (h, w) in zip(off, hw, strict=True):
+            m = flat[o : o + h * w].reshape(h, w)
+            near[o : o + h * w] = cv2.dilate(m, box, borderType=cv2.BORDER_REPLICATE).ravel()
+        frame._cache["near_masks"] = (near, off, hw)
+    return frame._cache["near_masks"]
+
+
+def pick_depth(cost: np.ndarray, valid: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+    """(H, W) float32: how far behind the hull's surface each pixel's surface lies, metres.
+
+    Each step's cost is averaged over the ``window_px`` square of pixels around it, over
+    the pixels where that step is valid; ``prior`` times the step's depth is added; the
+    valid step of least cost wins, refined between its neighbours by a parabola through
+    the three costs (where both are valid and the parabola opens upward). A pixel with no
+    valid step keeps the hull's depth (0).
+
+    Parameters
+    ----------
+    cost : (H, W, S) float32; valid : (H, W, S) bool
+        As :func:`sweep` gives them.
+    cfg : RefineConfig
+    """
+    import cv2
+
+    H, W, S = cost.shape
+    win = (int(cfg.window_px), int(cfg.window_px))
+    # every step's window sums at once: the steps are the channels of one image
+    box = {"ddepth": -1, "ksize": win, "normalize": False, "borderType": cv2.BORDER_CONSTANT}
+    num = cv2.boxFilter(np.where(valid, cost, np.float32(0.0)), **box).reshape(H, W, S)
+    den = cv2.boxFilter(valid.astype(np.float32), **box).reshape(H, W, S)
+    prior = np.float32(cfg.prior * cfg.step_m) * np.arange(S, dtype=np.float32)
+    score = num / np.maximum(den, np.float32(1.0)) + prior
+    score[~valid] = np.inf
+    best = np.argmin(score, axis=2)[..., None]
+    c0 = np.take_along_axis(score, best, 2)[..., 0]
+    lo = np.take_along_axis(score, np.maximum(best - 1, 0), 2)[..., 0]
+    hi = np.take_along_axis(score, np.minimum(best + 1, S - 1), 2)[..., 0]
+    best = best[..., 0]
+    with np.errstate(invalid="ignore"):
+        curv = lo - 2.0 * c0 + hi
+    ok = (best > 0) & (best < S - 1) & np.isfinite(lo) & np.isfinite(hi) & (curv > 0)
+    frac = np.zeros((H, W), np.float32)
+    with np.errstate(invalid="ignore"):
+        np.divide(lo - hi, 2.0 * curv, out=frac, where=ok)
+    shift = (best + np.clip(frac, -0.5, 0.5)) * np.float32(cfg.step_m)
+    shift[~np.isfinite(c0)] = 0.0
+    return shift.astype(np.float32)
