@@ -27,7 +27,7 @@ MAX_INTERVALS = 16
 
 
 # ------------------------------------------------------------------------ interval lists
-@kernel(error_model="numpy")
+@kernel(error_model="numpy", inline="always")
 def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
     """Intersection of two sorted, disjoint interval lists; returns the count written."""
     i = 0
@@ -48,7 +48,7 @@ def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
     return n
 
 
-@kernel(error_model="numpy")
+@kernel(error_model="numpy", inline="always")
 def _push(Klo, Khi, nK, lo, hi):
     """Append [lo, hi) to a sorted keep-list, merging with its last entry when they touch."""
     if not lo < hi:
@@ -68,8 +68,9 @@ def _push(Klo, Khi, nK, lo, hi):
 # (fused multiply-adds: 3-4 % of the view's time, the same float32 depths on the benchmarks)
 # serial=False: compiled without numba's parallel passes it runs slower on one thread
 # (the demo's hull stage 6.6-7.1 against 5.8-6.4 ms a frame; hullsplat.jit). Its helpers
-# are left to LLVM to inline: inlined by numba, they cost 4 s of its 12 s of compiling
-# and bought no speed.
+# are inlined by numba (inline="always"): left to LLVM, the Panoptic capture's 27 cameras
+# took 41 against 33 ms a view on one thread (the frame pool 29.7 against 33.4 frames/s),
+# for 4 s less of compiling (7.8 against 11.7 s); an 8-camera view ran the same.
 @kernel(parallel=True, error_model="numpy", fastmath={"contract"}, serial=False)
 def ibvh_depth(
     H,
@@ -497,7 +498,7 @@ def ibvh_depth(
                     start_inside[y, x] = True
 
 
-@kernel(error_model="numpy")
+@kernel(error_model="numpy", inline="always")
 def _mask_value(masks, off, h, w, u, v, model):
     """A silhouette's value at image point (u, v) in the given model (0 beyond the image)."""
     if model == MODEL_PIXEL:
@@ -523,7 +524,7 @@ def _mask_value(masks, off, h, w, u, v, model):
     return f00 + fy * (f10 - f00) + fx * (f11 - f10)
 
 
-@kernel(error_model="numpy")
+@kernel(error_model="numpy", inline="always")
 def _in_image(mx, my, mw, e, rect):
     """The ray's depth range [a, b] in front of a camera and inside its image rectangle."""
     ex, ey, ew = e[0], e[1], e[2]
