@@ -214,7 +214,14 @@ def ball_geometry(spec: ProbeSpec) -> BallGeometry:
 def _ball_gather(spec: ProbeSpec, width: int, height: int):
     """Texel indices and bilinear weights of every ball pixel's direction in a W x H map,
     the arithmetic of :meth:`lighting.envmap.EnvironmentMap.lookup` done once."""
-    u, v = direction_to_latlong(ball_geometry(spec).directions, width, height)
+    return _gather_indices(ball_geometry(spec).directions, width, height)
+
+
+def _gather_indices(directions: np.ndarray, width: int, height: int):
+    """Texel indices (four (M,) int64 arrays) and bilinear weights ((M, 1) ``fx``, ``fy``) of
+    ``directions`` (M, 3) in a W x H lat-long map, as
+    :meth:`lighting.envmap.EnvironmentMap.lookup` computes them."""
+    u, v = direction_to_latlong(directions, width, height)
     x = u - 0.5
     y = np.clip(v - 0.5, 0.0, height - 1.0)
     x0 = np.floor(x).astype(np.int64)
@@ -232,7 +239,7 @@ def _ball_gather(spec: ProbeSpec, width: int, height: int):
 
 
 def render_probe(
-    env: EnvironmentMap, spec: ProbeSpec, *, supersample: int = 1
+    env: EnvironmentMap, spec: ProbeSpec, *, supersample: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The HDR probe image of the mirror ball reflecting ``env``.
 
@@ -244,13 +251,13 @@ def render_probe(
     ----------
     env : EnvironmentMap
     spec : ProbeSpec
-    supersample : int
-        1 (the data sets' frames): each pixel is what its centre sees. S > 1: the mean of
-        S x S points evenly spread over the pixel (the background where one misses the
-        ball), as a sensor integrates its pixel's area: a source smaller than the
-        footprint of a pixel near the ball's outline (several degrees there) is then
-        neither missed nor taken for the whole footprint. Not cached (about 0.1 s for a
-        640x480 probe at S = 4).
+    supersample : int, optional
+        Default ``spec.supersample`` (2: the data sets' frames). 1: each pixel is what its
+        centre sees. S > 1: the mean of S x S points evenly spread over the pixel (the
+        background where one misses the ball), as a sensor integrates its pixel's area: a
+        source smaller than the footprint of a pixel near the ball's outline (several
+        degrees there) is then neither missed nor taken for the whole footprint. The
+        points' texel indices and weights are computed once per process and map size.
 
     Returns
     -------
@@ -259,6 +266,8 @@ def render_probe(
     hit : (H, W) bool
         Pixels on the ball (their centres).
     """
+    if supersample is None:
+        supersample = spec.supersample
     if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
         raise ValueError(f"supersample: expected an integer >= 1, got {supersample!r}")
     g = ball_geometry(spec)
@@ -277,8 +286,32 @@ def render_probe(
 
 def _render_probe_area(env: EnvironmentMap, spec: ProbeSpec, g: BallGeometry, ss: int):
     """:func:`render_probe` with ``ss`` x ``ss`` points a pixel (pixels near the ball)."""
+    (y0, y1, x0, x1), points = _area_gather(spec, env.width, env.height, ss)
+    m = env.data.reshape(-1, 3)
+    bg = g.background[y0:y1, x0:x1]
+    occ = np.asarray(spec.occluder_color, np.float32)
+    acc = np.zeros(bg.shape, np.float64)
+    for hit, (i00, i01, i10, i11), fx, fy, blocked in points:
+        top = m[i00] * (1 - fx) + m[i01] * fx
+        bot = m[i10] * (1 - fx) + m[i11] * fx
+        seen = (top * (1 - fy) + bot * fy).astype(np.float32)
+        seen[blocked] = occ
+        val = bg.copy()
+        val[hit] = seen
+        acc += val
+    image = g.background.copy()
+    image[y0:y1, x0:x1] = (acc / (ss * ss)).astype(np.float32)
+    return image
+
+
+@lru_cache(maxsize=2)
+def _area_gather(spec: ProbeSpec, width: int, height: int, ss: int):
+    """The window around the ball and, for each of the ``ss`` x ``ss`` points of a pixel,
+    which window pixels' point sees the ball, the texel indices and weights of its
+    direction in a W x H map, and which of those see the camera's own body."""
     from hullsplat.lighting.mirrorball import reflected_directions_at
 
+    g = ball_geometry(spec)
     cam = g.camera
     centre = np.asarray(spec.center, np.float64)
     rows, cols = np.nonzero(g.hit)
@@ -288,20 +321,17 @@ def _render_probe_area(env: EnvironmentMap, spec: ProbeSpec, g: BallGeometry, ss
     to_cam = cam.center - centre
     to_cam /= np.linalg.norm(to_cam)
     cos_occ = math.cos(math.radians(spec.occluder_deg)) if spec.occluder_deg > 0 else 2.0
-    bg = g.background[y0:y1, x0:x1].astype(np.float64)
-    occ = np.asarray(spec.occluder_color, np.float64)
-    acc = np.zeros(ys.shape + (3,))
     off = (np.arange(ss) + 0.5) / ss - 0.5
+    points = []
     for oy in off:
         for ox in off:
             d, hit = reflected_directions_at(cam, centre, spec.radius_m, xs + ox, ys + oy)
-            val = bg.copy()
-            val[hit] = env.lookup(d[hit])
-            val[hit & (d @ to_cam > cos_occ)] = occ
-            acc += val
-    image = g.background.copy()
-    image[y0:y1, x0:x1] = (acc / (ss * ss)).astype(np.float32)
-    return image
+            dh = d[hit]
+            idx, fx, fy = _gather_indices(dh, width, height)
+            idx = tuple(i.astype(np.int32) for i in idx)  # kept per process: half the memory
+            fx, fy = fx.astype(np.float32), fy.astype(np.float32)
+            points.append((hit, idx, fx, fy, dh @ to_cam > cos_occ))
+    return (y0, y1, x0, x1), points
 
 
 @lru_cache(maxsize=1)

@@ -262,6 +262,12 @@ class ProbeSpec:
         ``center + (0, 0, -distance)`` as in the paper. Default 0, 0.
     occluder_deg : float
         Angular radius of the camera's own reflection (its blind spot). Default 4.
+    supersample : int
+        Each pixel is the mean of S x S points spread evenly over it, as a sensor
+        integrates its pixel's area (default 2; 1: what the pixel's centre sees). Near the
+        ball's outline one pixel spans several degrees of directions: a source smaller
+        than that (a 0.5 degree sun) falls between point-sampled pixel centres or fills a
+        whole footprint, and the light sampled from the frame with it.
     occluder_color : (3,) float
         Linear RGB of that reflection. Default (0.02, 0.02, 0.02).
     background_top, background_bottom : (3,) float
@@ -280,6 +286,7 @@ class ProbeSpec:
     azimuth_deg: float = _f(0.0, "float")
     elevation_deg: float = _f(0.0, "float", min=-89.0, max=89.0)
     occluder_deg: float = _f(4.0, "float", min=0.0, lt=90.0)
+    supersample: int = _f(2, "int", min=1, max=8)
     occluder_color: tuple[float, float, float] = _f((0.02, 0.02, 0.02), "vec3", min=0.0)
     background_top: tuple[float, float, float] = _f((0.30, 0.30, 0.32), "vec3", min=0.0)
     background_bottom: tuple[float, float, float] = _f((0.06, 0.06, 0.06), "vec3", min=0.0)

@@ -56,8 +56,9 @@ the worst map reported (and printed with the median and which map it was):
   ``lighting/relit_psnr_64_fast_worst``: that of ``fast_preset``.
 - ``lighting/relit_psnr_64_via_ball_worst/<label>``: the same sphere lit by 64 lights
   sampled by :class:`lighting.sampling.BallLightSampler` from the HDR 640x480 frame of the
-  synthetic capture's probe (``ProbeSpec()``: 16 deg lens, 1 m from a 0.1 m ball,
-  :func:`datasets_synth.environment.render_probe`; the true ball geometry, its blind spots
+  synthetic capture's probe (``ProbeSpec()``: 16 deg lens, 1 m from a 0.1 m ball, each
+  pixel integrating its area over 2x2 points, :func:`datasets_synth.environment.render_probe`;
+  the true ball geometry, its blind spots
   as ``UnwrapConfig`` resolves them), against the reference from the true map;
   ``lighting/relit_psnr_64_via_ball_worst``: the fast preset's sampler;
   ``..._worst_seen``: over the maps none of whose small sources lies in the masked blind
@@ -666,9 +667,10 @@ def _family(bench, quick: bool, probes: dict) -> None:
     labels = [*via, "fast_preset_area", "hybrid_fast_glossy_area"]
     worst = _worst_table(
         bench,
-        f"the same through a 640x480 HDR mirror-ball frame (ProbeSpec(); masked: "
+        f"the same through a 640x480 HDR mirror-ball frame (ProbeSpec(): pixels integrating "
+        f"their area, {spec.supersample}x{spec.supersample} points; masked: "
         f"{unwrap.blind_deg:.1f} deg behind the ball, {unwrap.occluder_deg:.1f} deg about the "
-        "camera; _area: pixels integrating their area, 4x4 points), worst map",
+        "camera; _area: 4x4 points), worst map",
         psnr_ball,
         names,
         labels,

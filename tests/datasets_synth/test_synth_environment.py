@@ -61,7 +61,7 @@ def test_one_bright_texel_lights_the_ball_exactly_where_the_geometry_says():
         i, j = int(v), int(u)
         data = np.zeros((h, w, 3), np.float32)
         data[i, j] = 1000.0
-        image, hit = render_probe(EnvironmentMap(data), spec)
+        image, hit = render_probe(EnvironmentMap(data), spec, supersample=1)  # centres
         texel_dir = latlong_to_direction(j + 0.5, i + 0.5, w, h)
         e = _reflection_point(cam.center, centre, spec.radius_m, texel_dir)
         uv, _, _ = cam.project(e[None])
@@ -80,7 +80,7 @@ def test_one_bright_texel_lights_the_ball_exactly_where_the_geometry_says():
 def test_render_probe_equals_lightings_mirror_ball():
     r = load_recipe("tiny")
     env = environment_at(r.environment, r.seed, 0.4)
-    image, hit = render_probe(env, r.probe)
+    image, hit = render_probe(env, r.probe, supersample=1)  # each pixel's centre
     g = ball_geometry(r.probe)
     ref, ref_hit = render_mirror_ball(
         env,
@@ -95,10 +95,50 @@ def test_render_probe_equals_lightings_mirror_ball():
     assert np.array_equal(image, ref)
 
 
+def _render_probe_area_reference(env, spec, ss):
+    """Each pixel the mean of ss x ss point samples, one environment lookup at a time."""
+    from hullsplat.lighting.mirrorball import reflected_directions_at
+
+    g = ball_geometry(spec)
+    cam = g.camera
+    centre = np.asarray(spec.center, np.float64)
+    to_cam = cam.center - centre
+    to_cam /= np.linalg.norm(to_cam)
+    ys, xs = np.mgrid[0 : spec.height, 0 : spec.width].astype(np.float64)
+    acc = np.zeros((spec.height, spec.width, 3))
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    for oy in off:
+        for ox in off:
+            d, hit = reflected_directions_at(cam, centre, spec.radius_m, xs + ox, ys + oy)
+            val = g.background.astype(np.float64).copy()
+            val[hit] = env.lookup(d[hit])
+            val[hit & (d @ to_cam > math.cos(math.radians(spec.occluder_deg)))] = (
+                spec.occluder_color
+            )
+            acc += val
+    return acc / ss**2
+
+
+def test_render_probe_integrates_each_pixels_area():
+    r = load_recipe("tiny")
+    env = environment_at(r.environment, r.seed, 0.4)
+    assert r.probe.supersample == 2  # the data sets' frames
+    for ss in (2, 3):
+        got, hit = render_probe(env, r.probe, supersample=ss)
+        np.testing.assert_array_equal(hit, ball_geometry(r.probe).hit)
+        # float32 weights and sums against float64 ones
+        np.testing.assert_allclose(
+            got, _render_probe_area_reference(env, r.probe, ss), rtol=1e-5, atol=1e-6
+        )
+    np.testing.assert_array_equal(
+        render_probe(env, r.probe)[0], render_probe(env, r.probe, supersample=2)[0]
+    )
+
+
 def test_probe_background_and_camera_reflection():
     spec = ProbeSpec(width=160, height=120, occluder_deg=6.0, occluder_color=(0.5, 0.0, 0.0))
     env = EnvironmentMap(np.full((16, 32, 3), 2.0, np.float32))
-    image, hit = render_probe(env, spec)
+    image, hit = render_probe(env, spec, supersample=1)  # no rim pixels half background
     # Around the ball: the vertical gradient from background_top to background_bottom.
     np.testing.assert_allclose(image[0, 0], spec.background_top, rtol=1e-6)
     np.testing.assert_allclose(image[-1, 0], spec.background_bottom, rtol=1e-6)
