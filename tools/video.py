@@ -54,14 +54,27 @@ class VideoWriter:
         )
         os.close(fd)
         self._tmp = Path(tmp)
+        self._width = width
         self._container = av.open(str(self._tmp), mode="w", options={"movflags": "+faststart"})
         stream = self._container.add_stream("libx264", rate=self.fps)
-        stream.width, stream.height = width, height
+        # Coded CODED_WIDTH_STEP columns at a time, the extra ones cropped off in the
+        # stream (H.264 frame cropping: players show ``width``): x264 reads memory it never
+        # wrote beyond rows of other widths, and the same frames then encoded to different
+        # bytes from run to run (the Panoptic capture's 2446-pixel-wide frames, about one
+        # run in two; any width a multiple of 128 gave the same bytes whatever the memory
+        # held, under glibc's MALLOC_PERTURB_).
+        self._coded_width = -(-width // CODED_WIDTH_STEP) * CODED_WIDTH_STEP
+        stream.width, stream.height = self._coded_width, height
         stream.pix_fmt = "yuv420p"
         # One encoder thread: with x264's frame threads the same frames did not always
         # encode to the same bytes (about one run in three, the 48-frame demo); on one
         # thread they do. It costs ~10 ms a frame of wall time, on the calling process.
         stream.options = {"crf": str(self.crf), "preset": "veryfast", "threads": "1"}
+        if self._coded_width > width:
+            stream.options = {
+                **stream.options,
+                "x264-params": f"crop-rect=0,0,{self._coded_width - width},0",
+            }
         stream.codec_context.time_base = Fraction(1, self.fps)
         self._stream = stream
 
@@ -77,11 +90,13 @@ class VideoWriter:
             img = np.pad(img, ((0, h - img.shape[0]), (0, w - img.shape[1]), (0, 0)), mode="edge")
         if self._container is None:
             self._open(h, w)
-        elif (h, w) != (self._stream.height, self._stream.width):
+        elif (h, w) != (self._stream.height, self._width):
             raise ValueError(
-                f"frame: expected {self._stream.width}x{self._stream.height} like the first frame, got {w}x{h}"
+                f"frame: expected {self._width}x{self._stream.height} like the first frame, got {w}x{h}"
             )
-        picture = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+        if self._coded_width > w:
+            img = np.pad(img, ((0, 0), (0, self._coded_width - w), (0, 0)), mode="edge")
+        picture = av.VideoFrame.from_ndarray(_yuv420(img), format="yuv420p")
         # frame n at n / fps, stated rather than left to the encoder wrapper to guess
         picture.pts = self.frames
         picture.time_base = Fraction(1, self.fps)
@@ -107,6 +122,20 @@ class VideoWriter:
             if self._tmp is not None and self._tmp.exists():
                 self._tmp.unlink()
         return None
+
+
+#: Frames are coded this many columns at a time (:class:`VideoWriter`).
+CODED_WIDTH_STEP = 128
+
+
+def _yuv420(img: np.ndarray) -> np.ndarray:
+    """(3 H / 2, W) uint8: the planar YUV 4:2:0 image of an (H, W, 3) uint8 RGB frame of even
+    size (BT.601, video range, as FFmpeg converts by default), converted by OpenCV's
+    integer arithmetic: the same bytes for the same frame on every run (the encoder's own
+    conversion, swscale, is not held to that here)."""
+    import cv2
+
+    return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2YUV_I420)
 
 
 #: The most frames in one segment of a :class:`SegmentedVideo` (5 s at 24 frames/s).

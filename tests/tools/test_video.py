@@ -55,3 +55,39 @@ def test_a_failed_write_leaves_no_file(tmp_path):
             video.write(np.zeros((16, 16, 3), np.uint8))
             video.write(np.zeros((16, 32, 3), np.uint8))
     assert list(tmp_path.iterdir()) == []
+
+
+ENCODE = """
+import sys
+import numpy as np
+from hullsplat.tools.video import VideoWriter
+height = int(sys.argv[2])
+y, x = np.mgrid[0:height, 0:2446].astype(np.float32)
+with VideoWriter(sys.argv[1], fps=30) as video:
+    for i in range(12):
+        # smooth shading and a moving disc, up to the right edge, like a relit frame
+        r = np.hypot(x - 2300 - 8 * i, y - height / 2)
+        img = np.stack([x / 10, y / 2, 128 + 100 * np.sin(x / 40 + i / 3)], -1) % 256
+        img[r < height / 3] = (230, 180, 140)
+        video.write(img.astype(np.uint8))
+"""
+
+
+def test_the_same_frames_give_the_same_bytes_whatever_memory_held(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    import av
+
+    # glibc's MALLOC_PERTURB_ fills the memory it hands out with a given byte: the encoder
+    # read memory it had not written beyond rows of widths that are not multiples of 128
+    # (the same frames gave a different file for each byte); 2446 is a relit Panoptic frame
+    paths = [tmp_path / f"v{b}.mp4" for b in (37, 123)]
+    for b, path in zip((37, 123), paths, strict=True):
+        env = {**os.environ, "MALLOC_PERTURB_": str(b)}
+        subprocess.run([sys.executable, "-c", ENCODE, str(path), "128"], check=True, env=env)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    with av.open(str(paths[0])) as container:  # coded wider, shown as written
+        frame = next(container.decode(video=0))
+        assert (frame.width, frame.height) == (2446, 128)
