@@ -177,30 +177,50 @@ def _views_of_object(frame: HullFrame) -> int:
     return frame._cache["views_of_object"]
 
 
-def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, band) -> np.ndarray:
-    """(H, W) bool: the pixels of ``band`` (inside the hull) that
-    :func:`hull._kernels.photo.photo_carve` carves; ``img``, ``img_hw`` as
-    :func:`hull.texture._as_images` gives them."""
-    key = ("visibility_arrays", float(cfg.visibility_scale))
+def _ray_walk_inputs(frame: HullFrame, img_hw, hull: HullDepth, visibility_scale: float):
+    """What the kernels that walk the view's rays into the hull take besides the images
+    (:func:`_carved`, :func:`hull.refine.sweep`): the cameras' pooled visibility maps at
+    ``visibility_scale`` (cached in ``frame``, shared with the texture), the images' row
+    offsets, the view's ray origin and pixel-to-ray matrix, the cameras' projections and
+    centres."""
+    key = ("visibility_arrays", float(visibility_scale))
     if key not in frame._cache:
-        frame._cache[key] = _visibility_arrays(reference_depths(frame, cfg.visibility_scale))
-    vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
-    masks, mask_off, mask_hw = _flat_masks(frame)
+        frame._cache[key] = _visibility_arrays(reference_depths(frame, visibility_scale))
+    _, mask_off, mask_hw = _flat_masks(frame)
     img_off = np.concatenate([[0], np.cumsum(img_hw[:, 0] * img_hw[:, 1])[:-1]]).astype(np.int64)
     if not (np.array_equal(mask_off, img_off) and np.array_equal(mask_hw, img_hw)):
         raise ValueError("images: expected each image to be the size of its camera's mask")
     virtual = hull.camera
     Kv = np.asarray(virtual.K, np.float64)
     Rv = np.asarray(virtual.R, np.float64)
+    return (
+        frame._cache[key],
+        img_off,
+        _centre(virtual),
+        Rv.T @ np.linalg.inv(Kv),
+        np.array([_projection(c) for c in frame.cameras]),
+        np.array([_centre(c) for c in frame.cameras]),
+    )
+
+
+def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, band) -> np.ndarray:
+    """(H, W) bool: the pixels of ``band`` (inside the hull) that
+    :func:`hull._kernels.photo.photo_carve` carves; ``img``, ``img_hw`` as
+    :func:`hull.texture._as_images` gives them."""
+    vis, img_off, origin, dmat, cam_p, cam_c = _ray_walk_inputs(
+        frame, img_hw, hull, cfg.visibility_scale
+    )
+    vis_p, vis_depth, vis_off, vis_hw = vis
+    masks, _, _ = _flat_masks(frame)
     H, W = hull.depth.shape
     carved = np.empty((H, W), bool)
     K.photo_carve(
         np.ascontiguousarray(hull.depth, dtype=np.float32),
         np.ascontiguousarray(band, dtype=bool),
-        _centre(virtual),
-        Rv.T @ np.linalg.inv(Kv),
-        np.array([_projection(c) for c in frame.cameras]),
-        np.array([_centre(c) for c in frame.cameras]),
+        origin,
+        dmat,
+        cam_p,
+        cam_c,
         img,
         img_off,
         img_hw,

@@ -23,15 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from .texture import _as_images, _visibility_arrays, reference_depths
-from .visual_hull import (
-    HullDepth,
-    HullFrame,
-    _centre,
-    _flat_masks,
-    _projection,
-    _row_order,
-)
+from .photo import _ray_walk_inputs
+from .texture import _as_images
+from .visual_hull import HullDepth, HullFrame, _flat_masks, _row_order
 
 #: Most points tested along a ray: the steps are the channels of one image when their costs
 #: are averaged over the window (OpenCV's limit).
@@ -157,26 +151,20 @@ def sweep(
     """(H, W, S) float32 costs and bool validity of each step of each pixel
     (:func:`hull._kernels.refine.sweep_costs`); ``img``, ``img_hw`` as
     :func:`hull.texture._as_images` gives them."""
-    key = ("visibility_arrays", float(cfg.visibility_scale))
-    if key not in frame._cache:
-        frame._cache[key] = _visibility_arrays(reference_depths(frame, cfg.visibility_scale))
-    vis_p, vis_depth, vis_off, vis_hw = frame._cache[key]
-    near, mask_off, mask_hw = _near_masks(frame)
-    img_off = np.concatenate([[0], np.cumsum(img_hw[:, 0] * img_hw[:, 1])[:-1]]).astype(np.int64)
-    if not (np.array_equal(mask_off, img_off) and np.array_equal(mask_hw, img_hw)):
-        raise ValueError("images: expected each image to be the size of its camera's mask")
-    virtual = hull.camera
-    Kv = np.asarray(virtual.K, np.float64)
-    Rv = np.asarray(virtual.R, np.float64)
+    vis, img_off, origin, dmat, cam_p, cam_c = _ray_walk_inputs(
+        frame, img_hw, hull, cfg.visibility_scale
+    )
+    vis_p, vis_depth, vis_off, vis_hw = vis
+    near, _, _ = _near_masks(frame)
     H, W = hull.depth.shape
     cost = np.empty((H, W, cfg.steps), np.float32)
     valid = np.empty((H, W, cfg.steps), bool)
     K.sweep_costs(
         np.ascontiguousarray(hull.depth, dtype=np.float32),
-        _centre(virtual),
-        Rv.T @ np.linalg.inv(Kv),
-        np.array([_projection(c) for c in frame.cameras]),
-        np.array([_centre(c) for c in frame.cameras]),
+        origin,
+        dmat,
+        cam_p,
+        cam_c,
         img,
         img_off,
         img_hw,

@@ -10,48 +10,10 @@ from hullsplat.hull.refine import RefineConfig, _near_masks, pick_depth, refine_
 from hullsplat.hull.texture import TextureConfig, _as_images, reference_depths, texture
 from hullsplat.hull.visual_hull import hull_depth, prepare_frame
 
-# The demo's rig at full size over two frames: 8 cameras at 512x512 on a ring, the view
-# between two of them (the hull's surface is off the object's by millimetres, a matter of
-# pixels, so smaller images would not show it).
-RECIPE = """
-name = "refine-test"
-seed = 2006
-num_frames = 2
-fps = 2.0
-
-[scene]
-kind = "humanoid"
-detail = 2
-
-[rig]
-num_cameras = 8
-width = 512
-height = 512
-
-[virtual]
-azimuth_deg = 22.5
-elevation_deg = 20.0
-
-[environment]
-kind = "sky"
-height = 16
-
-[probe]
-width = 64
-height = 48
-"""
-
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory):
-    from hullsplat.datasets_synth.generate import generate
-    from hullsplat.datasets_synth.recipe import load_recipe
-    from hullsplat.hull.dataset import Dataset
-
-    root = tmp_path_factory.mktemp("refine")
-    (root / "refine.toml").write_text(RECIPE)
-    generate(load_recipe(root / "refine.toml"), root / "ds", progress=False)
-    return Dataset(root / "ds")
+def capture(ring_capture):
+    return ring_capture  # tests/hull/conftest.py
 
 
 def test_kernel_matches_loop_reference(capture):
