@@ -10,10 +10,11 @@ the costs are averaged over a small window (one colour is not enough to tell dep
 a patch is), a small prior keeps flat or uniform regions on the hull, and the depth of the
 lowest cost, refined between steps by a parabola, replaces the hull's.
 
-Measured (``shading=unlit``, the capture's colours into a view): on the shipped Panoptic
-capture, each of six held-out cameras rendered from the other 26, the PSNR inside the
-object rises from 24.4 to 26.0 dB (frame 0); on the synthetic demo, against its exact
-albedo, from 21.4 to 23.0 dB.
+Measured (``shading=unlit``, the capture's colours into a view): the shipped Panoptic
+capture's quality mode, six held-out cameras rendered from the other 26 at frames 0, 20
+and 39, 21.6 -> 22.1 dB in the union of the masks (``hullsplat bench real``; the rest of
+the error is the hull's outline); an 8-camera synthetic ring, the texture against the
+exact albedo, 19.7 -> 20.7 and 21.5 -> 22.7 dB on two frames (``tests/hull/test_refine.py``).
 """
 
 from __future__ import annotations

@@ -143,7 +143,7 @@ def preset(name: str) -> PipelineConfig:
             texture=TextureConfig(visibility_scale=0.25),
             # the photo-consistent depth (the same maps): on the demo 29.38 against 29.26 dB
             # relit; on the shipped Panoptic capture, its own colours rendered unlit into
-            # six held-out cameras, 22.14 against 21.21 dB
+            # six held-out cameras (frames 0, 20, 39), 22.14 against 21.60 dB
             refine=RefineConfig(visibility_scale=0.25),
             photo=PhotoConfig(visibility_scale=0.25),
             simplify=None,
