@@ -45,8 +45,10 @@ class RefineConfig:
     step_m : float
         Step along each ray, metres (default 0.005).
     depth_m : float
-        How far behind the hull's surface the search goes, metres (default 0.15: the
-        excess of a rig's hull over a person is a few centimetres, more in concavities).
+        How far behind the hull's surface the search goes, metres (default 0.08: the
+        excess of a rig's hull over a person is a few centimetres; deeper, the prior
+        alone, 0.008, outweighs most colour costs: 0.15 gave the same Panoptic figure,
+        22.14 dB, for a quarter more time).
     window_px : int
         Side of the square window the costs are averaged over, pixels, odd (default 5).
     prior : float
@@ -63,7 +65,7 @@ class RefineConfig:
 
     cameras: int = 4
     step_m: float = 0.005
-    depth_m: float = 0.15
+    depth_m: float = 0.08
     window_px: int = 5
     prior: float = 0.1
     visibility_tolerance: float = 0.02

@@ -87,7 +87,7 @@ def test_texture_moves_toward_the_true_colours(capture):
             err = linear_to_srgb8(color[both]) - want
             return 10 * np.log10(255.0**2 / np.mean(err * err))
 
-        # Measured on these two frames: 19.72 -> 20.67 and 21.54 -> 22.67 dB. The bound
+        # Measured on these two frames: 19.72 -> 20.68 and 21.54 -> 22.71 dB. The bound
         # leaves room for renderer differences, not for a search that stops working.
         assert psnr(out) >= psnr(hd) + 0.5
 
@@ -147,7 +147,7 @@ def test_bad_settings_and_inputs():
         RefineConfig(step_m=0.0)
     with pytest.raises(ValueError, match="prior: expected a number >= 0"):
         RefineConfig(prior=float("nan"))
-    with pytest.raises(ValueError, match="at most 511 steps along a ray, got 0.15 / 0.0001"):
+    with pytest.raises(ValueError, match="at most 511 steps along a ray, got 0.08 / 0.0001"):
         RefineConfig(step_m=0.0001)
     with pytest.raises(TypeError, match="frame: expected a HullFrame"):
         refine_depth(None, [], None)
