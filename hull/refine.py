@@ -12,9 +12,9 @@ lowest cost, refined between steps by a parabola, replaces the hull's.
 
 Measured (``shading=unlit``, the capture's colours into a view): the shipped Panoptic
 capture's quality mode, six held-out cameras rendered from the other 26 at frames 0, 20
-and 39, 21.6 -> 22.1 dB in the union of the masks (``hullsplat bench real``; the rest of
+and 39, 21.60 -> 22.16 dB in the union of the masks (``hullsplat bench real``; the rest of
 the error is the hull's outline); an 8-camera synthetic ring, the texture against the
-exact albedo, 19.7 -> 20.7 and 21.5 -> 22.7 dB on two frames (``tests/hull/test_refine.py``).
+exact albedo, 19.7 -> 20.5 and 21.5 -> 22.5 dB on two frames (``tests/hull/test_refine.py``).
 """
 
 from __future__ import annotations
@@ -48,9 +48,15 @@ class RefineConfig:
         How far behind the hull's surface the search goes, metres (default 0.08: the
         excess of a rig's hull over a person is a few centimetres; deeper, the prior
         alone, 0.008, outweighs most colour costs: 0.15 gave the same Panoptic figure,
-        22.14 dB, for a quarter more time).
+        22.14 dB, for a quarter more time, before ``stride``).
     window_px : int
         Side of the square window the costs are averaged over, pixels, odd (default 5).
+    stride : int
+        The rays of every ``stride``-th row and column are stepped (default 2); every hull
+        pixel then takes the depth whose cost, averaged over the stepped pixels of its
+        window, is least. A quarter of the rays at 2: on the demo's quality mode 29.48
+        against 29.37 dB relit with every ray, on the Panoptic capture 22.16 against
+        22.15 (the window's average over fewer, farther points smooths the choice).
     prior : float
         Cost added per metre behind the hull's surface (default 0.1: a step of 5 mm costs
         5e-4, against colour variances of 1e-3 to 1e-2 on real captures), so that where
@@ -67,6 +73,7 @@ class RefineConfig:
     step_m: float = 0.005
     depth_m: float = 0.08
     window_px: int = 5
+    stride: int = 2
     prior: float = 0.1
     visibility_tolerance: float = 0.02
     visibility_scale: float = 0.5
@@ -81,6 +88,9 @@ class RefineConfig:
         w = self.window_px
         if not (isinstance(w, int | np.integer) and not isinstance(w, bool) and w >= 1 and w % 2):
             raise ValueError(f"window_px: expected an odd integer >= 1, got {w!r}")
+        st = self.stride
+        if not (isinstance(st, int | np.integer) and not isinstance(st, bool) and st >= 1):
+            raise ValueError(f"stride: expected an integer >= 1, got {st!r}")
         for name in ("step_m", "depth_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -140,8 +150,18 @@ def refine_depth(
     img, img_hw = _as_images(images, frame.cameras)
     if not hull.mask.any() or frame.empty:
         return hull
-    cost, valid = sweep(frame, img, img_hw, hull, cfg)
-    shift = pick_depth(cost, valid, cfg)
+    stepped = hull
+    if cfg.stride > 1:
+        rows, cols = np.indices(hull.mask.shape)
+        keep = hull.mask & (rows % cfg.stride == 0) & (cols % cfg.stride == 0)
+        stepped = HullDepth(
+            depth=np.where(keep, hull.depth, np.float32(np.nan)).astype(np.float32),
+            mask=keep,
+            camera=hull.camera,
+            starts_inside=hull.starts_inside & keep,
+        )
+    cost, valid = sweep(frame, img, img_hw, stepped, cfg)
+    shift = pick_depth(cost, valid, cfg, hull.mask)
     depth = np.where(hull.mask, hull.depth + shift, np.float32(np.nan)).astype(np.float32)
     return HullDepth(
         depth=depth, mask=hull.mask, camera=hull.camera, starts_inside=hull.starts_inside
@@ -203,20 +223,25 @@ def _near_masks(frame: HullFrame):
     return frame._cache["near_masks"]
 
 
-def pick_depth(cost: np.ndarray, valid: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+def pick_depth(
+    cost: np.ndarray, valid: np.ndarray, cfg: RefineConfig, mask: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W) float32: how far behind the hull's surface each pixel's surface lies, metres.
 
-    Each step's cost is averaged over the ``window_px`` square of pixels around it, over
-    the pixels where that step is valid; ``prior`` times the step's depth is added; the
-    valid step of least cost wins, refined between its neighbours by a parabola through
-    the three costs (where both are valid and the parabola opens upward). A pixel with no
-    valid step keeps the hull's depth (0).
+    Each step's cost is averaged over the ``window_px`` square of pixels around the pixel,
+    over those where that step is valid (none: the step is not a candidate); ``prior``
+    times the step's depth is added; the step of least cost wins, refined between its
+    neighbours by a parabola through the three costs (where both are candidates and the
+    parabola opens upward). A pixel with no candidate keeps the hull's depth (0), and so
+    does every pixel off ``mask``.
 
     Parameters
     ----------
     cost : (H, W, S) float32; valid : (H, W, S) bool
-        As :func:`sweep` gives them.
+        As :func:`sweep` gives them (for every pixel, or the stepped ones).
     cfg : RefineConfig
+    mask : (H, W) bool, optional
+        The pixels that get a depth (default: those with a valid step of their own).
     """
     import cv2
 
@@ -228,7 +253,7 @@ def pick_depth(cost: np.ndarray, valid: np.ndarray, cfg: RefineConfig) -> np.nda
     den = cv2.boxFilter(valid.astype(np.float32), **box).reshape(H, W, S)
     prior = np.float32(cfg.prior * cfg.step_m) * np.arange(S, dtype=np.float32)
     score = num / np.maximum(den, np.float32(1.0)) + prior
-    score[~valid] = np.inf
+    score[den == 0] = np.inf
     best = np.argmin(score, axis=2)[..., None]
     c0 = np.take_along_axis(score, best, 2)[..., 0]
     lo = np.take_along_axis(score, np.maximum(best - 1, 0), 2)[..., 0]
@@ -241,5 +266,7 @@ def pick_depth(cost: np.ndarray, valid: np.ndarray, cfg: RefineConfig) -> np.nda
     with np.errstate(invalid="ignore"):
         np.divide(lo - hi, 2.0 * curv, out=frac, where=ok)
     shift = (best + np.clip(frac, -0.5, 0.5)) * np.float32(cfg.step_m)
-    shift[~np.isfinite(c0)] = 0.0
+    if mask is None:
+        mask = valid.any(axis=2)
+    shift[~np.isfinite(c0) | ~mask] = 0.0
     return shift.astype(np.float32)

@@ -141,9 +141,9 @@ def preset(name: str) -> PipelineConfig:
             # and the photo-consistent outline (one set of maps): on the demo 50-60 ms a
             # frame less than at half size, and 29.31 against 29.26 dB
             texture=TextureConfig(visibility_scale=0.25),
-            # the photo-consistent depth (the same maps): on the demo 29.38 against 29.26 dB
+            # the photo-consistent depth (the same maps): on the demo 29.48 against 29.26 dB
             # relit; on the shipped Panoptic capture, its own colours rendered unlit into
-            # six held-out cameras (frames 0, 20, 39), 22.14 against 21.60 dB
+            # six held-out cameras (frames 0, 20, 39), 22.16 against 21.60 dB
             refine=RefineConfig(visibility_scale=0.25),
             photo=PhotoConfig(visibility_scale=0.25),
             simplify=None,

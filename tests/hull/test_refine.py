@@ -87,7 +87,7 @@ def test_texture_moves_toward_the_true_colours(capture):
             err = linear_to_srgb8(color[both]) - want
             return 10 * np.log10(255.0**2 / np.mean(err * err))
 
-        # Measured on these two frames: 19.72 -> 20.68 and 21.54 -> 22.71 dB. The bound
+        # Measured on these two frames: 19.72 -> 20.47 and 21.54 -> 22.48 dB. The bound
         # leaves room for renderer differences, not for a search that stops working.
         assert psnr(out) >= psnr(hd) + 0.5
 
