@@ -177,6 +177,22 @@ def _views_of_object(frame: HullFrame) -> int:
     return frame._cache["views_of_object"]
 
 
+def _near_masks(frame: HullFrame):
+    """The frame's silhouettes dilated by one pixel (3x3 maximum within the image), as one
+    float32 array with offsets and sizes like :func:`hull.visual_hull._flat_masks` (cached)."""
+    if "near_masks" not in frame._cache:
+        import cv2
+
+        flat, off, hw = _flat_masks(frame)
+        near = np.empty_like(flat)
+        box = np.ones((3, 3), np.uint8)
+        for o, (h, w) in zip(off, hw, strict=True):
+            m = flat[o : o + h * w].reshape(h, w)
+            near[o : o + h * w] = cv2.dilate(m, box, borderType=cv2.BORDER_REPLICATE).ravel()
+        frame._cache["near_masks"] = (near, off, hw)
+    return frame._cache["near_masks"]
+
+
 def _ray_walk_inputs(frame: HullFrame, img_hw, hull: HullDepth, visibility_scale: float):
     """What the kernels that walk the view's rays into the hull take besides the images
     (:func:`_carved`, :func:`hull.refine.sweep`): the cameras' pooled visibility maps at
@@ -211,7 +227,7 @@ def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, ba
         frame, img_hw, hull, cfg.visibility_scale
     )
     vis_p, vis_depth, vis_off, vis_hw = vis
-    masks, _, _ = _flat_masks(frame)
+    near, _, _ = _near_masks(frame)
     H, W = hull.depth.shape
     carved = np.empty((H, W), bool)
     K.photo_carve(
@@ -224,7 +240,7 @@ def _carved(frame: HullFrame, img, img_hw, hull: HullDepth, cfg: PhotoConfig, ba
         img,
         img_off,
         img_hw,
-        masks,
+        near,
         float(frame.cfg.threshold),
         vis_p,
         vis_depth,

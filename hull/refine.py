@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from .photo import _ray_walk_inputs
+from .photo import _near_masks, _ray_walk_inputs
 from .texture import _as_images
-from .visual_hull import HullDepth, HullFrame, _flat_masks, _row_order
+from .visual_hull import HullDepth, HullFrame, _row_order
 
 #: Most points tested along a ray: the steps are the channels of one image when their costs
 #: are averaged over the window (OpenCV's limit).
@@ -205,22 +205,6 @@ def sweep(
         valid,
     )
     return cost, valid
-
-
-def _near_masks(frame: HullFrame):
-    """The frame's silhouettes dilated by one pixel (3x3 maximum within the image), as one
-    float32 array with offsets and sizes like :func:`hull.visual_hull._flat_masks` (cached)."""
-    if "near_masks" not in frame._cache:
-        import cv2
-
-        flat, off, hw = _flat_masks(frame)
-        near = np.empty_like(flat)
-        box = np.ones((3, 3), np.uint8)
-        for o, (h, w) in zip(off, hw, strict=True):
-            m = flat[o : o + h * w].reshape(h, w)
-            near[o : o + h * w] = cv2.dilate(m, box, borderType=cv2.BORDER_REPLICATE).ravel()
-        frame._cache["near_masks"] = (near, off, hw)
-    return frame._cache["near_masks"]
 
 
 def pick_depth(

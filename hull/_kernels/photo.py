@@ -2,8 +2,8 @@
 
 The rays of the pixels near the outline walk into the hull and are carved where no point
 along them is photo-consistent in the cameras that see it (nearest by ray angle,
-:func:`_insert_by_penalty`; projection :func:`_project`, silhouette test
-:func:`_inside_near`).
+:func:`_insert_by_penalty`; projection :func:`_project`; the silhouette test one read of
+each silhouette grown by a pixel).
 """
 
 from __future__ import annotations
@@ -43,18 +43,6 @@ def _project(P, i, X0, X1, X2):
     return u, v, z
 
 
-@kernel(error_model="numpy")
-def _inside_near(masks, off, h, w, u, v, thr):
-    """Whether a silhouette pixel at or above ``thr`` lies within one pixel of (u, v)."""
-    j = int(np.floor(u + 0.5))
-    i = int(np.floor(v + 0.5))
-    for a in range(max(i - 1, 0), min(i + 2, h)):
-        for b in range(max(j - 1, 0), min(j + 2, w)):
-            if masks[off + a * w + b] >= thr:
-                return True
-    return False
-
-
 @kernel(parallel=True, error_model="numpy")
 def photo_carve(
     depth,
@@ -66,7 +54,7 @@ def photo_carve(
     img,
     img_off,
     img_hw,
-    masks,
+    near,
     mask_thr,
     vis_p,
     vis_depth,
@@ -100,7 +88,10 @@ def photo_carve(
     origin : (3,) float64; dmat : (3, 3) float64, rays ``origin + depth * dmat @ (x, y, 1)``
     cam_p : (N, 3, 4) float64; cam_c : (N, 3) float64, projections and centres
     img : (sum H_i W_i, 3) float32, linear RGB rows; img_off (N,) int64; img_hw (N, 2) int64
-    masks : (sum H_i W_i,) float32 silhouettes (0..1), with the images' offsets and sizes
+    near : (sum H_i W_i,) float32, each silhouette (0..1) grown by one pixel (the largest
+        value of the 3x3 pixels about each, within the image), with the images' offsets and
+        sizes: a point is in a silhouette when ``near`` at its nearest pixel (clamped to
+        the image) is at or above ``mask_thr`` (a silhouette pixel lies within one pixel)
     mask_thr : float, the silhouette level
     vis_p, vis_depth, vis_off, vis_hw : the pooled visibility maps (as :func:`blend_texture`)
     tol : float; n_cams, min_cams : int; threshold : float; step : float; n_steps : int
@@ -145,7 +136,9 @@ def photo_carve(
                     wi = img_hw[i, 1]
                     if u < -0.5 or v < -0.5 or u > wi - 0.5 or v > hi_ - 0.5:
                         continue
-                    if not _inside_near(masks, img_off[i], hi_, wi, u, v, mask_thr):
+                    j = min(max(int(np.floor(u + 0.5)), 0), wi - 1)
+                    r = min(max(int(np.floor(v + 0.5)), 0), hi_ - 1)
+                    if not near[img_off[i] + r * wi + j] >= mask_thr:
                         inside = False
                         break
                     qu, qv, _ = _project(vis_p, i, X0, X1, X2)
