@@ -18,8 +18,9 @@ Every kernel of ``hull``, ``splat`` and ``lighting`` is declared with :func:`ker
   compiled without numba's parallel passes, which take about half of its compile time and
   buy nothing on one thread; ``prange`` runs as ``range``, the results are the same bit
   for bit (no kernel reduces across threads). The variant is cached under its own name.
-- **Faster parallel compiling**: numba's copy propagation, a third of ``ibvh_depth``'s
-  compile time, is replaced by one with the same results (:mod:`hullsplat._copyprop`).
+- **Faster compiling**: numba's copy propagation (a third of a parallel kernel's compile
+  time) and its comparisons of compiler flags (7 % of all) are replaced by ones with the
+  same results (:mod:`hullsplat._copyprop`, :mod:`hullsplat._flags`).
 - **A registry** (:data:`KERNELS`) of every kernel by name, from which
   :func:`compile_signatures` compiles a list of ``(kernel, signature)`` without running
   anything: the frame pool's workers take a mode's kernels from one queue and compile
@@ -43,9 +44,10 @@ from pathlib import Path
 import numba
 from numba.core import caching, config
 
-from . import _copyprop
+from . import _copyprop, _flags
 
 _copyprop.install()  # numba's parallel passes, faster (the same results)
+_flags.install()  # numba's typing caches compare compiler flags faster (the same results)
 
 CACHE_ENV = "HULLSPLAT_KERNEL_CACHE"
 _WARNED_ENV = "HULLSPLAT_KERNEL_CACHE_WARNED"  # set once warned: spawned children stay quiet

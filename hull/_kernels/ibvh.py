@@ -11,7 +11,7 @@ row and column.
 from __future__ import annotations
 
 import numpy as np
-from numba import prange
+from numba import get_num_threads, prange
 
 from hullsplat.jit import kernel
 
@@ -28,20 +28,21 @@ MAX_INTERVALS = 16
 
 # ------------------------------------------------------------------------ interval lists
 @kernel(error_model="numpy", inline="always")
-def _intersect(alo, ahi, na, blo, bhi, nb, olo, ohi):
-    """Intersection of two sorted, disjoint interval lists; returns the count written."""
+def _intersect(alo, ahi, x, na, blo, bhi, nb, olo, ohi):
+    """Intersection of two sorted, disjoint interval lists, row ``x`` of ``alo, ahi`` and
+    ``blo, bhi``; returns the count written to ``olo, ohi``."""
     i = 0
     j = 0
     n = 0
     while i < na and j < nb:
-        lo = alo[i] if alo[i] > blo[j] else blo[j]
-        hi = ahi[i] if ahi[i] < bhi[j] else bhi[j]
+        lo = alo[x, i] if alo[x, i] > blo[j] else blo[j]
+        hi = ahi[x, i] if ahi[x, i] < bhi[j] else bhi[j]
         if lo < hi:
             if n < olo.shape[0]:
                 olo[n] = lo
                 ohi[n] = hi
                 n += 1
-        if ahi[i] < bhi[j]:
+        if ahi[x, i] < bhi[j]:
             i += 1
         else:
             j += 1
@@ -66,12 +67,13 @@ def _push(Klo, Khi, nK, lo, hi):
 
 # ------------------------------------------------------------------------------ the hull
 # (fused multiply-adds: 3-4 % of the view's time, the same float32 depths on the benchmarks)
-# serial=False: compiled without numba's parallel passes it runs slower on one thread
-# (the demo's hull stage 6.6-7.1 against 5.8-6.4 ms a frame; hullsplat.jit). Its helpers
-# are inlined by numba (inline="always"): left to LLVM, the Panoptic capture's 27 cameras
-# took 41 against 33 ms a view on one thread (the frame pool 29.7 against 33.4 frames/s),
-# for 4 s less of compiling (7.8 against 11.7 s); an 8-camera view ran the same.
-@kernel(parallel=True, error_model="numpy", fastmath={"contract"}, serial=False)
+# Its helpers are inlined by numba (inline="always"): left to LLVM, the Panoptic capture's
+# 27 cameras took 46 against 40 ms a view on one thread. One-thread processes compile it
+# serially (hullsplat.jit): with each chunk's scratch arrays allocated once (numba's parallel
+# passes hoist them; a serial build allocated 20 arrays a row) and helpers that take whole
+# arrays and an index rather than views (``Llo[x]``), that build runs as fast as the parallel
+# one on one thread (the demo 0.97x, Panoptic 1.03x) and compiles in 5 s against 14.
+@kernel(parallel=True, error_model="numpy", fastmath={"contract"})
 def ibvh_depth(
     H,
     W,
@@ -170,12 +172,13 @@ def ibvh_depth(
     lazy = lazy_ok and min_views <= ncam
     for k in range(ncam):
         lazy = lazy and cam_full[k]
-    for ii in prange(H):
-        y = row_order[ii]
-        fy = np.float64(y)
+    # one chunk of rows per thread, each a contiguous share of row_order (the split of a
+    # prange over the rows), so that its scratch arrays are allocated once, not per row
+    n_chunks = max(1, min(get_num_threads(), H))
+    for c in prange(n_chunks):
         Llo = np.empty((W, MI))
         Lhi = np.empty((W, MI))
-        nLs = np.zeros(W, np.int64)
+        nLs = np.empty(W, np.int64)
         live = np.empty(W, np.int64)
         Tlo = np.empty(MI)
         Thi = np.empty(MI)
@@ -193,309 +196,313 @@ def ibvh_depth(
         lim = np.empty(W, np.int64)
         last = np.empty(W, np.int64)
         cut = np.empty((W, ncam), np.bool_)
-        for x in range(W):
-            depth_out[y, x] = np.nan
-            start_inside[y, x] = False
-        # the rays' depth ranges inside the bounding box
-        nlive = 0
-        for x in range(spans[y, 0], spans[y, 1] + 1):
-            if have_pre and not pre_ok[y, x]:
-                continue
-            fx = np.float64(x)
-            s0 = near
-            s1 = far
-            if use_box:
-                for ax in range(3):
-                    d = dmat[ax, 0] * fx + dmat[ax, 1] * fy + dmat[ax, 2]
-                    o = origin[ax]
-                    if d == 0.0:
-                        if o < box[2 * ax] or o > box[2 * ax + 1]:
-                            s0 = 1.0
-                            s1 = 0.0
-                    else:
-                        t0 = (box[2 * ax] - o) / d
-                        t1 = (box[2 * ax + 1] - o) / d
-                        if t0 > t1:
-                            t0, t1 = t1, t0
-                        s0 = max(s0, t0)
-                        s1 = min(s1, t1)
-            if s0 < s1:
-                Llo[x, 0] = s0
-                Lhi[x, 0] = s1
-                nLs[x] = 1
-                live[nlive] = x
-                nlive += 1
-        # The cameras cut the rays' interval lists, in passes in the lazy order (see the
-        # docstring); a ray no camera cut in a whole pass is done.
-        nfin = 0
-        if lazy:
-            for li in range(nlive):
-                lim[live[li]] = ncam
-                for k in range(ncam):
-                    cut[live[li], k] = False
-        first = True
-        while nlive > 0:
-            for li in range(nlive):
-                moved[live[li]] = False
-            for k in range(ncam):
-                if nlive == 0:
-                    break
-                h00, h01, h02 = cam_h[k, 0, 0], cam_h[k, 0, 1], cam_h[k, 0, 2]
-                h10, h11, h12 = cam_h[k, 1, 0], cam_h[k, 1, 1], cam_h[k, 1, 2]
-                h20, h21, h22 = cam_h[k, 2, 0], cam_h[k, 2, 1], cam_h[k, 2, 2]
-                ex = cam_e[k, 0]
-                ey = cam_e[k, 1]
-                ew = cam_e[k, 2]
-                rfx = cam_ref[k, 0]
-                rfy = cam_ref[k, 1]
-                pmin = cam_pmin[k]
-                pscale = cam_scale[k]
-                nbin = cam_nbins[k]
-                boff = cam_bin_off[k]
-                unknown = cam_unknown[k]
-                full = cam_full[k]
-                xlo, ylo = cam_rect[k, 0], cam_rect[k, 2]
-                # the rays camera k cuts now: all of them, or (lazy) those not cut by it yet
-                # whose candidate, the start of what is left, lies outside its silhouette
-                nsub = 0
+        for ii in range(c * H // n_chunks, (c + 1) * H // n_chunks):
+            y = row_order[ii]
+            fy = np.float64(y)
+            for x in range(W):
+                depth_out[y, x] = np.nan
+                nLs[x] = 0
+                start_inside[y, x] = False
+            # the rays' depth ranges inside the bounding box
+            nlive = 0
+            for x in range(spans[y, 0], spans[y, 1] + 1):
+                if have_pre and not pre_ok[y, x]:
+                    continue
+                fx = np.float64(x)
+                s0 = near
+                s1 = far
+                if use_box:
+                    for ax in range(3):
+                        d = dmat[ax, 0] * fx + dmat[ax, 1] * fy + dmat[ax, 2]
+                        o = origin[ax]
+                        if d == 0.0:
+                            if o < box[2 * ax] or o > box[2 * ax + 1]:
+                                s0 = 1.0
+                                s1 = 0.0
+                        else:
+                            t0 = (box[2 * ax] - o) / d
+                            t1 = (box[2 * ax + 1] - o) / d
+                            if t0 > t1:
+                                t0, t1 = t1, t0
+                            s0 = max(s0, t0)
+                            s1 = min(s1, t1)
+                if s0 < s1:
+                    Llo[x, 0] = s0
+                    Lhi[x, 0] = s1
+                    nLs[x] = 1
+                    live[nlive] = x
+                    nlive += 1
+            # The cameras cut the rays' interval lists, in passes in the lazy order (see the
+            # docstring); a ray no camera cut in a whole pass is done.
+            nfin = 0
+            if lazy:
                 for li in range(nlive):
-                    x = live[li]
-                    if lazy and first and k == 0:
-                        cut[x, k] = True  # every ray's box entry is cut by camera 0 first
-                    elif lazy:
-                        # tested at the candidate already: the cameras from lim[x] on,
-                        # unless a camera before k moved the candidate in this pass
-                        if cut[x, k] or (k >= lim[x] and not moved[x]):
-                            continue
+                    lim[live[li]] = ncam
+                    for k in range(ncam):
+                        cut[live[li], k] = False
+            first = True
+            while nlive > 0:
+                for li in range(nlive):
+                    moved[live[li]] = False
+                for k in range(ncam):
+                    if nlive == 0:
+                        break
+                    h00, h01, h02 = cam_h[k, 0, 0], cam_h[k, 0, 1], cam_h[k, 0, 2]
+                    h10, h11, h12 = cam_h[k, 1, 0], cam_h[k, 1, 1], cam_h[k, 1, 2]
+                    h20, h21, h22 = cam_h[k, 2, 0], cam_h[k, 2, 1], cam_h[k, 2, 2]
+                    ex = cam_e[k, 0]
+                    ey = cam_e[k, 1]
+                    ew = cam_e[k, 2]
+                    rfx = cam_ref[k, 0]
+                    rfy = cam_ref[k, 1]
+                    pmin = cam_pmin[k]
+                    pscale = cam_scale[k]
+                    nbin = cam_nbins[k]
+                    boff = cam_bin_off[k]
+                    unknown = cam_unknown[k]
+                    full = cam_full[k]
+                    xlo, ylo = cam_rect[k, 0], cam_rect[k, 2]
+                    # the rays camera k cuts now: all of them, or (lazy) those not cut by it yet
+                    # whose candidate, the start of what is left, lies outside its silhouette
+                    nsub = 0
+                    for li in range(nlive):
+                        x = live[li]
+                        if lazy and first and k == 0:
+                            cut[x, k] = True  # every ray's box entry is cut by camera 0 first
+                        elif lazy:
+                            # tested at the candidate already: the cameras from lim[x] on,
+                            # unless a camera before k moved the candidate in this pass
+                            if cut[x, k] or (k >= lim[x] and not moved[x]):
+                                continue
+                            fx = np.float64(x)
+                            sc = Llo[x, 0]
+                            mx = h00 * fx + h01 * fy + h02
+                            my = h10 * fx + h11 * fy + h12
+                            mw = h20 * fx + h21 * fy + h22
+                            wc = ew + sc * mw
+                            jc = int(np.floor((ex + sc * mx) / wc - xlo - 0.5))
+                            ic = int(np.floor((ey + sc * my) / wc - ylo - 0.5))
+                            hk = mask_hw[k, 0]
+                            wk = mask_hw[k, 1]
+                            if ic >= 0 and jc >= 0 and ic < hk - 1 and jc < wk - 1:
+                                if cells[mask_off[k] + ic * wk + jc]:
+                                    continue  # in a cell wholly inside the silhouette
+                            cut[x, k] = True
+                            moved[x] = True
+                            last[x] = k
+                        sub[nsub] = x
+                        nsub += 1
+                    # first, without branches (so the compiler can vectorise it), each live pixel's
+                    # epipolar line: its bin and the image of its extent along the bin's direction
+                    for li in range(nsub):
+                        x = sub[li]
                         fx = np.float64(x)
-                        sc = Llo[x, 0]
                         mx = h00 * fx + h01 * fy + h02
                         my = h10 * fx + h11 * fy + h12
                         mw = h20 * fx + h21 * fy + h22
-                        wc = ew + sc * mw
-                        jc = int(np.floor((ex + sc * mx) / wc - xlo - 0.5))
-                        ic = int(np.floor((ey + sc * my) / wc - ylo - 0.5))
-                        hk = mask_hw[k, 0]
-                        wk = mask_hw[k, 1]
-                        if ic >= 0 and jc >= 0 and ic < hk - 1 and jc < wk - 1:
-                            if cells[mask_off[k] + ic * wk + jc]:
-                                continue  # in a cell wholly inside the silhouette
-                        cut[x, k] = True
-                        moved[x] = True
-                        last[x] = k
-                    sub[nsub] = x
-                    nsub += 1
-                # first, without branches (so the compiler can vectorise it), each live pixel's
-                # epipolar line: its bin and the image of its extent along the bin's direction
-                for li in range(nsub):
-                    x = sub[li]
-                    fx = np.float64(x)
-                    mx = h00 * fx + h01 * fy + h02
-                    my = h10 * fx + h11 * fy + h12
-                    mw = h20 * fx + h21 * fy + h22
-                    gx = mx * ew - ex * mw
-                    gy = my * ew - ey * mw
-                    ddx = gx * rfx + gy * rfy
-                    ddy = rfx * gy - rfy * gx
-                    sg = 1.0 if ddx >= 0.0 else -1.0
-                    ddx *= sg
-                    ddy *= sg
-                    pp = ddy / max(ddx + abs(ddy), 1e-300)
-                    qf = min(max(np.floor((pp - pmin) * pscale), -2.0), nbin + 1.0)
-                    q = int(qf)
-                    q = 0 if q == -1 else (nbin - 1 if q == nbin else q)
-                    qb[li] = q
-                    mxb[li] = mx
-                    myb[li] = my
-                    mwb[li] = mw
-                for li in range(nsub):
-                    x = sub[li]
-                    nL = nLs[x]
-                    mx = mxb[li]
-                    my = myb[li]
-                    mw = mwb[li]
-                    # the ray's depth range in front of camera k and inside its image rectangle
-                    a = -_INF
-                    b = _INF
-                    if not full:
-                        a, b = _in_image(mx, my, mw, cam_e[k], cam_rect[k])
-                    ext_lo = Llo[x, 0]
-                    ext_hi = Lhi[x, nL - 1]
-                    if unknown and (b <= ext_lo or a >= ext_hi):
-                        continue  # camera k does not see what is left of the ray
-                    # crossings of the epipolar line with the contour, in front of camera k and
-                    # inside the extent of what is left of the ray
-                    nc = 0
-                    q = qb[li]  # a line just past either end of the range reads the end bin
-                    if q >= 0 and q < nbin:
-                        qq = boff + q
-                        # the extent's image, as the coordinate along the bin's direction: only
-                        # edges whose range meets it can hold a crossing inside the extent
-                        r_lo = -_INF
-                        r_hi = _INF
-                        w0 = ew + ext_lo * mw
-                        w1 = ew + ext_hi * mw
-                        if w0 > 0.0 and w1 > 0.0 and w1 < _INF:
-                            dqx = bin_dir[qq, 0]
-                            dqy = bin_dir[qq, 1]
-                            ra = ((ex + ext_lo * mx) * dqx + (ey + ext_lo * my) * dqy) / w0
-                            rb = ((ex + ext_hi * mx) * dqx + (ey + ext_hi * my) * dqy) / w1
-                            slack = 1e-9 * (abs(ra) + abs(rb) + 1.0)
-                            r_lo = min(ra, rb) - slack
-                            r_hi = max(ra, rb) + slack
-                        for it in range(bin_start[qq], bin_start[qq + 1]):
-                            if item_r[it, 0] > r_hi:
-                                break
-                            if item_r[it, 1] < r_lo:
-                                continue
-                            j = bin_items[it]
-                            sa = mx * recs[j, 0] + my * recs[j, 1] + mw * recs[j, 2]
-                            sb = mx * recs[j, 3] + my * recs[j, 4] + mw * recs[j, 5]
-                            den = mx * recs[j, 6] + my * recs[j, 7] + mw * recs[j, 8]
-                            s = -recs[j, 9] / den
-                            pb = sb >= 0.0
-                            # den == 0 cannot cross; pb: the edge ends on the line's left, the
-                            # ray leaves the silhouette
-                            cs[nc] = s
-                            cx[nc] = pb
-                            nc += (
-                                ((sa >= 0.0) != pb)
-                                and s > ext_lo
-                                and s < ext_hi
-                                and (ew + s * mw > 0.0)
-                            )
-                    # the state just after ext_lo: before the first crossing, the opposite of
-                    # what that crossing does; with none, the silhouette's value at a point of
-                    # the extent inside the image
-                    if nc > 0:
-                        c0 = 0
-                        for w in range(1, nc):
-                            if cs[w] < cs[c0]:
-                                c0 = w
-                        inside0 = cx[c0]
-                    else:
-                        lo_ = max(ext_lo, a)
-                        hi_ = min(ext_hi, b)
-                        inside0 = False
-                        if lo_ < hi_:
-                            sm = 0.5 * (lo_ + hi_) if hi_ < _INF else 2.0 * lo_ + 1.0
-                            wm = ew + sm * mw
-                            if wm > 0.0:
-                                um = (ex + sm * mx) / wm - xlo - 0.5
-                                vm = (ey + sm * my) / wm - ylo - 0.5
-                                inside0 = (
-                                    _mask_value(
-                                        masks,
-                                        mask_off[k],
-                                        mask_hw[k, 0],
-                                        mask_hw[k, 1],
-                                        um,
-                                        vm,
-                                        model,
-                                    )
-                                    >= thr
+                        gx = mx * ew - ex * mw
+                        gy = my * ew - ey * mw
+                        ddx = gx * rfx + gy * rfy
+                        ddy = rfx * gy - rfy * gx
+                        sg = 1.0 if ddx >= 0.0 else -1.0
+                        ddx *= sg
+                        ddy *= sg
+                        pp = ddy / max(ddx + abs(ddy), 1e-300)
+                        qf = min(max(np.floor((pp - pmin) * pscale), -2.0), nbin + 1.0)
+                        q = int(qf)
+                        q = 0 if q == -1 else (nbin - 1 if q == nbin else q)
+                        qb[li] = q
+                        mxb[li] = mx
+                        myb[li] = my
+                        mwb[li] = mw
+                    for li in range(nsub):
+                        x = sub[li]
+                        nL = nLs[x]
+                        mx = mxb[li]
+                        my = myb[li]
+                        mw = mwb[li]
+                        # the ray's depth range in front of camera k and inside its image rectangle
+                        a = -_INF
+                        b = _INF
+                        if not full:
+                            a, b = _in_image(mx, my, mw, cam_e, cam_rect, k)
+                        ext_lo = Llo[x, 0]
+                        ext_hi = Lhi[x, nL - 1]
+                        if unknown and (b <= ext_lo or a >= ext_hi):
+                            continue  # camera k does not see what is left of the ray
+                        # crossings of the epipolar line with the contour, in front of camera k and
+                        # inside the extent of what is left of the ray
+                        nc = 0
+                        q = qb[li]  # a line just past either end of the range reads the end bin
+                        if q >= 0 and q < nbin:
+                            qq = boff + q
+                            # the extent's image, as the coordinate along the bin's direction: only
+                            # edges whose range meets it can hold a crossing inside the extent
+                            r_lo = -_INF
+                            r_hi = _INF
+                            w0 = ew + ext_lo * mw
+                            w1 = ew + ext_hi * mw
+                            if w0 > 0.0 and w1 > 0.0 and w1 < _INF:
+                                dqx = bin_dir[qq, 0]
+                                dqy = bin_dir[qq, 1]
+                                ra = ((ex + ext_lo * mx) * dqx + (ey + ext_lo * my) * dqy) / w0
+                                rb = ((ex + ext_hi * mx) * dqx + (ey + ext_hi * my) * dqy) / w1
+                                slack = 1e-9 * (abs(ra) + abs(rb) + 1.0)
+                                r_lo = min(ra, rb) - slack
+                                r_hi = max(ra, rb) + slack
+                            for it in range(bin_start[qq], bin_start[qq + 1]):
+                                if item_r[it, 0] > r_hi:
+                                    break
+                                if item_r[it, 1] < r_lo:
+                                    continue
+                                j = bin_items[it]
+                                sa = mx * recs[j, 0] + my * recs[j, 1] + mw * recs[j, 2]
+                                sb = mx * recs[j, 3] + my * recs[j, 4] + mw * recs[j, 5]
+                                den = mx * recs[j, 6] + my * recs[j, 7] + mw * recs[j, 8]
+                                s = -recs[j, 9] / den
+                                pb = sb >= 0.0
+                                # den == 0 cannot cross; pb: the edge ends on the line's left, the
+                                # ray leaves the silhouette
+                                cs[nc] = s
+                                cx[nc] = pb
+                                nc += (
+                                    ((sa >= 0.0) != pb)
+                                    and s > ext_lo
+                                    and s < ext_hi
+                                    and (ew + s * mw > 0.0)
                                 )
-                    if nc == 0 and a <= ext_lo and b >= ext_hi:
-                        if not inside0:
-                            nLs[x] = 0  # it holds none of it (else all that is left)
-                        continue
-                    # insertion sort by depth
-                    for w in range(1, nc):
-                        sv = cs[w]
-                        xv = cx[w]
-                        u = w
-                        while u > 0 and cs[u - 1] > sv:
-                            cs[u] = cs[u - 1]
-                            cx[u] = cx[u - 1]
-                            u -= 1
-                        cs[u] = sv
-                        cx[u] = xv
-                    # keep-set of camera k over the extent: inside the silhouette within [a, b],
-                    # and (unknown policy) everything outside [a, b]
-                    nK = np.int64(0)  # typed: one compile of _push
-                    if unknown and a > -_INF:
-                        nK = _push(Klo, Khi, nK, -_INF, a)
-                    inside = inside0
-                    start = ext_lo
-                    for w in range(nc):
-                        if cx[w]:
-                            if inside:
-                                nK = _push(Klo, Khi, nK, max(start, a), min(cs[w], b))
-                            inside = False
+                        # the state just after ext_lo: before the first crossing, the opposite of
+                        # what that crossing does; with none, the silhouette's value at a point of
+                        # the extent inside the image
+                        if nc > 0:
+                            c0 = 0
+                            for w in range(1, nc):
+                                if cs[w] < cs[c0]:
+                                    c0 = w
+                            inside0 = cx[c0]
                         else:
-                            if not inside:
-                                start = cs[w]
-                            inside = True
-                    if inside:
-                        nK = _push(Klo, Khi, nK, max(start, a), b)
-                    if unknown and b < _INF:
-                        nK = _push(Klo, Khi, nK, b, _INF)
-                    nL = _intersect(Llo[x], Lhi[x], nL, Klo, Khi, nK, Tlo, Thi)
-                    for w in range(nL):
-                        Llo[x, w] = Tlo[w]
-                        Lhi[x, w] = Thi[w]
-                    nLs[x] = nL
-                # the rays left empty drop out
+                            lo_ = max(ext_lo, a)
+                            hi_ = min(ext_hi, b)
+                            inside0 = False
+                            if lo_ < hi_:
+                                sm = 0.5 * (lo_ + hi_) if hi_ < _INF else 2.0 * lo_ + 1.0
+                                wm = ew + sm * mw
+                                if wm > 0.0:
+                                    um = (ex + sm * mx) / wm - xlo - 0.5
+                                    vm = (ey + sm * my) / wm - ylo - 0.5
+                                    inside0 = (
+                                        _mask_value(
+                                            masks,
+                                            mask_off[k],
+                                            mask_hw[k, 0],
+                                            mask_hw[k, 1],
+                                            um,
+                                            vm,
+                                            model,
+                                        )
+                                        >= thr
+                                    )
+                        if nc == 0 and a <= ext_lo and b >= ext_hi:
+                            if not inside0:
+                                nLs[x] = 0  # it holds none of it (else all that is left)
+                            continue
+                        # insertion sort by depth
+                        for w in range(1, nc):
+                            sv = cs[w]
+                            xv = cx[w]
+                            u = w
+                            while u > 0 and cs[u - 1] > sv:
+                                cs[u] = cs[u - 1]
+                                cx[u] = cx[u - 1]
+                                u -= 1
+                            cs[u] = sv
+                            cx[u] = xv
+                        # keep-set of camera k over the extent: inside the silhouette within [a, b],
+                        # and (unknown policy) everything outside [a, b]
+                        nK = np.int64(0)  # typed: one compile of _push
+                        if unknown and a > -_INF:
+                            nK = _push(Klo, Khi, nK, -_INF, a)
+                        inside = inside0
+                        start = ext_lo
+                        for w in range(nc):
+                            if cx[w]:
+                                if inside:
+                                    nK = _push(Klo, Khi, nK, max(start, a), min(cs[w], b))
+                                inside = False
+                            else:
+                                if not inside:
+                                    start = cs[w]
+                                inside = True
+                        if inside:
+                            nK = _push(Klo, Khi, nK, max(start, a), b)
+                        if unknown and b < _INF:
+                            nK = _push(Klo, Khi, nK, b, _INF)
+                        nL = _intersect(Llo, Lhi, x, nL, Klo, Khi, nK, Tlo, Thi)
+                        for w in range(nL):
+                            Llo[x, w] = Tlo[w]
+                            Lhi[x, w] = Thi[w]
+                        nLs[x] = nL
+                    # the rays left empty drop out
+                    kept = 0
+                    for li in range(nlive):
+                        x = live[li]
+                        if nLs[x] > 0:
+                            live[kept] = x
+                            kept += 1
+                    nlive = kept
+                # done: every ray (all cameras cut them), or the rays none cut in this pass (the
+                # start of what is left lies inside every silhouette not cut by)
+                first = False
                 kept = 0
                 for li in range(nlive):
                     x = live[li]
-                    if nLs[x] > 0:
+                    if lazy and moved[x]:
+                        lim[x] = last[x]  # the cameras before its last cut see an old candidate
                         live[kept] = x
                         kept += 1
+                    else:
+                        fin[nfin] = x
+                        nfin += 1
                 nlive = kept
-            # done: every ray (all cameras cut them), or the rays none cut in this pass (the
-            # start of what is left lies inside every silhouette not cut by)
-            first = False
-            kept = 0
-            for li in range(nlive):
-                x = live[li]
-                if lazy and moved[x]:
-                    lim[x] = last[x]  # the cameras before its last cut see an old candidate
-                    live[kept] = x
-                    kept += 1
-                else:
-                    fin[nfin] = x
-                    nfin += 1
-            nlive = kept
-        # the first depth inside at least min_views silhouettes
-        for li in range(nfin):
-            x = fin[li]
-            fx = np.float64(x)
-            extra = extra_cov[y, x] if have_extra else 0
-            found = False
-            best = 0.0
-            for w in range(nLs[x]):
-                lo = Llo[x, w]
-                hi = Lhi[x, w]
-                cand = lo  # then every later start of an in-image range inside (lo, hi)
-                while True:
-                    cnt = extra
-                    nxt = _INF
-                    for k in range(ncam):
-                        if cam_full[k]:
-                            cnt += 1
-                            continue
-                        mx = cam_h[k, 0, 0] * fx + cam_h[k, 0, 1] * fy + cam_h[k, 0, 2]
-                        my = cam_h[k, 1, 0] * fx + cam_h[k, 1, 1] * fy + cam_h[k, 1, 2]
-                        mw = cam_h[k, 2, 0] * fx + cam_h[k, 2, 1] * fy + cam_h[k, 2, 2]
-                        a, b = _in_image(mx, my, mw, cam_e[k], cam_rect[k])
-                        if a <= cand and cand <= b:
-                            cnt += 1
-                        elif a > cand and a < nxt:
-                            nxt = a
-                    if cnt >= min_views:
-                        found = True
-                        best = cand
+            # the first depth inside at least min_views silhouettes
+            for li in range(nfin):
+                x = fin[li]
+                fx = np.float64(x)
+                extra = extra_cov[y, x] if have_extra else 0
+                found = False
+                best = 0.0
+                for w in range(nLs[x]):
+                    lo = Llo[x, w]
+                    hi = Lhi[x, w]
+                    cand = lo  # then every later start of an in-image range inside (lo, hi)
+                    while True:
+                        cnt = extra
+                        nxt = _INF
+                        for k in range(ncam):
+                            if cam_full[k]:
+                                cnt += 1
+                                continue
+                            mx = cam_h[k, 0, 0] * fx + cam_h[k, 0, 1] * fy + cam_h[k, 0, 2]
+                            my = cam_h[k, 1, 0] * fx + cam_h[k, 1, 1] * fy + cam_h[k, 1, 2]
+                            mw = cam_h[k, 2, 0] * fx + cam_h[k, 2, 1] * fy + cam_h[k, 2, 2]
+                            a, b = _in_image(mx, my, mw, cam_e, cam_rect, k)
+                            if a <= cand and cand <= b:
+                                cnt += 1
+                            elif a > cand and a < nxt:
+                                nxt = a
+                        if cnt >= min_views:
+                            found = True
+                            best = cand
+                            break
+                        if nxt >= hi:
+                            break
+                        cand = nxt
+                    if found:
                         break
-                    if nxt >= hi:
-                        break
-                    cand = nxt
                 if found:
-                    break
-            if found:
-                depth_out[y, x] = best
-                if best <= near:
-                    start_inside[y, x] = True
+                    depth_out[y, x] = best
+                    if best <= near:
+                        start_inside[y, x] = True
 
 
 @kernel(error_model="numpy", inline="always")
@@ -525,9 +532,10 @@ def _mask_value(masks, off, h, w, u, v, model):
 
 
 @kernel(error_model="numpy", inline="always")
-def _in_image(mx, my, mw, e, rect):
-    """The ray's depth range [a, b] in front of a camera and inside its image rectangle."""
-    ex, ey, ew = e[0], e[1], e[2]
+def _in_image(mx, my, mw, e, rect, k):
+    """The ray's depth range [a, b] in front of camera ``k`` and inside its image rectangle
+    (``e``: (n, 3), ``rect``: (n, 4), as in :func:`ibvh_depth`)."""
+    ex, ey, ew = e[k, 0], e[k, 1], e[k, 2]
     a = -_INF
     b = _INF
     for c in range(5):
@@ -535,17 +543,17 @@ def _in_image(mx, my, mw, e, rect):
             al = ew
             be = mw
         elif c == 1:
-            al = ex - rect[0] * ew
-            be = mx - rect[0] * mw
+            al = ex - rect[k, 0] * ew
+            be = mx - rect[k, 0] * mw
         elif c == 2:
-            al = rect[1] * ew - ex
-            be = rect[1] * mw - mx
+            al = rect[k, 1] * ew - ex
+            be = rect[k, 1] * mw - mx
         elif c == 3:
-            al = ey - rect[2] * ew
-            be = my - rect[2] * mw
+            al = ey - rect[k, 2] * ew
+            be = my - rect[k, 2] * mw
         else:
-            al = rect[3] * ew - ey
-            be = rect[3] * mw - my
+            al = rect[k, 3] * ew - ey
+            be = rect[k, 3] * mw - my
         if be > 0.0:
             a = max(a, -al / be)
         elif be < 0.0:
