@@ -164,12 +164,12 @@ def test_signatures_round_trip_through_text():
 
 def test_a_kernel_may_keep_its_parallel_compilation_on_one_thread():
     code = (
-        "from hullsplat.hull import _kernels as K\n"
-        "d = K.ibvh_depth\n"
+        "from hullsplat.splat import _kernels as K\n"
+        "d = K.symmetric_bilateral\n"
         "print(d.targetoptions.get('parallel', False), d.py_func.__qualname__)\n"
     )
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
     r = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
-    assert r.stdout.strip() == "True ibvh_depth"  # serial=False: slower compiled serially
+    assert r.stdout.strip() == "True symmetric_bilateral"  # serial=False: slower serially
