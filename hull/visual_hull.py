@@ -33,6 +33,7 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from . import _kernels as K
@@ -988,6 +989,7 @@ def _tracer(frame: HullFrame, virtual):
             min_views,
             depth,
             starts_inside,
+            numba.get_num_threads(),
         )
         return depth, starts_inside
 

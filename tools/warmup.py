@@ -241,7 +241,9 @@ def fresh_process_calls(
     Raises
     ------
     RuntimeError
-        The interpreter failed (its error's last lines).
+        The interpreter failed (its error's last lines), or numba could not cache a kernel
+        it compiled (its warning names it): the workers could not share it, each would
+        compile it on every start.
     """
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
     if cache is not None:
@@ -260,6 +262,9 @@ def fresh_process_calls(
     )
     if r.returncode:
         raise RuntimeError(f"recording {mode} on {dataset_root} failed:\n{r.stderr[-2000:]}")
+    uncached = [line for line in r.stderr.splitlines() if "Cannot cache compiled function" in line]
+    if uncached:
+        raise RuntimeError(f"{mode} on {dataset_root}: " + "; ".join(sorted(set(uncached))))
     return [tuple(e) for e in json.loads(r.stdout)]
 
 

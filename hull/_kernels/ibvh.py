@@ -11,7 +11,7 @@ row and column.
 from __future__ import annotations
 
 import numpy as np
-from numba import get_num_threads, prange
+from numba import prange
 
 from hullsplat.jit import kernel
 
@@ -113,6 +113,7 @@ def ibvh_depth(
     min_views,
     depth_out,
     start_inside,
+    n_chunks,
 ):
     """Image-based visual hull: first entry depth along every pixel ray of a virtual camera.
 
@@ -161,6 +162,8 @@ def ibvh_depth(
     min_views : int, a kept point must lie inside at least this many silhouettes
     depth_out : (H, W) float32, written: first entry depth, NaN where the ray misses
     start_inside : (H, W) bool, written: True where the ray starts inside the hull at ``near``
+    n_chunks : int, the rows are done in this many chunks, in parallel (the number of threads:
+        ``numba.get_num_threads()``; read inside a kernel, it could not be cached)
     """
     ncam = cam_h.shape[0]
     have_extra = extra_cov.shape[0] > 0
@@ -172,9 +175,9 @@ def ibvh_depth(
     lazy = lazy_ok and min_views <= ncam
     for k in range(ncam):
         lazy = lazy and cam_full[k]
-    # one chunk of rows per thread, each a contiguous share of row_order (the split of a
-    # prange over the rows), so that its scratch arrays are allocated once, not per row
-    n_chunks = max(1, min(get_num_threads(), H))
+    # chunks of rows, each a contiguous share of row_order (one per thread: the split of a
+    # prange over the rows), so that their scratch arrays are allocated once, not per row
+    n_chunks = max(1, min(n_chunks, H))
     for c in prange(n_chunks):
         Llo = np.empty((W, MI))
         Lhi = np.empty((W, MI))
