@@ -659,6 +659,14 @@ def _row_order(H: int, block: int = 8) -> np.ndarray:
     return rows[rows < H].astype(np.int64)
 
 
+def _ray_chunks(H: int) -> int:
+    """How many chunks :func:`hull._kernels.ibvh.ibvh_depth` does its ``H`` rows in: one on
+    one thread (each chunk allocates its scratch arrays once), else 16 per thread (a share
+    of the row order each, handed out as threads come free: two chunks ran 10 % slower)."""
+    threads = numba.get_num_threads()
+    return 1 if threads == 1 else min(H, 16 * threads)
+
+
 def _spans(poly: np.ndarray | None, virtual, H: int, W: int) -> np.ndarray:
     """Per row, the inclusive column range whose rays can meet the polyhedron."""
     spans = np.empty((H, 2), np.int64)
@@ -989,7 +997,7 @@ def _tracer(frame: HullFrame, virtual):
             min_views,
             depth,
             starts_inside,
-            numba.get_num_threads(),
+            _ray_chunks(H),
         )
         return depth, starts_inside
 

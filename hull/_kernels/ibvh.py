@@ -162,8 +162,8 @@ def ibvh_depth(
     min_views : int, a kept point must lie inside at least this many silhouettes
     depth_out : (H, W) float32, written: first entry depth, NaN where the ray misses
     start_inside : (H, W) bool, written: True where the ray starts inside the hull at ``near``
-    n_chunks : int, the rows are done in this many chunks, in parallel (the number of threads:
-        ``numba.get_num_threads()``; read inside a kernel, it could not be cached)
+    n_chunks : int, the rows are done in this many chunks, in parallel (the caller's choice,
+        from its number of threads: read inside a kernel, that could not be cached)
     """
     ncam = cam_h.shape[0]
     have_extra = extra_cov.shape[0] > 0
@@ -175,8 +175,8 @@ def ibvh_depth(
     lazy = lazy_ok and min_views <= ncam
     for k in range(ncam):
         lazy = lazy and cam_full[k]
-    # chunks of rows, each a contiguous share of row_order (one per thread: the split of a
-    # prange over the rows), so that their scratch arrays are allocated once, not per row
+    # chunks of rows, each a contiguous share of row_order, so that their scratch arrays
+    # are allocated once, not per row
     n_chunks = max(1, min(n_chunks, H))
     for c in prange(n_chunks):
         Llo = np.empty((W, MI))
