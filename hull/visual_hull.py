@@ -302,7 +302,7 @@ def _mask_into(arr: np.ndarray, out: np.ndarray, thr: float, where: str) -> np.n
     if arr.dtype == np.bool_ and arr.shape[1] % 8 == 0 and 0.0 < thr <= 1.0:
         return np.array(K.unit_mask_bool(np.ascontiguousarray(arr), out), np.int64)
     scale = _MASK_SCALE.get(arr.dtype, 1.0)
-    i0, i1, j0, j1, n_bad = K.unit_mask(arr, scale, thr, out)
+    i0, i1, j0, j1, n_bad = K.unit_mask(np.ascontiguousarray(arr), scale, thr, out)
     if n_bad:
         raise ValueError(f"{where}: expected finite mask values, got {n_bad} NaN or Inf")
     return np.array([i0, i1, j0, j1], np.int64)
@@ -467,8 +467,11 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
     (:func:`_contour_loops`).
 
     Masks of one dtype go through :func:`hull._kernels.masks.prepare_masks`, the cameras on
-    numba's threads; a mixed set one camera at a time. A mask with NaN or Inf raises
-    ValueError naming it."""
+    numba's threads; a mixed set, and any set in a process with one numba thread (a frame
+    worker), one camera at a time: the same kernels and results, without the typed lists,
+    whose numba code every process compiles anew (uncacheable: 0.4-0.6 s of each worker's
+    start) and ``prepare_masks`` itself (2 s of a cold start's compiling). A mask with NaN or
+    Inf raises ValueError naming it."""
     from numba.typed import List
 
     flat, off, hw = flat_masks
@@ -479,7 +482,7 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
         return [cells[o : o + h * w].reshape(h, w) for o, (h, w) in zip(off, hw, strict=True)]
 
     dtypes = {a.dtype for a in arrs}
-    if len(dtypes) == 1:
+    if len(dtypes) == 1 and numba.get_num_threads() > 1:
         dtype = dtypes.pop()
         src = List([np.ascontiguousarray(a) for a in arrs])
         if (hw == hw[0]).all():  # one size: the flat arrays seen as (N, H, W), no lists

@@ -689,3 +689,46 @@ def test_hull_mesh_is_closed_and_on_the_sphere():
     # the hull holds the sphere and bulges between the 8 cones by up to ~8 % of the radius;
     # marching cubes on a 4 cm grid places the surface within a fraction of a cell
     assert r.min() > SPHERE_R - 0.02 and r.max() < SPHERE_R * 1.12
+
+
+@pytest.mark.parametrize("dtype", [np.bool_, np.uint8, np.float32])
+@pytest.mark.parametrize("sizes", [((48, 64),) * 3, ((48, 64), (40, 56), (48, 72))])
+def test_masks_prepared_together_match_one_camera_at_a_time(monkeypatch, dtype, sizes):
+    """prepare_masks (the cameras on numba's threads, typed lists) and the per-camera path
+    (one-thread processes, mixed dtypes) give the same masks, cells and contours."""
+    from hullsplat.hull import visual_hull as vh
+
+    rng = np.random.default_rng(3)
+    arrs = []
+    for h, w in sizes:
+        yy, xx = np.mgrid[:h, :w]
+        soft = 1.0 - np.hypot(yy - h / 2 + rng.uniform(-3, 3), xx - w / 2) / (0.35 * min(h, w))
+        soft = np.clip(soft, 0.0, 1.0)
+        if dtype == np.bool_:
+            arrs.append(soft > 0.4)
+        elif dtype == np.uint8:
+            arrs.append(np.round(255 * soft).astype(np.uint8))
+        else:
+            arrs.append(soft.astype(np.float32))
+    cfg = vh.HullConfig()
+
+    def prepared(threads):
+        monkeypatch.setattr(vh.numba, "get_num_threads", lambda: threads)
+        hw = np.array([a.shape for a in arrs], np.int64)
+        off = np.concatenate([[0], np.cumsum(hw[:, 0] * hw[:, 1])[:-1]]).astype(np.int64)
+        flat = np.full(int((hw[:, 0] * hw[:, 1]).sum()), -1.0, np.float32)
+        cells = np.full(flat.size, 7, np.uint8)
+        views = [flat[o : o + h * w].reshape(h, w) for o, (h, w) in zip(off, hw, strict=True)]
+        out = vh._prepared_masks(arrs, views, (flat, off, hw), cells, 0.5, cfg)
+        return flat, cells, out
+
+    flat_a, cells_a, together = prepared(2)
+    flat_b, cells_b, one_by_one = prepared(1)
+    np.testing.assert_array_equal(flat_a, flat_b)
+    np.testing.assert_array_equal(cells_a, cells_b)
+    assert len(together) == len(one_by_one) == len(arrs)
+    for a, b in zip(together, one_by_one, strict=True):
+        assert a[3] == b[3] and a[5] == b[5]  # bounding box, shape
+        assert len(a[0]) > 0  # each mask has a contour
+        for x, y in zip(a[:3] + (a[4],), b[:3] + (b[4],), strict=True):
+            np.testing.assert_array_equal(x, y)
