@@ -472,8 +472,6 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
     whose numba code every process compiles anew (uncacheable: 0.4-0.6 s of each worker's
     start) and ``prepare_masks`` itself (2 s of a cold start's compiling). A mask with NaN or
     Inf raises ValueError naming it."""
-    from numba.typed import List
-
     flat, off, hw = flat_masks
 
     def cell_views():
@@ -483,6 +481,8 @@ def _prepared_masks(arrs, fmasks, flat_masks, cells, thr: float, cfg: HullConfig
 
     dtypes = {a.dtype for a in arrs}
     if len(dtypes) == 1 and numba.get_num_threads() > 1:
+        from numba.typed import List
+
         dtype = dtypes.pop()
         src = List([np.ascontiguousarray(a) for a in arrs])
         if (hw == hw[0]).all():  # one size: the flat arrays seen as (N, H, W), no lists
