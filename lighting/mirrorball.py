@@ -1118,6 +1118,55 @@ def camera_footprint_deg(
     return min(occluder, 89.0), min(alpha, 89.0)
 
 
+#: A view's share of the directions within this many degrees of its masks (the camera's
+#: reflection, the blind spot behind the ball) fades to zero, so that where two photographs
+#: of a ball meet, the merged light has no seam at a mask's edge.
+SHARE_FADE_DEG = 5.0
+
+
+def view_shares(geoms, masks_deg, directions, usable) -> np.ndarray:
+    """How much each of several photographs of one mirror ball contributes to a direction.
+
+    A ball photograph resolves the directions reflected near the ball's centre best and
+    squeezes those behind the ball into the outline's last pixels: along the ball's radius
+    a pixel spans an angle growing as ``1 / sin(a / 2)``, ``a`` the angle from straight
+    behind. A view's quality for direction ``d`` is therefore
+    ``((1 + d . t) / 2) ** 2 = sin(a / 2) ** 4``, ``t`` the unit direction toward its
+    camera, faded to zero over :data:`SHARE_FADE_DEG` at its masks; the shares are the
+    qualities of the views that can use ``d`` over their sum. They add up to 1 wherever a
+    view can use ``d`` and are 0 where none can, so radiance x solid angle summed over all
+    views' pixels, each pixel weighted by its view's share, counts every direction once.
+
+    Parameters
+    ----------
+    geoms : sequence of BallGeometry
+        V views of the same ball, in one world.
+    masks_deg : sequence of (occluder_deg, blind_deg)
+        Each view's masks, degrees.
+    directions : (N, 3) float
+        Unit world directions.
+    usable : (V, N) bool
+        Whether each view can use each direction (shows it in a pixel it samples).
+
+    Returns
+    -------
+    (V, N) float64
+    """
+    d = np.asarray(directions, np.float64).reshape(-1, 3)
+    usable = np.asarray(usable, bool).reshape(len(geoms), len(d))
+    q = np.empty(usable.shape)
+    for v, (geom, (occluder_deg, blind_deg)) in enumerate(zip(geoms, masks_deg, strict=True)):
+        cos = np.clip(d @ geom.to_camera(), -1.0, 1.0)
+        toward = np.degrees(np.arccos(cos))  # 0: toward the camera, 180: straight behind
+        fade = np.clip((toward - occluder_deg) / SHARE_FADE_DEG, 0.0, 1.0)
+        fade *= np.clip((180.0 - toward - blind_deg) / SHARE_FADE_DEG, 0.0, 1.0)
+        q[v] = ((1.0 + cos) / 2.0) ** 2 * fade
+    # a direction only one view can use is that view's whatever its quality there
+    q = np.where(usable, np.maximum(q, 1e-9), 0.0)
+    total = q.sum(axis=0)
+    return np.divide(q, total, out=np.zeros_like(q), where=total > 0)
+
+
 @dataclass(frozen=True)
 class UnwrapConfig:
     """How a ball frame becomes a lat-long map.

@@ -926,8 +926,8 @@ __all__ = [
 
 
 class BallLightSampler:
-    """Lights from frames of one mirror ball, everything that depends only on the geometry
-    precomputed once.
+    """Lights from frames of a mirror ball (one photograph of it, or several from different
+    sides), everything that depends only on the geometry precomputed once.
 
     For ``"ll"`` and ``"ca"`` (the paper's samplers) every usable ball pixel gets its cell
     and its solid angle up front; a frame then costs one weighted pass over the ball's
@@ -948,45 +948,158 @@ class BallLightSampler:
     camera's reflection (``unwrap.occluder_deg``) and the blind spot behind the ball
     (``unwrap.blind_deg``).
 
+    **Several views** of the same ball (``geom`` a sequence; each frame then a sequence of
+    one image per view, taken at the same time) fill each other's blind spots: one
+    photograph cannot show what lies behind the ball or behind its own camera, two taken
+    90 degrees apart show every direction. Each view's pixels are weighted by its share of
+    their directions (:func:`lighting.mirrorball.view_shares`: the view that resolves a
+    direction better gets more of it, and the shares add up to one), so the pixels of all
+    views sum every direction's light once; unwrapped maps are merged with the same shares.
+    ``"ca"`` (rings and sectors of one ball's image) takes one view.
+
     Parameters
     ----------
-    geom : BallGeometry
+    geom : BallGeometry or sequence of BallGeometry
+        The ball as each view sees it, all in one world.
     k : int
     method : str
     cfg : SamplerConfig, optional
     unwrap : UnwrapConfig, optional
         Masks, clip level and saturation limit (its ``height`` is replaced by
-        ``cfg.work_height``); angles it leaves to the geometry are computed for ``geom``
+        ``cfg.work_height``); angles it leaves to the geometry are computed for each view
         (``UnwrapConfig.resolved``, where the config has it).
     """
 
     def __init__(self, geom, k: int, method: str = "ll", cfg=None, unwrap=None):
         from dataclasses import replace
 
-        from .mirrorball import BallUnwrapper, UnwrapConfig, reflected_directions_at
+        from .mirrorball import BallUnwrapper, UnwrapConfig
 
         if method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+        geoms = list(geom) if isinstance(geom, (list, tuple)) else [geom]
+        if not geoms:
+            raise ValueError("geom: expected a ball geometry or a sequence of them, got none")
+        if method == "ca" and len(geoms) > 1:
+            raise ValueError(
+                f"method: 'ca' cells are rings and sectors of one ball image, got {len(geoms)} "
+                "views; use 'll', 'hybrid_fast' or an unwrapping method for several"
+            )
         self.cfg = cfg or SamplerConfig()
-        self.unwrap_cfg = unwrap or UnwrapConfig()
-        if hasattr(self.unwrap_cfg, "resolved"):  # blind spots sized from the geometry
-            self.unwrap_cfg = self.unwrap_cfg.resolved(geom)
-        self.geom = geom
+        base = unwrap or UnwrapConfig()
+        # blind spots sized from each view's geometry
+        self.unwrap_cfgs = [base.resolved(g) if hasattr(base, "resolved") else base for g in geoms]
+        self.unwrap_cfg = self.unwrap_cfgs[0]
+        self.geoms = geoms
+        self.geom = geoms[0]
         self.method = method
-        cam = geom.camera
-        self.shape = (int(cam.height), int(cam.width))
+        self.shapes = [(int(g.camera.height), int(g.camera.width)) for g in geoms]
+        self.shape = self.shapes[0]
+        self._lut = None
         if method not in PIXEL_METHODS:
             h = self.cfg.work_height or self.unwrap_cfg.height
             self.k = _check_k(k, 2 * h * h, method)
-            self._unwrapper = BallUnwrapper(geom, replace(self.unwrap_cfg, height=h))
+            several = len(geoms) > 1  # each view unwrapped unfilled, the merge filled
+            self._unwrappers = [
+                BallUnwrapper(g, replace(c, height=h, fill=c.fill and not several))
+                for g, c in zip(geoms, self.unwrap_cfgs, strict=True)
+            ]
+            self._texel_shares = None
+            if several:
+                self._texel_shares = self._shares(
+                    texel_directions(h).reshape(-1, 3),
+                    [u.valid.reshape(-1) for u in self._unwrappers],
+                ).reshape(len(geoms), h, 2 * h)
             return
-        h, w = self.shape
+        self._usable_images = []
+        views = [self._usable_pixels(v) for v in range(len(geoms))]
+        if len(geoms) > 1:
+            for v, (d, omega, pix) in enumerate(views):
+                usable = [
+                    np.ones(len(d), bool) if u == v else self._usable(u, d)
+                    for u in range(len(geoms))
+                ]
+                share = self._shares(d, usable)[v]
+                keep = share > 0
+                views[v] = (d[keep], (omega * share)[keep], pix[keep])
+        if method == "hybrid_fast":
+            self._init_fast(k, views)
+            return
+        # Cells over directions (a fine map partitions the sphere: solid angle and mean
+        # direction of every cell) and over pixels.
+        fine_h = 128
+        fd = texel_directions(fine_h).reshape(-1, 3)
+        fo = texel_solid_angles(fine_h).reshape(-1)
+        self.k = _check_k(k, 2 * fine_h * fine_h, method)
+        if method == "ll":
+            rows, cols = ll_grid(self.k)
+            fine_cell, centers = ll_cells(fine_h, self.k)
+
+            def pixel_cells(d, pix):
+                th = np.arccos(np.clip(d[:, 1], -1, 1))
+                ph = np.mod(np.arctan2(d[:, 0], -d[:, 2]) / (2 * np.pi) + 0.5, 1.0)
+                cell = np.minimum((th / np.pi * rows).astype(np.int64), rows - 1) * cols
+                return cell + np.minimum((ph * cols).astype(np.int64), cols - 1)
+        else:
+            from .mirrorball import reflection_points
+
+            rings, sectors = ca_grid(self.k)
+            circle = self.geom.image_circle()
+            w = self.shape[1]
+
+            def ca_cell(px, py):
+                rho = np.hypot(px - circle.cx, py - circle.cy) / circle.radius
+                psi = np.mod(np.arctan2(py - circle.cy, px - circle.cx), 2 * np.pi)
+                ring = np.clip((rho * rings).astype(np.int64), 0, rings - 1)
+                sector = np.minimum((psi / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
+                return ring * sectors + sector
+
+            def pixel_cells(d, pix):
+                return ca_cell((pix % w).astype(np.float64), (pix // w).astype(np.float64))
+
+            fpix, _, _ = reflection_points(self.geom, fd)
+            fine_cell = ca_cell(fpix[:, 0], fpix[:, 1])
+            cen = np.stack(
+                [np.bincount(fine_cell, fo * fd[:, c], self.k) for c in range(3)], axis=1
+            )
+            centers = cen / np.maximum(np.linalg.norm(cen, axis=1, keepdims=True), 1e-12)
+        self.cell_solid_angle = np.bincount(fine_cell, fo, self.k)
+        self.directions = centers.astype(np.float64)
+        # Per view: its pixels in image order (one thread reads the frame front to back),
+        # and grouped by cell in that order (threads sum whole cells): the same sums either
+        # way.
+        self._views = []
+        self._wsum = np.zeros(self.k)
+        for d, omega, pix in views:
+            cell = np.ascontiguousarray(pixel_cells(d, pix), np.int32)
+            weight = np.ascontiguousarray(omega, np.float32)
+            pix = np.ascontiguousarray(pix, np.int64)
+            order = np.argsort(cell, kind="stable")
+            by_cell = (
+                np.ascontiguousarray(pix[order]),
+                np.searchsorted(cell[order], np.arange(self.k + 1)).astype(np.int64),
+                np.ascontiguousarray(weight[order]),
+            )
+            self._views.append((pix, cell, weight, by_cell))
+            self._wsum += np.bincount(cell, weight.astype(np.float64), self.k)
+        # the lights' directions, checked once (every frame's lights share them)
+        self._unit_dirs = LightSet(self.directions, np.zeros((self.k, 3))).directions
+
+    def _usable_pixels(self, v: int):
+        """View ``v``'s usable pixels: (M, 3) directions, (M,) solid angles (steradians)
+        and (M,) flat indices into its frame, in image order."""
+        from .mirrorball import reflected_directions_at
+
+        geom, unwrap = self.geoms[v], self.unwrap_cfgs[v]
+        cam = geom.camera
+        h, w = self.shapes[v]
         circle = geom.image_circle()
         m = circle.radius + 2
         x0, x1 = max(int(circle.cx - m), 0), min(int(np.ceil(circle.cx + m)) + 1, w)
         y0, y1 = max(int(circle.cy - m), 0), min(int(np.ceil(circle.cy + m)) + 1, h)
         if x1 <= x0 or y1 <= y0:
-            raise ValueError("geom: the ball is not inside the probe camera's image")
+            which = "" if len(self.geoms) == 1 else f"[{v}]"
+            raise ValueError(f"geom{which}: the ball is not inside the probe camera's image")
         ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
         d, hit = reflected_directions_at(cam, geom.center, geom.radius, xs, ys)
         cy, cx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(np.float64) - 0.5
@@ -999,76 +1112,59 @@ class BallLightSampler:
         )
         to_cam = geom.to_camera()
         ok = hit & corners_hit
-        ok &= d @ to_cam < np.cos(np.radians(self.unwrap_cfg.occluder_deg))
-        ok &= d @ (-to_cam) < np.cos(np.radians(self.unwrap_cfg.blind_deg))
-        self._lut = None
-        if method == "hybrid_fast":
-            self._init_fast(
-                k, d[ok], omega[ok], (ys.astype(np.int64) * w + xs.astype(np.int64))[ok]
-            )
-            return
-        # Cells over directions (a fine map partitions the sphere: solid angle and mean
-        # direction of every cell) and over pixels.
-        fine_h = 128
-        fd = texel_directions(fine_h).reshape(-1, 3)
-        fo = texel_solid_angles(fine_h).reshape(-1)
-        if method == "ll":
-            self.k = _check_k(k, 2 * fine_h * fine_h, method)
-            rows, cols = ll_grid(self.k)
-            fine_cell, centers = ll_cells(fine_h, self.k)
-            th = np.arccos(np.clip(d[..., 1], -1, 1))
-            ph = np.mod(np.arctan2(d[..., 0], -d[..., 2]) / (2 * np.pi) + 0.5, 1.0)
-            pix_cell = np.minimum((th / np.pi * rows).astype(np.int64), rows - 1) * cols
-            pix_cell += np.minimum((ph * cols).astype(np.int64), cols - 1)
-        else:
-            from .mirrorball import reflection_points
+        ok &= d @ to_cam < np.cos(np.radians(unwrap.occluder_deg))
+        ok &= d @ (-to_cam) < np.cos(np.radians(unwrap.blind_deg))
+        pix = ys.astype(np.int64) * w + xs.astype(np.int64)
+        usable = np.zeros((h, w), bool)
+        usable[y0:y1, x0:x1] = ok
+        self._usable_images.append(usable)
+        return d[ok], omega[ok], pix[ok]
 
-            self.k = _check_k(k, 2 * fine_h * fine_h, method)
-            rings, sectors = ca_grid(self.k)
+    def _usable(self, v: int, directions) -> np.ndarray:
+        """Whether view ``v`` shows each of ``directions`` (..., 3) in one of its usable
+        pixels (the pixel its reflection falls in), so that every view's pixels are
+        weighted by the same test that chose them."""
+        from .mirrorball import reflection_points
 
-            def ca_cell(px, py):
-                rho = np.hypot(px - circle.cx, py - circle.cy) / circle.radius
-                psi = np.mod(np.arctan2(py - circle.cy, px - circle.cx), 2 * np.pi)
-                ring = np.clip((rho * rings).astype(np.int64), 0, rings - 1)
-                sector = np.minimum((psi / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
-                return ring * sectors + sector
+        pix, _, ok = reflection_points(self.geoms[v], directions)
+        usable = self._usable_images[v]
+        h, w = usable.shape
+        x = np.rint(pix[..., 0])
+        y = np.rint(pix[..., 1])
+        ok &= (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        out = np.zeros(ok.shape, bool)
+        out[ok] = usable[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+        return out
 
-            fpix, _, _ = reflection_points(geom, fd)
-            fine_cell = ca_cell(fpix[:, 0], fpix[:, 1])
-            pix_cell = ca_cell(xs, ys)
-            cen = np.stack(
-                [np.bincount(fine_cell, fo * fd[:, c], self.k) for c in range(3)], axis=1
-            )
-            centers = cen / np.maximum(np.linalg.norm(cen, axis=1, keepdims=True), 1e-12)
-        self.cell_solid_angle = np.bincount(fine_cell, fo, self.k)
-        self.directions = centers.astype(np.float64)
-        # the ball's pixels in image order (one thread reads the frame front to back), and
-        # grouped by cell in that order (threads sum whole cells): the same sums either way
-        self._pix = np.ascontiguousarray((ys.astype(np.int64) * w + xs.astype(np.int64))[ok])
-        self._cell = np.ascontiguousarray(pix_cell[ok], np.int32)
-        self._w = np.ascontiguousarray(omega[ok], np.float32)
-        order = np.argsort(self._cell, kind="stable")
-        self._by_cell = (
-            np.ascontiguousarray(self._pix[order]),
-            np.searchsorted(self._cell[order], np.arange(self.k + 1)).astype(np.int64),
-            np.ascontiguousarray(self._w[order]),
-        )
-        self._wsum = np.bincount(self._cell, self._w.astype(np.float64), self.k)
-        # the lights' directions, checked once (every frame's lights share them)
-        self._unit_dirs = LightSet(self.directions, np.zeros((self.k, 3))).directions
+    def _shares(self, directions, usable) -> np.ndarray:
+        """(V, N) each view's share of ``directions`` (:func:`~lighting.mirrorball.view_shares`)."""
+        from .mirrorball import view_shares
 
-    def _init_fast(self, k, dirs, omega, pix) -> None:
-        """The tables of ``hybrid_fast``: usable pixels (image order) with their cell,
-        solid angle and direction; the fill of what they do not show."""
+        masks = [(c.occluder_deg, c.blind_deg) for c in self.unwrap_cfgs]
+        return view_shares(self.geoms, masks, directions, np.stack(usable))
+
+    def _init_fast(self, k, views) -> None:
+        """The tables of ``hybrid_fast``: per view its usable pixels (image order) with
+        their cell, solid angle (times the view's share) and direction; the fill of what
+        no view shows."""
         grid = _fast_grid(self.cfg)
         self._grid = grid
         n_cells = len(grid.directions)
         self.k = _check_k(k, n_cells, "hybrid_fast")
-        self._pix = np.ascontiguousarray(pix, np.int64)
-        self._cell = np.ascontiguousarray(grid.cells_of(dirs), np.int32)
-        self._w = np.ascontiguousarray(omega, np.float32)
-        self._d = np.ascontiguousarray(dirs, np.float32)
-        pix_omega = np.bincount(self._cell, self._w.astype(np.float64), n_cells)
+        self._views = []
+        pix_omega = np.zeros(n_cells)
+        for dirs, omega, pix in views:
+            cell = np.ascontiguousarray(grid.cells_of(dirs), np.int32)
+            weight = np.ascontiguousarray(omega, np.float32)
+            self._views.append(
+                (
+                    np.ascontiguousarray(pix, np.int64),
+                    cell,
+                    weight,
+                    np.ascontiguousarray(dirs, np.float32),
+                )
+            )
+            pix_omega += np.bincount(cell, weight.astype(np.float64), n_cells)
         has = pix_omega > 0
         frac = np.where(has, self._seen_fraction(grid), 0.0)
         cell_omega = grid.omega.reshape(-1)
@@ -1097,62 +1193,51 @@ class BallLightSampler:
         self._seen_omega = np.maximum(pix_omega, 1e-300)
 
     def _seen_fraction(self, grid, sub: int = 4) -> np.ndarray:
-        """(C,) share of each cell's solid angle that the usable pixels show: ``sub`` x
-        ``sub`` directions a cell (weighted by solid angle) through the same masks as the
-        pixels (seen on the ball at least 0.71 px, half a pixel's diagonal, inside its
-        outline; outside the camera's reflection and the blind spot behind the ball)."""
-        from .mirrorball import reflection_points
-
+        """(C,) share of each cell's solid angle that some view's usable pixels show: ``sub``
+        x ``sub`` directions a cell (weighted by solid angle), each looked up in the usable
+        pixels (:meth:`_usable`)."""
         h = grid.height
         off = (np.arange(sub) + 0.5) / sub
         v = (np.arange(h)[:, None] + off[None, :]).reshape(-1)
         u = (np.arange(2 * h)[:, None] + off[None, :]).reshape(-1)
         vv, uu = np.meshgrid(v, u, indexing="ij")
         d = latlong_to_direction(uu, vv, 2 * h, h)
-        pix, _, ok = reflection_points(self.geom, d)
-        circle = self.geom.image_circle()
-        ok &= circle.radius - np.hypot(pix[..., 0] - circle.cx, pix[..., 1] - circle.cy) > 0.71
-        ok &= (pix[..., 0] > -0.5) & (pix[..., 0] < self.shape[1] - 0.5)
-        ok &= (pix[..., 1] > -0.5) & (pix[..., 1] < self.shape[0] - 0.5)
-        to_cam = self.geom.to_camera()
-        ok &= d @ to_cam < np.cos(np.radians(self.unwrap_cfg.occluder_deg))
-        ok &= d @ (-to_cam) < np.cos(np.radians(self.unwrap_cfg.blind_deg))
+        ok = np.zeros(vv.shape, bool)
+        for view in range(len(self.geoms)):
+            ok |= self._usable(view, d)
         wt = np.sin(np.pi * vv / h)
         seen = (ok * wt).reshape(h, sub, 2 * h, sub).sum(axis=(1, 3))
         return (seen / wt.reshape(h, sub, 2 * h, sub).sum(axis=(1, 3))).reshape(-1)
 
-    def _call_fast(self, arr, name: str) -> LightSet:
-        """``hybrid_fast`` lights of one checked frame."""
+    def _call_fast(self, frames, names) -> LightSet:
+        """``hybrid_fast`` lights of checked frames (one per view)."""
         from .mirrorball import srgb8_to_linear_lut
 
         n_cells = len(self._grid.directions)
-        if arr.dtype == np.uint8:
-            if self._lut is None:
-                self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
-            sums, n_clip = _kernels.accumulate_moments_u8(
-                np.ascontiguousarray(arr),
-                self._pix,
-                self._cell,
-                self._w,
-                self._d,
-                n_cells,
-                self._lut,
-                self.unwrap_cfg.clip_level,
-            )
-            self._check_clipped(n_clip, name)
-        else:
-            if not np.issubdtype(arr.dtype, np.floating):
-                raise TypeError(
-                    f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}"
+        sums = None
+        for arr, name, (pix, cell, weight, dirs) in zip(frames, names, self._views, strict=True):
+            if arr.dtype == np.uint8:
+                if self._lut is None:
+                    self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
+                s, n_clip = _kernels.accumulate_moments_u8(
+                    np.ascontiguousarray(arr),
+                    pix,
+                    cell,
+                    weight,
+                    dirs,
+                    n_cells,
+                    self._lut,
+                    self.unwrap_cfg.clip_level,
                 )
-            arr32 = np.ascontiguousarray(arr, np.float32)
-            sums, n_bad = _kernels.accumulate_moments_f32(
-                arr32, self._pix, self._cell, self._w, self._d, n_cells
-            )
-            if n_bad:
-                from .envmap import check_radiance
+                self._check_clipped(n_clip, len(pix), name)
+            else:
+                arr32 = self._float_frame(arr, name)
+                s, n_bad = _kernels.accumulate_moments_f32(arr32, pix, cell, weight, dirs, n_cells)
+                if n_bad:
+                    from .envmap import check_radiance
 
-                check_radiance(arr32.reshape(-1, 3)[self._pix], name)
+                    check_radiance(arr32.reshape(-1, 3)[pix], name)
+            sums = s if sums is None else sums + s
         power = sums[:, :3]
         moment = sums[:, 3:]
         if self._fill is not None:
@@ -1171,8 +1256,14 @@ class BallLightSampler:
             moment[self._part] += (rest @ _LUMA)[:, None] * self._grid.directions[self._part]
         return self._grid.lights(power, moment, self.k, self.cfg)
 
-    def _check_clipped(self, n_clip: int, name: str) -> None:
-        frac = n_clip / max(len(self._pix), 1)
+    @staticmethod
+    def _float_frame(arr, name: str) -> np.ndarray:
+        if not np.issubdtype(arr.dtype, np.floating):
+            raise TypeError(f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}")
+        return np.ascontiguousarray(arr, np.float32)
+
+    def _check_clipped(self, n_clip: int, n_pixels: int, name: str) -> None:
+        frac = n_clip / max(n_pixels, 1)
         if frac > self.unwrap_cfg.max_clipped_fraction:
             raise ValueError(
                 f"{name}: the mirror ball is saturated ({100 * frac:.0f}% of its pixels clipped at 8-bit level {self.unwrap_cfg.clip_level}, more than {100 * self.unwrap_cfg.max_clipped_fraction:.0f}%); lower the exposure or use HDR frames"
@@ -1180,57 +1271,94 @@ class BallLightSampler:
 
     @property
     def n_pixels(self) -> int:
-        """Ball pixels used per frame (LL / CA / hybrid_fast)."""
-        return len(getattr(self, "_pix", ()))
+        """Ball pixels used per frame, over every view (LL / CA / hybrid_fast)."""
+        return sum(len(view[0]) for view in getattr(self, "_views", ()))
+
+    def _checked_frames(self, frame, name):
+        """The frame of each view, checked against its camera, and their names (``name``
+        a string, or with several views one per view)."""
+        n = len(self.geoms)
+        if n == 1:
+            frames, names = [np.asarray(frame)], [name]
+        else:
+            if isinstance(frame, np.ndarray) or len(frame) != n:
+                got = f"shape {np.shape(frame)}" if isinstance(frame, np.ndarray) else len(frame)
+                raise ValueError(f"{name}: expected {n} frames, one per ball view, got {got}")
+            frames = [np.asarray(f) for f in frame]
+            names = (
+                [f"{name} (view {v})" for v in range(n)] if isinstance(name, str) else list(name)
+            )
+        for arr, shape, nm in zip(frames, self.shapes, names, strict=True):
+            if arr.ndim != 3 or arr.shape[:2] != shape or arr.shape[2] != 3:
+                raise ValueError(
+                    f"{nm}: expected a {shape[1]}x{shape[0]} RGB frame to match the probe camera, got shape {arr.shape}"
+                )
+        return frames, names
+
+    def unwrap(self, frame, *, name: str = "frame"):
+        """The lat-long map of one frame (a sequence of one image per view for several
+        views: their maps merged by the views' shares, then filled where none shows a
+        direction): a :class:`lighting.mirrorball.UnwrappedBall`. Unwrapping methods only."""
+        from .envmap import EnvironmentMap
+        from .mirrorball import UnwrappedBall, fill_masked
+
+        if self.method in PIXEL_METHODS:
+            raise ValueError(f"unwrap: method {self.method!r} samples the pixels, not a map")
+        frames, names = self._checked_frames(frame, name)
+        maps = [u(f, name=n) for u, f, n in zip(self._unwrappers, frames, names, strict=True)]
+        if len(maps) == 1:
+            return maps[0]
+        shares = self._texel_shares
+        data = sum(s[..., None] * m.env.data for s, m in zip(shares, maps, strict=True))
+        valid = shares.sum(axis=0) > 0
+        clipped = np.any([m.clipped & (s > 0) for s, m in zip(shares, maps, strict=True)], axis=0)
+        if self.unwrap_cfg.fill:
+            data = fill_masked(data, valid)
+        return UnwrappedBall(
+            EnvironmentMap(np.maximum(data, 0)),
+            valid,
+            clipped,
+            max(m.clipped_fraction for m in maps),
+        )
 
     def __call__(self, frame, *, name: str = "frame") -> LightSet:
-        """Lights of one probe frame ((H, W, 3) uint8 sRGB or float linear RGB)."""
+        """Lights of one probe frame ((H, W, 3) uint8 sRGB or float linear RGB; with several
+        views, a sequence of one such image per view; ``name``, what errors call it, then a
+        string or one per view)."""
         from .mirrorball import srgb8_to_linear_lut
 
-        arr = np.asarray(frame)
-        if arr.ndim != 3 or arr.shape[:2] != self.shape or arr.shape[2] != 3:
-            raise ValueError(
-                f"{name}: expected a {self.shape[1]}x{self.shape[0]} RGB frame to match the probe camera, got shape {arr.shape}"
-            )
         if self.method not in PIXEL_METHODS:
-            un = self._unwrapper(arr, name=name)
-            return sample_lights(un.env, self.k, self.method, self.cfg)
+            return sample_lights(self.unwrap(frame, name=name).env, self.k, self.method, self.cfg)
+        frames, names = self._checked_frames(frame, name)
         if self.method == "hybrid_fast":
-            return self._call_fast(arr, name)
-        if arr.dtype == np.uint8:
-            if self._lut is None:
-                self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
-            level = self.unwrap_cfg.clip_level
-            if numba.get_num_threads() > 1:
-                sums, n_clip = _kernels.accumulate_cells_u8(
-                    np.ascontiguousarray(arr), *self._by_cell, self._lut, level
-                )
+            return self._call_fast(frames, names)
+        sums = None
+        for arr, nm, (pix, cell, weight, by_cell) in zip(frames, names, self._views, strict=True):
+            if arr.dtype == np.uint8:
+                if self._lut is None:
+                    self._lut = np.ascontiguousarray(srgb8_to_linear_lut())
+                level = self.unwrap_cfg.clip_level
+                if numba.get_num_threads() > 1:
+                    s, n_clip = _kernels.accumulate_cells_u8(
+                        np.ascontiguousarray(arr), *by_cell, self._lut, level
+                    )
+                else:
+                    s, n_clip = _kernels.accumulate_pixels_u8(
+                        np.ascontiguousarray(arr), pix, cell, weight, self.k, self._lut, level
+                    )
+                self._check_clipped(n_clip, len(pix), nm)
             else:
-                sums, n_clip = _kernels.accumulate_pixels_u8(
-                    np.ascontiguousarray(arr),
-                    self._pix,
-                    self._cell,
-                    self._w,
-                    self.k,
-                    self._lut,
-                    level,
+                arr32 = self._float_frame(arr, nm)
+                s, n_bad = (
+                    _kernels.accumulate_cells_f32(arr32, *by_cell)
+                    if numba.get_num_threads() > 1
+                    else _kernels.accumulate_pixels_f32(arr32, pix, cell, weight, self.k)
                 )
-            self._check_clipped(n_clip, name)
-        else:
-            if not np.issubdtype(arr.dtype, np.floating):
-                raise TypeError(
-                    f"{name}: expected uint8 (sRGB) or float (linear HDR), got {arr.dtype}"
-                )
-            arr32 = np.ascontiguousarray(arr, np.float32)
-            sums, n_bad = (
-                _kernels.accumulate_cells_f32(arr32, *self._by_cell)
-                if numba.get_num_threads() > 1
-                else _kernels.accumulate_pixels_f32(arr32, self._pix, self._cell, self._w, self.k)
-            )
-            if n_bad:
-                from .envmap import check_radiance
+                if n_bad:
+                    from .envmap import check_radiance
 
-                check_radiance(arr32.reshape(-1, 3)[self._pix], name)
+                    check_radiance(arr32.reshape(-1, 3)[pix], nm)
+            sums = s if sums is None else sums + s
         seen = self._wsum > 0
         mean = np.zeros((self.k, 3))
         mean[seen] = sums[seen] / self._wsum[seen, None]

@@ -328,10 +328,16 @@ class BallVideoLights:
     probe camera's world, sample (LL / CA straight from the pixels; other methods through
     an unwrapped map and a :class:`TemporalSampler`).
 
+    Several videos of the same ball filmed at once from different sides (``camera`` a
+    sequence, each frame a sequence of one image per view) are tracked one by one and
+    sampled together (:class:`lighting.sampling.BallLightSampler`: each view fills the
+    others' blind spots).
+
     Parameters
     ----------
-    camera : camera-like
-        The probe camera (``K``, ``R``, ``t``, ``width``, ``height``).
+    camera : camera-like or sequence of camera-like
+        The probe camera (``K``, ``R``, ``t``, ``width``, ``height``), or one per view, all
+        in one world.
     k, method, cfg : see :func:`lighting.sampling.sample_lights`
     detect : BallDetectConfig, optional
     unwrap : UnwrapConfig, optional
@@ -341,16 +347,21 @@ class BallVideoLights:
     initial : BallCircle or (cx, cy, radius), optional
         The user's circle (pixels): used as it is on every frame, with no search and no
         tracking (the ball and the probe camera stand still). Its radius must be positive
-        and its centre inside the frames (ValueError naming ``initial_name``).
+        and its centre inside the frames (ValueError naming ``initial_name``). With several
+        views, a sequence of one circle (or None: tracked) per view.
     initial_name : str
         What to call ``initial`` in errors (the command line's ``--probe-circle``).
 
     Attributes
     ----------
     last_circle : BallCircle or None
-        The circle the last frame's lights were sampled on.
+        The circle the last frame's lights were sampled on (the first view's).
+    last_circles : list of BallCircle
+        Every view's, in order.
     circle_given : bool
-        Whether the circle is the user's (``initial``).
+        Whether the (first view's) circle is the user's (``initial``).
+    circles_given : list of bool
+        The same for every view.
     """
 
     def __init__(
@@ -369,66 +380,98 @@ class BallVideoLights:
     ):
         from .mirrorball import BallDetectConfig, BallTracker, UnwrapConfig, check_circle
 
-        self.camera = camera
+        self.cameras = list(camera) if isinstance(camera, (list, tuple)) else [camera]
+        n = len(self.cameras)
+        if n == 0:
+            raise ValueError("camera: expected a probe camera or a sequence of them, got none")
+        self.camera = self.cameras[0]
         self.k, self.method = k, method
         self.cfg = cfg or SamplerConfig()
         self.unwrap = unwrap or UnwrapConfig()
         self.video = video or VideoConfig()
         self.initial_name = initial_name
-        self.given = None if initial is None else check_circle(initial, name=initial_name)
-        self.circle_given = self.given is not None
-        self.tracker = BallTracker(detect or BallDetectConfig())
+        given = [initial] if n == 1 else list(initial or [None] * n)
+        if len(given) != n:
+            raise ValueError(
+                f"{initial_name}: expected one circle (or None) per view, {n}, got {len(given)}"
+            )
+        self.givens = [
+            None if c is None else check_circle(c, name=self._view_name(initial_name, v))
+            for v, c in enumerate(given)
+        ]
+        self.given = self.givens[0]
+        self.circles_given = [c is not None for c in self.givens]
+        self.circle_given = self.circles_given[0]
+        self.trackers = [BallTracker(detect or BallDetectConfig()) for _ in range(n)]
+        self.tracker = self.trackers[0]
         self._temporal = TemporalSampler(k, method, self.cfg, temporal)
         self._sampler = None
-        self._circle = None
+        self._circles = None
         self.last_lights: LightSet | None = None
+        self.last_circles: list = []
         self.last_circle = None
 
-    def _circle_of(self, frame, name: str):
-        """The circle of this frame: the user's (checked against the frame once) or the
-        tracker's."""
+    def _view_name(self, name: str, v: int) -> str:
+        return name if len(self.cameras) == 1 else f"{name} (view {v})"
+
+    def _circle_of(self, v: int, frame, name: str):
+        """View ``v``'s circle in this frame: the user's (checked against the frame once)
+        or the tracker's."""
         from .mirrorball import check_circle
 
-        if self.given is None:
-            return self.tracker.update(frame, name=name)
-        if self._circle is None:
-            check_circle(self.given, np.shape(frame), name=self.initial_name, frame=name)
-        return self.given
+        given = self.givens[v]
+        if given is None:
+            return self.trackers[v].update(frame, name=name)
+        if self._circles is None:
+            check_circle(
+                given, np.shape(frame), name=self._view_name(self.initial_name, v), frame=name
+            )
+        return given
 
-    def __call__(self, frame, *, name: str = "frame") -> LightSet:
+    def __call__(self, frame, *, name="frame") -> LightSet:
+        """The lights of one frame: an (H, W, 3) image (uint8 sRGB or float linear), or
+        with several views a sequence of one per view; ``name`` (what errors call the
+        frame) a string, or one per view."""
         from .mirrorball import BallNotFoundError, ball_from_circle
         from .sampling import BallLightSampler
 
+        n = len(self.cameras)
+        frames = [frame] if n == 1 else list(frame)
+        if len(frames) != n:
+            raise ValueError(f"{name}: expected {n} frames, one per ball view, got {len(frames)}")
+        names = [name] * n if isinstance(name, str) else list(name)
+        if n > 1 and isinstance(name, str):
+            names = [f"{name} (view {v})" for v in range(n)]
         try:
-            circle = self._circle_of(frame, name)
+            circles = [
+                self._circle_of(v, f, nm)
+                for v, (f, nm) in enumerate(zip(frames, names, strict=True))
+            ]
         except BallNotFoundError as e:
             if self.video.keep_last_on_loss and self.last_lights is not None:
                 warnings.warn(f"{e}; keeping the previous frame's lights", stacklevel=2)
                 return self.last_lights
             raise
-        c0 = self._circle
-        moved = (
-            c0 is None
-            or max(abs(circle.cx - c0.cx), abs(circle.cy - c0.cy), abs(circle.radius - c0.radius))
-            > self.video.move_tolerance_px
+        tol = self.video.move_tolerance_px
+        moved = self._circles is None or any(
+            max(abs(c.cx - c0.cx), abs(c.cy - c0.cy), abs(c.radius - c0.radius)) > tol
+            for c, c0 in zip(circles, self._circles, strict=True)
         )
         if moved:
-            geom = ball_from_circle(self.camera, circle, self.video.ball_radius)
-            unwrap = self.unwrap.resolved(geom)
-            if self.method in PIXEL_METHODS:
-                self._sampler = BallLightSampler(geom, self.k, self.method, self.cfg, unwrap)
-            else:
-                from dataclasses import replace
-
-                from .mirrorball import BallUnwrapper
-
-                h = self.cfg.work_height or unwrap.height
-                self._unwrapper = BallUnwrapper(geom, replace(unwrap, height=h))
-            self._circle = circle
+            geoms = [
+                ball_from_circle(cam, c, self.video.ball_radius)
+                for cam, c in zip(self.cameras, circles, strict=True)
+            ]
+            self._sampler = BallLightSampler(
+                geoms if n > 1 else geoms[0], self.k, self.method, self.cfg, self.unwrap
+            )
+            self._circles = circles
+        views, what = (frames, names) if n > 1 else (frames[0], names[0])
         if self.method in PIXEL_METHODS:
-            lights = self._sampler(frame, name=name)
+            lights = self._sampler(views, name=what)
         else:
-            lights = self._temporal(self._unwrapper(frame, name=name))
+            lights = self._temporal(self._sampler.unwrap(views, name=what).env)
         self.last_lights = lights
-        self.last_circle = circle
+        self.last_circles = circles
+        self.last_circle = circles[0]
         return lights

@@ -63,6 +63,12 @@ the worst map reported (and printed with the median and which map it was):
   ``lighting/relit_psnr_64_via_ball_worst``: the fast preset's sampler;
   ``..._worst_seen``: over the maps none of whose small sources lies in the masked blind
   spots (light the ball does not show cannot be sampled).
+- ``lighting/relit_psnr_64_via_two_balls_worst/<label>``: the same from two frames of the
+  ball taken at once, the second camera :data:`SECOND_VIEW_DEG` round (``ProbeSpec`` with
+  that azimuth), merged by :class:`lighting.sampling.BallLightSampler` (each view weighted
+  by its share of a direction, :func:`lighting.mirrorball.view_shares`): what neither
+  view's blind spots hide. ``lighting/relit_psnr_64_via_two_balls_worst``: the fast
+  preset's sampler.
 - ``lighting/flicker/hybrid_fast/per_frame``: as above (it keeps no state).
 
 Real mirror-ball photographs (PSBox, ../shared/data/real/chromeball/psbox; skipped when
@@ -80,6 +86,8 @@ absent): 24 8-bit photographs of a dark chrome sphere under 12 known point light
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -505,8 +513,6 @@ def _psbox(bench, quick: bool) -> None:
 def _fast_sampler(material_shininess: float):
     """The fast preset's sampler: (method, SamplerConfig), its glossy term (if it has one)
     made for ``material_shininess``."""
-    from dataclasses import replace
-
     from hullsplat.tools.modes import preset
 
     fast = preset("fast")
@@ -542,6 +548,10 @@ def _worst_table(bench, title: str, values: dict, names, labels, *, higher_bette
         )
     return worst
 
+
+#: ``..._via_two_balls_worst``: the second ball view's camera, this many degrees round the
+#: ball from the first (about the vertical).
+SECOND_VIEW_DEG = 90.0
 
 #: A source the ball shows within this many pixels of its outline is counted as hidden by
 #: ``..._via_ball_worst_seen`` (there one pixel spans 4 degrees or more of directions).
@@ -608,7 +618,16 @@ def _family(bench, quick: bool, probes: dict) -> None:
         "hybrid_fast_glossy": BallLightSampler(geom, 64, "hybrid_fast", glossy),
     }
     unwrap = via["fast_preset"].unwrap_cfg
-    irr, psnr, psnr_ball, hidden = {}, {}, {}, set()
+    # the same ball filmed from the side too: 90 degrees round, each view fills the other's
+    # blind spots (the cone behind the ball, the camera's own reflection)
+    side = replace(spec, azimuth_deg=spec.azimuth_deg + SECOND_VIEW_DEG)
+    geoms = [geom, BallGeometry(ball_geometry(side).camera, geom.center, geom.radius)]
+    via_two = {
+        "fast_preset": BallLightSampler(geoms, 64, fast_method, fast_cfg),
+        "ll": BallLightSampler(geoms, 64, "ll"),
+        "hybrid_fast_glossy": BallLightSampler(geoms, 64, "hybrid_fast", glossy),
+    }
+    irr, psnr, psnr_ball, psnr_two, hidden = {}, {}, {}, {}, set()
     for name, (env, sources) in maps.items():
         exact = exact_irradiance(env, normals)
         for label, (method, cfg) in irr_variants.items():
@@ -625,6 +644,9 @@ def _family(bench, quick: bool, probes: dict) -> None:
         frame, _ = render_probe(env, spec)
         for label, sampler in via.items():
             psnr_ball[name, label] = db(sampler(frame, name=name))
+        frames = [frame, render_probe(env, side)[0]]
+        for label, sampler in via_two.items():
+            psnr_two[name, label] = db(sampler(frames, name=name))
         frame, _ = render_probe(env, spec, supersample=4)
         for label in ("fast_preset", "hybrid_fast_glossy"):
             psnr_ball[name, f"{label}_area"] = db(via[label](frame, name=name))
@@ -691,6 +713,19 @@ def _family(bench, quick: bool, probes: dict) -> None:
         fmt=lambda v: f"{v:6.2f}",
     )
     bench.metric("lighting/relit_psnr_64_via_ball_worst_seen", worst["fast_preset"], "dB")
+    worst = _worst_table(
+        bench,
+        f"the same through two frames of the ball, the second {SECOND_VIEW_DEG:g} deg round "
+        "(each shows what the other's blind spots hide), worst map",
+        psnr_two,
+        names,
+        via_two,
+        higher_better=True,
+        fmt=lambda v: f"{v:6.2f}",
+    )
+    for label, v in worst.items():
+        bench.metric(f"lighting/relit_psnr_64_via_two_balls_worst/{label}", v, "dB")
+    bench.metric("lighting/relit_psnr_64_via_two_balls_worst", worst["fast_preset"], "dB")
     # hybrid_fast needs no temporal state: its lights follow the map frame to frame
     env = (probes.get("grace") or maps[names[0]][0]).downsampled(64)
     envs = [env.rotated_y(np.radians(0.5 * t)) for t in range(8 if quick else 30)]

@@ -358,9 +358,9 @@ def test_a_source_behind_a_blind_spots_edge_keeps_its_power():
     got = float(ls.colors[near].sum(axis=0) @ LUMA)
     # what the frame's usable pixels hold of the source, counted once (measured 1.4 %
     # apart: the few dim texels of the cells around it go to the SH)
-    d = sampler._d.astype(np.float64)
-    on = d @ src > math.cos(math.radians(3.0))
-    seen = float((img.reshape(-1, 3)[sampler._pix[on]] @ LUMA) @ sampler._w[on])
+    ((pix, _, weight, d),) = sampler._views  # the one view's pixels, their solid angles
+    on = d.astype(np.float64) @ src > math.cos(math.radians(3.0))
+    seen = float((img.reshape(-1, 3)[pix[on]] @ LUMA) @ weight[on])
     assert got == pytest.approx(seen, rel=0.03)
     # and so close to the source's power: its pixels point-sample a 2-deg disc at about
     # 1 deg a pixel (measured 14 % low)
