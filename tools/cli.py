@@ -165,12 +165,21 @@ def _probe_source(args, follow_root: Path | None = None):
         raise ValueError(
             "--probe-format: only with --probe FILE or FOLDER of environment maps (.hdr, .exr)"
         )
-    camera = None
-    if args.probe_camera:
-        camera = _read_camera(args.probe_camera, "--probe-camera", "probe")
-    circle = _probe_circle(getattr(args, "probe_circle", None))
-    if args.probe:
-        return open_probe(args.probe, camera, format=fmt, rotation_deg=rotation, circle=circle)
+    probes = list(args.probe or [])
+    cameras = [_read_camera(c, "--probe-camera", "probe") for c in args.probe_camera or []]
+    circles = [_probe_circle(c) for c in getattr(args, "probe_circle", None) or []]
+    if len(probes) > 1:
+        return _ball_views(probes, cameras, circles, rotation, fmt)
+    for option, given in (("--probe-camera", cameras), ("--probe-circle", circles)):
+        if len(given) > 1:
+            raise ValueError(
+                f"{option}: given {len(given)} times, but --probe {len(probes) or 'not at all'}: "
+                "one of each per view of the ball"
+            )
+    camera = cameras[0] if cameras else None
+    circle = circles[0] if circles else None
+    if probes:
+        return open_probe(probes[0], camera, format=fmt, rotation_deg=rotation, circle=circle)
     if follow_root is None:
         if camera is None and not rotation and circle is None:
             return None
@@ -185,6 +194,30 @@ def _probe_source(args, follow_root: Path | None = None):
         )
     source = ProbeSource(camera, pattern=str(follow_root / "probe" / "{:06d}.exr"), circle=circle)
     return source.with_rotation(rotation)
+
+
+def _ball_views(probes, cameras, circles, rotation: float, fmt):
+    """Several --probe: views of one mirror ball filmed at once, each with its
+    --probe-camera (and its --probe-circle, if any), in order."""
+    from .pipeline import BallViewsSource, open_probe
+
+    n = len(probes)
+    if fmt is not None:
+        raise ValueError("--probe-format: only for one --probe of environment maps")
+    if len(cameras) != n:
+        raise ValueError(
+            f"--probe-camera: expected one per --probe ({n} views of the ball), got {len(cameras)}"
+        )
+    if circles and len(circles) != n:
+        raise ValueError(
+            f"--probe-circle: expected none or one per --probe ({n} views), got {len(circles)}"
+        )
+    circles = circles or [None] * n
+    views = [
+        open_probe(p, c, rotation_deg=rotation, circle=r)
+        for p, c, r in zip(probes, cameras, circles, strict=True)
+    ]
+    return BallViewsSource(tuple(views))
 
 
 def _probe_circle(text):
@@ -488,16 +521,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", help="a TOML file of settings (tables mirror the config)")
     r.add_argument(
         "--probe",
+        action="append",
         help="the light: a mirror-ball video (another data set, a folder of frames, or a video "
         "file: MP4 ...), or an HDR environment map (.hdr / .exr: lat-long 2:1 or angular "
         "square; an 8-bit image is clipped) or a folder of them, one per frame (without "
-        "--probe-camera)",
+        "--probe-camera). Given twice or more: views of the same ball filmed at once from "
+        "different sides (each with its --probe-camera, in the same order), which fill each "
+        "other's blind spots",
     )
     r.add_argument(
         "--probe-camera",
         metavar="FILE",
+        action="append",
         help="JSON camera (K, R, t, width, height) of a folder of probe frames or a probe video "
-        "(or a dataset.json: its probe camera); a folder with it holds mirror-ball frames",
+        "(or a dataset.json: its probe camera); a folder with it holds mirror-ball frames. "
+        "One per --probe of a ball",
     )
     r.add_argument(
         "--probe-format",
@@ -513,6 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--probe-circle",
         metavar="X,Y,R",
+        action="append",
         help="the mirror ball's circle in the probe frames, pixels (centre x, y from the "
         "top-left pixel's centre; radius): used as it is on every frame, no search",
     )

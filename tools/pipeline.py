@@ -310,8 +310,21 @@ def ball_record(probe, index: int) -> dict | None:
     """What lit frame ``index`` of a run from a mirror-ball ``probe``: ``circle`` (the circle
     used, :meth:`lighting.mirrorball.BallCircle.to_dict`), and where the lights were kept
     ``lights`` (the frame's LightSet) and ``camera``; None for environment maps or a frame
-    not (yet) sampled."""
+    not (yet) sampled. For several ball views (:class:`BallViewsSource`) the first view's,
+    with ``views``: every view's, each with ``x0``, its first column in the frame."""
     cam = getattr(probe, "camera", None)
+    if isinstance(cam, BallViewsCamera):
+        views = [_view_record(v, index) for v in cam.views]
+        if any(v is None for v in views):
+            return None
+        for v, x0 in zip(views, cam.offsets, strict=True):
+            v["x0"] = x0
+        return {**views[0], "views": views}
+    return _view_record(cam, index)
+
+
+def _view_record(cam, index: int) -> dict | None:
+    """:func:`ball_record` of one ball's camera."""
     if not isinstance(cam, BallProbeCamera) or int(index) not in cam.circles:
         return None
     return {
@@ -319,6 +332,37 @@ def ball_record(probe, index: int) -> dict | None:
         "lights": cam.lights.get(int(index)),
         "camera": cam.camera,
     }
+
+
+def unwrapped_probe(frame: np.ndarray, record: dict, height: int = 64, *, name="probe frame"):
+    """The lat-long :class:`~lighting.envmap.EnvironmentMap` (``height`` x 2 ``height``) of
+    a mirror-ball probe frame (linear RGB), unwrapped on the circles the run used for it
+    (``record``: :func:`ball_record`); several views' maps merged by their shares
+    (:meth:`lighting.sampling.BallLightSampler.unwrap`)."""
+    from hullsplat.lighting.mirrorball import (
+        BallCircle,
+        UnwrapConfig,
+        ball_from_circle,
+        unwrap_ball,
+    )
+
+    def geom(r):
+        c = r["circle"]
+        return ball_from_circle(r["camera"], BallCircle(c["cx"], c["cy"], c["radius"]))
+
+    cfg = UnwrapConfig(height=height)
+    views = record.get("views")
+    if not views:
+        return unwrap_ball(frame, geom(record), cfg, name=name).env
+    from hullsplat.lighting.sampling import BallLightSampler, SamplerConfig
+
+    sampler = BallLightSampler(
+        [geom(v) for v in views], 1, "median_cut", SamplerConfig(work_height=height), cfg
+    )
+    images = [
+        frame[: int(v["camera"].height), v["x0"] : v["x0"] + int(v["camera"].width)] for v in views
+    ]
+    return sampler.unwrap(images, name=name).env
 
 
 class _MapLights:
@@ -403,6 +447,16 @@ class Pipeline:
         if source is None:
             if isinstance(self.probe_camera, LatLongProbe):
                 source = _MapLights(cfg.lights, cfg.sampler, scfg)
+            elif isinstance(self.probe_camera, BallViewsCamera):
+                views = self.probe_camera.views
+                source = BallVideoLights(
+                    [v.camera for v in views],
+                    cfg.lights,
+                    cfg.sampler,
+                    scfg,
+                    initial=[v.circle for v in views],
+                    initial_name="--probe-circle",
+                )
             else:
                 source = BallVideoLights(
                     self.probe_camera,
@@ -414,6 +468,13 @@ class Pipeline:
                 )
             self._light_sources[key] = source
         cam = self.probe_camera
+        if isinstance(cam, BallViewsCamera):
+            lights = source(cam.split(probe), name=cam.frame_names(index))
+            for v, circle, given in zip(
+                cam.views, source.last_circles, source.circles_given, strict=True
+            ):
+                v.record(index, circle, given, lights)
+            return lights
         if not isinstance(cam, BallProbeCamera):
             return source(probe, name=f"probe frame {index}")
         lights = source(probe, name=cam.frame_name(index))
@@ -1138,6 +1199,133 @@ class HeldProbe:
             info["frames"] = self.available
             info["held_from_frame"] = self.available
         return info
+
+
+class BallViewsCamera:
+    """The "camera" of a probe of several mirror-ball views filmed at once: each view's
+    :class:`BallProbeCamera`, and where it sits in the probe frame.
+
+    A frame of such a probe is the views' images side by side, left to right, each at the
+    top of a strip as wide as it (the frame as tall as the tallest): one array, so it goes
+    everywhere a one-ball frame goes (the frame pool, the report's probe pictures).
+    :class:`Pipeline` splits it (:meth:`split`) and samples the views together
+    (:class:`lighting.temporal.BallVideoLights` with a camera per view).
+
+    Parameters
+    ----------
+    views : sequence of BallProbeCamera
+
+    Attributes
+    ----------
+    offsets : list of int
+        Each view's first column in the frame.
+    width, height : int
+        The frame's size.
+    """
+
+    def __init__(self, views):
+        self.views = list(views)
+        if len(self.views) < 2:
+            raise ValueError(f"--probe: expected two or more ball views, got {len(self.views)}")
+        widths = [int(v.width) for v in self.views]
+        self.offsets = [int(x) for x in np.cumsum([0, *widths[:-1]])]
+        self.width = int(sum(widths))
+        self.height = max(int(v.height) for v in self.views)
+
+    def __repr__(self) -> str:
+        return f"BallViewsCamera({self.views!r})"
+
+    def split(self, frame: np.ndarray) -> list[np.ndarray]:
+        """The views' images (views of the array) of one side-by-side probe frame."""
+        return [
+            frame[: int(v.height), x0 : x0 + int(v.width)]
+            for v, x0 in zip(self.views, self.offsets, strict=True)
+        ]
+
+    def frame_names(self, index: int) -> list[str]:
+        """What errors call frame ``index`` of each view (its file)."""
+        return [v.frame_name(index) for v in self.views]
+
+
+@dataclass(frozen=True)
+class BallViewsSource:
+    """Several mirror-ball probes (:class:`ProbeSource` or :class:`VideoProbeSource`) of the
+    same ball filmed at once from different sides, as one probe: frame ``i`` is every view's
+    frame ``i`` side by side (:class:`BallViewsCamera`). Each view fills the others' blind
+    spots (what lies behind the ball, or behind a view's own camera).
+
+    Parameters
+    ----------
+    views : tuple
+        Two or more ball probes. They must hold the same number of frames (ValueError
+        naming them); a view whose frame count its container does not declare is taken
+        to match.
+    """
+
+    views: tuple
+
+    def __post_init__(self):
+        views = tuple(self.views)
+        for v in views:
+            if not isinstance(getattr(v, "camera", None), BallProbeCamera):
+                raise ValueError(
+                    f"--probe: several probes are the views of one mirror ball; "
+                    f"{describe_probe(v)['path']} is not a mirror-ball probe"
+                )
+        counts = {describe_probe(v)["path"]: v.num_frames for v in views}
+        known = {n for n in counts.values() if n is not None}
+        if len(known) > 1:
+            listed = ", ".join(f"{p} ({n} frames)" for p, n in counts.items())
+            raise ValueError(
+                f"--probe: the ball views must have the same number of frames, got {listed}"
+            )
+        object.__setattr__(self, "views", views)
+        object.__setattr__(self, "camera", BallViewsCamera([v.camera for v in views]))
+
+    @property
+    def num_frames(self) -> int | None:
+        counts = [v.num_frames for v in self.views if v.num_frames is not None]
+        return min(counts) if counts else None
+
+    @property
+    def rotation_deg(self) -> float:
+        return self.views[0].rotation_deg
+
+    def describe(self) -> dict:
+        """What lights the run, for ``timings.json``: as one view's, with ``kind``
+        ``"balls"`` and ``views``, every view's."""
+        views = [describe_probe(v) for v in self.views]
+        return {
+            "path": views[0]["path"],
+            "kind": "balls",
+            "rotation_deg": self.rotation_deg,
+            "frames": self.num_frames,
+            "views": views,
+        }
+
+    def path(self, index: int) -> Path:
+        """The file of the first view's frame ``index``."""
+        return self.views[0].path(index)
+
+    def frame(self, index: int) -> np.ndarray:
+        """(h, w, 3) float32 linear RGB: every view's frame ``index`` side by side."""
+        cam = self.camera
+        out = np.zeros((cam.height, cam.width, 3), np.float32)
+        for view, v, x0 in zip(self.views, cam.views, cam.offsets, strict=True):
+            image = view.frame(index)
+            if image.shape[:2] != (int(v.height), int(v.width)):
+                raise ValueError(
+                    f"{view.path(index)}: expected a {int(v.width)}x{int(v.height)} frame to "
+                    f"match its probe camera, got shape {image.shape}"
+                )
+            out[: image.shape[0], x0 : x0 + image.shape[1]] = image
+        return out
+
+    def close(self) -> None:
+        for v in self.views:
+            close = getattr(v, "close", None)
+            if close is not None:
+                close()
 
 
 def describe_probe(probe) -> dict:

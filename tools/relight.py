@@ -522,16 +522,9 @@ def _labelled(env):
 def _unwrapped_ball(frame: np.ndarray, ball: dict):
     """The lat-long map of a mirror-ball probe frame (linear RGB), unwrapped on the circle
     the run found or was given for it (``ball``: :func:`tools.pipeline.ball_record`)."""
-    from hullsplat.lighting.mirrorball import (
-        BallCircle,
-        UnwrapConfig,
-        ball_from_circle,
-        unwrap_ball,
-    )
+    from .pipeline import unwrapped_probe
 
-    c = ball["circle"]
-    geom = ball_from_circle(ball["camera"], BallCircle(c["cx"], c["cy"], c["radius"]))
-    return unwrap_ball(frame, geom, UnwrapConfig(), name="probe frame 0").env
+    return unwrapped_probe(frame, ball, name="probe frame 0")
 
 
 def follow_dataset(
@@ -725,8 +718,21 @@ def _ball_overlay(probe8: np.ndarray, ball: dict, size: int = 512) -> np.ndarray
     """The probe frame (8-bit, at most ``size`` pixels across) with the ball's circle drawn
     (green: found, yellow: given) and the lights sampled on it: a red dot where each light's
     direction reflects on the ball, its area as the light's share of the power (the
-    brightest ringed in white)."""
+    brightest ringed in white). Several ball views: each drawn so, side by side."""
     import cv2
+
+    views = ball.get("views")
+    if views:
+        parts = [
+            _ball_overlay(
+                probe8[: int(v["camera"].height), v["x0"] : v["x0"] + int(v["camera"].width)],
+                {key: val for key, val in v.items() if key != "views"},
+                size,
+            )
+            for v in views
+        ]
+        height = max(p.shape[0] for p in parts)
+        return np.hstack([np.pad(p, ((0, height - p.shape[0]), (0, 0), (0, 0))) for p in parts])
     from hullsplat.lighting.mirrorball import BallCircle, ball_from_circle, reflection_points
 
     h, w = probe8.shape[:2]
@@ -965,6 +971,8 @@ def _relight(
                 }
                 if ball_info is not None:
                     entry["probe_circle"] = ball_info["circle"]
+                    if "views" in ball_info:
+                        entry["probe_circles"] = [v["circle"] for v in ball_info["views"]]
                 if truth is not None:
                     from hullsplat.datasets_synth.evaluate import compare
 
@@ -1285,16 +1293,16 @@ def _write_report(
             caption += f" (colour scale 0 to {s['error_scale']:.3g}, linear)"
             items += [(s["reference"], "ground truth"), (s["error"], caption)]
         if s.get("probe") is not None:
-            c = s["ball"]["circle"]
-            how = "given" if c["given"] else f"found, confidence {c['confidence']:.2f}"
+
+            def circle_words(c):
+                how = "given" if c["given"] else f"found, confidence {c['confidence']:.2f}"
+                return f"({c['cx']:.1f}, {c['cy']:.1f}) r={c['radius']:.1f} px ({how})"
+
+            views = s["ball"].get("views") or [s["ball"]]
+            balls = "; ".join(circle_words(v["circle"]) for v in views)
             n = len(s["ball"]["lights"]) if s["ball"].get("lights") is not None else 0
-            items.append(
-                (
-                    s["probe"],
-                    f"probe: ball ({c['cx']:.1f}, {c['cy']:.1f}) r={c['radius']:.1f} px ({how}); "
-                    f"{n} lights",
-                )
-            )
+            what = "ball" if len(views) == 1 else f"{len(views)} views of the ball"
+            items.append((s["probe"], f"probe: {what} {balls}; {n} lights"))
         rep.images(items, width=220)
     return rep
 

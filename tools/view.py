@@ -902,17 +902,10 @@ def _environment(source, frame: int, probe: np.ndarray | None) -> np.ndarray | N
     record = ball_record(source, frame)
     if record is None:
         return None
-    from hullsplat.lighting.mirrorball import (
-        BallCircle,
-        UnwrapConfig,
-        ball_from_circle,
-        unwrap_ball,
-    )
+    from .pipeline import unwrapped_probe
 
-    c = record["circle"]
     try:
-        geom = ball_from_circle(record["camera"], BallCircle(c["cx"], c["cy"], c["radius"]))
-        return unwrap_ball(probe, geom, UnwrapConfig(height=LATLONG_HEIGHT)).env.data
+        return unwrapped_probe(probe, record, LATLONG_HEIGHT).data
     except ValueError:  # a picture only: the lights are drawn on a dark map instead
         return None
 
