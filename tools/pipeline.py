@@ -1232,6 +1232,11 @@ class BallViewsCamera:
         self.width = int(sum(widths))
         self.height = max(int(v.height) for v in self.views)
 
+    @property
+    def circle(self) -> tuple:
+        """Every view's given circle (None where it is tracked), for the run's record."""
+        return tuple(v.circle for v in self.views)
+
     def __repr__(self) -> str:
         return f"BallViewsCamera({self.views!r})"
 
