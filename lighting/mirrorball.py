@@ -1032,6 +1032,72 @@ def ball_from_circle(camera, circle: BallCircle, radius: float = 1.0) -> BallGeo
     return BallGeometry(camera, R.T @ (c_cam - t), radius)
 
 
+#: Several views of a ball whose rays to its centre pass further apart than this many ball
+#: radii, or whose circles imply radii further apart than this ratio for the ball where
+#: the rays meet, are refused by :func:`check_ball_views`: a calibration error of a few
+#: pixels moves either by a few per cent, a camera from another world or another view's
+#: file by far more.
+VIEWS_MAX_MISS_RADII = 1.0
+VIEWS_MAX_RADIUS_RATIO = 1.5
+#: Views whose rays to the ball are all within this many degrees of one another (or of
+#: opposite directions) cannot place the ball along them: not checked.
+VIEWS_MIN_ANGLE_DEG = 10.0
+
+
+def check_ball_views(geoms, what: str = "ball views") -> None:
+    """Refuse views of a mirror ball that cannot show one ball in one world.
+
+    Each view's geometry (:func:`ball_from_circle`, at any radius) gives the direction
+    from its camera to the ball's centre and the ball's angular radius ``a_v``. The point
+    nearest all those rays (least squares) is where the ball must be; each view then
+    implies a radius ``t_v sin(a_v)`` (``t_v`` its distance along its ray). Cameras
+    calibrated in different worlds, or given in another order than their frames (unless
+    the cameras stand alike about the ball), make rays that pass apart or radii that
+    disagree: their light would be merged wrongly, so they are an error
+    (:data:`VIEWS_MAX_MISS_RADII`, :data:`VIEWS_MAX_RADIUS_RATIO`).
+
+    Parameters
+    ----------
+    geoms : sequence of BallGeometry
+    what : str
+        What the error calls the views.
+
+    Raises
+    ------
+    ValueError
+        Naming ``what``, how far apart the rays pass (in ball radii) and the radii.
+    """
+    if len(geoms) < 2:
+        return
+    eyes = np.array([g.eye for g in geoms])
+    to_ball = np.array([g.center - g.eye for g in geoms])
+    dist = np.linalg.norm(to_ball, axis=1)
+    u = to_ball / dist[:, None]
+    sin_a = np.array([g.radius for g in geoms]) / dist
+    cos_pairs = np.abs(u @ u.T)[np.triu_indices(len(geoms), 1)]
+    if np.all(cos_pairs > np.cos(np.radians(VIEWS_MIN_ANGLE_DEG))):
+        return  # (anti)parallel rays: no point to meet at
+    proj = np.eye(3)[None] - u[:, :, None] * u[:, None, :]  # onto the plane across each ray
+    p = np.linalg.solve(proj.sum(axis=0), np.einsum("vij,vj->i", proj, eyes))
+    t = np.einsum("vi,vi->v", p - eyes, u)
+    miss = np.linalg.norm(p - eyes - t[:, None] * u, axis=1)
+    if np.any(t <= 0):
+        raise ValueError(
+            f"{what}: the views' rays to the ball meet behind a camera; check that every "
+            "--probe-camera is in the capture's world and given in the order of its --probe"
+        )
+    radii = t * sin_a
+    r = float(np.median(radii))
+    if miss.max() > VIEWS_MAX_MISS_RADII * r or radii.max() > VIEWS_MAX_RADIUS_RATIO * radii.min():
+        listed = ", ".join(f"{x:.3g}" for x in radii)
+        raise ValueError(
+            f"{what}: the views do not show one ball in one world: their rays to its centre "
+            f"pass up to {miss.max() / r:.1f} ball radii from the point nearest them all, and "
+            f"imply radii {listed} (world units) for a ball there; check that every "
+            "--probe-camera is in the capture's world and given in the order of its --probe"
+        )
+
+
 # =============================================================================================
 # Unwrapping: from ball pixels to a lat-long map.
 

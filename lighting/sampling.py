@@ -973,7 +973,7 @@ class BallLightSampler:
     def __init__(self, geom, k: int, method: str = "ll", cfg=None, unwrap=None):
         from dataclasses import replace
 
-        from .mirrorball import BallUnwrapper, UnwrapConfig
+        from .mirrorball import BallUnwrapper, UnwrapConfig, check_ball_views
 
         if method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
@@ -985,6 +985,7 @@ class BallLightSampler:
                 f"method: 'ca' cells are rings and sectors of one ball image, got {len(geoms)} "
                 "views; use 'll', 'hybrid_fast' or an unwrapping method for several"
             )
+        check_ball_views(geoms, "geom")  # a ball in one world, or the merge is wrong
         self.cfg = cfg or SamplerConfig()
         base = unwrap or UnwrapConfig()
         # blind spots sized from each view's geometry

@@ -101,6 +101,26 @@ def test_a_second_view_shows_the_lamp_behind_the_ball():
         assert two < ideal + 0.02, method
 
 
+def test_views_of_a_ball_in_another_world_are_refused():
+    front, side = _view(False), _view(True)
+    BallLightSampler([front, side], 16, "hybrid_fast")  # one ball, one world: accepted
+    # the side camera calibrated in a world 1 m higher (2.5 ball radii): the rays to the
+    # ball pass 1 m apart, each 1.25 radii from the point nearest both
+    moved = ProbeCamera((0.0, 0.0, -3.0), 200, 200, 500.0)
+    moved.R = _SIDE_R
+    moved.t = -_SIDE_R @ np.array([3.0, 1.0, 0.0])
+    elsewhere = BallGeometry(moved, [0.0, 1.0, 0.0], 0.4)
+    with pytest.raises(
+        ValueError,
+        match=r"geom: the views do not show one ball in one world: .* pass up to 1\.2 ball radii from the point nearest them all",
+    ):
+        BallLightSampler([front, elsewhere], 16, "hybrid_fast")
+    # the same ball seen as twice as large from the side (another scale): radii disagree
+    bigger = BallGeometry(side.camera, [0.0, 0.0, 0.0], 0.8)
+    with pytest.raises(ValueError, match="imply radii 0.4, 0.8"):
+        BallLightSampler([front, bigger], 16, "ll")
+
+
 def test_several_views_bad_input_is_named():
     geoms = [_view(False), _view(True)]
     with pytest.raises(ValueError, match="'ca' cells are rings and sectors of one ball image"):

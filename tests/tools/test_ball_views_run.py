@@ -99,7 +99,8 @@ def test_two_ball_views_give_the_light_one_view_cannot(tiny, tmp_path):
         return np.array(out)
 
     # measured: the data set's one view 2.9-13 % (light in its blind spots), two views
-    # 0.6-0.7 %, the two views with their cameras swapped 18-21 %
+    # 0.6-0.7 %, the two views with their cameras swapped 18-21 % (both cameras look at the
+    # ball's centre from as far: the geometry cannot tell them apart, only the order can)
     one, both, swapped = (
         errors(ProbeSource.from_dataset(ds)),
         errors(two(cams)),
