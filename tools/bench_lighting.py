@@ -549,6 +549,19 @@ def _worst_table(bench, title: str, values: dict, names, labels, *, higher_bette
     return worst
 
 
+def _psnr_table(bench, title: str, values: dict, names, labels, metric: str | None = None):
+    """:func:`_worst_table` of PSNRs (dB): each label's worst as ``metric/<label>`` and the
+    fast preset's as ``metric`` (where ``metric`` is given); returns the worst per label."""
+    worst = _worst_table(
+        bench, title, values, names, labels, higher_better=True, fmt=lambda v: f"{v:6.2f}"
+    )
+    if metric is not None:
+        for label, v in worst.items():
+            bench.metric(f"{metric}/{label}", v, "dB")
+        bench.metric(metric, worst["fast_preset"], "dB")
+    return worst
+
+
 #: ``..._via_two_balls_worst``: the second ball view's camera, this many degrees round the
 #: ball from the first (about the vertical).
 SECOND_VIEW_DEG = 90.0
@@ -671,15 +684,13 @@ def _family(bench, quick: bool, probes: dict) -> None:
     best = min(worst, key=worst.get)
     bench.metric("lighting/irradiance_rel_rms_16_worst_family", worst[best])
     bench.echo(f"  best at 16 lights: {best} (worst map {100 * worst[best]:.2f}%)")
-    worst = _worst_table(
+    worst = _psnr_table(
         bench,
         f"relit sphere PSNR at 64 lights (dB; diffuse 0.7 + Phong 0.3, n = 32, {size}x{size}, "
         "against every texel as a light), worst map",
         psnr,
         names,
         relit_variants,
-        higher_better=True,
-        fmt=lambda v: f"{v:6.2f}",
     )
     for label, v in worst.items():
         bench.metric(f"lighting/relit_psnr_64_worst_family/{label}", v, "dB")
@@ -687,7 +698,7 @@ def _family(bench, quick: bool, probes: dict) -> None:
     bench.echo(f"  the fast preset's sampler: {fast_method} {fast_cfg}")
     seen = [n for n in names if n not in hidden]
     labels = [*via, "fast_preset_area", "hybrid_fast_glossy_area"]
-    worst = _worst_table(
+    _psnr_table(
         bench,
         f"the same through a 640x480 HDR mirror-ball frame (ProbeSpec(): pixels integrating "
         f"their area, {spec.supersample}x{spec.supersample} points; masked: "
@@ -696,36 +707,26 @@ def _family(bench, quick: bool, probes: dict) -> None:
         psnr_ball,
         names,
         labels,
-        higher_better=True,
-        fmt=lambda v: f"{v:6.2f}",
+        "lighting/relit_psnr_64_via_ball_worst",
     )
-    for label, v in worst.items():
-        bench.metric(f"lighting/relit_psnr_64_via_ball_worst/{label}", v, "dB")
-    bench.metric("lighting/relit_psnr_64_via_ball_worst", worst["fast_preset"], "dB")
-    worst = _worst_table(
+    worst = _psnr_table(
         bench,
         f"  ... over the {len(seen)} maps none of whose small sources the ball hides (masked, "
         f"or in the outermost {RIM_PX:g} px of its image; {', '.join(sorted(hidden)) or 'none'})",
         psnr_ball,
         seen,
         labels,
-        higher_better=True,
-        fmt=lambda v: f"{v:6.2f}",
     )
     bench.metric("lighting/relit_psnr_64_via_ball_worst_seen", worst["fast_preset"], "dB")
-    worst = _worst_table(
+    _psnr_table(
         bench,
         f"the same through two frames of the ball, the second {SECOND_VIEW_DEG:g} deg round "
         "(each shows what the other's blind spots hide), worst map",
         psnr_two,
         names,
         via_two,
-        higher_better=True,
-        fmt=lambda v: f"{v:6.2f}",
+        "lighting/relit_psnr_64_via_two_balls_worst",
     )
-    for label, v in worst.items():
-        bench.metric(f"lighting/relit_psnr_64_via_two_balls_worst/{label}", v, "dB")
-    bench.metric("lighting/relit_psnr_64_via_two_balls_worst", worst["fast_preset"], "dB")
     # hybrid_fast needs no temporal state: its lights follow the map frame to frame
     env = (probes.get("grace") or maps[names[0]][0]).downsampled(64)
     envs = [env.rotated_y(np.radians(0.5 * t)) for t in range(8 if quick else 30)]
