@@ -1044,6 +1044,10 @@ VIEWS_MAX_RADIUS_RATIO = 1.5
 VIEWS_MIN_ANGLE_DEG = 10.0
 
 
+class ProbeViewsWarning(UserWarning):
+    """Views of one mirror ball that do not agree where they show the same light."""
+
+
 def check_ball_views(geoms, what: str = "ball views") -> None:
     """Refuse views of a mirror ball that cannot show one ball in one world.
 

@@ -925,6 +925,15 @@ __all__ = [
 # Mirror-ball frames.
 
 
+#: Views of one ball are compared where each shows at least this share of a cell
+#: (:meth:`BallLightSampler._check_brightness`), on at least this many cells.
+VIEWS_OVERLAP_SHARE = 0.2
+VIEWS_MIN_OVERLAP_CELLS = 8
+#: Views whose median brightness over the cells both show differs by more than this
+#: factor are warned about (a third of a stop).
+VIEWS_MAX_GAIN = 1.25
+
+
 class BallLightSampler:
     """Lights from frames of a mirror ball (one photograph of it, or several from different
     sides), everything that depends only on the geometry precomputed once.
@@ -1071,6 +1080,7 @@ class BallLightSampler:
         # way.
         self._views = []
         self._wsum = np.zeros(self.k)
+        self._view_omega = []
         for d, omega, pix in views:
             cell = np.ascontiguousarray(pixel_cells(d, pix), np.int32)
             weight = np.ascontiguousarray(omega, np.float32)
@@ -1082,7 +1092,8 @@ class BallLightSampler:
                 np.ascontiguousarray(weight[order]),
             )
             self._views.append((pix, cell, weight, by_cell))
-            self._wsum += np.bincount(cell, weight.astype(np.float64), self.k)
+            self._view_omega.append(np.bincount(cell, weight.astype(np.float64), self.k))
+            self._wsum += self._view_omega[-1]
         # the lights' directions, checked once (every frame's lights share them)
         self._unit_dirs = LightSet(self.directions, np.zeros((self.k, 3))).directions
 
@@ -1153,7 +1164,7 @@ class BallLightSampler:
         n_cells = len(grid.directions)
         self.k = _check_k(k, n_cells, "hybrid_fast")
         self._views = []
-        pix_omega = np.zeros(n_cells)
+        self._view_omega = []
         for dirs, omega, pix in views:
             cell = np.ascontiguousarray(grid.cells_of(dirs), np.int32)
             weight = np.ascontiguousarray(omega, np.float32)
@@ -1165,7 +1176,8 @@ class BallLightSampler:
                     np.ascontiguousarray(dirs, np.float32),
                 )
             )
-            pix_omega += np.bincount(cell, weight.astype(np.float64), n_cells)
+            self._view_omega.append(np.bincount(cell, weight.astype(np.float64), n_cells))
+        pix_omega = np.sum(self._view_omega, axis=0)
         has = pix_omega > 0
         frac = np.where(has, self._seen_fraction(grid), 0.0)
         cell_omega = grid.omega.reshape(-1)
@@ -1215,7 +1227,7 @@ class BallLightSampler:
         from .mirrorball import srgb8_to_linear_lut
 
         n_cells = len(self._grid.directions)
-        sums = None
+        per_view = []
         for arr, name, (pix, cell, weight, dirs) in zip(frames, names, self._views, strict=True):
             if arr.dtype == np.uint8:
                 if self._lut is None:
@@ -1238,7 +1250,13 @@ class BallLightSampler:
                     from .envmap import check_radiance
 
                     check_radiance(arr32.reshape(-1, 3)[pix], name)
-            sums = s if sums is None else sums + s
+            per_view.append(s)
+        sums = per_view[0] if len(per_view) == 1 else np.sum(per_view, axis=0)
+        if len(per_view) > 1:
+            cell_omega = self._grid.omega.reshape(-1)
+            self._check_brightness(
+                [v[:, :3] for v in per_view], self._view_omega, cell_omega, names
+            )
         power = sums[:, :3]
         moment = sums[:, 3:]
         if self._fill is not None:
@@ -1256,6 +1274,43 @@ class BallLightSampler:
             power[self._part] += rest
             moment[self._part] += (rest @ _LUMA)[:, None] * self._grid.directions[self._part]
         return self._grid.lights(power, moment, self.k, self.cfg)
+
+    def _check_brightness(self, sums, view_omega, cell_omega, names) -> None:
+        """Warn (once) when the views' radiance disagrees where they show the same cells.
+
+        ``sums``: each view's (C, 3) radiance x solid angle (times its shares) per cell;
+        ``view_omega`` each view's (C,) solid angle of them (times its shares);
+        ``cell_omega`` (C,) the cells' solid angles. The cells that every view shows over
+        at least :data:`VIEWS_OVERLAP_SHARE` of their solid angle are compared: each
+        view's mean luminance there over the first view's, the median over those cells.
+        Frames of different exposures (a camera's automatic exposure) merge into light
+        that is too bright in one view's directions and too dim in another's.
+        """
+        if getattr(self, "_brightness_warned", False):
+            return
+        omega = np.asarray(view_omega)
+        both = np.all(omega >= VIEWS_OVERLAP_SHARE * cell_omega[None], axis=0)
+        lum = np.stack([s @ _LUMA for s in sums]) / np.maximum(omega, 1e-300)
+        both &= np.all(lum > 0, axis=0)
+        if np.count_nonzero(both) < VIEWS_MIN_OVERLAP_CELLS:
+            return
+        for v in range(1, len(sums)):
+            ratio = float(np.median(lum[v, both] / lum[0, both]))
+            if not 1 / VIEWS_MAX_GAIN <= ratio <= VIEWS_MAX_GAIN:
+                import warnings
+
+                from .mirrorball import ProbeViewsWarning
+
+                self._brightness_warned = True
+                warnings.warn(
+                    f"{names[v]}: the ball views differ in brightness where both show the same "
+                    f"directions: view {v} is {ratio:.2f} times as bright as view 0 (median "
+                    f"over {np.count_nonzero(both)} cells); the views are merged as they are, "
+                    "so the light is off: give them frames of the same exposure",
+                    ProbeViewsWarning,
+                    stacklevel=4,
+                )
+                return
 
     @staticmethod
     def _float_frame(arr, name: str) -> np.ndarray:
@@ -1310,6 +1365,16 @@ class BallLightSampler:
         if len(maps) == 1:
             return maps[0]
         shares = self._texel_shares
+        omega = texel_solid_angles(shares.shape[1]).reshape(-1)
+        self._check_brightness(
+            [
+                (m.env.data * (s * omega.reshape(s.shape))[..., None]).reshape(-1, 3)
+                for s, m in zip(shares, maps, strict=True)
+            ],
+            [s.reshape(-1) * omega for s in shares],
+            omega,
+            names,
+        )
         data = sum(s[..., None] * m.env.data for s, m in zip(shares, maps, strict=True))
         valid = shares.sum(axis=0) > 0
         clipped = np.any([m.clipped & (s > 0) for s, m in zip(shares, maps, strict=True)], axis=0)
@@ -1333,7 +1398,7 @@ class BallLightSampler:
         frames, names = self._checked_frames(frame, name)
         if self.method == "hybrid_fast":
             return self._call_fast(frames, names)
-        sums = None
+        per_view = []
         for arr, nm, (pix, cell, weight, by_cell) in zip(frames, names, self._views, strict=True):
             if arr.dtype == np.uint8:
                 if self._lut is None:
@@ -1359,7 +1424,10 @@ class BallLightSampler:
                     from .envmap import check_radiance
 
                     check_radiance(arr32.reshape(-1, 3)[pix], nm)
-            sums = s if sums is None else sums + s
+            per_view.append(s)
+        sums = per_view[0] if len(per_view) == 1 else np.sum(per_view, axis=0)
+        if len(per_view) > 1:
+            self._check_brightness(per_view, self._view_omega, self.cell_solid_angle, names)
         seen = self._wsum > 0
         mean = np.zeros((self.k, 3))
         mean[seen] = sums[seen] / self._wsum[seen, None]

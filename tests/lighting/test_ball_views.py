@@ -2,6 +2,7 @@
 sequence of geometries, :func:`lighting.mirrorball.view_shares`)."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from hullsplat.datasets_synth.environment import disc_coverage
 from hullsplat.lighting.envmap import EnvironmentMap
 from hullsplat.lighting.mirrorball import (
     BallGeometry,
+    ProbeViewsWarning,
     render_mirror_ball,
     view_shares,
 )
@@ -119,6 +121,27 @@ def test_views_of_a_ball_in_another_world_are_refused():
     bigger = BallGeometry(side.camera, [0.0, 0.0, 0.0], 0.8)
     with pytest.raises(ValueError, match="imply radii 0.4, 0.8"):
         BallLightSampler([front, bigger], 16, "ll")
+
+
+def test_views_of_another_exposure_are_warned_about():
+    env = smooth_env(64)
+    geoms = [_view(False), _view(True)]
+    frames = [_frame(env, g) for g in geoms]
+    for method in ("hybrid_fast", "ll", "hybrid"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # one exposure: no warning
+            BallLightSampler(geoms, 64, method)(frames)
+        # measured: 1.000-1.003 on one exposure, 2.000-2.005 on twice it (40 of LL's 64
+        # cells are shown by both views, 1044 of hybrid_fast's 2048, 4768 texels)
+        sampler = BallLightSampler(geoms, 64, method)
+        with pytest.warns(
+            ProbeViewsWarning,
+            match=r"p7 \(view 1\): the ball views differ in brightness .* view 1 is 2\.00 times",
+        ):
+            sampler([frames[0], 2 * frames[1]], name="p7")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # said once per sampler, not every frame
+            sampler([frames[0], 2 * frames[1]], name="p8")
 
 
 def test_several_views_bad_input_is_named():
