@@ -8,7 +8,8 @@ use and cached.
 
 Files per frame ``f`` (paths from :mod:`hull.dataset`): ``frames/f/cam_c.png`` and
 ``cam_c_mask.png`` per camera; ``gt/f/{depth,normal,albedo}.exr`` and ``gt/f/mask.png`` for
-the virtual view; ``env/f.exr``; ``probe/f.exr`` and ``probe/f_preview.png``.
+the virtual view; ``env/f.exr``; ``probe/f.exr`` and ``probe/f_preview.png`` (and
+``probe_side/`` the same, where the recipe films the ball from the side too).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from hullsplat.hull.dataset import (
     mask_path,
     probe_path,
     probe_preview_path,
+    probe_side_path,
+    probe_side_preview_path,
     sha256_file,
 )
 
@@ -44,7 +47,7 @@ from .environment import (
     tone_map,
 )
 from .recipe import Recipe
-from .rig import check_sees_object, probe_camera, rig_cameras, virtual_camera
+from .rig import check_sees_object, probe_camera, rig_cameras, side_probe, virtual_camera
 from .scenes import SceneModel, build_scene
 
 GT_FILES = ("depth.exr", "normal.exr", "albedo.exr", "mask.png")
@@ -109,7 +112,13 @@ def _setup_cached(recipe: Recipe) -> Setup:
         for f, (blo, bhi) in enumerate(boxes):
             check_sees_object(cam, blo, bhi, f"{what} (frame {f})", hint)
     p = recipe.probe
-    probe = Probe(probe_camera(p), np.asarray(p.center, dtype=np.float64), p.radius_m)
+    side = side_probe(p)
+    probe = Probe(
+        probe_camera(p),
+        np.asarray(p.center, dtype=np.float64),
+        p.radius_m,
+        None if side is None else probe_camera(side),
+    )
     return Setup(model, cameras, virtual, probe, target)
 
 
@@ -271,6 +280,11 @@ def generate_frame(recipe: Recipe, frame_index: int, writer_or_root) -> dict[str
             ball, _ = render_probe(env, recipe.probe)
             put_exr(probe_path(f), ball)
             put_png(probe_preview_path(f), tone_map(ball, recipe.probe.preview_exposure))
+            side = side_probe(recipe.probe)
+            if side is not None:
+                ball, _ = render_probe(env, side)
+                put_exr(probe_side_path(f), ball)
+                put_png(probe_side_preview_path(f), tone_map(ball, side.preview_exposure))
     finally:
         # Every started write finishes (or fails) before this returns; the first error wins.
         results = [(job.result() if job.exception() is None else job.exception()) for job in jobs]

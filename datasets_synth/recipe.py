@@ -262,6 +262,12 @@ class ProbeSpec:
         ``center + (0, 0, -distance)`` as in the paper. Default 0, 0.
     occluder_deg : float
         Angular radius of the camera's own reflection (its blind spot). Default 4.
+    side_view_deg : float
+        0 (default): one camera films the ball. Otherwise a second camera, the same but
+        this many degrees round the ball about +Y (azimuth), films it at the same time,
+        into ``probe_side/``: the two views show every direction, where one cannot show
+        what lies behind the ball or behind its own camera; ``hullsplat run`` then uses
+        both (90 is the usual choice).
     supersample : int
         Each pixel is the mean of S x S points spread evenly over it, as a sensor
         integrates its pixel's area (default 2; 1: what the pixel's centre sees). Near the
@@ -286,6 +292,7 @@ class ProbeSpec:
     azimuth_deg: float = _f(0.0, "float")
     elevation_deg: float = _f(0.0, "float", min=-89.0, max=89.0)
     occluder_deg: float = _f(4.0, "float", min=0.0, lt=90.0)
+    side_view_deg: float = _f(0.0, "float", min=-180.0, max=180.0)
     supersample: int = _f(2, "int", min=1, max=8)
     occluder_color: tuple[float, float, float] = _f((0.02, 0.02, 0.02), "vec3", min=0.0)
     background_top: tuple[float, float, float] = _f((0.30, 0.30, 0.32), "vec3", min=0.0)

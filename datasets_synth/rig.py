@@ -7,6 +7,7 @@ elevation is measured up from the horizontal plane through the target.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from hullsplat.hull.camera import Camera
@@ -92,6 +93,14 @@ def probe_camera(probe: ProbeSpec) -> Camera:
         height=probe.height,
         fov_y_deg=probe.fov_y_deg,
     )
+
+
+def side_probe(probe: ProbeSpec) -> ProbeSpec | None:
+    """The spec of the second camera filming the ball (``side_view_deg`` round it about
+    +Y), as a one-view spec; None where there is none."""
+    if not probe.side_view_deg:
+        return None
+    return replace(probe, azimuth_deg=probe.azimuth_deg + probe.side_view_deg, side_view_deg=0.0)
 
 
 def bbox_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ Layout (DESIGN.md), frame index ``f`` as six digits, camera index ``c`` as two::
     frames/{f}/cam_{c}_mask.png    silhouette, 8-bit, 255 = object
     probe/{f}.exr                  mirror-ball frame, float32 linear RGB (HDR)
     probe/{f}_preview.png          its 8-bit tone-mapped preview
+    probe_side/{f}.exr ...         the same ball filmed at once from the side (optional)
     env/{f}.exr                    the environment that lit the frame, lat-long, float32
     gt/{f}/depth.exr ...           ground truth of the virtual view
 
@@ -65,6 +66,15 @@ def probe_path(frame: int) -> str:
 
 def probe_preview_path(frame: int) -> str:
     return f"probe/{frame:06d}_preview.png"
+
+
+def probe_side_path(frame: int) -> str:
+    """The frame of the probe's second view (:attr:`Probe.side_camera`)."""
+    return f"probe_side/{frame:06d}.exr"
+
+
+def probe_side_preview_path(frame: int) -> str:
+    return f"probe_side/{frame:06d}_preview.png"
 
 
 def env_path(frame: int) -> str:
@@ -608,28 +618,36 @@ class Probe:
         Ball centre, world coordinates, metres.
     radius : float
         Ball radius, metres.
+    side_camera : Camera or None
+        A second camera filming the same ball at the same time (``probe_side/``), or None.
     """
 
     camera: Camera
     center: np.ndarray
     radius: float
+    side_camera: Camera | None = None
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "camera": self.camera.to_dict(),
             "center": list(map(float, self.center)),
             "radius": float(self.radius),
         }
+        if self.side_camera is not None:
+            out["side_camera"] = self.side_camera.to_dict()
+        return out
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "probe") -> Probe:
         for key in ("camera", "center", "radius"):
             if key not in d:
                 raise DatasetError(f"{where}: missing field {key!r}")
+        side = d.get("side_camera")
         return cls(
             Camera.from_dict(d["camera"], f"{where}.camera"),
             np.asarray(d["center"], float),
             float(d["radius"]),
+            None if side is None else Camera.from_dict(side, f"{where}.side_camera"),
         )
 
 
@@ -649,10 +667,11 @@ def _count(manifest: dict, key: str, where, default: int | None = None) -> int:
 
 def frame_files(ds: Dataset, frame: int) -> list[str]:
     """The files the manifest lists for ``frame`` (relative paths, sorted): its images,
-    masks, probe frame, environment and ground truth."""
+    masks, probe frame (of each view), environment and ground truth."""
     prefixes = (
         f"{frame_dir(frame)}/",
         f"probe/{frame:06d}",
+        f"probe_side/{frame:06d}",
         f"env/{frame:06d}",
         f"gt/{frame:06d}/",
     )

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from hullsplat.hull.camera import Camera
-from hullsplat.hull.dataset import Dataset, Probe, probe_path
+from hullsplat.hull.dataset import Dataset, Probe, probe_path, probe_side_path
 
 from .modes import ModeSchedule, PipelineConfig, preset
 
@@ -673,13 +673,21 @@ class ProbeSource:
         }
 
     @classmethod
-    def from_dataset(cls, dataset: Dataset, circle=None) -> ProbeSource:
+    def from_dataset(cls, dataset: Dataset, circle=None) -> ProbeSource | BallViewsSource:
+        """The data set's probe frames and camera; where the data set films its ball from
+        the side too (``probe.side_camera``, ``probe_side/``), both views as one
+        :class:`BallViewsSource` (``circle``, if given, is the first view's)."""
         if dataset.probe is None:
             raise ValueError(
                 f"{dataset.root}: the data set has no mirror-ball probe; give one with --probe"
             )
         paths = [dataset.root / probe_path(f) for f in range(dataset.num_frames)]
-        return cls(dataset.probe.camera, paths, circle=circle)
+        source = cls(dataset.probe.camera, paths, circle=circle)
+        side = dataset.probe.side_camera
+        if side is None:
+            return source
+        side_paths = [dataset.root / probe_side_path(f) for f in range(dataset.num_frames)]
+        return BallViewsSource((source, cls(side, side_paths)))
 
     @classmethod
     def from_folder(cls, folder: str | Path, camera, circle=None) -> ProbeSource:
@@ -1296,6 +1304,16 @@ class BallViewsSource:
     def rotation_deg(self) -> float:
         return self.views[0].rotation_deg
 
+    def with_rotation(self, degrees: float) -> BallViewsSource:
+        """Every view turned about +Y by ``degrees`` (:meth:`ProbeSource.with_rotation`;
+        video views are turned when opened: :func:`open_probe`'s ``rotation_deg``)."""
+        if not degrees:
+            return self
+        for v in self.views:
+            if not hasattr(v, "with_rotation"):
+                raise ValueError(f"{describe_probe(v)['path']}: a video view is turned when opened")
+        return BallViewsSource(tuple(v.with_rotation(degrees) for v in self.views))
+
     def describe(self) -> dict:
         """What lights the run, for ``timings.json``: as one view's, with ``kind``
         ``"balls"`` and ``views``, every view's."""
@@ -1403,6 +1421,11 @@ def open_probe(
     if (path / MANIFEST).is_file():
         ball("a data set of mirror-ball frames")
         source = ProbeSource.from_dataset(Dataset(path), circle)
+        if camera is not None and isinstance(source, BallViewsSource):
+            raise ValueError(
+                f"--probe-camera: {path} films its ball from two sides, each view with its "
+                "own camera; it takes no other"
+            )
         source = source if camera is None else replace(source, camera=camera)
         return source.with_rotation(rotation_deg)
     if not path.exists():

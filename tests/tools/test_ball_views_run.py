@@ -159,3 +159,34 @@ def test_ball_views_bad_input_is_named(tiny, tmp_path, capsys):
     assert (
         "--probe-camera: expected a data set, a folder of probe frames" in capsys.readouterr().err
     )
+
+
+def test_a_data_set_that_films_its_ball_from_the_side_too_is_lit_by_both(tmp_path):
+    from hullsplat.datasets_synth.generate import generate
+    from hullsplat.hull.dataset import probe_side_path, verify_dataset
+
+    recipe = load_recipe("tiny")
+    recipe = replace(recipe, probe=replace(recipe.probe, side_view_deg=90.0))
+    root = tmp_path / "ds"
+    generate(recipe, root, progress=False)
+    ds = Dataset(root)
+    assert ds.probe.side_camera is not None
+    assert all(probe_side_path(f) in ds.manifest["files"] for f in range(ds.num_frames))
+    report = verify_dataset(root)
+    assert not report.missing and not report.changed and not report.unlisted
+    source = ProbeSource.from_dataset(ds)
+    assert isinstance(source, BallViewsSource) and len(source.views) == 2
+    # the side view is the same camera 90 degrees round the ball
+    to_cam = [v.camera.camera.center - ds.probe.center for v in source.views]
+    cos = to_cam[0] @ to_cam[1] / np.linalg.norm(to_cam[0]) / np.linalg.norm(to_cam[1])
+    assert abs(cos) < 1e-9
+    out = tmp_path / "run"
+    assert main(["run", str(root), "--out", str(out), "--quiet"]) == 0
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["probe"]["kind"] == "balls" and len(timings["frames"][0]["probe_circles"]) == 2
+    # and its own light is still the ground truth's: the run compares with it
+    assert timings["psnr_mean_db"] is not None
+    with pytest.raises(ValueError, match="films its ball from two sides"):
+        from hullsplat.tools.pipeline import open_probe
+
+        open_probe(root, ds.probe.camera)
