@@ -311,14 +311,14 @@ def ball_record(probe, index: int) -> dict | None:
     used, :meth:`lighting.mirrorball.BallCircle.to_dict`), and where the lights were kept
     ``lights`` (the frame's LightSet) and ``camera``; None for environment maps or a frame
     not (yet) sampled. For several ball views (:class:`BallViewsSource`) the first view's,
-    with ``views``: every view's, each with ``x0``, its first column in the frame."""
+    with ``views``: every view's, each with ``y0``, its first row in the frame."""
     cam = getattr(probe, "camera", None)
     if isinstance(cam, BallViewsCamera):
         views = [_view_record(v, index) for v in cam.views]
         if any(v is None for v in views):
             return None
-        for v, x0 in zip(views, cam.offsets, strict=True):
-            v["x0"] = x0
+        for v, y0 in zip(views, cam.offsets, strict=True):
+            v["y0"] = y0
         return {**views[0], "views": views}
     return _view_record(cam, index)
 
@@ -360,7 +360,7 @@ def unwrapped_probe(frame: np.ndarray, record: dict, height: int = 64, *, name="
         [geom(v) for v in views], 1, "median_cut", SamplerConfig(work_height=height), cfg
     )
     images = [
-        frame[: int(v["camera"].height), v["x0"] : v["x0"] + int(v["camera"].width)] for v in views
+        frame[v["y0"] : v["y0"] + int(v["camera"].height), : int(v["camera"].width)] for v in views
     ]
     return sampler.unwrap(images, name=name).env
 
@@ -1213,10 +1213,11 @@ class BallViewsCamera:
     """The "camera" of a probe of several mirror-ball views filmed at once: each view's
     :class:`BallProbeCamera`, and where it sits in the probe frame.
 
-    A frame of such a probe is the views' images side by side, left to right, each at the
-    top of a strip as wide as it (the frame as tall as the tallest): one array, so it goes
-    everywhere a one-ball frame goes (the frame pool, the report's probe pictures).
-    :class:`Pipeline` splits it (:meth:`split`) and samples the views together
+    A frame of such a probe is the views' images one above the other, top to bottom, each
+    at the left of a band as tall as it (the frame as wide as the widest): one array, so it
+    goes everywhere a one-ball frame goes (the frame pool, the report's probe pictures).
+    :class:`Pipeline` splits it (:meth:`split`: views as wide as the frame are contiguous
+    rows of it, no copy) and samples the views together
     (:class:`lighting.temporal.BallVideoLights` with a camera per view).
 
     Parameters
@@ -1226,7 +1227,7 @@ class BallViewsCamera:
     Attributes
     ----------
     offsets : list of int
-        Each view's first column in the frame.
+        Each view's first row in the frame.
     width, height : int
         The frame's size.
     """
@@ -1235,10 +1236,10 @@ class BallViewsCamera:
         self.views = list(views)
         if len(self.views) < 2:
             raise ValueError(f"--probe: expected two or more ball views, got {len(self.views)}")
-        widths = [int(v.width) for v in self.views]
-        self.offsets = [int(x) for x in np.cumsum([0, *widths[:-1]])]
-        self.width = int(sum(widths))
-        self.height = max(int(v.height) for v in self.views)
+        heights = [int(v.height) for v in self.views]
+        self.offsets = [int(y) for y in np.cumsum([0, *heights[:-1]])]
+        self.height = int(sum(heights))
+        self.width = max(int(v.width) for v in self.views)
 
     @property
     def circle(self) -> tuple:
@@ -1249,10 +1250,10 @@ class BallViewsCamera:
         return f"BallViewsCamera({self.views!r})"
 
     def split(self, frame: np.ndarray) -> list[np.ndarray]:
-        """The views' images (views of the array) of one side-by-side probe frame."""
+        """The views' images (views of the array) of one probe frame."""
         return [
-            frame[: int(v.height), x0 : x0 + int(v.width)]
-            for v, x0 in zip(self.views, self.offsets, strict=True)
+            frame[y0 : y0 + int(v.height), : int(v.width)]
+            for v, y0 in zip(self.views, self.offsets, strict=True)
         ]
 
     def frame_names(self, index: int) -> list[str]:
@@ -1264,7 +1265,7 @@ class BallViewsCamera:
 class BallViewsSource:
     """Several mirror-ball probes (:class:`ProbeSource` or :class:`VideoProbeSource`) of the
     same ball filmed at once from different sides, as one probe: frame ``i`` is every view's
-    frame ``i`` side by side (:class:`BallViewsCamera`). Each view fills the others' blind
+    frame ``i`` one above the other (:class:`BallViewsCamera`). Each view fills the others' blind
     spots (what lies behind the ball, or behind a view's own camera).
 
     Parameters
@@ -1331,17 +1332,17 @@ class BallViewsSource:
         return self.views[0].path(index)
 
     def frame(self, index: int) -> np.ndarray:
-        """(h, w, 3) float32 linear RGB: every view's frame ``index`` side by side."""
+        """(h, w, 3) float32 linear RGB: every view's frame ``index``, one above the other."""
         cam = self.camera
         out = np.zeros((cam.height, cam.width, 3), np.float32)
-        for view, v, x0 in zip(self.views, cam.views, cam.offsets, strict=True):
+        for view, v, y0 in zip(self.views, cam.views, cam.offsets, strict=True):
             image = view.frame(index)
             if image.shape[:2] != (int(v.height), int(v.width)):
                 raise ValueError(
                     f"{view.path(index)}: expected a {int(v.width)}x{int(v.height)} frame to "
                     f"match its probe camera, got shape {image.shape}"
                 )
-            out[: image.shape[0], x0 : x0 + image.shape[1]] = image
+            out[y0 : y0 + image.shape[0], : image.shape[1]] = image
         return out
 
     def close(self) -> None:

@@ -725,7 +725,7 @@ def _ball_overlay(probe8: np.ndarray, ball: dict, size: int = 512) -> np.ndarray
     if views:
         parts = [
             _ball_overlay(
-                probe8[: int(v["camera"].height), v["x0"] : v["x0"] + int(v["camera"].width)],
+                probe8[v["y0"] : v["y0"] + int(v["camera"].height), : int(v["camera"].width)],
                 {key: val for key, val in v.items() if key != "views"},
                 size,
             )
