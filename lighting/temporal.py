@@ -393,7 +393,7 @@ class BallVideoLights:
         given = [initial] if n == 1 else list(initial or [None] * n)
         if len(given) != n:
             raise ValueError(
-                f"{initial_name}: expected one circle (or None) per view, {n}, got {len(given)}"
+                f"{initial_name}: expected {n} circles (or None), one per view, got {len(given)}"
             )
         self.givens = [
             None if c is None else check_circle(c, name=self._view_name(initial_name, v))
@@ -439,9 +439,10 @@ class BallVideoLights:
         frames = [frame] if n == 1 else list(frame)
         if len(frames) != n:
             raise ValueError(f"{name}: expected {n} frames, one per ball view, got {len(frames)}")
-        names = [name] * n if isinstance(name, str) else list(name)
-        if n > 1 and isinstance(name, str):
-            names = [f"{name} (view {v})" for v in range(n)]
+        if isinstance(name, str):
+            names = [name] if n == 1 else [f"{name} (view {v})" for v in range(n)]
+        else:
+            names = list(name)
         try:
             circles = [
                 self._circle_of(v, f, nm)
