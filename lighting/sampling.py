@@ -1020,6 +1020,9 @@ class BallLightSampler:
                     texel_directions(h).reshape(-1, 3),
                     [u.valid.reshape(-1) for u in self._unwrappers],
                 ).reshape(len(geoms), h, 2 * h)
+                # the texels as the cells the views' brightness is compared on
+                self._texel_omega = texel_solid_angles(h).reshape(-1)
+                self._view_omega = [s.reshape(-1) * self._texel_omega for s in self._texel_shares]
             return
         self._usable_images = []
         views = [self._usable_pixels(v) for v in range(len(geoms))]
@@ -1365,14 +1368,13 @@ class BallLightSampler:
         if len(maps) == 1:
             return maps[0]
         shares = self._texel_shares
-        omega = texel_solid_angles(shares.shape[1]).reshape(-1)
         self._check_brightness(
             [
-                (m.env.data * (s * omega.reshape(s.shape))[..., None]).reshape(-1, 3)
-                for s, m in zip(shares, maps, strict=True)
+                m.env.data.reshape(-1, 3) * w[:, None]
+                for w, m in zip(self._view_omega, maps, strict=True)
             ],
-            [s.reshape(-1) * omega for s in shares],
-            omega,
+            self._view_omega,
+            self._texel_omega,
             names,
         )
         data = sum(s[..., None] * m.env.data for s, m in zip(shares, maps, strict=True))

@@ -33,6 +33,7 @@ from .pipeline import (
     ball_record,
     dataset_frames,
     describe_probe,
+    unwrapped_probe,
 )
 
 
@@ -517,14 +518,6 @@ def _run_env(ds: Dataset, probe, env_probe: bool, own_light: bool):
 def _labelled(env):
     """``env`` (a frame-0 environment map, or None) with the sampler table's words for it."""
     return None if env is None else (env, "frame 0's environment")
-
-
-def _unwrapped_ball(frame: np.ndarray, ball: dict):
-    """The lat-long map of a mirror-ball probe frame (linear RGB), unwrapped on the circle
-    the run found or was given for it (``ball``: :func:`tools.pipeline.ball_record`)."""
-    from .pipeline import unwrapped_probe
-
-    return unwrapped_probe(frame, ball, name="probe frame 0")
 
 
 def follow_dataset(
@@ -1110,7 +1103,8 @@ def _sampler_env(env, first_probe, ball0):
     if first_probe is None or ball0 is None:
         return None, "the run sampled no lights from a mirror ball"
     try:
-        return _unwrapped_ball(first_probe, ball0), "probe frame 0's mirror ball, unwrapped"
+        env = unwrapped_probe(first_probe, ball0, name="probe frame 0")
+        return env, "probe frame 0's mirror ball, unwrapped"
     except ValueError as e:
         return None, f"probe frame 0's mirror ball could not be unwrapped: {e}"
 
