@@ -334,6 +334,13 @@ def _view_record(cam, index: int) -> dict | None:
     }
 
 
+def view_image(frame: np.ndarray, view: dict) -> np.ndarray:
+    """One view's image in a probe frame of several ball views, by its record (``view``:
+    an entry of :func:`ball_record`'s ``views``)."""
+    cam = view["camera"]
+    return frame[view["y0"] : view["y0"] + int(cam.height), : int(cam.width)]
+
+
 def unwrapped_probe(frame: np.ndarray, record: dict, height: int = 64, *, name="probe frame"):
     """The lat-long :class:`~lighting.envmap.EnvironmentMap` (``height`` x 2 ``height``) of
     a mirror-ball probe frame (linear RGB), unwrapped on the circles the run used for it
@@ -359,10 +366,7 @@ def unwrapped_probe(frame: np.ndarray, record: dict, height: int = 64, *, name="
     sampler = BallLightSampler(
         [geom(v) for v in views], 1, "median_cut", SamplerConfig(work_height=height), cfg
     )
-    images = [
-        frame[v["y0"] : v["y0"] + int(v["camera"].height), : int(v["camera"].width)] for v in views
-    ]
-    return sampler.unwrap(images, name=name).env
+    return sampler.unwrap([view_image(frame, v) for v in views], name=name).env
 
 
 class _MapLights:
@@ -447,23 +451,14 @@ class Pipeline:
         if source is None:
             if isinstance(self.probe_camera, LatLongProbe):
                 source = _MapLights(cfg.lights, cfg.sampler, scfg)
-            elif isinstance(self.probe_camera, BallViewsCamera):
-                views = self.probe_camera.views
+            else:  # one ball's camera, or every view's; the given circle(s) with them
+                cam = self.probe_camera
                 source = BallVideoLights(
-                    [v.camera for v in views],
+                    list(cam.views) if isinstance(cam, BallViewsCamera) else cam,
                     cfg.lights,
                     cfg.sampler,
                     scfg,
-                    initial=[v.circle for v in views],
-                    initial_name="--probe-circle",
-                )
-            else:
-                source = BallVideoLights(
-                    self.probe_camera,
-                    cfg.lights,
-                    cfg.sampler,
-                    scfg,
-                    initial=getattr(self.probe_camera, "circle", None),
+                    initial=getattr(cam, "circle", None),
                     initial_name="--probe-circle",
                 )
             self._light_sources[key] = source

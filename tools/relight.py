@@ -34,6 +34,7 @@ from .pipeline import (
     dataset_frames,
     describe_probe,
     unwrapped_probe,
+    view_image,
 )
 
 
@@ -718,7 +719,7 @@ def _ball_overlay(probe8: np.ndarray, ball: dict, size: int = 512) -> np.ndarray
     if views:
         parts = [
             _ball_overlay(
-                probe8[v["y0"] : v["y0"] + int(v["camera"].height), : int(v["camera"].width)],
+                view_image(probe8, v),
                 {key: val for key, val in v.items() if key != "views"},
                 size,
             )
